@@ -1,0 +1,1 @@
+"""Commented example config files (installed as markercli.examples for `markercli init`)."""

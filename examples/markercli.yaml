@@ -1,0 +1,19 @@
+# markercli.yaml: the project file. Put it in the folder you run markercli
+# from (or pass --config FILE). It names the config files the commands use;
+# without it, camera.yaml, markers.yaml, target.yaml, vehicle.yaml,
+# mission.yaml and world.yaml in the current folder are used. Command-line
+# flags override both. Paths are relative to this file.
+camera: camera.yaml
+markers: markers.yaml
+target: target.yaml
+vehicle: vehicle.yaml
+world: world.yaml
+# mission: mission.yaml
+
+# Per-command option defaults, by option name as in `markercli CMD --help`.
+defaults:
+  detect:
+    json: false
+  # calibrate:
+  #   output: camera.yaml
+  #   every: 10

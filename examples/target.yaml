@@ -1,0 +1,17 @@
+# target.yaml: the calibration pattern for `markercli calibrate`.
+# `markercli gen chessboard|charuco` writes one beside the board it makes.
+target:
+  # chessboard: cols x rows count the INNER corners (where four squares meet),
+  # as OpenCV does: a board of 10 x 7 squares has 9 x 6 inner corners.
+  kind: chessboard
+  cols: 9
+  rows: 6
+  square_size_m: 0.025
+# A ChArUco board instead (views may show only part of it):
+# target:
+#   kind: charuco
+#   squares_x: 7            # squares, not corners
+#   squares_y: 5
+#   square_size_m: 0.04
+#   marker_size_m: 0.03
+#   dictionary: DICT_5X5_100

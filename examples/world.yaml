@@ -1,0 +1,51 @@
+# world.yaml: the embedded simulator's world (`markercli sim`, `markercli fly`).
+# This is the thesis's proof-of-concept scenario (ch. 5): take off at home,
+# fly a square of side 8 m around it at 4 m, marker lying off the square near
+# waypoint 2.
+
+# Home: where the vehicle boots and takes off (WGS84 degrees, metres AMSL).
+home:
+  lat_deg: -35.363261
+  lon_deg: 149.165230
+  alt_m: 584.0
+  heading_deg: 0.0          # initial heading, clockwise from north
+
+# Markers on the ground, placed in metres north/east of home. yaw_deg is the
+# direction of the marker's +X axis (its printed right), clockwise from north.
+# on_box_m: side of a box the marker lies on (thesis: 0.2 m); 0 = on the ground.
+markers:
+  - id: 7
+    dictionary: DICT_6X6_250
+    size_m: 0.4
+    north_m: 5.5
+    east_m: 2.5
+    yaw_deg: 30.0
+    on_box_m: 0.2
+
+# Boxes that are not markers (north_m, east_m, size_m [x, y, z], yaw_deg, color_rgb).
+distractors:
+  - north_m: -6.0
+    east_m: 5.0
+    size_m: [2.0, 1.0, 1.5]
+    yaw_deg: 20.0
+    color_rgb: [0.7, 0.3, 0.2]
+
+# Wind: mean speed, the direction it blows FROM (clockwise from north), gusts.
+wind:
+  speed_mps: 0.0
+  from_deg: 0.0
+  gust_mps: 0.0
+
+gps_noise_m: 0.0            # standard deviation of the reported GPS position
+seed: 1                     # every random number of the simulator comes from this
+
+ground_texture: grass       # grass | checker | plain
+renderer: fast              # fast: exact planar warp (ms/frame); tiny: PyBullet TinyRenderer
+
+# The gimbal camera (its mount comes from vehicle.yaml): the thesis's
+# 640 x 480 at 60 degrees horizontal FOV, 10 frames per second.
+camera_width: 640
+camera_height: 480
+camera_hfov_deg: 60.0
+camera_rate_hz: 10.0
+camera_distortion: [0.0, 0.0, 0.0, 0.0, 0.0]   # k1 k2 p1 p2 k3 applied to frames

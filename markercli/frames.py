@@ -1,0 +1,348 @@
+"""Every rotation and frame conversion of markercli, in one place.
+
+Naming (see docs/conventions.md): ``R_dst_src`` is a 3x3 rotation matrix that
+maps vectors expressed in frame ``src`` into frame ``dst``, so adjacent names
+cancel: ``R_ned_cam = R_ned_body @ R_body_cam``. ``T_dst_src`` is the 4x4
+homogeneous transform with the same rule, ``p_dst = T_dst_src @ [p_src, 1]``.
+Functions that convert are named ``dst_from_src``.
+
+Frames
+- cam:    OpenCV camera. x right, y down, z forward (optical axis).
+- body:   FRD (MAVLink). x forward (nose), y right, z down.
+- flu:    the thesis's body frame. x forward, y left, z up.
+- ned:    local North-East-Down world frame at home.
+- enu:    local East-North-Up, used only at the PyBullet boundary.
+- marker: x right, y toward the printed top, z out of the print (OpenCV's
+          ArUco object points).
+
+Angles are radians everywhere in this module. Euler angles are z-y-x
+(yaw, then pitch, then roll, intrinsic), exactly thesis eqs. 4.3.3 to 4.3.5:
+``R = Rz(yaw) @ Ry(pitch) @ Rx(roll)``. For ``R_ned_body`` these are the
+usual aircraft yaw/heading (clockwise from north seen from above, because
+NED z points down), pitch (nose up positive) and roll (right wing down
+positive), as in MAVLink's ATTITUDE message.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial.transform import Rotation
+
+Mat3 = NDArray[np.float64]
+Vec3 = NDArray[np.float64]
+
+# ---------------------------------------------------------------------------
+# Elementary rotations (active, right-hand rule), thesis section 3.3.2.
+# ---------------------------------------------------------------------------
+
+
+def rot_x(angle_rad: float) -> Mat3:
+    """Rotation about x by `angle_rad` (right-hand rule). Shape (3, 3)."""
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def rot_y(angle_rad: float) -> Mat3:
+    """Rotation about y by `angle_rad` (right-hand rule). Shape (3, 3)."""
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def rot_z(angle_rad: float) -> Mat3:
+    """Rotation about z by `angle_rad` (right-hand rule). Shape (3, 3)."""
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def is_rotation(R: ArrayLike, atol: float = 1e-6) -> bool:
+    """True if `R` (3, 3) is orthonormal with determinant +1."""
+    R = np.asarray(R, dtype=float)
+    return (
+        R.shape == (3, 3)
+        and np.allclose(R.T @ R, np.eye(3), atol=atol)
+        and abs(np.linalg.det(R) - 1.0) < atol
+    )
+
+
+def nearest_rotation(M: ArrayLike) -> Mat3:
+    """The rotation matrix closest to `M` (3, 3) in the Frobenius norm (SVD)."""
+    U, _, Vt = np.linalg.svd(np.asarray(M, dtype=float))
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    return U @ D @ Vt
+
+
+# ---------------------------------------------------------------------------
+# Euler z-y-x (yaw, pitch, roll), thesis eqs. 4.3.3 - 4.3.5.
+# ---------------------------------------------------------------------------
+
+
+def R_from_euler_zyx(yaw_rad: float, pitch_rad: float, roll_rad: float) -> Mat3:
+    """``Rz(yaw) @ Ry(pitch) @ Rx(roll)``: the thesis's rotation sequence."""
+    return rot_z(yaw_rad) @ rot_y(pitch_rad) @ rot_x(roll_rad)
+
+
+def euler_zyx_from_R(R: ArrayLike) -> tuple[float, float, float]:
+    """(yaw, pitch, roll) in radians from a rotation matrix, thesis eqs. 4.3.3-4.3.5.
+
+    yaw = atan2(m10, m00), pitch = atan2(-m20, sqrt(m00^2 + m10^2)),
+    roll = atan2(m21, m22). yaw and roll are in (-pi, pi], pitch in
+    [-pi/2, pi/2]. At pitch = +/-90 degrees (gimbal lock) yaw and roll are not
+    separable: the formulas above then give yaw = atan2(0, 0) = 0 noise-free,
+    so we put the whole rotation about the vertical into roll
+    (roll = atan2(-m12, m11) with yaw = 0), which still rebuilds R exactly.
+    """
+    m = np.asarray(R, dtype=float)
+    cos_pitch = math.hypot(m[0, 0], m[1, 0])
+    pitch = math.atan2(-m[2, 0], cos_pitch)
+    if cos_pitch < 1e-9:
+        return 0.0, pitch, math.atan2(-m[1, 2], m[1, 1])
+    return math.atan2(m[1, 0], m[0, 0]), pitch, math.atan2(m[2, 1], m[2, 2])
+
+
+# ---------------------------------------------------------------------------
+# Rodrigues vectors and quaternions.
+# ---------------------------------------------------------------------------
+
+
+def R_from_rvec(rvec: ArrayLike) -> Mat3:
+    """Rotation matrix from an OpenCV Rodrigues vector (3,) (axis * angle, rad)."""
+    R, _ = cv2.Rodrigues(np.asarray(rvec, dtype=np.float64).reshape(3, 1))
+    return R
+
+
+def rvec_from_R(R: ArrayLike) -> Vec3:
+    """OpenCV Rodrigues vector (3,) (axis * angle, rad) from a rotation matrix."""
+    rvec, _ = cv2.Rodrigues(np.asarray(R, dtype=np.float64))
+    return rvec.reshape(3)
+
+
+def quat_wxyz_from_R(R: ArrayLike) -> NDArray[np.float64]:
+    """Unit quaternion [w, x, y, z] with w >= 0 from a rotation matrix."""
+    xyzw = Rotation.from_matrix(np.asarray(R, dtype=float)).as_quat()
+    q = np.array([xyzw[3], xyzw[0], xyzw[1], xyzw[2]])
+    return -q if q[0] < 0 else q
+
+
+def R_from_quat_wxyz(q_wxyz: ArrayLike) -> Mat3:
+    """Rotation matrix from a quaternion [w, x, y, z] (normalised here)."""
+    w, x, y, z = np.asarray(q_wxyz, dtype=float)
+    return Rotation.from_quat([x, y, z, w]).as_matrix()
+
+
+def quat_xyzw_from_wxyz(q_wxyz: ArrayLike) -> NDArray[np.float64]:
+    """Reorder [w, x, y, z] to [x, y, z, w] (PyBullet, ROS, SciPy order)."""
+    w, x, y, z = np.asarray(q_wxyz, dtype=float)
+    return np.array([x, y, z, w])
+
+
+def quat_wxyz_from_xyzw(q_xyzw: ArrayLike) -> NDArray[np.float64]:
+    """Reorder [x, y, z, w] (PyBullet, ROS, SciPy order) to [w, x, y, z]."""
+    x, y, z, w = np.asarray(q_xyzw, dtype=float)
+    return np.array([w, x, y, z])
+
+
+# ---------------------------------------------------------------------------
+# Homogeneous transforms.
+# ---------------------------------------------------------------------------
+
+
+def T_from_R_t(R: ArrayLike, t: ArrayLike) -> NDArray[np.float64]:
+    """4x4 transform from a rotation (3, 3) and a translation (3,)."""
+    T = np.eye(4)
+    T[:3, :3] = np.asarray(R, dtype=float)
+    T[:3, 3] = np.asarray(t, dtype=float).reshape(3)
+    return T
+
+
+def T_inverse(T: ArrayLike) -> NDArray[np.float64]:
+    """Inverse of a rigid 4x4 transform: ``T_src_dst`` from ``T_dst_src``."""
+    T = np.asarray(T, dtype=float)
+    R = T[:3, :3]
+    return T_from_R_t(R.T, -R.T @ T[:3, 3])
+
+
+def T_cam_marker_from_rvec_tvec(rvec: ArrayLike, tvec: ArrayLike) -> NDArray[np.float64]:
+    """OpenCV's pose (marker -> camera) as ``T_cam_marker``."""
+    return T_from_R_t(R_from_rvec(rvec), np.asarray(tvec, dtype=float).reshape(3))
+
+
+# ---------------------------------------------------------------------------
+# Body frames: FRD (ours, MAVLink) and FLU (the thesis's).
+# ---------------------------------------------------------------------------
+
+#: Maps FLU vectors into FRD: flips y and z. It is its own inverse.
+R_frd_flu: Mat3 = np.diag([1.0, -1.0, -1.0])
+R_flu_frd: Mat3 = R_frd_flu.copy()
+
+
+def frd_from_flu(v_flu: ArrayLike) -> NDArray[np.float64]:
+    """Vector(s) (..., 3) from the thesis's FLU body frame into FRD."""
+    return np.asarray(v_flu, dtype=float) @ R_frd_flu.T
+
+
+def flu_from_frd(v_frd: ArrayLike) -> NDArray[np.float64]:
+    """Vector(s) (..., 3) from FRD into the thesis's FLU body frame."""
+    return np.asarray(v_frd, dtype=float) @ R_flu_frd.T
+
+
+# ---------------------------------------------------------------------------
+# World frames: NED (ours) and ENU (PyBullet).
+# ---------------------------------------------------------------------------
+
+#: Maps NED vectors into ENU: swaps x and y, flips z. It is its own inverse.
+R_enu_ned: Mat3 = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+R_ned_enu: Mat3 = R_enu_ned.copy()
+
+
+def enu_from_ned(v_ned: ArrayLike) -> NDArray[np.float64]:
+    """Vector(s) (..., 3) from NED into ENU."""
+    return np.asarray(v_ned, dtype=float) @ R_enu_ned.T
+
+
+def ned_from_enu(v_enu: ArrayLike) -> NDArray[np.float64]:
+    """Vector(s) (..., 3) from ENU into NED."""
+    return np.asarray(v_enu, dtype=float) @ R_ned_enu.T
+
+
+def R_enu_flu_from_R_ned_frd(R_ned_frd: ArrayLike) -> Mat3:
+    """Attitude at the PyBullet boundary: PyBullet bodies are FLU in an ENU world."""
+    return R_enu_ned @ np.asarray(R_ned_frd, dtype=float) @ R_frd_flu
+
+
+def R_ned_frd_from_R_enu_flu(R_enu_flu: ArrayLike) -> Mat3:
+    """Inverse of :func:`R_enu_flu_from_R_ned_frd`."""
+    return R_ned_enu @ np.asarray(R_enu_flu, dtype=float) @ R_flu_frd
+
+
+# ---------------------------------------------------------------------------
+# Vehicle attitude.
+# ---------------------------------------------------------------------------
+
+
+def R_ned_body_from_attitude(roll_rad: float, pitch_rad: float, yaw_rad: float) -> Mat3:
+    """Body (FRD) attitude in NED from MAVLink ATTITUDE roll, pitch, yaw (rad)."""
+    return R_from_euler_zyx(yaw_rad, pitch_rad, roll_rad)
+
+
+def attitude_from_R_ned_body(R_ned_body: ArrayLike) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) in radians of an FRD body in NED."""
+    yaw, pitch, roll = euler_zyx_from_R(R_ned_body)
+    return roll, pitch, yaw
+
+
+def R_level_body_from_attitude(roll_rad: float, pitch_rad: float) -> Mat3:
+    """Maps body (FRD) vectors into the heading-aligned level frame.
+
+    The level frame is NED rotated by the vehicle's yaw: x forward along the
+    heading but horizontal, y right and horizontal, z down (vertical). It is
+    the frame of MAVLink's MAV_FRAME_BODY_OFFSET_NED positions in ArduPilot.
+    """
+    return rot_y(pitch_rad) @ rot_x(roll_rad)
+
+
+# ---------------------------------------------------------------------------
+# Camera mounts: R_body_cam (camera -> FRD body).
+# ---------------------------------------------------------------------------
+
+#: Forward-looking camera, image top up: cam z = body x, cam x = body y, cam y = body z.
+R_body_cam_forward: Mat3 = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+
+
+def R_body_cam_from_mount(pitch_rad: float, yaw_rad: float = 0.0, roll_rad: float = 0.0) -> Mat3:
+    """Camera mount as gimbal angles (rad) relative to the body, FRD, z-y-x.
+
+    Zero angles give a forward-looking camera with the image top up. Pitch is
+    nose-up positive like the vehicle's, so a down-looking camera is
+    pitch = -pi/2; its image top then points toward the nose (the thesis's
+    mount, eq. 4.3.2). Yaw turns the camera to the right, roll about its axis.
+    """
+    return R_from_euler_zyx(yaw_rad, pitch_rad, roll_rad) @ R_body_cam_forward
+
+
+#: The thesis's down-looking camera, image top toward the nose, in FRD.
+#: cam x -> body right, cam y -> body aft, cam z -> body down.
+R_body_cam_down: Mat3 = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+
+#: Thesis eq. 4.3.2 (its "R_quadcopter^camera"), the same mount in the FLU body frame.
+R_flu_cam_thesis: Mat3 = np.array([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+
+
+# ---------------------------------------------------------------------------
+# Marker frames.
+# ---------------------------------------------------------------------------
+
+#: A marker lying flat, +X toward north: marker z = up, so its y points west.
+_R_ned_marker_north = np.diag([1.0, -1.0, -1.0])
+
+
+def R_ned_marker_flat(yaw_rad: float) -> Mat3:
+    """A marker lying flat on the ground (z up) whose +X points `yaw_rad`
+    clockwise from north, as a rotation marker -> NED."""
+    return rot_z(yaw_rad) @ _R_ned_marker_north
+
+
+def marker_object_points(size_m: float) -> NDArray[np.float64]:
+    """The 4 corners (4, 3) of a square marker of side `size_m` in the marker
+    frame, in OpenCV's order (top-left, top-right, bottom-right, bottom-left
+    as printed), matching cv2.SOLVEPNP_IPPE_SQUARE."""
+    h = size_m / 2.0
+    return np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
+
+
+def R_marker_flu_thesis(R_cam_marker: ArrayLike, R_flu_cam: ArrayLike = R_flu_cam_thesis) -> Mat3:
+    """Thesis eq. 4.3.1: the orientation of the (FLU) body relative to the marker.
+
+    The thesis writes ``R_quadcopter^marker = R_camera^marker R_quadcopter^camera``;
+    in our names that is ``R_marker_flu = R_marker_cam @ R_cam_flu``, where
+    ``R_marker_cam = R_cam_marker.T`` comes from OpenCV's rvec and
+    ``R_cam_flu = R_flu_cam.T`` (eq. 4.3.2 is symmetric, so the thesis could
+    use it either way). Euler z-y-x of the result are the thesis's
+    yaw/pitch/roll of the drone relative to the marker.
+    """
+    return np.asarray(R_cam_marker, dtype=float).T @ np.asarray(R_flu_cam, dtype=float).T
+
+
+# ---------------------------------------------------------------------------
+# Angles.
+# ---------------------------------------------------------------------------
+
+
+def wrap_pi(angle_rad: float) -> float:
+    """Wrap an angle to (-pi, pi]."""
+    a = math.fmod(angle_rad + math.pi, 2.0 * math.pi)
+    if a <= 0.0:
+        a += 2.0 * math.pi
+    return a - math.pi
+
+
+def wrap_180(angle_deg: float) -> float:
+    """Wrap an angle to (-180, 180] degrees."""
+    a = math.fmod(angle_deg + 180.0, 360.0)
+    if a <= 0.0:
+        a += 360.0
+    return a - 180.0
+
+
+def wrap_360(angle_deg: float) -> float:
+    """Wrap an angle to [0, 360) degrees (headings)."""
+    a = math.fmod(angle_deg, 360.0)
+    return a + 360.0 if a < 0.0 else a
+
+
+def heading_rad_of(v_ned: ArrayLike) -> float:
+    """Direction of the horizontal part of a NED vector, clockwise from north, (-pi, pi]."""
+    v = np.asarray(v_ned, dtype=float)
+    return math.atan2(v[1], v[0])
+
+
+def yaw_to_align_rad(R_body_marker: ArrayLike, roll_rad: float = 0.0, pitch_rad: float = 0.0) -> float:
+    """Heading change (rad, clockwise positive, (-pi, pi]) after which the
+    body's forward axis points along the marker's +X axis, both projected on
+    the horizontal plane. `roll_rad`, `pitch_rad` are the vehicle's attitude
+    (0 for a level vehicle)."""
+    x_level = R_level_body_from_attitude(roll_rad, pitch_rad) @ np.asarray(R_body_marker, dtype=float)[:, 0]
+    return math.atan2(x_level[1], x_level[0])

@@ -1,0 +1,35 @@
+"""`markercli init`: write the commented starter project files."""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+
+from markercli.errors import InputError
+from markercli.fileio import atomic_write_text
+
+
+def example_names() -> list[str]:
+    """Names of the example YAML files shipped with markercli."""
+    return sorted(p.name for p in resources.files("markercli.examples").iterdir() if p.name.endswith(".yaml"))
+
+
+def example_text(name: str) -> str:
+    """Text of one shipped example file (e.g. ``"world.yaml"``)."""
+    return resources.files("markercli.examples").joinpath(name).read_text(encoding="utf-8")
+
+
+def write_starter_files(folder: str | Path, force: bool = False) -> tuple[list[Path], list[Path]]:
+    """Copy every example file into `folder`. Returns (written, kept-existing)."""
+    dest = Path(folder)
+    if dest.exists() and not dest.is_dir():
+        raise InputError(f"{dest} is a file, expected a folder")
+    written, skipped = [], []
+    for name in example_names():
+        target = dest / name
+        if target.exists() and not force:
+            skipped.append(target)
+            continue
+        atomic_write_text(target, example_text(name))
+        written.append(target)
+    return written, skipped
