@@ -1,0 +1,230 @@
+"""Exact projective rendering of textured planes seen by a distorted OpenCV camera.
+
+The "fast" renderer of the simulator, and the ground-truth image generator of
+the tests and benchmarks. Every output pixel (u, v) is traced back through the
+camera's lens model (cv2.undistortPoints, iterated to convergence) to a ray,
+the ray is intersected with each plane, and the plane's texture is sampled
+there (cv2.remap). So a world point that ``cv2.projectPoints`` maps to (u, v)
+is drawn at (u, v), distortion included, and a pose estimated from the image
+has the rendered pose as its exact answer.
+
+Plane frame = marker frame: x right along the texture's columns, y toward the
+texture's top row, z out of the visible side; the texture is centred on the
+plane origin. Textures are prefiltered (an image pyramid) to the on-screen
+scale, so small far markers are not aliased.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from markercli import dictionaries
+from markercli.config import Camera
+from markercli.frames import T_inverse
+
+_RAY_CACHE: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+_UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-10)
+
+
+@dataclass
+class TexturedPlane:
+    """A flat textured rectangle (or an infinite tiled plane) in the world.
+
+    texture: (h, w) or (h, w, 3) uint8 BGR image printed on the plane.
+    T_world_plane: (4, 4) pose of the plane frame in the world frame.
+    size_m: (width_m, height_m) physical size of the texture.
+    tile_m: if set, the plane is infinite and the texture repeats every
+        tile_m metres along x and y (size_m is then ignored).
+    shade: brightness factor (flat lighting of box sides, for example).
+    """
+
+    texture: np.ndarray
+    T_world_plane: np.ndarray
+    size_m: tuple[float, float] = (1.0, 1.0)
+    tile_m: float | None = None
+    shade: float = 1.0
+    _pyramid: list[np.ndarray] = field(default_factory=list, repr=False)
+
+    def __post_init__(self) -> None:
+        tex = np.asarray(self.texture)
+        if tex.dtype != np.uint8:
+            raise ValueError("texture must be uint8")
+        if tex.ndim == 2:
+            tex = cv2.cvtColor(tex, cv2.COLOR_GRAY2BGR)
+        if self.shade != 1.0:
+            tex = np.clip(tex.astype(np.float32) * self.shade, 0, 255).astype(np.uint8)
+        self.texture = np.ascontiguousarray(tex)
+        self.T_world_plane = np.asarray(self.T_world_plane, dtype=float)
+        if self.tile_m is not None:
+            self.size_m = (float(self.tile_m), float(self.tile_m))
+
+    def level(self, texels_per_pixel: float) -> np.ndarray:
+        """The pyramid level whose resolution is closest to the screen's (<= 1.5 texels/pixel)."""
+        if not self._pyramid:
+            self._pyramid.append(self.texture)
+        lvl = 0 if texels_per_pixel <= 1.5 else int(math.floor(math.log2(texels_per_pixel / 1.5)) + 1)
+        while len(self._pyramid) <= lvl and min(self._pyramid[-1].shape[:2]) > 8:
+            prev = self._pyramid[-1]
+            size = (max(1, prev.shape[1] // 2), max(1, prev.shape[0] // 2))
+            self._pyramid.append(cv2.resize(prev, size, interpolation=cv2.INTER_AREA))
+        return self._pyramid[min(lvl, len(self._pyramid) - 1)]
+
+
+def pixel_rays(camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+    """Normalised undistorted ray coordinates (x, y) with z = 1 of every pixel.
+
+    Returns two (H, W) float32 arrays; cached per camera.
+    """
+    key = (camera.K.tobytes(), np.asarray(camera.dist, dtype=float).tobytes(), camera.width, camera.height)
+    if key not in _RAY_CACHE:
+        u, v = np.meshgrid(np.arange(camera.width, dtype=np.float64), np.arange(camera.height, dtype=np.float64))
+        pts = np.stack([u.ravel(), v.ravel()], axis=1).reshape(-1, 1, 2)
+        dist = np.asarray(camera.dist, dtype=np.float64)
+        if np.any(dist != 0):
+            und = cv2.undistortPoints(pts, camera.K, dist, criteria=_UNDISTORT_CRITERIA).reshape(-1, 2)
+        else:
+            Kinv = np.linalg.inv(camera.K)
+            und = (pts.reshape(-1, 2) - camera.K[:2, 2]) @ np.diag([Kinv[0, 0], Kinv[1, 1]])
+        x = und[:, 0].reshape(camera.height, camera.width).astype(np.float32)
+        y = und[:, 1].reshape(camera.height, camera.width).astype(np.float32)
+        if len(_RAY_CACHE) > 16:
+            _RAY_CACHE.clear()
+        _RAY_CACHE[key] = (x, y)
+    return _RAY_CACHE[key]
+
+
+def _screen_box(plane: TexturedPlane, T_cam_plane: np.ndarray, camera: Camera) -> tuple[int, int, int, int] | None:
+    """Pixel box (x0, y0, x1, y1) that contains the plane's image; None if not visible."""
+    if plane.tile_m is not None:
+        return 0, 0, camera.width, camera.height
+    w2, h2 = plane.size_m[0] / 2.0, plane.size_m[1] / 2.0
+    t = np.linspace(-1.0, 1.0, 9)
+    edge = np.concatenate([
+        np.stack([t * w2, np.full_like(t, h2)], 1), np.stack([t * w2, np.full_like(t, -h2)], 1),
+        np.stack([np.full_like(t, w2), t * h2], 1), np.stack([np.full_like(t, -w2), t * h2], 1),
+    ])
+    p_cam = edge @ T_cam_plane[:3, :2].T + T_cam_plane[:3, 3]
+    if np.all(p_cam[:, 2] <= 0):
+        return None
+    if np.any(p_cam[:, 2] <= 1e-3):
+        return 0, 0, camera.width, camera.height
+    uv, _ = cv2.projectPoints(p_cam.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), camera.K, np.asarray(camera.dist, float))
+    uv = uv.reshape(-1, 2)
+    # far outside the image the lens model is not monotonic: fall back to the full frame
+    if np.any(np.abs(uv) > 4 * max(camera.width, camera.height)):
+        return 0, 0, camera.width, camera.height
+    x0, y0 = np.floor(uv.min(0)) - 3
+    x1, y1 = np.ceil(uv.max(0)) + 4
+    x0, y0 = int(max(0, x0)), int(max(0, y0))
+    x1, y1 = int(min(camera.width, x1)), int(min(camera.height, y1))
+    if x0 >= x1 or y0 >= y1:
+        return None
+    return x0, y0, x1, y1
+
+
+def render(planes: list[TexturedPlane], camera: Camera, T_world_cam: NDArray, background_bgr=(90, 90, 90)) -> np.ndarray:
+    """Render `planes` seen by `camera` posed at `T_world_cam` (4, 4; camera -> world).
+
+    Returns a (H, W, 3) uint8 BGR image. Nearer planes hide farther ones
+    (per-pixel depth test). Only the side a plane's +z faces is visible.
+    """
+    H, W = camera.height, camera.width
+    image = np.empty((H, W, 3), np.uint8)
+    image[:] = np.asarray(background_bgr, dtype=np.uint8)
+    zbuf = np.full((H, W), np.inf, np.float32)
+    rx, ry = pixel_rays(camera)
+    T_cam_world = T_inverse(T_world_cam)
+    first_full = True
+    # infinite (tiled) planes first: they are the ground, behind everything else
+    for plane in sorted(planes, key=lambda pl: pl.tile_m is None):
+        T_cam_plane = T_cam_world @ plane.T_world_plane
+        R, o = T_cam_plane[:3, :3], T_cam_plane[:3, 3]
+        if float(R[:, 2] @ o) >= 0.0:  # camera behind the plane (or in it): back face
+            continue
+        box = _screen_box(plane, T_cam_plane, camera)
+        if box is None:
+            continue
+        x0, y0, x1, y1 = box
+        # rays r = (x, y, 1) ~ H_pc [X, Y, 1] for plane points (X, Y, 0)
+        H_pc = np.column_stack([R[:, 0], R[:, 1], o])
+        try:
+            H_plane_ray = np.linalg.inv(H_pc)
+        except np.linalg.LinAlgError:
+            continue
+        # depth of the plane where the principal ray meets it (for the texture scale)
+        if plane.tile_m is not None:
+            qc = H_plane_ray @ np.array([0.0, 0.0, 1.0])
+            depth_c = 1.0 / qc[2] if qc[2] > 0 else abs(o[2])
+        else:
+            depth_c = max(float(o[2]), 1e-3)
+        tw0 = plane.texture.shape[1]
+        texels_per_px = tw0 / plane.size_m[0] * depth_c / camera.fx
+        tex = plane.level(texels_per_px)
+        th, tw = tex.shape[:2]
+        A = np.array([
+            [tw / plane.size_m[0], 0.0, 0.5 * tw - 0.5],
+            [0.0, -th / plane.size_m[1], 0.5 * th - 0.5],
+            [0.0, 0.0, 1.0],
+        ])
+        if first_full and plane.tile_m is not None and not np.any(np.asarray(camera.dist) != 0):
+            # distortion-free ground: one homography from pixels to texels. Nothing
+            # lies below the ground, so it needs no depth test (zbuf stays inf).
+            Ht_pix = A @ H_plane_ray @ np.linalg.inv(camera.K)
+            if np.all((Ht_pix[2] @ np.array([[0, W - 1, 0, W - 1], [0, 0, H - 1, H - 1], [1, 1, 1, 1]])) > 1e-12):
+                cv2.warpPerspective(tex, Ht_pix, (W, H), dst=image, flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                    borderMode=cv2.BORDER_WRAP)
+                first_full = False
+                continue
+        Ht = (A @ H_plane_ray).astype(np.float32)
+        x = rx[y0:y1, x0:x1]
+        y = ry[y0:y1, x0:x1]
+        w = Ht[2, 0] * x + Ht[2, 1] * y + Ht[2, 2]
+        front = w > 1e-9
+        inv_w = np.zeros_like(w)
+        np.reciprocal(w, out=inv_w, where=front)
+        mx = (Ht[0, 0] * x + Ht[0, 1] * y + Ht[0, 2]) * inv_w
+        my = (Ht[1, 0] * x + Ht[1, 1] * y + Ht[1, 2]) * inv_w
+        # depth of a plane point along the ray: A doesn't change the third row, so z = 1 / w
+        depth = inv_w
+        depth[~front] = np.inf
+        if plane.tile_m is not None:
+            mask = front
+            sampled = cv2.remap(tex, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+        else:
+            mask = front & (mx >= -0.5) & (mx <= tw - 0.5) & (my >= -0.5) & (my <= th - 0.5)
+            sampled = cv2.remap(tex, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        zb = zbuf[y0:y1, x0:x1]
+        if first_full and (x0, y0, x1, y1) == (0, 0, W, H) and front.all():
+            # the first plane that fills the frame: nothing to test against
+            image[:] = sampled
+            if plane.tile_m is None:
+                zbuf[:] = depth
+            first_full = False
+            continue
+        first_full = False
+        mask &= depth < zb
+        np.copyto(image[y0:y1, x0:x1], sampled, where=mask[:, :, None])
+        np.copyto(zb, depth, where=mask)
+    return image
+
+
+def marker_texture(dictionary_name: str, marker_id: int, pixels_per_module: int = 16,
+                   quiet_modules: int = 1) -> tuple[np.ndarray, float]:
+    """A marker image with a white quiet zone, and its size factor.
+
+    Returns (texture (n, n) uint8, size_factor) where size_factor is the
+    texture's side divided by the marker's (black square's) side, so a marker
+    of side s is drawn as a plane of side s * size_factor.
+    """
+    dictionaries.check_id(dictionary_name, marker_id)
+    d = dictionaries.get_dictionary(dictionary_name)
+    modules = d.markerSize + 2
+    img = cv2.aruco.generateImageMarker(d, marker_id, modules * pixels_per_module, borderBits=1)
+    q = quiet_modules * pixels_per_module
+    img = cv2.copyMakeBorder(img, q, q, q, q, cv2.BORDER_CONSTANT, value=255)
+    return img, (modules + 2 * quiet_modules) / modules
