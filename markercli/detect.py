@@ -1,0 +1,398 @@
+"""Marker detection and pose: ids and corners from OpenCV's ArUco detector,
+the pose of each marker in the camera frame, and what a drone needs from it
+(the marker's offset in the body frame, its bearing, the heading change that
+aligns the body with the marker).
+
+Frames (see markercli.frames): camera = OpenCV (x right, y down, z forward),
+body = FRD, marker = x right, y toward the printed top, z out of the print.
+Lengths are metres, angles radians inside, degrees in :class:`Detection`'s
+``*_deg`` fields and its JSON.
+
+Pose. ``cv2.solvePnPGeneric(..., SOLVEPNP_IPPE_SQUARE)`` returns the two
+planar solutions; at a few metres the wrong one (the marker mirrored about
+the line of sight) often has the lower reprojection error. With the default
+``pose_prior="flat"`` we take the solution whose marker +Z is closest to
+"up": the world's up seen from the vehicle's (roll, pitch) when given, else
+the body's up axis (a near-level vehicle). ``ambiguity`` is the ratio of the
+lower to the higher reprojection error of the two, in [0, 1]: near 1 the
+image alone cannot tell them apart.
+
+Boards (markers.yaml ``boards``): the markers of a grid board or a ChArUco
+board give one pooled pose (one :class:`Detection` with ``board`` set). The
+board frame is re-centred like a marker's: origin at the board centre, x to
+the right, y toward the printed top, z out of the print.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from markercli import dictionaries, frames
+from markercli.config import Camera, CharucoBoardSpec, GridBoardSpec, MarkersConfig, VehicleConfig
+
+_UP_NED = np.array([0.0, 0.0, -1.0])
+
+
+@dataclass
+class Detection:
+    """One detected marker (or one board), and its pose when a camera is known.
+
+    id: marker id (for a board: its ``first_id``). dictionary: canonical
+    dictionary name (or the custom dictionary file). corners_px: (4, 2) image
+    corners in OpenCV order (top-left, top-right, bottom-right, bottom-left of
+    the printed marker); for a board, its outline projected with the pose.
+    size_m: marker side (None for a board).
+
+    With a camera: rvec, tvec (3,): OpenCV pose, marker -> camera, metres.
+    reprojection_error_px: RMS of the chosen solution. distance_m: |tvec|.
+    marker_offset_frd_m (3,): marker centre in the body FRD frame
+    [forward, right, down], through the camera mount and its offset.
+    bearing_deg: atan2(right, forward) of that offset (clockwise, 0 ahead).
+    yaw_to_align_deg: heading change in (-180, 180], clockwise positive,
+    after which the body forward axis points along the marker's +X.
+    euler_zyx_deg: {yaw, pitch, roll} of the thesis's FLU body relative to
+    the marker (thesis eqs. 4.3.1-4.3.5). quaternion_wxyz (4,): the same
+    rotation R_marker_flu. ambiguity: lower / higher reprojection error of
+    the two IPPE solutions. R_body_marker (3, 3): marker axes in the body.
+    """
+
+    id: int
+    dictionary: str
+    corners_px: NDArray[np.float64]
+    size_m: float | None = None
+    board: str | None = None
+    marker_ids: list[int] | None = None
+    rvec: NDArray[np.float64] | None = None
+    tvec: NDArray[np.float64] | None = None
+    reprojection_error_px: float | None = None
+    distance_m: float | None = None
+    marker_offset_frd_m: NDArray[np.float64] | None = None
+    bearing_deg: float | None = None
+    yaw_to_align_deg: float | None = None
+    euler_zyx_deg: dict[str, float] | None = None
+    quaternion_wxyz: NDArray[np.float64] | None = None
+    ambiguity: float | None = None
+    R_body_marker: NDArray[np.float64] | None = field(default=None, repr=False)
+
+    @property
+    def has_pose(self) -> bool:
+        return self.tvec is not None
+
+    def to_json(self) -> dict[str, Any]:
+        """The CLI's JSON object for this detection (field names are a contract;
+        pose fields are null without a camera calibration)."""
+
+        def vec(a, nd=6):
+            return None if a is None else [round(float(x), nd) for x in np.asarray(a).ravel()]
+
+        def num(x, nd=4):
+            return None if x is None else round(float(x), nd)
+
+        d: dict[str, Any] = {
+            "id": int(self.id),
+            "dictionary": self.dictionary,
+            "corners_px": [[round(float(u), 3), round(float(v), 3)] for u, v in self.corners_px],
+            "size_m": self.size_m,
+        }
+        if self.board is not None:
+            d["board"] = self.board
+            d["marker_ids"] = [int(i) for i in (self.marker_ids or [])]
+        d.update(
+            rvec=vec(self.rvec),
+            tvec=vec(self.tvec),
+            reprojection_error_px=num(self.reprojection_error_px),
+            distance_m=num(self.distance_m, 5),
+            marker_offset_frd_m=vec(self.marker_offset_frd_m, 5),
+            bearing_deg=num(self.bearing_deg, 3),
+            yaw_to_align_deg=num(self.yaw_to_align_deg, 3),
+            euler_zyx_deg=None if self.euler_zyx_deg is None
+            else {k: round(float(v), 3) for k, v in self.euler_zyx_deg.items()},
+            quaternion_wxyz=vec(self.quaternion_wxyz),
+            ambiguity=num(self.ambiguity),
+        )
+        return d
+
+
+@dataclass
+class _Board:
+    spec: GridBoardSpec | CharucoBoardSpec
+    board: Any  # cv2.aruco.GridBoard | cv2.aruco.CharucoBoard
+    ids: frozenset[int]
+    centre: NDArray[np.float64]  # (2,) board centre in OpenCV's board frame (x right, y down)
+    outline: NDArray[np.float64]  # (4, 3) board outline in our (re-centred) board frame
+    charuco: Any = None  # cv2.aruco.CharucoDetector
+
+
+def _board_of(spec: GridBoardSpec | CharucoBoardSpec, dictionary: cv2.aruco.Dictionary, n_dict: int) -> _Board:
+    from markercli.errors import ConfigError
+
+    if isinstance(spec, GridBoardSpec):
+        n = spec.markers_x * spec.markers_y
+        ids = np.arange(spec.first_id, spec.first_id + n, dtype=np.int32)
+        board = cv2.aruco.GridBoard((spec.markers_x, spec.markers_y), spec.marker_size_m, spec.separation_m,
+                                    dictionary, ids)
+        w = spec.markers_x * spec.marker_size_m + (spec.markers_x - 1) * spec.separation_m
+        h = spec.markers_y * spec.marker_size_m + (spec.markers_y - 1) * spec.separation_m
+        charuco = None
+    else:
+        n = (spec.squares_x * spec.squares_y) // 2
+        ids = np.arange(spec.first_id, spec.first_id + n, dtype=np.int32)
+        board = cv2.aruco.CharucoBoard((spec.squares_x, spec.squares_y), spec.square_size_m, spec.marker_size_m,
+                                       dictionary, ids)
+        w, h = spec.squares_x * spec.square_size_m, spec.squares_y * spec.square_size_m
+        charuco = cv2.aruco.CharucoDetector(board)
+    if ids[-1] >= n_dict:
+        raise ConfigError(f"board '{spec.name}' needs marker ids {ids[0]} to {ids[-1]} but the dictionary "
+                          f"has ids 0 to {n_dict - 1}")
+    outline = np.array([[-w / 2, h / 2, 0.0], [w / 2, h / 2, 0.0], [w / 2, -h / 2, 0.0], [-w / 2, -h / 2, 0.0]])
+    return _Board(spec, board, frozenset(int(i) for i in ids), np.array([w / 2, h / 2]), outline, charuco)
+
+
+class MarkerDetector:
+    """Detects markers in images and estimates their pose.
+
+    markers: what to look for (dictionary, per-id sizes, boards). camera: the
+    calibration (None: ids and corners only). vehicle: the camera mount
+    (None: the thesis's down-looking camera, image top toward the nose).
+    refine_subpix: OpenCV's sub-pixel corner refinement (CORNER_REFINE_SUBPIX).
+    tracking: for video, search a region around the last detections first
+    and fall back to the full frame (a full-frame search at least every
+    `full_every` frames finds markers that enter the view). aruco3: OpenCV's
+    ArUco3 candidate search on a downscaled image (useAruco3Detection).
+    pose_prior: "flat" (markers lie flat; see the module docstring) or
+    "lowest_error" (the IPPE solution with the lower reprojection error).
+    With "flat", the flat solution is still dropped when its reprojection
+    error exceeds both `flat_reject_ratio` times the other's and
+    `flat_reject_px`: the corners then rule it out (a marker not lying flat,
+    or a hand-held camera far from level).
+    """
+
+    def __init__(
+        self,
+        markers: MarkersConfig,
+        camera: Camera | None = None,
+        vehicle: VehicleConfig | None = None,
+        refine_subpix: bool = True,
+        tracking: bool = False,
+        *,
+        aruco3: bool = False,
+        pose_prior: str = "flat",
+        full_every: int = 15,
+        flat_reject_ratio: float = 4.0,
+        flat_reject_px: float = 0.5,
+        params: cv2.aruco.DetectorParameters | None = None,
+    ):
+        if pose_prior not in ("flat", "lowest_error"):
+            from markercli.errors import InputError
+
+            raise InputError(f"pose prior '{pose_prior}' is not one of: flat, lowest_error")
+        self.markers = markers
+        self.camera = camera
+        self.vehicle = vehicle or VehicleConfig()
+        self.tracking = tracking
+        self.full_every = max(1, int(full_every))
+        self.pose_prior = pose_prior
+        self.flat_reject_ratio = float(flat_reject_ratio)
+        self.flat_reject_px = float(flat_reject_px)
+        self.dictionary_name = dictionaries.canonical_name(markers.dictionary)
+        self.dictionary = dictionaries.get_dictionary(markers.dictionary)
+        self.params = params if params is not None else cv2.aruco.DetectorParameters()
+        if refine_subpix and params is None:
+            self.params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+        if aruco3:
+            self.params.useAruco3Detection = True
+        self.detector = cv2.aruco.ArucoDetector(self.dictionary, self.params)
+        n_dict = int(self.dictionary.bytesList.shape[0])
+        self.boards = [_board_of(spec, self.dictionary, n_dict) for spec in markers.boards]
+        self._board_of_id = {i: b for b in self.boards for i in b.ids}
+
+        R_body_cam = self.vehicle.R_body_cam_matrix()
+        self.R_body_cam = R_body_cam
+        self.cam_offset_frd_m = np.asarray(self.vehicle.camera_offset_frd_m, dtype=float)
+        self.R_flu_cam = frames.R_flu_frd @ R_body_cam
+        # the camera's view of "up" for a level vehicle; attitude-dependent otherwise
+        self._up_cam_level = R_body_cam.T @ _UP_NED
+        if camera is not None:
+            self._K = np.ascontiguousarray(camera.K, dtype=np.float64)
+            self._dist = np.ascontiguousarray(camera.dist, dtype=np.float64).reshape(-1, 1)
+        self._unit_square = frames.marker_object_points(1.0)
+        self._last_box: tuple[int, int, int, int] | None = None
+        self._last_count = 0
+        self._since_full = 0
+        self.stats = {"frames": 0, "roi_hits": 0, "full_searches": 0}
+
+    # ------------------------------------------------------------------ detection
+
+    def reset_tracking(self) -> None:
+        """Forget the last detections (call between unrelated videos)."""
+        self._last_box = None
+        self._last_count = 0
+
+    def detect_corners(self, image: NDArray[np.uint8]) -> tuple[tuple, NDArray[np.int32] | None]:
+        """OpenCV corners and ids of the markers in `image` (grey or BGR), with
+        tracking when enabled. Returns (corners: tuple of (1, 4, 2) float32, ids: (N, 1) int32 or None)."""
+        self.stats["frames"] += 1
+        if self.tracking and self._last_box is not None and self._since_full < self.full_every:
+            x0, y0, x1, y1 = self._last_box
+            corners, ids, _ = self.detector.detectMarkers(image[y0:y1, x0:x1])
+            if ids is not None and len(ids) >= self._last_count:
+                off = np.array([x0, y0], dtype=np.float32)
+                corners = tuple(c + off for c in corners)
+                self._since_full += 1
+                self.stats["roi_hits"] += 1
+                self._remember(corners, image.shape)
+                return corners, ids
+        corners, ids, _ = self.detector.detectMarkers(image)
+        self.stats["full_searches"] += 1
+        self._since_full = 0
+        if self.tracking:
+            self._remember(corners, image.shape)
+        return corners, ids
+
+    def _remember(self, corners, shape) -> None:
+        if not corners:
+            self._last_box, self._last_count = None, 0
+            return
+        pts = np.concatenate([c.reshape(-1, 2) for c in corners])
+        (x0, y0), (x1, y1) = pts.min(axis=0), pts.max(axis=0)
+        margin = max(0.6 * max(x1 - x0, y1 - y0), 24.0)
+        h, w = shape[:2]
+        self._last_box = (max(0, int(x0 - margin)), max(0, int(y0 - margin)),
+                          min(w, int(x1 + margin) + 1), min(h, int(y1 + margin) + 1))
+        self._last_count = len(corners)
+
+    def detect(self, image: NDArray[np.uint8], attitude_rad: tuple[float, float] | None = None) -> list[Detection]:
+        """Markers (and boards) in `image` ((H, W) grey or (H, W, 3) BGR uint8).
+
+        attitude_rad: the vehicle's (roll, pitch) in radians when known; it
+        picks the flat-marker pose solution and levels yaw_to_align_deg.
+        With a camera, the image size must match the calibration.
+        """
+        if self.camera is not None:
+            h, w = image.shape[:2]
+            if (w, h) != (self.camera.width, self.camera.height):
+                self.camera.check_image_size(w, h)
+        corners, ids = self.detect_corners(image)
+        if ids is None:
+            return []
+        ids_list = ids.ravel().tolist()
+        dets: list[Detection] = []
+        pooled: dict[int, list[int]] = {}
+        for k, marker_id in enumerate(ids_list):
+            board = self._board_of_id.get(marker_id)
+            if board is not None and self.camera is not None:
+                pooled.setdefault(id(board), []).append(k)
+                continue
+            c = corners[k].reshape(4, 2).astype(np.float64)
+            det = Detection(marker_id, self.dictionary_name, c, size_m=self.markers.size_of(marker_id))
+            if self.camera is not None:
+                self._marker_pose(det, c, attitude_rad)
+            dets.append(det)
+        if pooled:
+            for board in self.boards:
+                ks = pooled.get(id(board))
+                if ks:
+                    det = self._board_pose(board, image, [corners[k] for k in ks],
+                                           ids[ks].reshape(-1, 1), attitude_rad)
+                    if det is not None:
+                        dets.append(det)
+        return dets
+
+    # ------------------------------------------------------------------ pose
+
+    def _up_cam(self, attitude_rad) -> NDArray[np.float64]:
+        if attitude_rad is None:
+            return self._up_cam_level
+        roll, pitch = attitude_rad
+        R_ned_body = frames.R_ned_body_from_attitude(roll, pitch, 0.0)
+        return self.R_body_cam.T @ (R_ned_body.T @ _UP_NED)
+
+    def _choose(self, rvecs, tvecs, errs, attitude_rad):
+        """Index of the chosen IPPE solution, and the ambiguity (lower/higher error)."""
+        e = [float(x) for x in np.asarray(errs).ravel()]
+        if len(rvecs) == 1:
+            return 0, 0.0
+        ambiguity = min(e) / max(e) if max(e) > 0 else 1.0
+        if self.pose_prior == "lowest_error":
+            return int(np.argmin(e)), ambiguity
+        up = self._up_cam(attitude_rad)
+        scores = [float(cv2.Rodrigues(r)[0][:, 2] @ up) for r in rvecs]
+        i = int(np.argmax(scores))
+        j = 1 - i
+        # the image itself rules the flat solution out (a marker that is not lying
+        # flat, or a tilted hand-held camera): its error is far above the other's
+        if e[i] > self.flat_reject_ratio * e[j] and e[i] > self.flat_reject_px:
+            i = j
+        return i, ambiguity
+
+    def _marker_pose(self, det: Detection, c: NDArray[np.float64], attitude_rad) -> None:
+        size = det.size_m
+        n, rvecs, tvecs, errs = cv2.solvePnPGeneric(self._unit_square * size, c, self._K, self._dist,
+                                                    flags=cv2.SOLVEPNP_IPPE_SQUARE)
+        if not n:
+            return
+        i, ambiguity = self._choose(rvecs, tvecs, errs, attitude_rad)
+        self._fill_pose(det, rvecs[i].ravel(), tvecs[i].ravel(), float(np.asarray(errs).ravel()[i]),
+                        ambiguity, attitude_rad)
+
+    def _fill_pose(self, det: Detection, rvec, tvec, err: float, ambiguity: float, attitude_rad) -> None:
+        R_cam_marker = cv2.Rodrigues(rvec)[0]
+        R_body_marker = self.R_body_cam @ R_cam_marker
+        offset = self.R_body_cam @ tvec + self.cam_offset_frd_m
+        roll, pitch = attitude_rad if attitude_rad is not None else (0.0, 0.0)
+        R_marker_flu = frames.R_marker_flu_thesis(R_cam_marker, self.R_flu_cam)
+        yaw, pitch_t, roll_t = frames.euler_zyx_from_R(R_marker_flu)
+        det.rvec = rvec
+        det.tvec = tvec
+        det.reprojection_error_px = err
+        det.distance_m = float(math.sqrt(tvec @ tvec))
+        det.marker_offset_frd_m = offset
+        det.bearing_deg = math.degrees(math.atan2(offset[1], offset[0]))
+        det.yaw_to_align_deg = frames.wrap_180(math.degrees(frames.yaw_to_align_rad(R_body_marker, roll, pitch)))
+        det.euler_zyx_deg = {"yaw": math.degrees(yaw), "pitch": math.degrees(pitch_t), "roll": math.degrees(roll_t)}
+        det.quaternion_wxyz = frames.quat_wxyz_from_R(R_marker_flu)
+        det.ambiguity = ambiguity
+        det.R_body_marker = R_body_marker
+
+    def _board_pose(self, board: _Board, image, corners, ids, attitude_rad) -> Detection | None:
+        if board.charuco is not None:
+            ch_corners, ch_ids, _, _ = board.charuco.detectBoard(image, markerCorners=corners, markerIds=ids)
+            if ch_ids is not None and len(ch_ids) >= 4:
+                obj, img = board.board.matchImagePoints(ch_corners, ch_ids)
+            else:
+                obj, img = _grid_points(board, corners, ids)
+        else:
+            obj, img = board.board.matchImagePoints(corners, ids)
+        if obj is None or len(obj) < 4:
+            return None
+        obj = obj.reshape(-1, 3).astype(np.float64)
+        # OpenCV's board frame: origin top-left, y down, z into the print -> ours
+        obj = np.column_stack([obj[:, 0] - board.centre[0], board.centre[1] - obj[:, 1], -obj[:, 2]])
+        img = img.reshape(-1, 2).astype(np.float64)
+        n, rvecs, tvecs, errs = cv2.solvePnPGeneric(obj, img, self._K, self._dist, flags=cv2.SOLVEPNP_IPPE)
+        if not n:
+            return None
+        i, ambiguity = self._choose(rvecs, tvecs, errs, attitude_rad)
+        rvec, tvec = rvecs[i].ravel(), tvecs[i].ravel()
+        outline, _ = cv2.projectPoints(board.outline, rvec, tvec, self._K, self._dist)
+        det = Detection(board.spec.first_id, self.dictionary_name, outline.reshape(4, 2), size_m=None,
+                        board=board.spec.name, marker_ids=sorted(int(x) for x in ids.ravel()))
+        self._fill_pose(det, rvec, tvec, float(np.asarray(errs).ravel()[i]), ambiguity, attitude_rad)
+        return det
+
+
+def _grid_points(board: _Board, corners, ids):
+    """Object/image points of a ChArUco board's markers (when too few chessboard corners were seen)."""
+    obj_all = board.board.getObjPoints()
+    board_ids = list(board.board.getIds().ravel())
+    obj, img = [], []
+    for c, i in zip(corners, ids.ravel()):
+        obj.append(np.asarray(obj_all[board_ids.index(int(i))]).reshape(4, 3))
+        img.append(c.reshape(4, 2))
+    return np.concatenate(obj), np.concatenate(img)
