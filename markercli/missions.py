@@ -1,0 +1,200 @@
+"""Search plans, the QGC WPL 110 plan file, and geofence checks (pure: no I/O but files).
+
+Plans are lists of :class:`Waypoint` in metres north/east of home at an
+altitude above home, plus their WGS84 position. The thesis's plan (ch. 5.1)
+is five MAV_CMD_NAV_WAYPOINT items on a square of side 8 m around the start:
+the four corners and back to the first. The lawnmower plan sweeps a
+rectangle with lines spaced by the camera's ground footprint at the search
+altitude.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from markercli import geodesy
+from markercli.config import Camera, MissionConfig, SearchArea, VehicleConfig
+from markercli.errors import InputError
+from markercli.fileio import atomic_write_text
+
+MAV_CMD_NAV_WAYPOINT = 16
+MAV_FRAME_GLOBAL = 0
+MAV_FRAME_GLOBAL_RELATIVE_ALT = 3
+
+
+@dataclass(frozen=True)
+class Waypoint:
+    """A search waypoint: north_m, east_m from home, rel_alt_m above home,
+    and its WGS84 lat/lon (degrees)."""
+
+    north_m: float
+    east_m: float
+    rel_alt_m: float
+    lat_deg: float
+    lon_deg: float
+    hold_s: float = 0.0
+
+
+def _wp(home_lat: float, home_lon: float, north: float, east: float, alt: float) -> Waypoint:
+    lat, lon = geodesy.offset_ned(home_lat, home_lon, north, east)
+    return Waypoint(float(north), float(east), float(alt), lat, lon)
+
+
+def square_plan(home_lat_deg: float, home_lon_deg: float, altitude_m: float, side_m: float = 8.0,
+                centre_ne_m: tuple[float, float] = (0.0, 0.0)) -> list[Waypoint]:
+    """The thesis's search square: 5 waypoints, the corners of a square of side
+    `side_m` centred on `centre_ne_m` (metres from home), clockwise from the
+    north-east corner, and back to it."""
+    if side_m <= 0 or altitude_m <= 0:
+        raise InputError("square side and altitude must be positive")
+    h = side_m / 2.0
+    cn, ce = centre_ne_m
+    corners = [(h, h), (-h, h), (-h, -h), (h, -h), (h, h)]
+    return [_wp(home_lat_deg, home_lon_deg, cn + n, ce + e, altitude_m) for n, e in corners]
+
+
+def camera_footprint_m(camera: Camera, altitude_m: float) -> tuple[float, float]:
+    """(width_m, height_m) of the ground seen by a down-looking camera at `altitude_m`:
+    the image width and height through the focal lengths (pinhole, flat ground)."""
+    if altitude_m <= 0:
+        raise InputError("altitude must be positive")
+    return altitude_m * camera.width / camera.fx, altitude_m * camera.height / camera.fy
+
+
+def line_spacing_m(camera: Camera, altitude_m: float, overlap: float = 0.3) -> float:
+    """Distance between lawnmower lines: the narrower footprint side times (1 - overlap),
+    so the sweep covers the area whichever way the image is turned."""
+    w, h = camera_footprint_m(camera, altitude_m)
+    return min(w, h) * (1.0 - overlap)
+
+
+def lawnmower_plan(home_lat_deg: float, home_lon_deg: float, altitude_m: float, area: SearchArea,
+                   spacing_m: float) -> list[Waypoint]:
+    """Back-and-forth lines running north-south across `area`, `spacing_m` apart,
+    the first and last half a spacing inside the east/west edges."""
+    if spacing_m <= 0:
+        raise InputError("lawnmower line spacing must be positive")
+    width = area.east_max_m - area.east_min_m
+    n_lines = max(1, math.ceil(width / spacing_m))
+    step = width / n_lines
+    pts = []
+    for i in range(n_lines):
+        e = area.east_min_m + step * (i + 0.5)
+        ns = (area.north_min_m, area.north_max_m) if i % 2 == 0 else (area.north_max_m, area.north_min_m)
+        pts += [(ns[0], e), (ns[1], e)]
+    return [_wp(home_lat_deg, home_lon_deg, n, e, altitude_m) for n, e in pts]
+
+
+def plan_for(mission: MissionConfig, home_lat_deg: float, home_lon_deg: float, camera: Camera,
+             vehicle: VehicleConfig | None = None) -> list[Waypoint]:
+    """The search plan a mission config asks for (square or lawnmower)."""
+    del vehicle  # footprint assumes the down-looking mount; kept for forward compatibility
+    if mission.pattern == "square":
+        return square_plan(home_lat_deg, home_lon_deg, mission.altitude_m, mission.square_side_m)
+    spacing = line_spacing_m(camera, mission.altitude_m, mission.footprint_overlap)
+    return lawnmower_plan(home_lat_deg, home_lon_deg, mission.altitude_m, mission.area, spacing)
+
+
+# ---------------------------------------------------------------------------
+# QGC WPL 110
+# ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class WplItem:
+    """One line of a QGC WPL 110 file."""
+
+    seq: int
+    current: int
+    frame: int
+    command: int
+    params: tuple[float, float, float, float]
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    autocontinue: int = 1
+
+
+def wpl_items(home_lat_deg: float, home_lon_deg: float, home_alt_m: float, plan: list[Waypoint]) -> list[WplItem]:
+    """Item 0 = home (MAV_FRAME_GLOBAL, altitude AMSL), then one NAV_WAYPOINT per
+    plan point (MAV_FRAME_GLOBAL_RELATIVE_ALT)."""
+    items = [WplItem(0, 1, MAV_FRAME_GLOBAL, MAV_CMD_NAV_WAYPOINT, (0, 0, 0, 0), home_lat_deg, home_lon_deg, home_alt_m)]
+    for i, w in enumerate(plan, start=1):
+        items.append(WplItem(i, 0, MAV_FRAME_GLOBAL_RELATIVE_ALT, MAV_CMD_NAV_WAYPOINT, (w.hold_s, 0, 0, 0),
+                             w.lat_deg, w.lon_deg, w.rel_alt_m))
+    return items
+
+
+def wpl_text(items: list[WplItem]) -> str:
+    """The QGC WPL 110 text (tab-separated, as QGroundControl and Mission Planner write it)."""
+    lines = ["QGC WPL 110"]
+    for it in items:
+        fields = [it.seq, it.current, it.frame, it.command, *(f"{p:.8f}" for p in it.params),
+                  f"{it.lat_deg:.8f}", f"{it.lon_deg:.8f}", f"{it.alt_m:.6f}", it.autocontinue]
+        lines.append("\t".join(str(f) for f in fields))
+    return "\n".join(lines) + "\n"
+
+
+def write_wpl(path: str | Path, items: list[WplItem]) -> Path:
+    """Write a QGC WPL 110 file atomically."""
+    return atomic_write_text(path, wpl_text(items))
+
+
+def read_wpl(path: str | Path) -> list[WplItem]:
+    """Parse a QGC WPL 110 file (InputError naming the line for anything malformed)."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"{p}: cannot read waypoint file ({exc})") from exc
+    lines = [ln for ln in text.splitlines() if ln.strip()]
+    if not lines or not lines[0].startswith("QGC WPL 110"):
+        raise InputError(f"{p}: not a QGC WPL 110 file (first line must be 'QGC WPL 110')")
+    items = []
+    for n, ln in enumerate(lines[1:], start=2):
+        f = ln.split("\t") if "\t" in ln else ln.split()
+        if len(f) != 12:
+            raise InputError(f"{p}: line {n}: expected 12 fields, got {len(f)}")
+        try:
+            items.append(WplItem(int(f[0]), int(f[1]), int(f[2]), int(f[3]),
+                                 tuple(float(x) for x in f[4:8]), float(f[8]), float(f[9]), float(f[10]),
+                                 int(float(f[11]))))
+        except ValueError as exc:
+            raise InputError(f"{p}: line {n}: {exc}") from None
+    return items
+
+
+# ---------------------------------------------------------------------------
+# geofence
+# ---------------------------------------------------------------------------
+
+
+def fence_problem(north_m: float, east_m: float, rel_alt_m: float, max_distance_m: float,
+                  min_altitude_m: float) -> str | None:
+    """Why a target (metres from home, altitude above home) is outside the fence, or None."""
+    if not all(math.isfinite(v) for v in (north_m, east_m, rel_alt_m)):
+        return "target is not a finite position"
+    d = math.hypot(north_m, east_m)
+    if d > max_distance_m:
+        return f"target {d:.1f} m from home is beyond max_distance_m {max_distance_m:g} m"
+    if rel_alt_m < min_altitude_m - 1e-6:
+        return f"target altitude {rel_alt_m:.2f} m is below min_altitude_m {min_altitude_m:g} m"
+    return None
+
+
+def plan_fence_problem(plan: list[Waypoint], max_distance_m: float, min_altitude_m: float) -> str | None:
+    """The first waypoint outside the fence, as a reason, or None."""
+    for i, w in enumerate(plan, start=1):
+        why = fence_problem(w.north_m, w.east_m, w.rel_alt_m, max_distance_m, min_altitude_m)
+        if why:
+            return f"search waypoint {i}: {why}"
+    return None
+
+
+def plan_ne(plan: list[Waypoint]) -> np.ndarray:
+    """(N, 2) north, east of the plan's waypoints."""
+    return np.array([[w.north_m, w.east_m] for w in plan], dtype=float).reshape(-1, 2)
