@@ -556,15 +556,78 @@ class Distractor(Strict):
 
     north_m: float
     east_m: float
-    size_m: list[PositiveFloat] = [1.0, 1.0, 1.0]
+    size_m: list[PositiveFloat] = Field([1.0, 1.0, 1.0], min_length=3, max_length=3)
     yaw_deg: float = 0.0
-    color_rgb: list[float] = [0.6, 0.6, 0.6]
+    color_rgb: list[Annotated[float, Field(ge=0, le=1)]] = Field([0.6, 0.6, 0.6], min_length=3, max_length=3)
 
 
 class WindSpec(Strict):
     speed_mps: float = Field(0.0, ge=0, le=30)
     from_deg: float = 0.0
     gust_mps: float = Field(0.0, ge=0, le=30)
+
+
+class QuadSpec(Strict):
+    """The simulated quadcopter's airframe (X configuration, FRD body).
+
+    Defaults are a 1.5 kg, 0.46 m (motor to motor) quad like ArduPilot's SITL
+    Iris: thrust/weight about 2.2, so it can climb, tilt 30 deg and hold.
+    """
+
+    mass_kg: PositiveFloat = 1.5
+    inertia_kgm2: list[PositiveFloat] = Field([0.021, 0.021, 0.037], min_length=3, max_length=3)
+    arm_length_m: PositiveFloat = 0.23
+    max_thrust_per_motor_n: PositiveFloat = 8.0
+    motor_time_constant_s: float = Field(0.03, gt=0, le=0.5)
+    yaw_torque_per_thrust_m: PositiveFloat = 0.016
+    drag_n_per_mps: float = Field(0.25, ge=0)
+    size_m: list[PositiveFloat] = Field([0.35, 0.35, 0.1], min_length=3, max_length=3)
+
+    @model_validator(mode="after")
+    def _can_hover(self) -> QuadSpec:
+        if 4 * self.max_thrust_per_motor_n < 1.2 * self.mass_kg * 9.80665:
+            raise ValueError("4 x max_thrust_per_motor_n must be at least 1.2 x the weight (mass_kg x 9.81) to fly")
+        return self
+
+
+class SimSpec(Strict):
+    """How the embedded simulator behaves (ArduCopter-like timing and parameters).
+
+    boot_s: sim seconds before the vehicle accepts mode changes and arming
+    (GPS 3D fix, home set). ekf_ready_s: when the EKF starts using GPS; a
+    take-off before it FAILs like ArduCopter's. WPNAV-like speeds in m/s,
+    acceleration m/s^2, radius m. rtl_alt_m: RTL climbs to this height above
+    home first (RTL_ALT). fs_gcs_enable: 0 off, 1 RTL (FS_GCS_ENABLE) after
+    fs_gcs_timeout_s without a ground-station HEARTBEAT.
+    """
+
+    boot_s: float = Field(20.0, ge=0, le=600)
+    ekf_ready_s: float = Field(40.0, ge=0, le=600)
+    physics_hz: float = Field(240.0, ge=100, le=1000)
+    sysid: int = Field(1, ge=1, le=255)
+    wpnav_speed_mps: float = Field(5.0, gt=0, le=20)
+    wpnav_speed_up_mps: float = Field(2.5, gt=0, le=10)
+    wpnav_speed_dn_mps: float = Field(1.5, gt=0, le=10)
+    wpnav_accel_mps2: float = Field(2.5, gt=0, le=10)
+    wpnav_radius_m: float = Field(2.0, gt=0, le=100)
+    angle_max_deg: float = Field(30.0, ge=10, le=80)
+    yaw_rate_deg_s: float = Field(60.0, gt=0, le=360)
+    land_speed_mps: float = Field(0.5, gt=0, le=5)
+    land_alt_low_m: float = Field(10.0, ge=0, le=100)
+    rtl_alt_m: float = Field(15.0, ge=0, le=300)
+    rtl_loiter_s: float = Field(5.0, ge=0, le=300)
+    disarm_delay_s: float = Field(10.0, ge=0, le=127)
+    fs_gcs_enable: Literal[0, 1] = 0
+    fs_gcs_timeout_s: float = Field(5.0, gt=0, le=120)
+    wp_yaw_behavior: Literal[0, 1, 2, 3] = 2
+    precland_enabled: bool = True
+    quad: QuadSpec = QuadSpec()
+
+    @model_validator(mode="after")
+    def _order(self) -> SimSpec:
+        if self.ekf_ready_s < self.boot_s:
+            raise ValueError("ekf_ready_s must not be earlier than boot_s")
+        return self
 
 
 class WorldConfig(Strict):
@@ -581,6 +644,7 @@ class WorldConfig(Strict):
     camera_height: int = Field(480, gt=0)
     camera_rate_hz: float = Field(10.0, gt=0, le=120)
     camera_distortion: list[float] = [0.0, 0.0, 0.0, 0.0, 0.0]
+    sim: SimSpec = SimSpec()
 
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
 
@@ -593,7 +657,78 @@ def load_world(path: str | Path) -> WorldConfig:
 # mission: the fly mission (issue: fly). Schema owned by markercli/fly.py's author.
 # ---------------------------------------------------------------------------
 
-# (MissionConfig lives here; see the fly section below when it lands.)
+
+class SearchArea(Strict):
+    """A rectangle for the lawnmower search, metres north/east of home."""
+
+    north_min_m: float = -10.0
+    north_max_m: float = 10.0
+    east_min_m: float = -10.0
+    east_max_m: float = 10.0
+
+    @model_validator(mode="after")
+    def _order(self) -> SearchArea:
+        if self.north_max_m <= self.north_min_m or self.east_max_m <= self.east_min_m:
+            raise ValueError("north_max_m/east_max_m must be larger than north_min_m/east_min_m")
+        return self
+
+
+class StateTimeouts(Strict):
+    """Longest time (vehicle seconds) each state of `markercli fly` may take."""
+
+    connect_s: PositiveFloat = 60.0
+    takeoff_s: PositiveFloat = 60.0
+    search_s: PositiveFloat = 300.0
+    approach_gps_s: PositiveFloat = 60.0
+    approach_visual_s: PositiveFloat = 90.0
+    align_s: PositiveFloat = 30.0
+    descend_s: PositiveFloat = 60.0
+    land_s: PositiveFloat = 90.0
+    reacquire_s: PositiveFloat = 30.0
+    rtl_s: PositiveFloat = 120.0
+
+
+class MissionConfig(Strict):
+    """mission.yaml: the search-and-approach mission of `markercli fly` (thesis ch. 5 defaults).
+
+    Lengths metres, angles degrees, times vehicle seconds.
+    """
+
+    altitude_m: PositiveFloat = 4.0
+    pattern: Literal["square", "lawnmower"] = "square"
+    square_side_m: PositiveFloat = 8.0
+    area: SearchArea = SearchArea()
+    footprint_overlap: float = Field(0.3, ge=0, lt=0.95)
+    speed_mps: PositiveFloat = 2.0
+    confirm_frames: int = Field(3, ge=1, le=100)
+    gate_m: PositiveFloat = 1.0
+    tolerance_m: PositiveFloat = 0.10
+    yaw_tolerance_deg: PositiveFloat = 3.0
+    final_altitude_m: PositiveFloat = 2.0
+    max_step_m: PositiveFloat = 3.0
+    settle_s: float = Field(1.5, ge=0)
+    land: bool = False
+    link_timeout_s: PositiveFloat = 3.0
+    failsafe: Literal["loiter", "rtl"] = "loiter"
+    on_interrupt: Literal["loiter", "rtl"] = "loiter"
+    max_distance_m: PositiveFloat = 100.0
+    min_altitude_m: float = Field(1.0, ge=0)
+    lost_frames: int = Field(10, ge=1)
+    timeouts: StateTimeouts = StateTimeouts()
+
+    @model_validator(mode="after")
+    def _heights(self) -> MissionConfig:
+        if self.final_altitude_m > self.altitude_m:
+            raise ValueError("final_altitude_m must not be above altitude_m")
+        if self.min_altitude_m > self.final_altitude_m and not self.land:
+            raise ValueError("min_altitude_m must not be above final_altitude_m")
+        if self.min_altitude_m > self.altitude_m:
+            raise ValueError("min_altitude_m must not be above altitude_m")
+        return self
+
+
+def load_mission(path: str | Path) -> MissionConfig:
+    return load_model(MissionConfig, path, "mission")
 
 
 # ---------------------------------------------------------------------------
