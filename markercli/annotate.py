@@ -1,0 +1,68 @@
+"""Drawing detections on images: outlines, ids, axes and distance."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from markercli.config import Camera
+from markercli.detect import Detection
+from markercli.errors import InputError
+from markercli.fileio import atomic_path
+
+_GREEN = (0, 220, 0)
+_RED = (0, 0, 255)
+_YELLOW = (0, 230, 255)
+
+
+def draw_detections(image: np.ndarray, detections: Sequence[Detection], camera: Camera | None = None) -> np.ndarray:
+    """A BGR copy of `image` ((H, W) or (H, W, 3) uint8) with each detection's
+    outline (first corner marked red), its id, and with a pose its axes
+    (x red, y green, z blue; half the marker side long) and distance in metres."""
+    out = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR) if image.ndim == 2 else image.copy()
+    scale = max(0.4, min(out.shape[:2]) / 800.0)
+    thick = max(1, int(round(2 * scale)))
+    for det in detections:
+        pts = np.round(det.corners_px).astype(np.int32)
+        cv2.polylines(out, [pts.reshape(-1, 1, 2)], True, _GREEN, thick, cv2.LINE_AA)
+        cv2.circle(out, tuple(int(x) for x in pts[0]), thick + 2, _RED, -1, cv2.LINE_AA)
+        label = f"{det.board}" if det.board else f"id {det.id}"
+        if det.distance_m is not None:
+            label += f"  {det.distance_m:.2f} m"
+        if camera is not None and det.rvec is not None:
+            side = det.size_m if det.size_m else 0.2 * float(det.distance_m)
+            cv2.drawFrameAxes(out, camera.K, camera.dist, det.rvec, det.tvec, 0.5 * side, thick)
+        org = pts.min(axis=0)
+        org = (int(org[0]), max(12, int(org[1]) - 6))
+        cv2.putText(out, label, org, cv2.FONT_HERSHEY_SIMPLEX, 0.5 * scale * 1.2, (0, 0, 0), thick + 2, cv2.LINE_AA)
+        cv2.putText(out, label, org, cv2.FONT_HERSHEY_SIMPLEX, 0.5 * scale * 1.2, _YELLOW, thick, cv2.LINE_AA)
+    return out
+
+
+def write_image(path: str | Path, image: np.ndarray) -> Path:
+    """Write `image` atomically; the suffix picks the format."""
+    p = Path(path)
+    with atomic_path(p) as tmp:
+        if not cv2.imwrite(str(tmp), image):
+            raise InputError(f"{p}: OpenCV cannot write this image format (use .png or .jpg)")
+    return p
+
+
+def annotation_path(out: str | Path, source: str, index: int, single: bool, video: bool) -> Path:
+    """Where the annotated image of frame `index` of `source` goes: `out` itself
+    when it names an image file and the run has a single still image, else a
+    file in the folder `out`: `<stem>.png` for a still, `<stem>_<index>.png`
+    (6 digits) for a frame of a video, camera or stream."""
+    o = Path(out)
+    if single and not video and o.suffix.lower() in _IMAGE_OUT:
+        return o
+    stem = Path(source).stem if Path(source).name else "input"
+    if source.isdigit() or "://" in source:
+        stem = "camera" + "".join(ch if ch.isalnum() else "_" for ch in source)
+    return o / (f"{stem}_{index:06d}.png" if video else f"{stem}.png")
+
+
+_IMAGE_OUT = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
