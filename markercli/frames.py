@@ -218,6 +218,22 @@ def R_ned_frd_from_R_enu_flu(R_enu_flu: ArrayLike) -> Mat3:
     return R_ned_enu @ np.asarray(R_enu_flu, dtype=float) @ R_flu_frd
 
 
+#: Maps OpenGL camera vectors (x right, y up, z backward: the camera looks
+#: along -z) into the OpenCV camera frame (x right, y down, z forward).
+#: It is its own inverse.
+R_cam_glcam: Mat3 = np.diag([1.0, -1.0, -1.0])
+
+
+def T_enu_glcam_from_T_ned_cam(T_ned_cam: ArrayLike) -> NDArray[np.float64]:
+    """Camera pose at the PyBullet/OpenGL boundary.
+
+    `T_ned_cam` (4, 4): OpenCV camera -> local NED. Returns (4, 4) OpenGL
+    camera -> ENU; its inverse is PyBullet's view matrix (column-major).
+    """
+    T = np.asarray(T_ned_cam, dtype=float)
+    return T_from_R_t(R_enu_ned @ T[:3, :3] @ R_cam_glcam, R_enu_ned @ T[:3, 3])
+
+
 # ---------------------------------------------------------------------------
 # Vehicle attitude.
 # ---------------------------------------------------------------------------
