@@ -1,0 +1,164 @@
+"""The outputs of one `markercli fly` run, all in one folder.
+
+- ``telemetry.jsonl``: one JSON object a line: t_s (vehicle time), lat, lon,
+  rel_alt_m, north_m, east_m (from home), yaw_deg, mode, state, armed, and in
+  the simulator the true position (true_north_m, true_east_m, true_down_m).
+- ``flight.tlog``: the MAVLink telemetry log (both directions), which
+  MAVExplorer, MAVProxy and pymavlink's mavlogdump read.
+- ``detections.jsonl``: every detection with its geolocation and the state.
+- ``plan.waypoints``: the search plan (QGC WPL 110).
+- ``events.jsonl``: every state transition with its reason.
+- ``summary.json``: result, reason, state timestamps, final offset, true errors.
+- ``flight.png``: plan, waypoints, path, detections, estimated and true marker (thesis Fig. 5.1).
+
+Streamed files are written as ``NAME.part`` and renamed when the run ends,
+so a file with its final name is always complete.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from markercli.errors import InputError
+from markercli.fileio import atomic_path, atomic_write_text
+
+
+def default_log_dir(base: str | Path = "flights") -> Path:
+    """./flights/YYYYmmdd-HHMMSS (a suffix -2, -3, ... if taken)."""
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    p = Path(base) / stamp
+    k = 2
+    while p.exists():
+        p = Path(base) / f"{stamp}-{k}"
+        k += 1
+    return p
+
+
+def _clean(v: Any) -> Any:
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if isinstance(v, np.floating):
+        return _clean(float(v))
+    if isinstance(v, np.integer):
+        return int(v)
+    if isinstance(v, np.ndarray):
+        return [_clean(x) for x in v.tolist()]
+    if isinstance(v, dict):
+        return {str(k): _clean(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_clean(x) for x in v]
+    return v
+
+
+class _Stream:
+    def __init__(self, path: Path):
+        self.path = path
+        self.part = path.with_name(path.name + ".part")
+        self.f = open(self.part, "w", encoding="utf-8")
+        self.rows: list[dict] = []
+
+    def write(self, row: dict, keep: bool = True) -> None:
+        row = _clean(row)
+        self.f.write(json.dumps(row, separators=(",", ":")) + "\n")
+        if keep:
+            self.rows.append(row)
+
+    def close(self) -> None:
+        if not self.f.closed:
+            self.f.flush()
+            os.fsync(self.f.fileno())
+            self.f.close()
+            os.replace(self.part, self.path)
+
+
+class FlightLog:
+    """Writes one run's outputs into `folder` (created; must be empty of a previous run's summary)."""
+
+    def __init__(self, folder: str | Path):
+        self.dir = Path(folder)
+        if self.dir.exists() and not self.dir.is_dir():
+            raise InputError(f"{self.dir}: --log-dir is a file, expected a folder")
+        if (self.dir / "summary.json").exists():
+            raise InputError(f"{self.dir}: already holds a flight (summary.json); choose another --log-dir")
+        try:
+            self.dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise InputError(f"{self.dir}: cannot create the log folder ({exc.strerror})") from exc
+        self.telemetry = _Stream(self.dir / "telemetry.jsonl")
+        self.detections = _Stream(self.dir / "detections.jsonl")
+        self.events = _Stream(self.dir / "events.jsonl")
+        self.tlog_part = self.dir / "flight.tlog.part"
+        self.tlog_path = self.dir / "flight.tlog"
+        self.plan_path = self.dir / "plan.waypoints"
+        self.summary_path = self.dir / "summary.json"
+        self.png_path = self.dir / "flight.png"
+        self.closed = False
+
+    def event(self, row: dict) -> None:
+        self.events.write(row)
+
+    def close(self) -> None:
+        """Finish the streamed files (idempotent)."""
+        if self.closed:
+            return
+        self.closed = True
+        for s in (self.telemetry, self.detections, self.events):
+            s.close()
+        if self.tlog_part.exists():
+            os.replace(self.tlog_part, self.tlog_path)
+
+    def write_summary(self, summary: dict) -> Path:
+        return atomic_write_text(self.summary_path, json.dumps(_clean(summary), indent=2) + "\n")
+
+    def plot(self, plan_ne: np.ndarray, estimate_ne: tuple[float, float] | None,
+             truth_ne: list[tuple[float, float]] | None = None, title: str = "") -> Path:
+        """flight.png: the plan (black line, red WP labels), home, actual path (yellow dots),
+        detections (blue), the marker's estimated (purple triangle) and true (green star)
+        position. Axes: east (x) and north (y), metres from home."""
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(7, 7), dpi=110)
+        try:
+            if len(plan_ne):
+                ax.plot(plan_ne[:, 1], plan_ne[:, 0], "-", color="black", lw=1.5, label="planned mission")
+                for i, (n, e) in enumerate(plan_ne, start=1):
+                    ax.plot(e, n, "o", color="red", ms=5)
+                    ax.annotate(f"WP{i}", (e, n), textcoords="offset points", xytext=(6, 6), color="red", fontsize=9)
+            tel = [r for r in self.telemetry.rows if r.get("north_m") is not None]
+            if tel:
+                ax.plot([r["east_m"] for r in tel], [r["north_m"] for r in tel], ".", color="gold", ms=3,
+                        label="actual path (telemetry)")
+            true = [r for r in tel if r.get("true_north_m") is not None]
+            if true:
+                ax.plot([r["true_east_m"] for r in true], [r["true_north_m"] for r in true], "-", color="orange",
+                        lw=0.8, alpha=0.8, label="true path (simulator)")
+            dets = [r for r in self.detections.rows if r.get("marker_north_m") is not None]
+            if dets:
+                ax.plot([r["marker_east_m"] for r in dets], [r["marker_north_m"] for r in dets], "x", color="tab:blue",
+                        ms=4, alpha=0.6, label="marker geolocations")
+            ax.plot(0, 0, "s", color="white", mec="black", ms=12, label="home")
+            if estimate_ne is not None:
+                ax.plot(estimate_ne[1], estimate_ne[0], "^", color="purple", ms=12, label="marker (estimated)")
+            for k, (n, e) in enumerate(truth_ne or []):
+                ax.plot(e, n, "*", color="green", ms=14, mec="black", label="marker (true)" if k == 0 else None)
+            ax.set_xlabel("east of home (m)")
+            ax.set_ylabel("north of home (m)")
+            ax.set_aspect("equal", adjustable="datalim")
+            ax.grid(True, alpha=0.3)
+            ax.legend(loc="best", fontsize=8)
+            ax.set_title(title or "markercli fly")
+            with atomic_path(self.png_path) as tmp:
+                fig.savefig(tmp, format="png")
+        finally:
+            plt.close(fig)
+        return self.png_path
