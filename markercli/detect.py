@@ -379,11 +379,15 @@ class MarkerDetector:
         if not n:
             return None
         i, ambiguity = self._choose(rvecs, tvecs, errs, attitude_rad)
-        rvec, tvec = rvecs[i].ravel(), tvecs[i].ravel()
+        # many points: polish the chosen solution with Levenberg-Marquardt
+        rvec, tvec = cv2.solvePnPRefineLM(obj, img, self._K, self._dist, rvecs[i].copy(), tvecs[i].copy())
+        rvec, tvec = rvec.ravel(), tvec.ravel()
+        proj, _ = cv2.projectPoints(obj, rvec, tvec, self._K, self._dist)
+        err = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - img) ** 2, axis=1))))
         outline, _ = cv2.projectPoints(board.outline, rvec, tvec, self._K, self._dist)
         det = Detection(board.spec.first_id, self.dictionary_name, outline.reshape(4, 2), size_m=None,
                         board=board.spec.name, marker_ids=sorted(int(x) for x in ids.ravel()))
-        self._fill_pose(det, rvec, tvec, float(np.asarray(errs).ravel()[i]), ambiguity, attitude_rad)
+        self._fill_pose(det, rvec, tvec, err, ambiguity, attitude_rad)
         return det
 
 
