@@ -137,7 +137,7 @@ def expand_inputs(inputs: Iterable[str | Path]) -> list[Path]:
         else:
             missing.append(f"{text}: no such file or folder")
     if missing:
-        raise InputError(missing)
+        raise InputError("\n".join(missing))
     seen: set[Path] = set()
     unique = []
     for p in paths:
