@@ -259,7 +259,7 @@ def _calibration_target(ctx: typer.Context, target_file, chessboard, charuco, sq
             return CharucoTarget(kind="charuco", squares_x=sx, squares_y=sy, square_size_m=square_mm / 1000.0,
                                  marker_size_m=marker_mm / 1000.0, dictionary=dictionary or "DICT_5X5_100")
         except ValidationError as exc:
-            raise InputError(validation_problems(flag, exc)) from None
+            raise InputError("\n".join(validation_problems(flag, exc))) from None
     project = project_of(ctx)
     if target_file is None and project.path_for("target") is None:
         raise InputError("no calibration target: give --chessboard COLSxROWS --square-mm MM, or --charuco SXxSY "
