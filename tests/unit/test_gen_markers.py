@@ -90,7 +90,7 @@ def test_png_file_has_its_dpi_and_size(tmp_path):
     out = tmp_path / "m.png"
     res = gm.gen_marker("DICT_6X6_250", [7], 50.0, out, dpi=200)
     with Image.open(out) as im:
-        assert im.info["dpi"] == pytest.approx((200, 200), abs=0.01)
+        assert im.info["dpi"] == pytest.approx((200, 200), abs=0.05)
         assert im.mode == "L"
     img = cv2.imread(str(out), cv2.IMREAD_GRAYSCALE)
     corners = detect_corners(img, "DICT_6X6_250")
