@@ -610,15 +610,16 @@ class FlyMission:
         why = plan_fence_problem(self.plan, self.m.max_distance_m, self.m.min_altitude_m)
         if why:
             raise MissionError(f"search plan outside the geofence: {why}")
-        items = wpl_items(self.home[0], self.home[1], self.home[2], self.plan)
+        items = wpl_items(self.home[0], self.home[1], self.home[2], self.plan, self.m.speed_mps)
         write_wpl(self.log.plan_path, items)
-        mitems = [MissionItem(mavlink.MAV_CMD_NAV_WAYPOINT, self.home[0], self.home[1], self.home[2],
-                              frame=mavlink.MAV_FRAME_GLOBAL_INT)]
-        mitems += [MissionItem(mavlink.MAV_CMD_NAV_WAYPOINT, w.lat_deg, w.lon_deg, w.rel_alt_m) for w in self.plan]
+        mitems = [MissionItem(it.command, it.lat_deg, it.lon_deg, it.alt_m,
+                              frame=mavlink.MAV_FRAME_GLOBAL_INT if it.frame == 0 else mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                              param1=it.params[0], param2=it.params[1], param3=it.params[2], param4=it.params[3])
+                  for it in items]
         self.link.upload_mission(mitems, timeout_s=20.0)
         self.note(f"search plan: {len(self.plan)} waypoints uploaded ({self.m.pattern})")
         self.link.start_mission(1)
-        last = len(self.plan)
+        last = len(items) - 1
         lim = self.m.timeouts.search_s
         while True:
             self.tick()

@@ -168,6 +168,7 @@ class VehicleLink:
         self._last_hb_wall: float | None = None
         self.heartbeats = 0
         self.closed = False
+        self._next_gcs_hb = -math.inf
 
     # ---- low level ------------------------------------------------------
 
@@ -195,8 +196,16 @@ class VehicleLink:
         return vt + (wall - w) * self.time_scale
 
     def poll(self) -> int:
-        """Drain every queued message; keep the newest of each type. Returns how many were read."""
+        """Drain every queued message; keep the newest of each type. Returns how many were read.
+
+        Also sends our GCS HEARTBEAT once a vehicle second once connected (ArduPilot's
+        GCS failsafe, FS_GCS_ENABLE, fires when these stop)."""
         n = 0
+        if self.target_system and not self.closed:
+            now = self.now()
+            if now >= self._next_gcs_hb:
+                self._next_gcs_hb = now + 1.0
+                self._gcs_heartbeat()
         while True:
             try:
                 msg = self.conn.recv_match(blocking=False)

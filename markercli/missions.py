@@ -22,6 +22,7 @@ from markercli.errors import InputError
 from markercli.fileio import atomic_write_text
 
 MAV_CMD_NAV_WAYPOINT = 16
+MAV_CMD_DO_CHANGE_SPEED = 178
 MAV_FRAME_GLOBAL = 0
 MAV_FRAME_GLOBAL_RELATIVE_ALT = 3
 
@@ -119,12 +120,17 @@ class WplItem:
     autocontinue: int = 1
 
 
-def wpl_items(home_lat_deg: float, home_lon_deg: float, home_alt_m: float, plan: list[Waypoint]) -> list[WplItem]:
-    """Item 0 = home (MAV_FRAME_GLOBAL, altitude AMSL), then one NAV_WAYPOINT per
-    plan point (MAV_FRAME_GLOBAL_RELATIVE_ALT)."""
+def wpl_items(home_lat_deg: float, home_lon_deg: float, home_alt_m: float, plan: list[Waypoint],
+              speed_mps: float | None = None) -> list[WplItem]:
+    """Item 0 = home (MAV_FRAME_GLOBAL, altitude AMSL); with `speed_mps` a
+    MAV_CMD_DO_CHANGE_SPEED (ground speed) next; then one NAV_WAYPOINT per plan
+    point (MAV_FRAME_GLOBAL_RELATIVE_ALT)."""
     items = [WplItem(0, 1, MAV_FRAME_GLOBAL, MAV_CMD_NAV_WAYPOINT, (0, 0, 0, 0), home_lat_deg, home_lon_deg, home_alt_m)]
-    for i, w in enumerate(plan, start=1):
-        items.append(WplItem(i, 0, MAV_FRAME_GLOBAL_RELATIVE_ALT, MAV_CMD_NAV_WAYPOINT, (w.hold_s, 0, 0, 0),
+    if speed_mps is not None:
+        items.append(WplItem(1, 0, MAV_FRAME_GLOBAL_RELATIVE_ALT, MAV_CMD_DO_CHANGE_SPEED, (1, speed_mps, -1, 0),
+                             0.0, 0.0, 0.0))
+    for w in plan:
+        items.append(WplItem(len(items), 0, MAV_FRAME_GLOBAL_RELATIVE_ALT, MAV_CMD_NAV_WAYPOINT, (w.hold_s, 0, 0, 0),
                              w.lat_deg, w.lon_deg, w.rel_alt_m))
     return items
 
