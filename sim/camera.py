@@ -61,16 +61,49 @@ def T_body_cam_of(vehicle: VehicleConfig) -> np.ndarray:
 
 
 class FastRenderer:
-    """sim.render_fast on a fixed scene."""
+    """sim.render_fast on a fixed scene, drawing only the planes in view.
+
+    Planes wholly outside the field of view or facing away are dropped before
+    rendering (render_fast would otherwise warp a full frame for a plane whose
+    far-outside projection it cannot bound).
+    """
 
     name = "fast"
 
     def __init__(self, planes: list[TexturedPlane], camera: Camera) -> None:
         self.planes = planes
         self.camera = camera
+        rx, ry = render_fast.pixel_rays(camera)
+        # normalised-ray bounds of the image (z = 1), with a pixel of margin
+        mx, my = 1.0 / camera.fx, 1.0 / camera.fy
+        self._ray_box = (float(rx.min()) - mx, float(rx.max()) + mx, float(ry.min()) - my, float(ry.max()) + my)
+        self._bounded = [pl.tile_m is None for pl in planes]
+        corners = []
+        for pl in planes:
+            w2, h2 = pl.size_m[0] / 2.0, pl.size_m[1] / 2.0
+            c = np.array([[-w2, -h2, 0.0], [w2, -h2, 0.0], [w2, h2, 0.0], [-w2, h2, 0.0]])
+            corners.append(c @ pl.T_world_plane[:3, :3].T + pl.T_world_plane[:3, 3])
+        self._corners_ned = np.array(corners)                           # (N, 4, 3)
+        self._normals_ned = np.array([pl.T_world_plane[:3, 2] for pl in planes])
+        self._origins_ned = np.array([pl.T_world_plane[:3, 3] for pl in planes])
+
+    def visible(self, T_ned_cam: np.ndarray) -> list[TexturedPlane]:
+        """The planes that may show in the image from `T_ned_cam`."""
+        R, t = T_ned_cam[:3, :3], T_ned_cam[:3, 3]
+        facing = np.einsum("ij,ij->i", self._normals_ned, t - self._origins_ned) > 0.0
+        p_cam = (self._corners_ned - t) @ R                              # (N, 4, 3) in the camera frame
+        z = p_cam[..., 2]
+        in_front = np.all(z > 1e-3, axis=1)
+        zs = np.where(z > 1e-3, z, 1.0)
+        x, y = p_cam[..., 0] / zs, p_cam[..., 1] / zs
+        x0, x1, y0, y1 = self._ray_box
+        outside = in_front & ((x.max(1) < x0) | (x.min(1) > x1) | (y.max(1) < y0) | (y.min(1) > y1))
+        behind = np.all(z <= 1e-3, axis=1)
+        keep = facing & ~(np.array(self._bounded) & (outside | behind))
+        return [pl for pl, k in zip(self.planes, keep) if k]
 
     def render(self, T_ned_cam: np.ndarray) -> np.ndarray:
-        return render_fast.render(self.planes, self.camera, T_ned_cam, background_bgr=SKY_BGR)
+        return render_fast.render(self.visible(T_ned_cam), self.camera, T_ned_cam, background_bgr=SKY_BGR)
 
     def close(self) -> None:
         pass
