@@ -731,8 +731,10 @@ def calibrate(
     if not views:
         raise InputError(never_found_message(target, n_frames, detector, sample))
     if len(views) < opt.min_views:
-        lines = [f"only {len(views)} usable views of the {describe_target(target)} (need at least {opt.min_views}); "
-                 f"the others: {_reason_summary(rejected)}"]
+        why = (f"; the other {len(rejected)}: {_reason_summary(rejected)}" if rejected
+               else f": add views (every one of the {n_frames} images was used)")
+        lines = [f"only {len(views)} usable views of the {describe_target(target)} (need at least {opt.min_views})"
+                 + why]
         lines += [f"  {r.source}: {r.reason}" for r in rejected[:20]]
         if len(rejected) > 20:
             lines.append(f"  ... and {len(rejected) - 20} more")

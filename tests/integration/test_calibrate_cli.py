@@ -1,0 +1,223 @@
+"""`markercli calibrate` end to end: real photos, videos, outputs, and every bad-input case."""
+
+from __future__ import annotations
+
+import shutil
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import yaml
+
+from markercli.config import load_camera
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import calib_synth  # noqa: E402
+
+DATA = Path(__file__).resolve().parents[1] / "data" / "calibrate"
+LEFT = sorted(DATA.glob("left*.jpg"))
+CHESS_ARGS = ["--chessboard", "9x6", "--square-mm", "25"]
+
+
+@pytest.fixture
+def left_dir(tmp_path):
+    d = tmp_path / "shots"
+    d.mkdir()
+    for p in LEFT:
+        shutil.copy(p, d / p.name)
+    return d
+
+
+def test_calibrate_folder_writes_camera_report_and_previews(run_cli, tmp_path, left_dir, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (left_dir / "README.txt").write_text("not a picture")
+    (left_dir / "corrupt.jpg").write_bytes(b"\xff\xd8\xff\xe0 truncated")
+    r = run_cli("calibrate", left_dir, *CHESS_ARGS, "--output", "cam.yaml", "--report", "rep/report.png",
+                "--undistort-preview", "prev")
+    assert r.code == 0, r.err
+    cam = load_camera(tmp_path / "cam.yaml")
+    assert (cam.width, cam.height) == (640, 480)
+    assert cam.fx == pytest.approx(536.07, rel=0.01) and cam.cy == pytest.approx(235.54, rel=0.01)
+    info = cam.calibration
+    assert info.rms_px <= 0.5 and info.model == "plumb_bob"
+    assert len(info.views_used) == 13 and len(info.per_view_rms_px) == 13
+    assert len(info.std_fx_fy_cx_cy_px) == 4 and len(info.std_distortion) == 5
+    assert info.target == {"kind": "chessboard", "cols": 9, "rows": 6, "square_size_m": 0.025}
+    skipped = {Path(v.source).name: v.reason for v in info.views_rejected}
+    assert skipped == {"README.txt": "skipped: not an image or video file", "corrupt.jpg": "skipped: unreadable image"}
+    # the terminal: summary table on stdout, skipped inputs and coverage warning on stderr
+    for word in ("RMS", "fx", "fy", "cx", "cy", "views used / rejected", "13 / 2"):
+        assert word in r.out
+    assert "corrupt.jpg" in r.err and "unreadable" in r.err
+    assert "warning:" in r.err and "left" in r.err  # OpenCV's photos never reach the left edge
+    rep = cv2.imread(str(tmp_path / "rep" / "report.png"))
+    assert rep is not None and rep.shape[1] > 1000
+    previews = sorted((tmp_path / "prev").glob("*_undistorted.png"))
+    assert len(previews) == 4
+    assert cv2.imread(str(previews[0])).shape == (480, 1280, 3)
+    assert not list(tmp_path.glob(".*"))  # no temporary files left behind
+
+
+def test_explicit_run_subcommand_glob_and_rational_model(run_cli, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    r = run_cli("calibrate", "run", str(DATA / "left0*.jpg"), *CHESS_ARGS, "--model", "rational", "-o", "c.yaml")
+    assert r.code == 0, r.err
+    cam = load_camera(tmp_path / "c.yaml")
+    assert cam.distortion_model == "rational_polynomial" and cam.dist.shape == (8,)
+    assert len(cam.calibration.views_used) == 9
+
+
+def test_target_from_project_discovery_and_charuco(run_cli, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "target.yaml").write_text(yaml.safe_dump({"target": {
+        "kind": "charuco", "squares_x": 5, "squares_y": 7, "square_size_m": 0.04, "marker_size_m": 0.02,
+        "dictionary": "DICT_6X6_250"}}))
+    r = run_cli("calibrate", str(DATA / "img_0*.jpg"), "--min-views", "4", "-o", "charuco.yaml")
+    assert r.code == 0, r.err
+    cam = load_camera(tmp_path / "charuco.yaml")
+    ref = load_camera(DATA / "tutorial_camera_charuco.yml")
+    for a, b in ((cam.fx, ref.fx), (cam.fy, ref.fy), (cam.cx, ref.cx), (cam.cy, ref.cy)):
+        assert a == pytest.approx(b, rel=0.02)
+    assert cam.calibration.target["kind"] == "charuco"
+
+
+def test_inline_charuco_flags(run_cli, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    r = run_cli("calibrate", str(DATA / "img_0*.jpg"), "--charuco", "5x7", "--square-mm", "40", "--marker-mm", "20",
+                "--dictionary", "DICT_6X6_250", "--min-views", "4", "-o", "c.yaml")
+    assert r.code == 0, r.err
+    assert load_camera(tmp_path / "c.yaml").calibration.target["squares_y"] == 7
+
+
+def test_video_input_with_duplicates_and_blur(run_cli, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    views = calib_synth.synthetic_views(8, seed=31)
+    frames = []
+    for i, v in enumerate(views):
+        frames += [v.image] * 4
+        if i == 4:
+            frames.append(cv2.GaussianBlur(v.image, (0, 0), 5.0))
+    vw = cv2.VideoWriter(str(tmp_path / "pan.avi"), cv2.VideoWriter_fourcc(*"MJPG"), 10, (640, 480), False)
+    for f in frames:
+        vw.write(f)
+    vw.release()
+    r = run_cli("calibrate", "pan.avi", "--every", "2", *CHESS_ARGS, "-o", "cam.yaml",
+                "--undistort-preview", "prev", "--preview-count", "2")
+    assert r.code == 0, r.err
+    info = load_camera(tmp_path / "cam.yaml").calibration
+    assert len(info.views_used) == 8
+    assert all("pan.avi#frame" in s for s in info.views_used)
+    reasons = [v.reason for v in info.views_rejected]
+    assert sum(x.startswith("near-duplicate") for x in reasons) == 8
+    assert sum(x.startswith("too blurred") for x in reasons) == 1
+    assert len(list((tmp_path / "prev").glob("pan_frame*_undistorted.png"))) == 2
+    cam = load_camera(tmp_path / "cam.yaml")
+    assert cam.fx == pytest.approx(calib_synth.TRUE_K[0, 0], rel=0.01)  # MJPG-compressed frames
+
+
+def test_rescale_command(run_cli, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert run_cli("calibrate", str(DATA / "left*.jpg"), *CHESS_ARGS, "-o", "cam.yaml").code == 0
+    r = run_cli("calibrate", "rescale", "cam.yaml", "--size", "1280x960", "--output", "cam960.yaml")
+    assert r.code == 0, r.err
+    a, b = load_camera("cam.yaml"), load_camera("cam960.yaml")
+    assert b.size == (1280, 960) and b.fx == pytest.approx(2 * a.fx) and b.cx == pytest.approx(2 * a.cx + 0.5)
+    np.testing.assert_allclose(b.dist, a.dist)
+    assert b.calibration.rescaled_from == [640, 480]
+    r = run_cli("calibrate", "rescale", "cam.yaml", "--size", "1280x720", "--output", "cam720.yaml")
+    assert r.code == 2 and "aspect ratio" in r.err and "--allow-crop" in r.err
+    assert not (tmp_path / "cam720.yaml").exists()
+    r = run_cli("calibrate", "rescale", "cam.yaml", "--size", "1280x720", "--output", "cam720.yaml", "--allow-crop")
+    assert r.code == 0 and load_camera("cam720.yaml").size == (1280, 720)
+
+
+# --- bad input: one clear message, non-zero exit, no output file ------------------------
+
+
+def _one_error(r):
+    assert "Traceback" not in r.err
+    return r.err
+
+
+def test_too_few_usable_views_says_how_many_and_why(run_cli, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    blank = tmp_path / "blank.png"
+    cv2.imwrite(str(blank), np.full((480, 640), 200, np.uint8))
+    r = run_cli("calibrate", *[str(p) for p in LEFT[:3]], blank, *CHESS_ARGS, "-o", "cam.yaml")
+    assert r.code == 2
+    err = _one_error(r)
+    assert "only 3 usable views" in err and "need at least 5" in err
+    assert "blank.png: pattern not found" in err
+    assert not (tmp_path / "cam.yaml").exists()
+
+
+def test_mixed_image_sizes_name_the_odd_files(run_cli, tmp_path, left_dir, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    g = cv2.imread(str(left_dir / "left03.jpg"))
+    cv2.imwrite(str(left_dir / "left03.jpg"), cv2.resize(g, (800, 600)))
+    r = run_cli("calibrate", left_dir, *CHESS_ARGS, "-o", "cam.yaml")
+    assert r.code == 2
+    err = _one_error(r)
+    assert "different sizes" in err and "640x480" in err and "left03.jpg (800x600)" in err
+    assert "left04" not in err
+
+
+def test_pattern_never_found_suggests_inner_corners(run_cli, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    # the usual mistake: counting squares (10x7) instead of inner corners (9x6)
+    r = run_cli("calibrate", str(DATA / "left0*.jpg"), "--chessboard", "10x7", "--square-mm", "25", "-o", "c.yaml")
+    assert r.code == 2
+    err = _one_error(r)
+    assert "not found in any of the 9 images" in err and "INNER corners" in err
+    assert "--chessboard 9x6" in err
+
+
+def test_charuco_wrong_dictionary_says_so(run_cli, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    r = run_cli("calibrate", str(DATA / "img_0*.jpg"), "--charuco", "5x7", "--square-mm", "40", "--marker-mm", "20",
+                "--dictionary", "DICT_4X4_50", "--min-views", "4", "-o", "c.yaml")
+    assert r.code == 2 and "no markers of DICT_4X4_50" in _one_error(r)
+
+
+@pytest.mark.parametrize("args,needle", [
+    ([], "no calibration target"),
+    (["--chessboard", "9x6"], "needs --square-mm"),
+    (["--chessboard", "nine", "--square-mm", "25"], "--chessboard: expected COLSxROWS"),
+    (["--chessboard", "9x6", "--charuco", "5x7", "--square-mm", "25"], "not both"),
+    (["--charuco", "5x7", "--square-mm", "40"], "needs --marker-mm"),
+    (["--charuco", "5x7", "--square-mm", "40", "--marker-mm", "50"], "marker_size_m must be smaller"),
+    (["--chessboard", "9x6", "--square-mm", "25", "--model", "fisheye"], "--model"),
+    (["--target", "missing.yaml"], "target file not found"),
+])
+def test_bad_target_options(run_cli, tmp_path, monkeypatch, args, needle):
+    monkeypatch.chdir(tmp_path)
+    r = run_cli("calibrate", str(DATA / "left01.jpg"), *args, "-o", "c.yaml")
+    assert r.code == 2
+    assert needle in _one_error(r)
+    assert not (tmp_path / "c.yaml").exists()
+
+
+def test_missing_inputs_are_an_error(run_cli, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    r = run_cli("calibrate", "nothing_here/", "*.jpg", *CHESS_ARGS)
+    assert r.code == 2
+    err = _one_error(r)
+    assert "nothing_here/: no such file or folder" in err and "*.jpg: pattern matches no files" in err
+
+
+def test_only_unreadable_files(run_cli, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "a.jpg").write_bytes(b"junk")
+    r = run_cli("calibrate", "a.jpg", *CHESS_ARGS)
+    assert r.code == 2 and "no readable images" in _one_error(r) and "a.jpg: skipped" in r.err
+
+
+def test_project_defaults_for_calibrate_run(run_cli, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "markercli.yaml").write_text(
+        "defaults:\n  calibrate run:\n    chessboard: 9x6\n    square_mm: 25\n    output: from_defaults.yaml\n")
+    r = run_cli("calibrate", str(DATA / "left0*.jpg"))
+    assert r.code == 0, r.err
+    assert load_camera(tmp_path / "from_defaults.yaml").calibration.target["cols"] == 9
