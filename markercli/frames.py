@@ -115,9 +115,10 @@ def R_from_rvec(rvec: ArrayLike) -> Mat3:
 
 
 def rvec_from_R(R: ArrayLike) -> Vec3:
-    """OpenCV Rodrigues vector (3,) (axis * angle, rad) from a rotation matrix."""
-    rvec, _ = cv2.Rodrigues(np.asarray(R, dtype=np.float64))
-    return rvec.reshape(3)
+    """OpenCV Rodrigues vector (3,) (axis * angle, rad, angle in [0, pi]) from a
+    rotation matrix. SciPy, not cv2.Rodrigues: OpenCV returns a zero vector
+    for rotations below about 1e-5 rad."""
+    return Rotation.from_matrix(np.asarray(R, dtype=float)).as_rotvec()
 
 
 def quat_wxyz_from_R(R: ArrayLike) -> NDArray[np.float64]:
@@ -346,7 +347,9 @@ def wrap_180(angle_deg: float) -> float:
 def wrap_360(angle_deg: float) -> float:
     """Wrap an angle to [0, 360) degrees (headings)."""
     a = math.fmod(angle_deg, 360.0)
-    return a + 360.0 if a < 0.0 else a
+    if a < 0.0:
+        a += 360.0
+    return 0.0 if a >= 360.0 else a  # -1e-20 + 360 rounds to 360
 
 
 def heading_rad_of(v_ned: ArrayLike) -> float:
