@@ -217,9 +217,17 @@ class _CalibrateGroup(typer.core.TyperGroup):
     flag is routed to `run`.
     """
 
+    default_command = "run"
+
     def parse_args(self, ctx, args):
         if args and args[0] not in self.commands and args[0] not in ("-h", "--help"):
-            args = ["run", *args]
+            args = [self.default_command, *args]
+        # project defaults given as `calibrate: {every: 5}` belong to `calibrate run`
+        dmap = ctx.default_map
+        if dmap and any(k not in self.commands for k in dmap):
+            run_defaults = {k: v for k, v in dmap.items() if k not in self.commands}
+            ctx.default_map = {k: v for k, v in dmap.items() if k in self.commands}
+            ctx.default_map[self.default_command] = {**run_defaults, **dmap.get(self.default_command, {})}
         return super().parse_args(ctx, args)
 
 
@@ -272,7 +280,7 @@ def _calibration_target(ctx: typer.Context, target_file, chessboard, charuco, sq
 def calibrate_run(
     ctx: typer.Context,
     inputs: Annotated[list[str], typer.Argument(help="Image files, folders, globs (quote them) or video files.",
-                                                show_default=False)],
+                                                show_default=False, metavar="INPUT")],
     output: Annotated[Path, typer.Option("--output", "-o", help="Camera file to write (ROS camera_info YAML).",
                                          dir_okay=False)] = Path("camera.yaml"),
     target: Annotated[Optional[Path], typer.Option("--target", help="Target YAML (`markercli gen` writes one). "
