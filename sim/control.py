@@ -1,0 +1,210 @@
+"""Cascaded flight controller in ArduCopter's style.
+
+    waypoint / target  ->  WPNav-like reference (speed and acceleration limited)
+    position P         ->  velocity target      (AC_PosControl: POSXY_P, POSZ_P)
+    velocity PI        ->  acceleration target  (VELXY_P/I, VELZ_P/I)
+    acceleration       ->  thrust vector: lean angle (<= ANGLE_MAX) and collective
+    attitude P         ->  body-rate target     (ATC_ANG_*_P, rate limited)
+    rate P             ->  body torques         (ATC_RAT_*_P, scaled by inertia)
+
+Everything is in local NED (metres, m/s, m/s^2) with an FRD body; angles in
+radians. The reference generator is a kinematic point moving toward the
+destination with the WPNAV speed limits (horizontal, up, down) and WPNAV_ACCEL,
+decelerating so it stops at the destination, like AC_WPNav's target point.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from markercli import frames
+from markercli.config import QuadSpec, SimSpec
+from sim.dynamics import GRAVITY_MPS2
+
+
+def _clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
+    n = float(np.linalg.norm(v))
+    return v * (limit / n) if n > limit > 0 else v
+
+
+class Reference:
+    """The moving target point (WPNav-like). Units: NED m, m/s, m/s^2.
+
+    Either flies to a destination (`set_destination`) or follows a velocity
+    (`set_velocity`), always within the speed and acceleration limits.
+    """
+
+    def __init__(self, spec: SimSpec):
+        self.spec = spec
+        self.p = np.zeros(3)
+        self.v = np.zeros(3)
+        self.a = np.zeros(3)
+        self.dest: np.ndarray | None = None
+        self.vel_target = np.zeros(3)
+        self.speed_xy = spec.wpnav_speed_mps
+
+    def reset(self, p_ned: np.ndarray, v_ned: np.ndarray | None = None) -> None:
+        self.p = np.array(p_ned, dtype=float)
+        self.v = np.zeros(3) if v_ned is None else np.array(v_ned, dtype=float)
+        self.a = np.zeros(3)
+        self.dest = self.p.copy()
+
+    def set_destination(self, dest_ned: np.ndarray) -> None:
+        self.dest = np.array(dest_ned, dtype=float)
+
+    def set_velocity(self, v_ned: np.ndarray) -> None:
+        self.dest = None
+        self.vel_target = np.array(v_ned, dtype=float)
+
+    def _limits(self, u: np.ndarray) -> tuple[float, float]:
+        """Speed and acceleration along the unit direction u within the WPNAV limits."""
+        s = self.spec
+        smax, amax = math.inf, math.inf
+        nxy = math.hypot(u[0], u[1])
+        if nxy > 1e-9:
+            smax = self.speed_xy / nxy
+            amax = s.wpnav_accel_mps2 / nxy
+        if abs(u[2]) > 1e-9:
+            vz = s.wpnav_speed_dn_mps if u[2] > 0 else s.wpnav_speed_up_mps
+            smax = min(smax, vz / abs(u[2]))
+            amax = min(amax, s.wpnav_accel_mps2 / abs(u[2]))
+        return smax, amax
+
+    def reached(self, tol_m: float = 0.05) -> bool:
+        """True when the reference point has stopped at the destination."""
+        return self.dest is not None and float(np.linalg.norm(self.dest - self.p)) < tol_m and \
+            float(np.linalg.norm(self.v)) < 0.05
+
+    def update(self, dt: float) -> None:
+        accel = self.spec.wpnav_accel_mps2
+        if self.dest is not None:
+            d_vec = self.dest - self.p
+            d = float(np.linalg.norm(d_vec))
+            if d < 1e-3 and float(np.linalg.norm(self.v)) < accel * dt:
+                self.p = self.dest.copy()
+                self.v[:] = 0.0
+                self.a[:] = 0.0
+                return
+            u = d_vec / max(d, 1e-9)
+            smax, amax = self._limits(u)
+            # stop at the destination: v = sqrt(2 a d), with a margin so the accel limit can follow
+            v_des = u * min(smax, math.sqrt(2.0 * 0.8 * amax * d), d / dt)
+        else:
+            v_des = self.vel_target.copy()
+            nxy = math.hypot(v_des[0], v_des[1])
+            if nxy > self.speed_xy:
+                v_des[:2] *= self.speed_xy / nxy
+            v_des[2] = min(max(v_des[2], -self.spec.wpnav_speed_up_mps), self.spec.wpnav_speed_dn_mps)
+        dv = v_des - self.v
+        dv_lim = _clip_norm(dv, accel * dt if self.dest is None else max(accel, 1e-6) * dt * 1.5)
+        self.a = dv_lim / dt
+        self.v = self.v + dv_lim
+        self.p = self.p + self.v * dt
+
+
+class PositionController:
+    """AC_PosControl-like: position P -> velocity PI -> acceleration (NED)."""
+
+    def __init__(self, spec: SimSpec):
+        self.spec = spec
+        self.kp_pos = np.array([1.0, 1.0, 1.5])
+        self.kp_vel = np.array([2.0, 2.0, 4.0])
+        self.ki_vel = np.array([0.6, 0.6, 1.5])
+        self.integ = np.zeros(3)
+        self.max_lean = math.radians(spec.angle_max_deg)
+
+    def reset(self) -> None:
+        self.integ[:] = 0.0
+
+    def update(self, dt: float, p_ned: np.ndarray, v_ned: np.ndarray, p_ref: np.ndarray,
+               v_ref: np.ndarray, a_ref: np.ndarray) -> np.ndarray:
+        """Acceleration command (3,) NED m/s^2."""
+        err = p_ref - p_ned
+        # a leash, so a far target does not ask for more than the speed limit
+        err[:2] = _clip_norm(err[:2], 2.0 * self.spec.wpnav_speed_mps)
+        err[2] = min(max(err[2], -2.0), 2.0)
+        v_cmd = v_ref + self.kp_pos * err
+        v_err = v_cmd - v_ned
+        self.integ += self.ki_vel * v_err * dt
+        self.integ[:2] = _clip_norm(self.integ[:2], 3.0)
+        self.integ[2] = min(max(self.integ[2], -4.0), 4.0)
+        a = a_ref + self.kp_vel * v_err + self.integ
+        a[:2] = _clip_norm(a[:2], GRAVITY_MPS2 * math.tan(self.max_lean))
+        a[2] = min(max(a[2], -8.0), 0.7 * GRAVITY_MPS2)
+        return a
+
+
+def thrust_vector_attitude(a_ned: np.ndarray, yaw_rad: float, mass_kg: float, max_lean_rad: float
+                           ) -> tuple[np.ndarray, np.ndarray]:
+    """Force (3,) NED N the rotors must give for acceleration a_ned, and the
+    desired attitude R_ned_body (3, 3) with that thrust direction and heading
+    `yaw_rad`. The lean is limited to `max_lean_rad` keeping the vertical part."""
+    f = mass_kg * (np.asarray(a_ned, dtype=float) - np.array([0.0, 0.0, GRAVITY_MPS2]))
+    f[2] = min(f[2], -0.1 * mass_kg * GRAVITY_MPS2)
+    fxy = math.hypot(f[0], f[1])
+    lim = -f[2] * math.tan(max_lean_rad)
+    if fxy > lim:
+        f[:2] *= lim / fxy
+    b3 = -f / np.linalg.norm(f)
+    b1c = np.array([math.cos(yaw_rad), math.sin(yaw_rad), 0.0])
+    b2 = np.cross(b3, b1c)
+    b2 /= np.linalg.norm(b2)
+    b1 = np.cross(b2, b3)
+    return f, np.column_stack([b1, b2, b3])
+
+
+class AttitudeController:
+    """Attitude P -> body-rate target -> rate P (times inertia) -> torque (FRD, N m)."""
+
+    def __init__(self, quad: QuadSpec):
+        self.J = np.array(quad.inertia_kgm2, dtype=float)
+        self.kp_ang = np.array([7.0, 7.0, 4.5])
+        self.kp_rate = np.array([22.0, 22.0, 10.0])
+        self.max_rate = np.array([math.radians(220), math.radians(220), math.radians(120)])
+
+    def torque(self, R_ned_body: np.ndarray, w_body: np.ndarray, R_des: np.ndarray,
+               yaw_rate_ff: float = 0.0) -> np.ndarray:
+        """Body torques (3,) N m to turn R_ned_body toward R_des."""
+        err = frames.rvec_from_R(R_ned_body.T @ R_des)
+        w_des = np.clip(self.kp_ang * err, -self.max_rate, self.max_rate)
+        # the heading rate feed-forward, seen in the body
+        w_des = w_des + R_ned_body.T @ np.array([0.0, 0.0, yaw_rate_ff])
+        Jw = self.J * w_body
+        return self.J * (self.kp_rate * (w_des - w_body)) + np.cross(w_body, Jw)
+
+
+class FlightController:
+    """Ties the loops together: reference -> position -> attitude -> motors."""
+
+    def __init__(self, spec: SimSpec):
+        self.spec = spec
+        self.quad = spec.quad
+        self.ref = Reference(spec)
+        self.pos = PositionController(spec)
+        self.att = AttitudeController(spec.quad)
+        self.max_lean = math.radians(spec.angle_max_deg)
+        self.R_des = np.eye(3)
+        self.f_ned = np.zeros(3)
+        self.yaw_rate_ff = 0.0
+
+    def update_position(self, dt: float, p_ned: np.ndarray, v_ned: np.ndarray, yaw_rad: float,
+                        yaw_rate_ff: float = 0.0) -> None:
+        """Outer loops (run at the position-controller rate): new R_des and force."""
+        self.ref.update(dt)
+        a = self.pos.update(dt, p_ned, v_ned, self.ref.p, self.ref.v, self.ref.a)
+        self.f_ned, self.R_des = thrust_vector_attitude(a, yaw_rad, self.quad.mass_kg, self.max_lean)
+        self.yaw_rate_ff = yaw_rate_ff
+
+    def level(self, yaw_rad: float, thrust_n: float) -> None:
+        """Manual-style: level attitude at heading `yaw_rad`, collective `thrust_n` (up)."""
+        self.R_des = frames.rot_z(yaw_rad)
+        self.f_ned = np.array([0.0, 0.0, -thrust_n])
+        self.yaw_rate_ff = 0.0
+
+    def body_command(self, R_ned_body: np.ndarray, w_body: np.ndarray) -> tuple[float, np.ndarray]:
+        """Inner loops (every physics step): collective thrust N and torques (3,) N m."""
+        thrust = float(-self.f_ned @ R_ned_body[:, 2])
+        thrust = min(max(thrust, 0.0), 4.0 * self.quad.max_thrust_per_motor_n)
+        return thrust, self.att.torque(R_ned_body, w_body, self.R_des, self.yaw_rate_ff)
