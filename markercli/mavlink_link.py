@@ -8,7 +8,7 @@ take-off, the mission protocol, position targets, yaw and LANDING_TARGET.
 
 Time: every wait has a timeout measured in *vehicle seconds*: the vehicle's
 own clock (``time_boot_ms`` of its messages) extrapolated by wall time x
-``time_scale`` between messages. Against a real vehicle ``time_scale`` is 1;
+the measured clock rate between messages (first guess ``time_scale``). Against a real vehicle ``time_scale`` is 1;
 against the embedded simulator running N x real time it is N, so one set of
 timeouts works for both, and a dead link still times out.
 
@@ -169,6 +169,10 @@ class VehicleLink:
         self.heartbeats = 0
         self.closed = False
         self._next_gcs_hb = -math.inf
+        self.rate = self.time_scale  # measured vehicle s per wall s
+        self.min_wall_s = 1.0       # a lost link is silent for at least this long (wall s)
+        self.min_wait_wall_s = 0.3  # shortest wait for an answer / between re-sends (wall s)
+        self._rate_ref: tuple[float, float] | None = None
 
     # ---- low level ------------------------------------------------------
 
@@ -191,9 +195,9 @@ class VehicleLink:
         """Vehicle time in seconds (extrapolated between messages by wall time x time_scale)."""
         wall = time.monotonic()
         if self._vt is None:
-            return (wall - self._wall0) * self.time_scale
+            return (wall - self._wall0) * self.rate
         vt, w = self._vt
-        return vt + (wall - w) * self.time_scale
+        return vt + (wall - w) * self.rate
 
     def poll(self) -> int:
         """Drain every queued message; keep the newest of each type. Returns how many were read.
@@ -239,6 +243,7 @@ class VehicleLink:
             # monotonic guard: messages may arrive out of order; a reboot restarts the clock
             if self._vt is None or vt >= self._vt[0] - 1.0 or vt < 5.0:
                 self._vt = (vt, wall)
+                self._measure_rate(vt, wall)
         self.latest[t] = msg
         if t in _PROTOCOL_TYPES:
             self.protocol.append(msg)
@@ -246,9 +251,27 @@ class VehicleLink:
             self.statustext.append(msg.text)
             self._log(f"vehicle: {msg.text}")
 
+    def _measure_rate(self, vt: float, wall: float) -> None:
+        """Track how fast the vehicle's clock really runs against the wall clock (a simulator
+        asked for N x real time may fall behind on a busy machine)."""
+        ref = self._rate_ref
+        if ref is None or vt < ref[0]:
+            self._rate_ref = (vt, wall)
+            return
+        dw = wall - ref[1]
+        if dw >= 0.5:
+            measured = (vt - ref[0]) / dw
+            if 0.01 < measured < 1000:
+                self.rate = 0.5 * self.rate + 0.5 * measured
+            self._rate_ref = (vt, wall)
+
+    def wall_s(self, vehicle_s: float) -> float:
+        """Wall seconds that `vehicle_s` vehicle seconds take at the measured rate."""
+        return vehicle_s / self.rate
+
     def sleep(self, dt_s: float) -> None:
         """Keep reading for `dt_s` vehicle seconds."""
-        end = time.monotonic() + max(0.0, dt_s) / self.time_scale
+        end = time.monotonic() + max(0.0, dt_s) / self.rate
         while True:
             self.poll()
             left = end - time.monotonic()
@@ -269,23 +292,25 @@ class VehicleLink:
         A lost link raises LinkError when check_link.
         """
         t0 = self.now()
-        wall_deadline = time.monotonic() + timeout_s / self.time_scale * 2.0 + 2.0
-        next_send = t0
+        w0 = time.monotonic()
+        wall_deadline = w0 + timeout_s / min(self.rate, self.time_scale) * 2.0 + 2.0
+        next_send, next_send_wall = t0, w0
         while True:
             self.poll()
             v = pred()
             if v:
                 return v
-            now = self.now()
+            now, wall = self.now(), time.monotonic()
             if check_link and self.link_lost():
                 raise LinkError(f"link lost while waiting for {what} (no message for {self.link_timeout_s:g} s)")
-            if now - t0 > timeout_s or time.monotonic() > wall_deadline:
+            # a sped-up vehicle still needs real round trips: at least min_wait_wall_s of wall time
+            if (now - t0 > timeout_s and wall - w0 > self.min_wait_wall_s) or wall > wall_deadline:
                 if on_timeout is None:
                     return None
                 raise on_timeout(f"timed out after {timeout_s:g} s waiting for {what}")
-            if resend is not None and now >= next_send:
+            if resend is not None and now >= next_send and wall >= next_send_wall:
                 resend()
-                next_send = now + resend_every_s
+                next_send, next_send_wall = now + resend_every_s, wall + self.min_wait_wall_s
             self.sleep(0.02)
 
     # ---- link state -----------------------------------------------------
@@ -294,21 +319,26 @@ class VehicleLink:
         """Vehicle seconds since anything was heard from the vehicle (inf: never)."""
         if self._last_rx_wall is None:
             return math.inf
-        return (time.monotonic() - self._last_rx_wall) * self.time_scale
+        return (time.monotonic() - self._last_rx_wall) * self.rate
 
     def seconds_since_heartbeat(self) -> float:
         if self._last_hb_wall is None:
             return math.inf
-        return (time.monotonic() - self._last_hb_wall) * self.time_scale
+        return (time.monotonic() - self._last_hb_wall) * self.rate
 
     def link_lost(self) -> bool:
         """True when nothing (no HEARTBEAT, no telemetry) came for link_timeout_s.
 
         Any vehicle message counts as a sign of life besides HEARTBEAT, so that
         heavy packet loss (a few HEARTBEATs in a row dropped) is not mistaken
-        for a dead link while telemetry still flows.
+        for a dead link while telemetry still flows. With a sped-up simulator the
+        silence must also last at least `min_wall_s` of wall time, so a busy
+        machine's scheduling hiccup is not a lost link.
         """
-        return self.seconds_since_message() > self.link_timeout_s and self._last_rx_wall is not None
+        if self._last_rx_wall is None:
+            return False
+        silent_wall = time.monotonic() - self._last_rx_wall
+        return silent_wall * self.rate > self.link_timeout_s and silent_wall > min(self.min_wall_s, self.link_timeout_s)
 
     def connect(self, timeout_s: float = 30.0) -> None:
         """Wait for the vehicle's HEARTBEAT (LinkError if none within timeout_s vehicle seconds)."""
@@ -558,12 +588,16 @@ class VehicleLink:
         n = len(items)
         for m in [m for m in self.protocol if m.get_type() in ("MISSION_REQUEST", "MISSION_REQUEST_INT", "MISSION_ACK")]:
             self.protocol.remove(m)
-        state = {"sent_any": False, "acked": None}
+        state = {"sent_any": False, "last": -1}
 
         def send_count():
+            # nothing asked yet: (re)announce the count; the last item sent but no ACK
+            # (lost on the way back): send it again, the vehicle re-ACKs
             if not state["sent_any"]:
                 self.conn.mav.mission_count_send(self.target_system, self.target_component, n,
                                                  mavlink.MAV_MISSION_TYPE_MISSION)
+            elif state["last"] == n - 1:
+                send_item(n - 1)
 
         def send_item(seq: int):
             it = items[seq]
@@ -591,6 +625,7 @@ class VehicleLink:
                     continue  # a stale ACK from an earlier transaction
                 if 0 <= m.seq < n:
                     state["sent_any"] = True
+                    state["last"] = m.seq
                     send_item(m.seq)
 
         self.wait_for(step, timeout_s, f"the vehicle to take the {n}-item mission", resend=send_count,
