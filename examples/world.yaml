@@ -12,7 +12,13 @@ home:
 
 # Markers on the ground, placed in metres north/east of home. yaw_deg is the
 # direction of the marker's +X axis (its printed right), clockwise from north.
-# on_box_m: side of a box the marker lies on (thesis: 0.2 m); 0 = on the ground.
+# on_box_m: height of a box the marker lies on (thesis: a 0.2 m box); its top is
+# as wide as the printed sheet (marker + white border). 0 = on the ground.
+# Relative to the search square (corners at +/-4 m N/E of home; markercli's
+# square plan flies WP1 (4, 4), WP2 (-4, 4), WP3 (-4, -4), WP4 (4, -4), WP5 = WP1):
+# marker 7 is 1.5 m outside the north edge (N = +4), 1.5 m west of the
+# north-east corner. From 4 m the camera sees about 4.6 m x 3.5 m of ground
+# (60 deg x 47 deg), so it comes into view at the square's north-east corner.
 markers:
   - id: 7
     dictionary: DICT_6X6_250
