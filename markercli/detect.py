@@ -75,14 +75,29 @@ class Detection:
     marker_offset_frd_m: NDArray[np.float64] | None = None
     bearing_deg: float | None = None
     yaw_to_align_deg: float | None = None
-    euler_zyx_deg: dict[str, float] | None = None
-    quaternion_wxyz: NDArray[np.float64] | None = None
     ambiguity: float | None = None
     R_body_marker: NDArray[np.float64] | None = field(default=None, repr=False)
+    R_marker_flu: NDArray[np.float64] | None = field(default=None, repr=False)
+    _euler: dict[str, float] | None = field(default=None, repr=False, compare=False)
+    _quat: NDArray[np.float64] | None = field(default=None, repr=False, compare=False)
 
     @property
     def has_pose(self) -> bool:
         return self.tvec is not None
+
+    # The thesis's angles are derived on first use (most callers never need them).
+    @property
+    def euler_zyx_deg(self) -> dict[str, float] | None:
+        if self._euler is None and self.R_marker_flu is not None:
+            yaw, pitch, roll = frames.euler_zyx_from_R(self.R_marker_flu)
+            self._euler = {"yaw": math.degrees(yaw), "pitch": math.degrees(pitch), "roll": math.degrees(roll)}
+        return self._euler
+
+    @property
+    def quaternion_wxyz(self) -> NDArray[np.float64] | None:
+        if self._quat is None and self.R_marker_flu is not None:
+            self._quat = frames.quat_wxyz_from_R(self.R_marker_flu)
+        return self._quat
 
     def to_json(self) -> dict[str, Any]:
         """The CLI's JSON object for this detection (field names are a contract;
@@ -218,6 +233,7 @@ class MarkerDetector:
         self.R_flu_cam = frames.R_flu_frd @ R_body_cam
         # the camera's view of "up" for a level vehicle; attitude-dependent otherwise
         self._up_cam_level = R_body_cam.T @ _UP_NED
+        self._R_level_cam_level = R_body_cam.copy()
         if camera is not None:
             self._K = np.ascontiguousarray(camera.K, dtype=np.float64)
             self._dist = np.ascontiguousarray(camera.dist, dtype=np.float64).reshape(-1, 1)
@@ -281,6 +297,7 @@ class MarkerDetector:
         corners, ids = self.detect_corners(image)
         if ids is None:
             return []
+        ctx = self._frame_context(attitude_rad) if self.camera is not None else None
         ids_list = ids.ravel().tolist()
         dets: list[Detection] = []
         pooled: dict[int, list[int]] = {}
@@ -291,76 +308,90 @@ class MarkerDetector:
                 continue
             c = corners[k].reshape(4, 2).astype(np.float64)
             det = Detection(marker_id, self.dictionary_name, c, size_m=self.markers.size_of(marker_id))
-            if self.camera is not None:
-                self._marker_pose(det, c, attitude_rad)
+            if ctx is not None:
+                self._marker_pose(det, c, ctx)
             dets.append(det)
         if pooled:
             for board in self.boards:
                 ks = pooled.get(id(board))
                 if ks:
                     det = self._board_pose(board, image, [corners[k] for k in ks],
-                                           ids[ks].reshape(-1, 1), attitude_rad)
+                                           ids[ks].reshape(-1, 1), ctx)
                     if det is not None:
                         dets.append(det)
         return dets
 
     # ------------------------------------------------------------------ pose
 
-    def _up_cam(self, attitude_rad) -> NDArray[np.float64]:
+    def pose_from_corners(self, corners_px, marker_id: int,
+                          attitude_rad: tuple[float, float] | None = None) -> Detection:
+        """The Detection (with pose) of a single marker from its (4, 2) image
+        corners in OpenCV order; needs a camera."""
+        if self.camera is None:
+            from markercli.errors import InputError
+
+            raise InputError("pose needs a camera calibration")
+        c = np.asarray(corners_px, dtype=np.float64).reshape(4, 2)
+        det = Detection(int(marker_id), self.dictionary_name, c, size_m=self.markers.size_of(int(marker_id)))
+        self._marker_pose(det, c, self._frame_context(attitude_rad))
+        return det
+
+    def _frame_context(self, attitude_rad) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Per-frame constants: "up" in the camera frame, and R_level_cam (camera
+        -> heading-aligned level frame) for yaw_to_align."""
         if attitude_rad is None:
-            return self._up_cam_level
+            return self._up_cam_level, self._R_level_cam_level
         roll, pitch = attitude_rad
-        R_ned_body = frames.R_ned_body_from_attitude(roll, pitch, 0.0)
-        return self.R_body_cam.T @ (R_ned_body.T @ _UP_NED)
+        R_level_body = frames.R_level_body_from_attitude(roll, pitch)
+        R_level_cam = R_level_body @ self.R_body_cam
+        # the level frame's z is down, so "up" in the camera is -(third row of R_level_cam)
+        return -R_level_cam[2], R_level_cam
 
-    def _choose(self, rvecs, tvecs, errs, attitude_rad):
-        """Index of the chosen IPPE solution, and the ambiguity (lower/higher error)."""
-        e = [float(x) for x in np.asarray(errs).ravel()]
+    def _choose(self, rvecs, errs, ctx):
+        """Index of the chosen IPPE solution, its R_cam_marker, and the ambiguity (lower/higher error)."""
+        R0 = cv2.Rodrigues(rvecs[0])[0]
         if len(rvecs) == 1:
-            return 0, 0.0
-        ambiguity = min(e) / max(e) if max(e) > 0 else 1.0
+            return 0, R0, 0.0
+        e0, e1 = float(errs[0, 0]), float(errs[1, 0])
+        hi = max(e0, e1)
+        ambiguity = min(e0, e1) / hi if hi > 0 else 1.0
+        R1 = cv2.Rodrigues(rvecs[1])[0]
         if self.pose_prior == "lowest_error":
-            return int(np.argmin(e)), ambiguity
-        up = self._up_cam(attitude_rad)
-        scores = [float(cv2.Rodrigues(r)[0][:, 2] @ up) for r in rvecs]
-        i = int(np.argmax(scores))
-        j = 1 - i
-        # the image itself rules the flat solution out (a marker that is not lying
-        # flat, or a tilted hand-held camera): its error is far above the other's
-        if e[i] > self.flat_reject_ratio * e[j] and e[i] > self.flat_reject_px:
-            i = j
-        return i, ambiguity
+            i = 0 if e0 <= e1 else 1
+        else:
+            up = ctx[0]
+            i = 0 if R0[:, 2] @ up >= R1[:, 2] @ up else 1
+            e_i, e_j = (e0, e1) if i == 0 else (e1, e0)
+            # the image itself rules the flat solution out (a marker that is not lying
+            # flat, or a tilted hand-held camera): its error is far above the other's
+            if e_i > self.flat_reject_ratio * e_j and e_i > self.flat_reject_px:
+                i = 1 - i
+        return i, (R0 if i == 0 else R1), ambiguity
 
-    def _marker_pose(self, det: Detection, c: NDArray[np.float64], attitude_rad) -> None:
-        size = det.size_m
-        n, rvecs, tvecs, errs = cv2.solvePnPGeneric(self._unit_square * size, c, self._K, self._dist,
+    def _marker_pose(self, det: Detection, c: NDArray[np.float64], ctx) -> None:
+        n, rvecs, tvecs, errs = cv2.solvePnPGeneric(self._unit_square * det.size_m, c, self._K, self._dist,
                                                     flags=cv2.SOLVEPNP_IPPE_SQUARE)
         if not n:
             return
-        i, ambiguity = self._choose(rvecs, tvecs, errs, attitude_rad)
-        self._fill_pose(det, rvecs[i].ravel(), tvecs[i].ravel(), float(np.asarray(errs).ravel()[i]),
-                        ambiguity, attitude_rad)
+        i, R_cam_marker, ambiguity = self._choose(rvecs, errs, ctx)
+        self._fill_pose(det, rvecs[i].ravel(), tvecs[i].ravel(), R_cam_marker, float(errs[i, 0]), ambiguity, ctx)
 
-    def _fill_pose(self, det: Detection, rvec, tvec, err: float, ambiguity: float, attitude_rad) -> None:
-        R_cam_marker = cv2.Rodrigues(rvec)[0]
-        R_body_marker = self.R_body_cam @ R_cam_marker
+    def _fill_pose(self, det: Detection, rvec, tvec, R_cam_marker, err: float, ambiguity: float, ctx) -> None:
         offset = self.R_body_cam @ tvec + self.cam_offset_frd_m
-        roll, pitch = attitude_rad if attitude_rad is not None else (0.0, 0.0)
-        R_marker_flu = frames.R_marker_flu_thesis(R_cam_marker, self.R_flu_cam)
-        yaw, pitch_t, roll_t = frames.euler_zyx_from_R(R_marker_flu)
         det.rvec = rvec
         det.tvec = tvec
         det.reprojection_error_px = err
-        det.distance_m = float(math.sqrt(tvec @ tvec))
+        det.distance_m = math.sqrt(float(tvec @ tvec))
         det.marker_offset_frd_m = offset
         det.bearing_deg = math.degrees(math.atan2(offset[1], offset[0]))
-        det.yaw_to_align_deg = frames.wrap_180(math.degrees(frames.yaw_to_align_rad(R_body_marker, roll, pitch)))
-        det.euler_zyx_deg = {"yaw": math.degrees(yaw), "pitch": math.degrees(pitch_t), "roll": math.degrees(roll_t)}
-        det.quaternion_wxyz = frames.quat_wxyz_from_R(R_marker_flu)
+        # = frames.yaw_to_align_rad(R_body_marker, roll, pitch), with R_level_cam computed once per frame
+        x_level = ctx[1] @ R_cam_marker[:, 0]
+        det.yaw_to_align_deg = frames.wrap_180(math.degrees(frames.heading_rad_of(x_level)))
         det.ambiguity = ambiguity
-        det.R_body_marker = R_body_marker
+        det.R_body_marker = self.R_body_cam @ R_cam_marker
+        det.R_marker_flu = frames.R_marker_flu_thesis(R_cam_marker, self.R_flu_cam)
 
-    def _board_pose(self, board: _Board, image, corners, ids, attitude_rad) -> Detection | None:
+    def _board_pose(self, board: _Board, image, corners, ids, ctx) -> Detection | None:
         if board.charuco is not None:
             ch_corners, ch_ids, _, _ = board.charuco.detectBoard(image, markerCorners=corners, markerIds=ids)
             if ch_ids is not None and len(ch_ids) >= 4:
@@ -378,7 +409,7 @@ class MarkerDetector:
         n, rvecs, tvecs, errs = cv2.solvePnPGeneric(obj, img, self._K, self._dist, flags=cv2.SOLVEPNP_IPPE)
         if not n:
             return None
-        i, ambiguity = self._choose(rvecs, tvecs, errs, attitude_rad)
+        i, _, ambiguity = self._choose(rvecs, errs, ctx)
         # many points: polish the chosen solution with Levenberg-Marquardt
         rvec, tvec = cv2.solvePnPRefineLM(obj, img, self._K, self._dist, rvecs[i].copy(), tvecs[i].copy())
         rvec, tvec = rvec.ravel(), tvec.ravel()
@@ -387,7 +418,7 @@ class MarkerDetector:
         outline, _ = cv2.projectPoints(board.outline, rvec, tvec, self._K, self._dist)
         det = Detection(board.spec.first_id, self.dictionary_name, outline.reshape(4, 2), size_m=None,
                         board=board.spec.name, marker_ids=sorted(int(x) for x in ids.ravel()))
-        self._fill_pose(det, rvec, tvec, err, ambiguity, attitude_rad)
+        self._fill_pose(det, rvec, tvec, cv2.Rodrigues(rvec)[0], err, ambiguity, ctx)
         return det
 
 

@@ -134,11 +134,7 @@ def _corners(T_cam_marker, size_m, rng, sigma_px):
 
 
 def _pose_of(det, corners, attitude):
-    from markercli.detect import Detection
-
-    d = Detection(0, "DICT_6X6_250", corners, size_m=0.2)
-    det._marker_pose(d, corners, attitude)
-    return d
+    return det.pose_from_corners(corners, 0, attitude)
 
 
 @pytest.mark.parametrize("roll_deg,pitch_deg", [(0.0, 0.0), (8.0, -6.0)])
@@ -214,9 +210,26 @@ def test_camera_offset_and_forward_mount():
     """A forward-looking camera mounted 0.1 m ahead of the centre of mass sees
     a marker 5 m ahead on a wall-like plane facing the vehicle."""
     veh = VehicleConfig(mount={"pitch_deg": 0.0}, camera_offset_frd_m=[0.1, 0.0, 0.0])
-    det = MarkerDetector(MarkersConfig(size_m=0.3), CAM, veh, pose_prior="lowest_error")
+    det = MarkerDetector(MarkersConfig(size_m=0.2), CAM, veh, pose_prior="lowest_error")
     # marker facing the camera: marker z = -cam z, marker y = -cam y (printed top up)
     T = frames.T_from_R_t(np.diag([1.0, -1.0, -1.0]), [0.0, 0.0, 5.0])
     d = _pose_of(det, _corners(T, 0.2, np.random.default_rng(0), 0.0), None)
     assert d.marker_offset_frd_m == pytest.approx([5.1, 0.0, 0.0], abs=1e-5)
     assert d.bearing_deg == pytest.approx(0.0, abs=1e-4)
+
+
+def test_yaw_to_align_matches_frames_helper_with_attitude():
+    rng = np.random.default_rng(7)
+    veh = VehicleConfig(mount={"pitch_deg": -80.0, "yaw_deg": 10.0, "roll_deg": 3.0})
+    det = MarkerDetector(MarkersConfig(size_m=0.2), CAM, veh)
+    for _ in range(20):
+        roll, pitch, yaw = rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), rng.uniform(-3, 3)
+        R_ned_body = frames.R_ned_body_from_attitude(roll, pitch, yaw)
+        R_ned_cam = R_ned_body @ veh.R_body_cam_matrix()
+        R_ned_marker = frames.R_ned_marker_flat(rng.uniform(-3, 3))
+        T = frames.T_inverse(frames.T_from_R_t(R_ned_cam, [0, 0, -3.0])) @ frames.T_from_R_t(R_ned_marker, [0.2, -0.1, 0])
+        d = _pose_of(det, _corners(T, 0.2, rng, 0.0), (roll, pitch))
+        R_body_marker = veh.R_body_cam_matrix() @ frames.R_from_rvec(d.rvec)
+        assert d.yaw_to_align_deg == pytest.approx(math.degrees(frames.yaw_to_align_rad(R_body_marker, roll, pitch)), abs=1e-9)
+        true_yaw = math.degrees(frames.wrap_pi(frames.heading_rad_of(R_ned_marker[:, 0]) - yaw))
+        assert d.yaw_to_align_deg == pytest.approx(true_yaw, abs=0.1)
