@@ -486,7 +486,7 @@ class FlyMission:
                "north_m": n, "east_m": e, "yaw_deg": frames.wrap_360(math.degrees(tel.yaw_rad)),
                "mode": tel.mode, "state": self.state, "armed": tel.armed}
         if self.truth is not None:
-            t, p, _v, R, _armed, _mode = self.truth()
+            t, p, _v, R, _armed, _mode = _truth_tuple(self.truth())
             row.update(true_t_s=t, true_north_m=p[0], true_east_m=p[1], true_down_m=p[2],
                        true_yaw_deg=frames.wrap_360(math.degrees(frames.attitude_from_R_ned_body(R)[2])))
         self.log.telemetry.write(row)
@@ -865,7 +865,7 @@ class FlyMission:
         wait_s = max(3 * self.m.link_timeout_s, 10.0)
         t0 = time.monotonic()
         hb0 = self.link.heartbeats
-        while time.monotonic() - t0 < wait_s / self.link.time_scale + 1.0:
+        while time.monotonic() - t0 < self.link.wall_s(wait_s) + 1.0:
             if self.stop.is_set():
                 break
             self.link.sleep(0.05)
@@ -909,7 +909,7 @@ class FlyMission:
         truth_ne = None
         if self.truth is not None and self.truth_markers:
             truth_ne = [(tm.north_m, tm.east_m) for tm in self.truth_markers]
-            t, p, _v, R, armed, mode = self.truth()
+            t, p, _v, R, armed, mode = _truth_tuple(self.truth())
             yaw = math.degrees(frames.attitude_from_R_ned_body(R)[2])
             tm = next((m for m in self.truth_markers if m.marker_id == self.tracker.confirmed_id), None)
             if tm is None:
@@ -935,6 +935,13 @@ class FlyMission:
 # ---------------------------------------------------------------------------
 # Simulator helpers (no sim import: they read the world config only)
 # ---------------------------------------------------------------------------
+
+
+def _truth_tuple(t) -> tuple:
+    """(time_s, p_ned_m, v_ned_mps, R_ned_body, armed, mode) of a simulator truth record or tuple."""
+    if hasattr(t, "p_ned_m"):
+        return (t.time_s, np.asarray(t.p_ned_m), np.asarray(t.v_ned_mps), np.asarray(t.R_ned_body), t.armed, t.mode)
+    return tuple(t)
 
 
 def markers_from_world(world) -> MarkersConfig:

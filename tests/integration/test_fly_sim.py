@@ -1,0 +1,276 @@
+"""`markercli fly` end to end: the embedded simulator flown over MAVLink on 127.0.0.1.
+
+Each test flies a real mission: the simulator's vehicle (sim.runner.EmbeddedSim)
+talks MAVLink over UDP; the fly command connects to it exactly as to an external
+vehicle. Short boot times and a high speed-up keep each flight to seconds of wall time.
+Link cuts and ACK denials go through a real UDP relay between the two.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import select
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+import markercli.mavlink_link  # noqa: F401  (MAVLink 2 before pymavlink loads)
+from markercli.cli import main
+from markercli.missions import read_wpl
+from markercli.project_init import example_text
+
+pytest.importorskip("sim.runner")
+
+SPEEDUP = "25"
+FAST_SIM = {"boot_s": 1.0, "ekf_ready_s": 2.0, "rtl_alt_m": 5.0, "rtl_loiter_s": 1.0, "land_alt_low_m": 3.0,
+            "disarm_delay_s": 10.0}
+
+
+def world_file(tmp_path: Path, name: str = "world.yaml", **changes) -> Path:
+    w = yaml.safe_load(example_text("world.yaml"))
+    w["sim"] = {**FAST_SIM, **changes.pop("sim", {})}
+    w.update(changes)
+    p = tmp_path / name
+    p.write_text(yaml.safe_dump(w))
+    return p
+
+
+def summary_of(d: Path) -> dict:
+    return json.loads((d / "summary.json").read_text())
+
+
+def states_of(s: dict) -> list[str]:
+    return [x["state"] for x in s["states"]]
+
+
+def test_marker_found_and_approached(tmp_path, capsys):
+    d = tmp_path / "log"
+    rc = main(["fly", "--world", str(world_file(tmp_path)), "--log-dir", str(d), "--speedup", SPEEDUP])
+    outp = capsys.readouterr().out
+    s = summary_of(d)
+    assert rc == 0, (outp, s["reason"])
+    assert "result: SUCCESS" in outp and "true error (simulator)" in outp
+    assert s["success"] and s["marker_id"] == 7
+    st = states_of(s)
+    for a, b in zip(["CONNECT", "TAKEOFF", "SEARCH", "APPROACH_GPS", "APPROACH_VISUAL", "ALIGN", "DESCEND"],
+                    [x for x in st if x not in ("REACQUIRE",)]):
+        assert a == b, st
+    assert st[-1] == "DONE"
+    tr = s["truth"]
+    assert tr["horizontal_error_m"] <= 0.15, tr
+    assert abs(tr["yaw_error_deg"]) <= 4.0, tr
+    assert abs(-tr["vehicle_down_m"] - 2.0) < 0.3  # final altitude: half the search altitude
+    assert s["final_offset"]["horizontal_m"] <= 0.10
+    # outputs
+    items = read_wpl(d / "plan.waypoints")
+    assert [i.command for i in items] == [16, 178, 16, 16, 16, 16, 16]
+    tel = [json.loads(x) for x in (d / "telemetry.jsonl").read_text().splitlines()]
+    assert {"t_s", "lat", "lon", "rel_alt_m", "yaw_deg", "mode", "state"} <= set(tel[0])
+    assert {r["state"] for r in tel} >= {"SEARCH", "APPROACH_VISUAL", "DESCEND"}
+    dets = [json.loads(x) for x in (d / "detections.jsonl").read_text().splitlines()]
+    assert len(dets) >= 3 and all(r["marker_id"] == 7 for r in dets)
+    assert (d / "flight.png").read_bytes()[:4] == b"\x89PNG"
+    # the tlog holds both directions and pymavlink reads it
+    from pymavlink import mavutil
+
+    mlog = mavutil.mavlink_connection(str(d / "flight.tlog"))
+    types = set()
+    while (m := mlog.recv_match()) is not None:
+        types.add(m.get_type())
+    assert {"HEARTBEAT", "GLOBAL_POSITION_INT", "MISSION_ITEM_INT", "SET_POSITION_TARGET_LOCAL_NED",
+            "SET_POSITION_TARGET_GLOBAL_INT", "COMMAND_LONG", "COMMAND_ACK"} <= types
+
+
+def test_marker_absent_returns_to_launch(tmp_path, capsys):
+    d = tmp_path / "log"
+    rc = main(["fly", "--world", str(world_file(tmp_path, markers=[])), "--log-dir", str(d), "--speedup", SPEEDUP])
+    outp = capsys.readouterr().out
+    s = summary_of(d)
+    assert rc == 1
+    assert "result: FAILED: marker not found" in outp
+    assert "RTL" in states_of(s) and not s["success"]
+    assert s["vehicle_left"]["mode"] in ("RTL", "LAND") or not s["vehicle_left"]["armed"]
+    assert math.hypot(s["truth"]["vehicle_north_m"], s["truth"]["vehicle_east_m"]) < 1.5
+
+
+def test_packet_loss_20_percent(tmp_path, capsys):
+    d = tmp_path / "log"
+    rc = main(["fly", "--world", str(world_file(tmp_path)), "--log-dir", str(d), "--speedup", SPEEDUP,
+               "--packet-loss", "0.2"])
+    s = summary_of(d)
+    assert rc == 0, s["reason"]
+    assert s["truth"]["horizontal_error_m"] <= 0.15
+
+
+# ---------------------------------------------------------------------------
+# A UDP relay between the simulator and `markercli fly --sitl`: cuts the link or
+# rewrites COMMAND_ACKs.
+# ---------------------------------------------------------------------------
+
+
+class Relay(threading.Thread):
+    def __init__(self, fly_port: int, deny_command: int | None = None):
+        super().__init__(daemon=True)
+        self.sim_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sim_side.bind(("127.0.0.1", 0))
+        self.fly_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.fly_side.bind(("127.0.0.1", 0))
+        self.port = self.sim_side.getsockname()[1]
+        self.fly_addr = ("127.0.0.1", fly_port)
+        self.sim_addr = None
+        self.cut = threading.Event()
+        self.done = threading.Event()
+        self.deny_command = deny_command
+        self.denied = 0
+        from pymavlink.dialects.v20 import ardupilotmega as mav2
+
+        self.mav2 = mav2
+        self.parser = mav2.MAVLink(None)
+        self.parser.robust_parsing = True
+
+    def _rewrite(self, data: bytes) -> bytes:
+        if self.deny_command is None:
+            return data
+        out = b""
+        for m in self.parser.parse_buffer(data) or []:
+            if m.get_type() == "COMMAND_ACK" and m.command == self.deny_command:
+                packer = self.mav2.MAVLink(None, srcSystem=m.get_srcSystem(), srcComponent=m.get_srcComponent())
+                m = self.mav2.MAVLink_command_ack_message(m.command, self.mav2.MAV_RESULT_DENIED, 0, 0,
+                                                          m.target_system, m.target_component)
+                self.denied += 1
+                out += m.pack(packer)
+            else:
+                out += m.get_msgbuf()
+        return out
+
+    def run(self) -> None:
+        while not self.done.is_set():
+            r, _, _ = select.select([self.sim_side, self.fly_side], [], [], 0.05)
+            for s in r:
+                data, addr = s.recvfrom(65536)
+                if self.cut.is_set():
+                    continue
+                if s is self.sim_side:
+                    self.sim_addr = addr
+                    self.fly_side.sendto(self._rewrite(data), self.fly_addr)
+                elif self.sim_addr is not None:
+                    self.sim_side.sendto(data, self.sim_addr)
+
+    def close(self) -> None:
+        self.done.set()
+        self.join(1.0)
+        self.sim_side.close()
+        self.fly_side.close()
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _fly_through_relay(tmp_path, relay_action, deny_command=None):
+    """Run the embedded sim behind a relay and `fly --sitl` in a thread; relay_action(sim, relay)
+    runs in the test thread while the mission flies. Returns (rc, summary, sim truth at the end)."""
+    from markercli.config import VehicleConfig, load_world
+    from sim.runner import EmbeddedSim
+
+    wp = world_file(tmp_path)
+    fly_port = _free_port()
+    relay = Relay(fly_port, deny_command)
+    relay.start()
+    sim = EmbeddedSim(load_world(wp), VehicleConfig(), connection=f"udpout:127.0.0.1:{relay.port}",
+                      speedup=float(SPEEDUP), packet_loss=0.0, camera=False)
+    d = tmp_path / "log"
+    res = {}
+
+    def fly():
+        res["rc"] = main(["fly", "--sitl", f"udpin:127.0.0.1:{fly_port}", "--camera-source", "sim",
+                          "--world", str(wp), "--log-dir", str(d), "--speedup", SPEEDUP])
+
+    t = threading.Thread(target=fly, daemon=True)
+    sim.start()
+    try:
+        t.start()
+        relay_action(sim, relay)
+        t.join(120)
+        assert not t.is_alive(), "fly did not finish"
+        truth = sim.truth()
+    finally:
+        sim.stop()
+        relay.close()
+    return res["rc"], summary_of(d), truth, relay
+
+
+def _wait_airborne(sim, min_alt_m=3.0, timeout_s=60.0):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        t = sim.truth()
+        if t.armed and -t.p_ned_m[2] > min_alt_m:
+            return
+        time.sleep(0.02)
+    raise AssertionError("the vehicle never took off")
+
+
+def test_link_cut_mid_flight_commands_failsafe_on_return(tmp_path):
+    def action(sim, relay):
+        _wait_airborne(sim)
+        relay.cut.set()
+        time.sleep(1.5)  # > link_timeout_s (3 s) of vehicle time at this speed-up, and > 1 s wall
+        relay.cut.clear()
+
+    rc, s, truth, _ = _fly_through_relay(tmp_path, action)
+    assert rc == 1
+    assert s["link_lost"] and "link lost" in s["reason"]
+    assert "link came back, vehicle switched to LOITER" in s["reason"], s["reason"]
+    assert truth.mode == "LOITER" and truth.armed  # still flying, holding
+
+
+def test_ack_denial_ends_in_a_safe_mode(tmp_path):
+    from pymavlink.dialects.v20 import ardupilotmega as mav2
+
+    rc, s, truth, relay = _fly_through_relay(tmp_path, lambda sim, relay: None,
+                                             deny_command=mav2.MAV_CMD_CONDITION_YAW)
+    assert relay.denied >= 1
+    assert rc == 1
+    assert "vehicle refused MAV_CMD_CONDITION_YAW: DENIED" in s["reason"], s["reason"]
+    assert "LOITER" in s["reason"]
+    assert truth.mode == "LOITER" and truth.armed
+
+
+def test_ctrl_c_loiters_and_reports(tmp_path):
+    d = tmp_path / "log"
+    exe = Path(sys.executable).with_name("markercli")
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "markercli.cli"]
+    proc = subprocess.Popen(cmd + ["fly", "--world", str(world_file(tmp_path)), "--log-dir", str(d),
+                                   "--speedup", SPEEDUP], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, cwd=tmp_path)
+    try:
+        t0 = time.monotonic()
+        ev = d / "events.jsonl.part"
+        while time.monotonic() - t0 < 90:
+            if ev.exists() and '"to":"SEARCH"' in ev.read_text():
+                break
+            if proc.poll() is not None:
+                break
+            time.sleep(0.05)
+        assert proc.poll() is None, proc.communicate()
+        proc.send_signal(signal.SIGINT)
+        outp, errp = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 1, errp
+    assert "interrupted" in outp and "vehicle switched to LOITER" in outp
+    assert "vehicle left at" in outp and "mode LOITER" in outp
+    s = summary_of(d)
+    assert s["final_state"] == "ABORTED" and s["vehicle_left"]["mode"] == "LOITER"
