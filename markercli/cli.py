@@ -43,13 +43,24 @@ def project_of(ctx: typer.Context) -> Project:
     return root.obj
 
 
-def _command_params(group, path: list[str]) -> set[str] | None:
+def _command_params(group, path: list[str]) -> dict[str, str] | None:
+    """Option names a command accepts in `defaults` -> click parameter names:
+    the long flag as in --help (``json`` for ``--json`` even when the Python
+    parameter is ``json_out``) and the parameter name itself."""
     cmd = group
     for name in path:
         if name not in getattr(cmd, "commands", {}):
             return None
         cmd = cmd.commands[name]
-    return {p.name for p in cmd.params if p.name}
+    names: dict[str, str] = {}
+    for p in cmd.params:
+        if not p.name:
+            continue
+        names[p.name] = p.name
+        for opt in getattr(p, "opts", []):
+            if opt.startswith("--"):
+                names[opt[2:].replace("-", "_")] = p.name
+    return names
 
 
 def _default_map(group, project: Project) -> dict:
@@ -66,8 +77,8 @@ def _default_map(group, project: Project) -> dict:
         for name in path:
             node = node.setdefault(name, {})
         for key, value in (values or {}).items():
-            pname = key.replace("-", "_").lstrip("_")
-            if pname not in params:
+            pname = params.get(key.replace("-", "_").lstrip("_"))
+            if pname is None:
                 problems.append(f"{src}: defaults.{cmd_path}.{key}: '{cmd_path}' has no option --{key.replace('_', '-')}")
             else:
                 node[pname] = value
@@ -111,7 +122,7 @@ def _root(
 
 @app.command()
 def init(
-    folder: Annotated[Path, typer.Argument(help="Folder to write the starter files into.", file_okay=False)] = Path("."),
+    folder: Annotated[Path, typer.Argument(help="Folder to write the starter files into.")] = Path("."),
     force: Annotated[bool, typer.Option("--force", help="Overwrite files that already exist.")] = False,
 ) -> None:
     """Write a commented starter markercli.yaml and example config files."""
