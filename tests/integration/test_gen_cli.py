@@ -142,6 +142,15 @@ def test_project_defaults_apply_to_gen(here, run_cli):
         assert im.info["dpi"] == pytest.approx((72, 72), abs=0.05)
 
 
+def test_project_defaults_use_the_option_names_of_help(here, run_cli):
+    """`id` is --id (Python parameter marker_id), `size-mm` and `size_mm` both work."""
+    (here / "markercli.yaml").write_text("defaults:\n  gen marker: {id: 9, size-mm: 30, output: d.svg}\n")
+    r = run_cli("gen", "marker")
+    assert r.code == 0, r.err
+    m = config.load_markers(here / "d.yaml")
+    assert (m.target_ids, m.size_m) == ([9], 0.03)
+
+
 def test_project_defaults_unknown_option_is_an_error(here, run_cli):
     (here / "markercli.yaml").write_text("defaults:\n  gen marker:\n    dpii: 150\n")
     r = run_cli("gen", "marker", "--id", "3", "--size-mm", "30", "-o", "m.png")

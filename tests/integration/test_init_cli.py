@@ -1,0 +1,95 @@
+"""`markercli init`, `--version`, and project-file errors through the real CLI."""
+
+from __future__ import annotations
+
+import pytest
+
+from markercli import __version__, config
+from markercli.project_init import example_names, example_text
+
+
+@pytest.fixture
+def here(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    return tmp_path
+
+
+def test_init_writes_the_examples_and_they_load(here, run_cli, examples_dir):
+    r = run_cli("init", "proj")
+    assert r.code == 0, r.err
+    names = sorted(p.name for p in (here / "proj").iterdir())
+    assert names == example_names() == sorted(p.name for p in examples_dir.glob("*.yaml"))
+    for name in names:
+        assert (here / "proj" / name).read_text() == (examples_dir / name).read_text() == example_text(name)
+        assert f"wrote proj/{name}" in r.out
+    project = config.load_project(here / "proj" / "markercli.yaml")
+    assert config.load_camera(project.require("camera")).width == 640
+    assert config.load_markers(project.require("markers")).dictionary == "DICT_6X6_250"
+
+
+def test_init_keeps_existing_files_unless_forced(here, run_cli):
+    assert run_cli("init").code == 0
+    (here / "markers.yaml").write_text("size_m: 0.5\n")
+    r = run_cli("init")
+    assert r.code == 0
+    assert "kept existing markers.yaml" in r.err
+    assert (here / "markers.yaml").read_text() == "size_m: 0.5\n"
+    r = run_cli("init", "--force")
+    assert r.code == 0 and "wrote markers.yaml" in r.out
+    assert (here / "markers.yaml").read_text() == example_text("markers.yaml")
+
+
+def test_commands_run_in_an_initialised_folder(here, run_cli):
+    """The starter markercli.yaml (its defaults too) is valid for the real commands."""
+    assert run_cli("init").code == 0
+    r = run_cli("gen", "marker", "--id", "7", "--size-mm", "40", "-o", "m.svg")
+    assert r.code == 0, r.err
+
+
+def test_init_into_a_file_is_exit_2(here, run_cli):
+    (here / "afile").write_text("x")
+    r = run_cli("init", "afile")
+    assert r.code == 2
+    assert r.err_lines == ["error: afile is a file, expected a folder"]
+
+
+def test_bad_project_file_is_exit_2_one_line_per_problem(here, run_cli):
+    (here / "markercli.yaml").write_text("camrea: cams/gopro.yaml\nworld: w.yaml\nmission: [1, 2]\n")
+    r = run_cli("init", "sub")
+    assert r.code == 2
+    assert len(r.err_lines) == 2, r.err
+    assert all(line.startswith("error: ") and "markercli.yaml: " in line for line in r.err_lines)
+    assert any("camrea: unknown key" in line for line in r.err_lines)
+    assert any("mission:" in line for line in r.err_lines)
+    assert not (here / "sub").exists()
+
+
+def test_project_defaults_for_unknown_command(here, run_cli):
+    (here / "markercli.yaml").write_text("defaults:\n  genn marker: {dpi: 100}\n")
+    r = run_cli("init", "sub")
+    assert r.code == 2
+    assert len(r.err_lines) == 1 and "defaults.genn marker: no such command" in r.err_lines[0]
+
+
+def test_config_flag(here, run_cli):
+    r = run_cli("--config", "nope.yaml", "init", "sub")
+    assert r.code == 2
+    assert r.err_lines == ["error: nope.yaml: project file not found (from --config)"]
+    (here / "p.yaml").write_text("defaults:\n  gen marker: {dpi: 123}\n")
+    r = run_cli("--config", "p.yaml", "gen", "marker", "--id", "1", "--size-mm", "20", "-o", "m.png")
+    assert r.code == 0, r.err
+    from PIL import Image
+
+    with Image.open(here / "m.png") as im:
+        assert im.info["dpi"] == pytest.approx((123, 123), abs=0.05)
+
+
+def test_version_and_help(run_cli):
+    r = run_cli("--version")
+    assert r.code == 0 and r.out.strip() == f"markercli {__version__}"
+    r = run_cli("--help")
+    assert r.code == 0
+    for cmd in ("init", "gen"):
+        assert cmd in r.out
+    r = run_cli("init", "--help")
+    assert r.code == 0 and "--force" in r.out
