@@ -168,3 +168,31 @@ def other_camera_view(seed: int, board: Board | None = None) -> SyntheticView:
     K = np.array([[430.0, 0.0, 300.0], [0.0, 430.0, 260.0], [0.0, 0.0, 1.0]])
     cam = Camera(K=K, dist=np.array([0.25, -0.1, 0.0, 0.0, 0.0]), width=640, height=480)
     return synthetic_views(1, seed, cam, board, max_tilt_deg=45.0)[0]
+
+
+def plane_views(texture: np.ndarray, size_m: tuple[float, float], n: int, seed: int, cam: Camera | None = None,
+                depth_m: tuple[float, float] = (0.25, 0.5), max_tilt_deg: float = 40.0,
+                noise_sigma: float = 2.0) -> list[np.ndarray]:
+    """`n` grayscale renders of any printed picture (e.g. a `markercli gen` PNG page).
+
+    The plane's centre lands anywhere in the central 70 % of the image at a
+    seeded random depth and tilt, so parts of a large board may leave the
+    frame (partial views: what ChArUco allows).
+    """
+    cam = cam or true_camera()
+    rng = np.random.default_rng(seed)
+    plane_base = rot_x(math.pi)  # plane z (out of the print) toward the camera, texture top up
+    out = []
+    for _ in range(n):
+        axis = rng.normal(size=3)
+        axis[2] *= 0.3
+        axis /= np.linalg.norm(axis)
+        R = R_from_rvec(axis * math.radians(rng.uniform(5.0, max_tilt_deg))) @ plane_base
+        u, v = rng.uniform(0.15, 0.85) * cam.width, rng.uniform(0.15, 0.85) * cam.height
+        t = np.linalg.solve(cam.K, np.array([u, v, 1.0])) * rng.uniform(*depth_m)
+        plane = TexturedPlane(texture, np.eye(4), size_m)
+        img = render([plane], cam, T_inverse(T_from_R_t(R, t)), background_bgr=(110, 110, 110))
+        gray = cv2.GaussianBlur(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(np.float32), (0, 0), 0.6)
+        gray += rng.normal(0.0, noise_sigma, gray.shape).astype(np.float32)
+        out.append(np.clip(gray, 0, 255).astype(np.uint8))
+    return out

@@ -221,3 +221,41 @@ def test_project_defaults_for_calibrate_run(run_cli, tmp_path, monkeypatch):
     r = run_cli("calibrate", str(DATA / "left0*.jpg"))
     assert r.code == 0, r.err
     assert load_camera(tmp_path / "from_defaults.yaml").calibration.target["cols"] == 9
+
+
+def test_gen_charuco_board_rendered_partially_calibrates(run_cli, tmp_path, monkeypatch):
+    """End to end: `gen charuco` PNG + its target YAML, seen by a known camera, partly out of view."""
+    from PIL import Image
+
+    monkeypatch.chdir(tmp_path)
+    r = run_cli("gen", "charuco", "--squares-x", "7", "--squares-y", "5", "--square-mm", "30", "--marker-mm", "22",
+                "-d", "DICT_5X5_100", "-o", "board.png", "--dpi", "150")
+    assert r.code == 0, r.err
+    dpi = Image.open("board.png").info["dpi"][0]
+    page = cv2.imread("board.png")
+    size_m = (page.shape[1] / dpi * 0.0254, page.shape[0] / dpi * 0.0254)
+    shots = tmp_path / "shots"
+    shots.mkdir()
+    for i, img in enumerate(calib_synth.plane_views(page, size_m, 15, seed=6)):
+        cv2.imwrite(str(shots / f"view{i:02d}.png"), img)
+    r = run_cli("calibrate", "shots", "--target", "board.yaml", "-o", "cam.yaml")
+    assert r.code == 0, r.err
+    cam = load_camera("cam.yaml")
+    true = calib_synth.true_camera()
+    assert cam.fx == pytest.approx(true.fx, rel=0.01) and cam.fy == pytest.approx(true.fy, rel=0.01)
+    assert abs(cam.cx - true.cx) < 3 and abs(cam.cy - true.cy) < 3
+    assert abs(cam.dist[0] - true.dist[0]) < 0.03
+    # some views saw only part of the board (6 x 4 = 24 inner corners when whole)
+    from markercli.calibrate import Detector
+    from markercli.config import load_target
+
+    det = Detector(load_target("board.yaml"))
+    counts = [len(det.detect(cv2.imread(str(p), cv2.IMREAD_GRAYSCALE))[0]) for p in sorted(shots.glob("*.png"))]
+    assert min(counts) < 24 and max(counts) == 24
+
+
+def test_bad_report_name_is_refused_before_any_work(run_cli, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    r = run_cli("calibrate", str(DATA / "left*.jpg"), *CHESS_ARGS, "--report", "report.txt")
+    assert r.code == 2 and "--report" in _one_error(r)
+    assert not (tmp_path / "camera.yaml").exists()
