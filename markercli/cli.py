@@ -317,6 +317,9 @@ def calibrate_run(
                                                    "level (0 = off).")] = 2.0,
     sb: Annotated[bool, typer.Option("--sb", help="Chessboard: use findChessboardCornersSB (more robust to blur "
                                      "and lighting) instead of findChessboardCorners + cornerSubPix.")] = False,
+    edge_blur_ratio: Annotated[float, typer.Option("--edge-blur-ratio", min=0.0, help="Chessboards: drop views "
+                                                   "whose edges are wider (blurrier) than this x the median "
+                                                   "(0 = off).")] = 2.0,
     outlier_ratio: Annotated[float, typer.Option("--outlier-ratio", min=0.0, help="Drop views whose RMS exceeds "
                                                  "this x the median RMS, then solve again (0 = keep all).")] = 3.0,
     min_views: Annotated[int, typer.Option("--min-views", min=3, help="Fewest usable views to accept.")] = 5,
@@ -350,7 +353,7 @@ def calibrate_run(
     paths = cal.expand_inputs(inputs)
     opts = cal.CalibrateOptions(model=model, every=every, blur_ratio=blur_ratio, min_sharpness=min_sharpness,
                                 duplicate_level=duplicate_level, sb=sb, outlier_ratio=outlier_ratio,
-                                min_views=min_views)
+                                min_views=min_views, edge_blur_ratio=edge_blur_ratio)
     err.print(f"target: {cal.describe_target(tgt)}")
     with Progress(TextColumn("reading"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   TextColumn("{task.description}"), console=err, transient=True) as progress:

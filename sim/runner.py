@@ -18,8 +18,6 @@ loops and the MAVLink endpoint at about 80 Hz, and the camera at
 
 from __future__ import annotations
 
-import csv
-import io
 import math
 import threading
 import time
@@ -28,10 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from markercli import frames
-from markercli.config import Camera, HomeSpec, VehicleConfig, WorldConfig, save_camera
+from markercli.config import Camera, HomeSpec, VehicleConfig, WorldConfig
 from markercli.errors import InputError
-from markercli.fileio import atomic_path, atomic_write_text
 from sim.autopilot import Autopilot
 from sim.dynamics import QuadDynamics, Wind
 from sim.mavlink_endpoint import MavlinkEndpoint
@@ -97,7 +93,7 @@ class Simulation:
         self._next_frame_t = 0.0
         self.frames_rendered = 0
         self.record_dir = Path(record_dir) if record_dir is not None else None
-        self._record_rows: list[list] = []
+        self._recorder = None
         try:
             if connection:
                 self.endpoint = MavlinkEndpoint(self.ap, connection, packet_loss,
@@ -176,12 +172,8 @@ class Simulation:
         self.dyn.close()
         if self.camera is not None and hasattr(self.camera, "close"):
             self.camera.close()
-        if self.record_dir is not None and self._record_rows:
-            buf = io.StringIO()
-            wr = csv.writer(buf)
-            wr.writerow(["file", "time_s", "north_m", "east_m", "down_m", "roll_deg", "pitch_deg", "yaw_deg"])
-            wr.writerows(self._record_rows)
-            atomic_write_text(self.record_dir / "frames.csv", buf.getvalue())
+        if self._recorder is not None:
+            self._recorder.close()
 
     def __enter__(self) -> Simulation:
         return self
@@ -204,28 +196,16 @@ class Simulation:
         self._next_frame_t += 1.0 / self.world.camera_rate_hz
         if self._next_frame_t <= t:   # never queue a backlog of frames
             self._next_frame_t = t + 1.0 / self.world.camera_rate_hz
-        if self.record_dir is not None:
-            self._record(self._frame)
+        if self._recorder is not None:
+            self._recorder.write(image, t, self._frame.p_ned_m, self._frame.R_ned_body)
 
     def _start_recording(self) -> None:
-        d = self.record_dir
-        if d.exists() and not d.is_dir():
-            raise InputError(f"{d}: --record needs a folder, this is a file")
-        d.mkdir(parents=True, exist_ok=True)
-        save_camera(self.camera_model(), d / "camera.yaml", "Camera of the markercli simulator's renderer")
+        if self.camera is None:
+            raise InputError("--record needs the camera (sim.camera), but the camera is off")
+        from sim.camera import FrameRecorder
 
-    def _record(self, frame: SimFrame) -> None:
-        import cv2
-
-        name = f"frame_{self.frames_rendered:06d}.png"
-        with atomic_path(self.record_dir / name) as tmp:
-            if not cv2.imwrite(str(tmp), frame.image):
-                raise InputError(f"{self.record_dir / name}: cannot write the frame")
-        roll, pitch, yaw = frames.attitude_from_R_ned_body(frame.R_ned_body)
-        p = frame.p_ned_m
-        self._record_rows.append([name, f"{frame.time_s:.3f}", f"{p[0]:.4f}", f"{p[1]:.4f}", f"{p[2]:.4f}",
-                                  f"{math.degrees(roll):.3f}", f"{math.degrees(pitch):.3f}",
-                                  f"{math.degrees(yaw):.3f}"])
+        self._recorder = FrameRecorder(self.record_dir)
+        self.camera.write_camera_yaml(self.record_dir / "camera.yaml")
 
 
 class EmbeddedSim:
@@ -319,3 +299,35 @@ class EmbeddedSim:
                     win_wall, win_sim = now, sim.time_s
         except BaseException as exc:  # noqa: BLE001 - reported through .error, the thread must end cleanly
             self._error = exc
+        finally:
+            elapsed = time.monotonic() - wall0
+            if self.achieved_speedup == 0.0 and elapsed > 0:
+                self.achieved_speedup = (sim.time_s - sim0) / elapsed
+
+
+def serve(world: WorldConfig, vehicle: VehicleConfig | None, connection: str, speedup: float = 1.0,
+          packet_loss: float = 0.0, camera: bool = True, record_dir: Path | None = None,
+          duration_s: float | None = None, status=None, status_every_s: float = 5.0) -> EmbeddedSim:
+    """Run the simulator until `duration_s` of sim time (None: until Ctrl-C).
+
+    `status(sim)` is called every `status_every_s` wall seconds. Returns the
+    stopped EmbeddedSim (for its figures). KeyboardInterrupt stops it cleanly.
+    """
+    es = EmbeddedSim(world, vehicle, connection, speedup, packet_loss, camera, record_dir)
+    try:
+        es.start()
+        last = time.monotonic()
+        while True:
+            time.sleep(0.05)
+            if es.error is not None:
+                raise es.error
+            if duration_s is not None and es.time_s >= duration_s:
+                break
+            if status is not None and time.monotonic() - last >= status_every_s:
+                last = time.monotonic()
+                status(es)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        es.stop()
+    return es

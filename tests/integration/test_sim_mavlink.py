@@ -1,0 +1,469 @@
+"""The simulator over real UDP on 127.0.0.1 with a plain pymavlink client.
+
+Most tests run the simulator in lockstep (the client and the simulator share
+this thread: send, step, read), so they are deterministic and run as fast as
+the machine allows; the packet-loss test runs the threaded EmbeddedSim.
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import time
+
+import numpy as np
+import pytest
+from pymavlink import mavutil
+
+from markercli import frames, geodesy
+from markercli.config import WorldConfig
+from sim.runner import EmbeddedSim, Simulation
+
+M = mavutil.mavlink
+FAST = {"boot_s": 1.0, "ekf_ready_s": 2.0, "rtl_alt_m": 6.0, "rtl_loiter_s": 1.0, "land_alt_low_m": 2.0}
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def world(**sim) -> WorldConfig:
+    return WorldConfig.model_validate({"seed": 3, "sim": {**FAST, **sim}})
+
+
+class Client:
+    """A plain pymavlink ground station listening where the simulator sends (udpin)."""
+
+    def __init__(self, port: int):
+        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255,
+                                               source_component=190)
+        self.last: dict[str, object] = {}
+        self.log: list = []
+
+    def pump(self) -> None:
+        while True:
+            m = self.conn.recv_match(blocking=False)
+            if m is None:
+                return
+            if m.get_type() == "BAD_DATA":
+                continue
+            self.last[m.get_type()] = m
+            self.log.append(m)
+
+    def of(self, kind: str) -> list:
+        return [m for m in self.log if m.get_type() == kind]
+
+    def close(self) -> None:
+        self.conn.close()
+
+
+class Lockstep:
+    """A Simulation plus a Client, stepped together."""
+
+    def __init__(self, w: WorldConfig, packet_loss: float = 0.0):
+        port = free_port()
+        self.client = Client(port)
+        self.sim = Simulation(w, connection=f"udpout:127.0.0.1:{port}", packet_loss=packet_loss, camera=False)
+        self.mav = self.client.conn.mav
+        self.sim.run_for(0.1)
+        self.pump()
+
+    def pump(self) -> None:
+        self.client.pump()
+
+    def until(self, pred, timeout_s: float) -> bool:
+        def check(_sim) -> bool:
+            self.pump()
+            return bool(pred())
+        return self.sim.run_until(check, timeout_s)
+
+    def command(self, cmd: int, *params: float, timeout_s: float = 2.0) -> int | None:
+        """COMMAND_LONG; the MAV_RESULT of its COMMAND_ACK (None if no ack came)."""
+        p = list(params) + [0.0] * (7 - len(params))
+        n0 = len(self.client.log)
+        self.mav.command_long_send(1, 1, cmd, 0, *p)
+        acks: list = []
+
+        def got() -> bool:
+            acks[:] = [m for m in self.client.log[n0:] if m.get_type() == "COMMAND_ACK" and m.command == cmd]
+            return bool(acks)
+        self.until(got, timeout_s)
+        return acks[0].result if acks else None
+
+    def set_mode(self, mode: str, timeout_s: float = 3.0) -> bool:
+        """Re-send SET_MODE until HEARTBEAT shows it, like a careful ground station."""
+        num = self.client.conn.mode_mapping()[mode] if self.client.conn.mode_mapping() else None
+        num = {"STABILIZE": 0, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9}[mode] if num is None else num
+        end = self.sim.time_s + timeout_s
+        while self.sim.time_s < end:
+            self.mav.set_mode_send(1, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, num)
+            if self.until(lambda: self.hb() is not None and self.hb().custom_mode == num, 1.2):
+                return True
+        return False
+
+    def hb(self):
+        return self.client.last.get("HEARTBEAT")
+
+    def armed(self) -> bool:
+        hb = self.hb()
+        return bool(hb and hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+
+    def rel_alt(self) -> float:
+        return self.client.last["GLOBAL_POSITION_INT"].relative_alt / 1000.0
+
+    def close(self) -> None:
+        self.sim.close()
+        self.client.close()
+
+
+@pytest.fixture
+def ls():
+    run = Lockstep(world())
+    yield run
+    run.close()
+
+
+def square_mission(home_lat: float, home_lon: float, alt_m: float = 4.0) -> list[tuple[float, float, float]]:
+    """The thesis's mission (ch. 5.1): five waypoints on a square of side 8 m around home."""
+    corners = [(4, -4), (4, 4), (-4, 4), (-4, -4), (4, -4)]
+    return [(*geodesy.offset_ned(home_lat, home_lon, n, e), alt_m) for n, e in corners]
+
+
+def upload(run: Lockstep, items: list[tuple[float, float, float]], timeout_s: float = 10.0) -> int | None:
+    """Mission upload as a ground station does it (item 0 = home placeholder); the MISSION_ACK type."""
+    mav = run.mav
+    n0 = len(run.client.log)
+    mav.mission_count_send(1, 1, len(items) + 1, M.MAV_MISSION_TYPE_MISSION)
+    end = run.sim.time_s + timeout_s
+    done = None
+    served = n0
+    while run.sim.time_s < end and done is None:
+        run.sim.step(3)
+        run.pump()
+        for m in run.client.log[served:]:
+            if m.get_type() in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
+                seq = m.seq
+                if seq == 0:
+                    lat, lon, alt = run.sim.home.lat_deg, run.sim.home.lon_deg, 0.0
+                    cmd, frame = M.MAV_CMD_NAV_WAYPOINT, M.MAV_FRAME_GLOBAL
+                else:
+                    lat, lon, alt = items[seq - 1]
+                    cmd, frame = M.MAV_CMD_NAV_WAYPOINT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+                mav.mission_item_int_send(1, 1, seq, frame, cmd, 0, 1, 0, 0, 0, 0, int(round(lat * 1e7)),
+                                          int(round(lon * 1e7)), alt, M.MAV_MISSION_TYPE_MISSION)
+            elif m.get_type() == "MISSION_ACK":
+                done = m.type
+        served = len(run.client.log)
+    return done
+
+
+def takeoff(run: Lockstep, alt_m: float = 4.0) -> None:
+    assert run.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 100000) == M.MAV_RESULT_ACCEPTED
+    assert run.until(lambda: run.sim.ap.ekf_ready, 5.0)
+    assert run.set_mode("GUIDED")
+    assert run.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+    assert run.until(run.armed, 2.0)
+    assert run.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt_m) == M.MAV_RESULT_ACCEPTED
+    assert run.until(lambda: abs(run.rel_alt() - alt_m) < 0.15 and np.linalg.norm(run.sim.truth().v_ned_mps) < 0.2,
+                     20.0)
+
+
+def test_thesis_scenario_over_udp(ls):
+    """Arm, take off to 4 m, fly the thesis's square in AUTO, GUIDED BODY_OFFSET_NED move,
+    CONDITION_YAW relative, RTL and land, disarm."""
+    run = ls
+    takeoff(run, 4.0)
+    t = run.sim.truth()
+    assert abs(-t.p_ned_m[2] - 4.05) < 0.15
+
+    home = run.sim.home
+    wps = square_mission(home.lat_deg, home.lon_deg)
+    assert upload(run, wps) == M.MAV_MISSION_ACCEPTED
+    # download it back: item 0 is home, the rest round-trip exactly
+    run.mav.mission_request_list_send(1, 1)
+    assert run.until(lambda: "MISSION_COUNT" in run.client.last, 2.0)
+    assert run.client.last["MISSION_COUNT"].count == 6
+    got = {}
+    for seq in range(6):
+        run.mav.mission_request_int_send(1, 1, seq)
+        assert run.until(lambda: any(m.seq == seq for m in run.client.of("MISSION_ITEM_INT")), 2.0)
+        got[seq] = [m for m in run.client.of("MISSION_ITEM_INT") if m.seq == seq][-1]
+    run.mav.mission_ack_send(1, 1, M.MAV_MISSION_ACCEPTED)
+    assert abs(got[0].x / 1e7 - run.sim.ap.home_lat_deg) < 1e-7 and got[0].frame == M.MAV_FRAME_GLOBAL
+    for seq in range(1, 6):
+        assert got[seq].x == int(round(wps[seq - 1][0] * 1e7)) and got[seq].y == int(round(wps[seq - 1][1] * 1e7))
+        assert got[seq].z == pytest.approx(4.0)
+
+    # fly it in AUTO: every waypoint reached in order, at the right place
+    reached_at: dict[int, np.ndarray] = {}
+    assert run.set_mode("AUTO")
+
+    def all_reached() -> bool:
+        for m in run.client.of("MISSION_ITEM_REACHED"):
+            reached_at.setdefault(m.seq, run.sim.truth().p_ned_m.copy())
+        return 5 in reached_at
+    assert run.until(all_reached, 90.0)
+    assert sorted(reached_at) == [1, 2, 3, 4, 5]
+    corners = [(4, -4), (4, 4), (-4, 4), (-4, -4), (4, -4)]
+    for seq, (n, e) in enumerate(corners, start=1):
+        p = reached_at[seq]
+        assert math.hypot(p[0] - n, p[1] - e) < 0.5, (seq, p)
+        assert abs(-p[2] - 4.05) < 0.3
+    assert max(abs(m.seq) for m in run.client.of("MISSION_ITEM_REACHED")) == 5
+
+    # GUIDED: move 3 m forward and 2 m right of the current position and heading
+    assert run.set_mode("GUIDED")
+    run.sim.run_for(2.0)
+    t0 = run.sim.truth()
+    _, _, yaw0 = frames.attitude_from_R_ned_body(t0.R_ned_body)
+    mask = 0b110111111000  # position only, ignore yaw and yaw rate
+    run.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_BODY_OFFSET_NED, mask, 3.0, 2.0, 0.0,
+                                               0, 0, 0, 0, 0, 0, 0, 0)
+    expect = t0.p_ned_m + frames.rot_z(yaw0) @ np.array([3.0, 2.0, 0.0])
+    assert run.until(lambda: np.linalg.norm(run.sim.truth().p_ned_m - expect) < 0.15 and
+                     np.linalg.norm(run.sim.truth().v_ned_mps) < 0.1, 20.0)
+
+    # CONDITION_YAW relative +90 deg (clockwise) at 30 deg/s
+    _, _, yaw1 = frames.attitude_from_R_ned_body(run.sim.truth().R_ned_body)
+    assert run.command(M.MAV_CMD_CONDITION_YAW, 90, 30, 1, 1) == M.MAV_RESULT_ACCEPTED
+    run.sim.run_for(1.0)
+    _, _, yaw_mid = frames.attitude_from_R_ned_body(run.sim.truth().R_ned_body)
+    assert 10 < math.degrees(frames.wrap_pi(yaw_mid - yaw1)) < 50    # turning at about 30 deg/s
+    run.sim.run_for(4.0)
+    _, _, yaw2 = frames.attitude_from_R_ned_body(run.sim.truth().R_ned_body)
+    assert math.degrees(frames.wrap_pi(yaw2 - yaw1)) == pytest.approx(90.0, abs=2.0)
+
+    # RTL: climbs to RTL_ALT, returns, lands at home and disarms
+    assert run.command(M.MAV_CMD_NAV_RETURN_TO_LAUNCH) == M.MAV_RESULT_ACCEPTED
+    assert run.until(lambda: run.hb().custom_mode == 6, 2.0)
+    peak = [0.0]
+
+    def landed_disarmed() -> bool:
+        peak[0] = max(peak[0], -run.sim.truth().p_ned_m[2])
+        return not run.armed()
+    assert run.until(landed_disarmed, 60.0)
+    t = run.sim.truth()
+    assert peak[0] == pytest.approx(6.05, abs=0.3)
+    assert math.hypot(t.p_ned_m[0], t.p_ned_m[1]) < 0.3
+    assert abs(t.p_ned_m[2] + 0.05) < 0.05
+    texts = [m.text for m in run.client.of("STATUSTEXT")]
+    assert "Land complete" in texts and any(s.startswith("Disarming motors") for s in texts)
+
+
+def test_denials_and_bad_input():
+    run = Lockstep(world(boot_s=2.0, ekf_ready_s=4.0))
+    try:
+        # start-up: arming fails, a mode change is ignored (no ACK, HEARTBEAT unchanged)
+        assert run.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_FAILED
+        run.mav.set_mode_send(1, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4)
+        run.sim.run_for(1.2)
+        run.pump()
+        assert run.hb().custom_mode == 0
+        assert not [m for m in run.client.of("COMMAND_ACK") if m.command == M.MAVLINK_MSG_ID_SET_MODE]
+        # little streams until asked
+        assert "GLOBAL_POSITION_INT" not in run.client.last and "SYS_STATUS" not in run.client.last
+        assert run.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_SYS_STATUS, 200000) == M.MAV_RESULT_ACCEPTED
+        assert run.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_EKF_STATUS_REPORT, 500000) == M.MAV_RESULT_ACCEPTED
+        assert run.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1000) == M.MAV_RESULT_FAILED
+        run.sim.run_for(0.3)
+        run.pump()
+        assert not run.client.last["SYS_STATUS"].onboard_control_sensors_health & M.MAV_SYS_STATUS_SENSOR_GPS
+        # take-off while disarmed: DENIED; unknown command: UNSUPPORTED
+        assert run.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 4) == M.MAV_RESULT_DENIED
+        assert run.command(M.MAV_CMD_DO_DIGICAM_CONTROL) == M.MAV_RESULT_UNSUPPORTED
+        assert run.until(lambda: run.sim.ap.booted, 3.0)
+        run.sim.run_for(0.3)
+        run.pump()
+        assert run.client.last["SYS_STATUS"].onboard_control_sensors_health & M.MAV_SYS_STATUS_SENSOR_GPS
+        assert not run.client.last["SYS_STATUS"].onboard_control_sensors_health & M.MAV_SYS_STATUS_AHRS
+        assert run.client.last["EKF_STATUS_REPORT"].flags & M.EKF_CONST_POS_MODE
+        # armed in STABILIZE: take-off DENIED (not GUIDED); in GUIDED before the EKF uses GPS: FAILED
+        assert run.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+        assert run.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 4) == M.MAV_RESULT_DENIED
+        assert run.set_mode("GUIDED")
+        assert run.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 4) == M.MAV_RESULT_FAILED
+        assert run.until(lambda: run.sim.ap.ekf_ready, 3.0)
+        run.sim.run_for(0.6)
+        run.pump()
+        assert run.client.last["EKF_STATUS_REPORT"].flags & M.EKF_POS_HORIZ_ABS
+        assert run.client.last["SYS_STATUS"].onboard_control_sensors_health & M.MAV_SYS_STATUS_AHRS
+        # out of range: altitude -5 DENIED, latitude 200 DENIED, never obeyed
+        assert run.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, -5) == M.MAV_RESULT_DENIED
+        assert run.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 3) == M.MAV_RESULT_ACCEPTED
+        assert run.until(lambda: -run.sim.truth().p_ned_m[2] > 2.9, 10.0)
+        run.sim.run_for(2.0)
+        p0 = run.sim.truth().p_ned_m.copy()
+        n0 = len(run.client.log)
+        run.mav.command_int_send(1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_CMD_DO_REPOSITION, 0, 0,
+                                 -1, 0, 0, 0, int(200e7), int(149e7), 5.0)
+        assert run.until(lambda: any(m.get_type() == "COMMAND_ACK" for m in run.client.log[n0:]), 2.0)
+        ack = [m for m in run.client.log[n0:] if m.get_type() == "COMMAND_ACK"][0]
+        assert ack.command == M.MAV_CMD_DO_REPOSITION and ack.result == M.MAV_RESULT_DENIED
+        run.mav.set_position_target_global_int_send(0, 1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0b110111111000,
+                                                    int(200e7), int(149e7), 5.0, 0, 0, 0, 0, 0, 0, 0, 0)
+        lat, lon = geodesy.offset_ned(run.sim.home.lat_deg, run.sim.home.lon_deg, 2.0, 0.0)
+        run.mav.set_position_target_global_int_send(0, 1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0b110111111000,
+                                                    int(lat * 1e7), int(lon * 1e7), -5.0, 0, 0, 0, 0, 0, 0, 0, 0)
+        # garbage and a corrupted frame are dropped without harm
+        raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        rng = np.random.default_rng(0)
+        for _ in range(20):
+            raw.sendto(rng.integers(0, 256, 80, dtype=np.uint8).tobytes(), run.sim.endpoint.link.sock.getsockname())
+        good = run.mav.command_long_encode(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0).pack(run.mav)
+        bad = bytearray(good)
+        bad[-1] ^= 0xFF
+        raw.sendto(bytes(bad), run.sim.endpoint.link.sock.getsockname())
+        raw.close()
+        run.sim.run_for(3.0)
+        assert np.linalg.norm(run.sim.truth().p_ned_m - p0) < 0.2
+        assert run.sim.endpoint.bad_messages > 0 and run.sim.ap.armed
+        # disarming in flight FAILS unless forced; the link still works after the garbage
+        assert run.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0) == M.MAV_RESULT_FAILED
+        # a mission item out of range is refused with the MAV_MISSION_RESULT of the field
+        assert upload(run, [(200.0, 149.0, 4.0)]) == M.MAV_MISSION_INVALID_PARAM5_X
+        assert upload(run, [(run.sim.home.lat_deg, run.sim.home.lon_deg, -5.0)]) == M.MAV_MISSION_INVALID_PARAM7
+        # parameters: read, set in range, refuse out of range
+        run.mav.param_set_send(1, 1, b"WPNAV_SPEED", 300.0, M.MAV_PARAM_TYPE_REAL32)
+        assert run.until(lambda: "PARAM_VALUE" in run.client.last, 2.0)
+        assert run.client.last["PARAM_VALUE"].param_value == pytest.approx(300.0)
+        assert run.sim.ap.spec.wpnav_speed_mps == pytest.approx(3.0)
+        run.mav.param_set_send(1, 1, b"WPNAV_SPEED", -5.0, M.MAV_PARAM_TYPE_REAL32)
+        run.sim.run_for(0.3)
+        run.pump()
+        assert run.client.last["PARAM_VALUE"].param_value == pytest.approx(300.0)
+        run.mav.param_request_list_send(1, 1)
+        run.sim.run_for(0.3)
+        run.pump()
+        names = {m.param_id for m in run.client.of("PARAM_VALUE")}
+        assert {"WPNAV_SPEED", "RTL_ALT", "PLND_TYPE", "FS_GCS_ENABLE"} <= names
+    finally:
+        run.close()
+
+
+def test_default_boot_refuses_takeoff_until_ekf_uses_gps():
+    """ArduCopter's start-up at speedup 1: arming is accepted ~20 s after boot,
+    but NAV_TAKEOFF FAILs until the EKF uses GPS (~40 s)."""
+    run = Lockstep(WorldConfig.model_validate({"seed": 1}))
+    try:
+        ap = run.sim.ap
+        assert (ap.spec.boot_s, ap.spec.ekf_ready_s) == (20.0, 40.0)
+        run.sim.run_for(15.0)
+        assert run.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_FAILED
+        assert not run.set_mode("GUIDED", timeout_s=2.5)         # ignored during start-up
+        run.sim.run_for(21.0 - run.sim.time_s)
+        assert run.set_mode("GUIDED")
+        assert run.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+        assert run.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 4) == M.MAV_RESULT_FAILED
+        run.sim.run_for(29.0 - run.sim.time_s)
+        assert run.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 4) == M.MAV_RESULT_FAILED
+        # DISARM_DELAY (10 s) disarms a vehicle that never took off
+        assert run.until(lambda: not run.armed(), 3.0)
+        run.sim.run_for(40.5 - run.sim.time_s)
+        assert run.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+        assert run.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 4) == M.MAV_RESULT_ACCEPTED
+    finally:
+        run.close()
+
+
+def test_mission_upload_and_download_under_packet_loss():
+    """20% of datagrams lost both ways: a retrying client still uploads and reads back the mission."""
+    port = free_port()
+    client = Client(port)
+    es = EmbeddedSim(world(), connection=f"udpout:127.0.0.1:{port}", speedup=5.0, packet_loss=0.2, camera=False)
+    try:
+        es.start()
+        conn = client.conn
+        assert conn.wait_heartbeat(timeout=10) is not None
+        home = es.home
+        wps = square_mission(home.lat_deg, home.lon_deg)
+        items = [(home.lat_deg, home.lon_deg, 0.0)] + wps
+
+        def send_item(seq: int) -> None:
+            lat, lon, alt = items[seq]
+            frame = M.MAV_FRAME_GLOBAL if seq == 0 else M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+            conn.mav.mission_item_int_send(1, 1, seq, frame, M.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, 0,
+                                           int(round(lat * 1e7)), int(round(lon * 1e7)), alt)
+
+        deadline = time.monotonic() + 40.0
+        acked, last_progress = None, 0.0
+        while acked is None and time.monotonic() < deadline:
+            if time.monotonic() - last_progress > 1.5:         # nothing heard: (re)start with MISSION_COUNT
+                conn.mav.mission_count_send(1, 1, len(items))
+                last_progress = time.monotonic()
+            m = conn.recv_match(type=["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], blocking=True,
+                                timeout=0.3)
+            if m is None:
+                continue
+            last_progress = time.monotonic()
+            if m.get_type() == "MISSION_ACK":
+                acked = m.type
+            else:
+                send_item(m.seq)
+        assert acked == M.MAV_MISSION_ACCEPTED
+        # download with retries (legacy MISSION_REQUEST for a change: answered with MISSION_ITEM)
+        count = None
+        while count is None and time.monotonic() < deadline:
+            conn.mav.mission_request_list_send(1, 1)
+            m = conn.recv_match(type="MISSION_COUNT", blocking=True, timeout=0.5)
+            count = m.count if m else None
+        assert count == len(items)
+        got = {}
+        while len(got) < count and time.monotonic() < deadline:
+            seq = min(set(range(count)) - set(got))
+            conn.mav.mission_request_send(1, 1, seq)
+            m = conn.recv_match(type="MISSION_ITEM", blocking=True, timeout=0.5)
+            if m is not None:
+                got[m.seq] = m
+        assert len(got) == count
+        for seq in range(1, count):   # MISSION_ITEM carries float32 degrees: ~1e-5 deg resolution
+            assert got[seq].x == pytest.approx(items[seq][0], abs=2e-5)
+            assert got[seq].y == pytest.approx(items[seq][1], abs=2e-5)
+        link = es.sim.endpoint.link
+        lost_in = link.dropped_in / max(link.dropped_in + link.received, 1)
+        lost_out = link.dropped_out / max(link.dropped_out + link.sent, 1)
+        assert 0.05 < lost_in < 0.4 and 0.1 < lost_out < 0.3
+        assert es.error is None
+    finally:
+        es.stop()
+        client.close()
+
+
+def test_embedded_sim_threaded_takeoff_and_frames():
+    """The background-thread simulator at a speedup: real time passes, take-off works, frames come."""
+    pytest.importorskip("sim.camera")
+    port = free_port()
+    client = Client(port)
+    es = EmbeddedSim(world(), connection=f"udpout:127.0.0.1:{port}", speedup=8.0, camera=True)
+    try:
+        es.start()
+        conn = client.conn
+        assert conn.wait_heartbeat(timeout=10) is not None
+        t_wall = time.monotonic()
+        t_sim = es.time_s
+        deadline = time.monotonic() + 30
+        while not es.sim.ap.ekf_ready and time.monotonic() < deadline:
+            time.sleep(0.05)
+        while es.truth().mode != "GUIDED" and time.monotonic() < deadline:
+            conn.set_mode("GUIDED")
+            time.sleep(0.2)
+        conn.mav.command_long_send(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+        assert conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=5).result == M.MAV_RESULT_ACCEPTED
+        conn.mav.command_long_send(1, 1, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, 3.0)
+        assert conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=5).result == M.MAV_RESULT_ACCEPTED
+        while -es.truth().p_ned_m[2] < 2.9 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert -es.truth().p_ned_m[2] >= 2.9
+        rate = (es.time_s - t_sim) / (time.monotonic() - t_wall)
+        assert 0.5 < rate < 8.8        # sim time runs at (up to) the speedup, never faster
+        f = es.latest_frame()
+        assert f is not None and f.image.dtype == np.uint8
+        cam = es.camera_model()
+        assert f.image.shape == (cam.height, cam.width, 3)
+        assert abs(f.time_s - es.time_s) < 1.0
+    finally:
+        es.stop()
+        es.stop()   # idempotent
+        client.close()
+
