@@ -15,7 +15,8 @@ Sizes: a marker's size is the side of its black square (the outer black
 border included), as OpenCV's ``markerLength``. A white quiet zone of one
 module surrounds every marker; a chessboard gets a white border one square
 wide (``findChessboardCorners`` needs white space around the board); a
-ChArUco board one marker module.
+ChArUco board one marker module. On a paper size (``page='a4'``) a board's
+white border is the blank paper around it, at least the page margin.
 """
 
 from __future__ import annotations
@@ -262,8 +263,13 @@ def _marker_group(dictionary: str, marker_id: int, x_mm: float, y_mm: float, siz
     return group, Placement("marker", x_mm, y_mm, size_mm, size_mm, marker_id)
 
 
+def _dict_label(dictionary: str) -> str:
+    """A dictionary's name for labels: a custom dictionary file by its file name."""
+    return dictionary if dictionary in dictionaries.DICTIONARY_NAMES else Path(dictionary).name
+
+
 def marker_label(dictionary: str, marker_id: int, size_mm: float) -> str:
-    return f"{dictionary}  id {marker_id}  {_fmt_mm(size_mm)}"
+    return f"{_dict_label(dictionary)}  id {marker_id}  {_fmt_mm(size_mm)}"
 
 
 def marker_pages(dictionary: str, ids: list[int], size_mm: float, page: str | None = None,
@@ -338,7 +344,7 @@ def _tiled_marker_pages(dictionary: str, ids: list[int], size_mm: float, q: floa
         total_w = cols_used * cw + (cols_used - 1) * GUTTER_MM
         x_start = (W - total_w) / 2.0
         pg = Page(W, H)
-        header = (f"{dictionary}: {_fmt_mm(size_mm)} markers (side of the black square). "
+        header = (f"{_dict_label(dictionary)}: {_fmt_mm(size_mm)} markers (side of the black square). "
                   f"Print at 100 % (actual size, no fit to page). Page {p + 1} of {n_pages}.")
         pg.labels.append(Label(PAGE_MARGIN_MM, PAGE_TOP_MM - 5.0, header, HEADER_PT, "start"))
         for k, marker_id in enumerate(chunk):
@@ -364,34 +370,40 @@ def _tiled_marker_pages(dictionary: str, ids: list[int], size_mm: float, q: floa
 
 def _board_page(kind: str, groups: list[Group], board_w: float, board_h: float, q: float,
                 text: str, page: str | None, label: bool) -> Page:
-    """Put a board (groups drawn with their top-left at (0, 0)) on a page."""
+    """Put a board (groups drawn with their top-left at (0, 0)) on a page.
+
+    Without `page` the page is the board plus a white border `q` plus the
+    label band. On a paper size the blank paper is the white border: the
+    board must fit inside the page margins (at least PAGE_MARGIN_MM of white
+    all round), portrait or else landscape."""
     band = LABEL_BAND_MM if label else 0.0
-    block_w, block_h = board_w + 2 * q, board_h + 2 * q + band
-    if label:
-        block_w = max(block_w, text_width_mm(text, LABEL_PT) + 4.0)
     if page is None:
-        W, H = block_w, block_h
-        ox, oy = (W - board_w) / 2.0, q
+        W = board_w + 2 * q
+        if label:
+            W = max(W, text_width_mm(text, LABEL_PT) + 4.0)
+        H = board_h + 2 * q + band
+        ox, oy, gap = (W - board_w) / 2.0, q, q
     else:
         pw, ph = PAGE_SIZES_MM[page]
         for W, H in ((pw, ph), (ph, pw)):        # portrait first, then landscape
             uw, uh = W - 2 * PAGE_MARGIN_MM, H - PAGE_TOP_MM - PAGE_MARGIN_MM
-            if block_w <= uw + 1e-9 and block_h <= uh + 1e-9:
+            if board_w <= uw + 1e-9 and board_h + band <= uh + 1e-9:
                 break
         else:
             raise InputError(
-                f"the {kind} needs {block_w:.1f} x {block_h:.1f} mm with its white border"
-                f"{' and label' if label else ''}, more than fits inside the margins of {_page_name(page)} "
-                f"({pw - 2 * PAGE_MARGIN_MM:.0f} x {ph - PAGE_TOP_MM - PAGE_MARGIN_MM:.0f} mm, either way round): "
+                f"the {kind} is {board_w:g} x {board_h:g} mm{' plus its label' if label else ''}, more than "
+                f"fits inside the margins of {_page_name(page)} ({pw - 2 * PAGE_MARGIN_MM:.0f} x "
+                f"{ph - PAGE_TOP_MM - PAGE_MARGIN_MM:.0f} mm, either way round): "
                 "use smaller squares, fewer squares, or leave out --page"
             )
+        gap = min(q, uh - board_h - band) if label else 0.0
         ox = (W - board_w) / 2.0
-        oy = PAGE_TOP_MM + (H - PAGE_TOP_MM - PAGE_MARGIN_MM - block_h) / 2.0 + q
+        oy = PAGE_TOP_MM + (uh - (board_h + gap + band)) / 2.0
     pg = Page(W, H, placements=[Placement(kind, ox, oy, board_w, board_h)])
     for g in groups:
         pg.groups.append(Group(g.name, [Rect(r.x_mm + ox, r.y_mm + oy, r.w_mm, r.h_mm) for r in g.rects]))
     if label:
-        pg.labels.append(Label(ox + board_w / 2.0, oy + board_h + q + LABEL_BAND_MM * 0.6, text))
+        pg.labels.append(Label(ox + board_w / 2.0, oy + board_h + gap + LABEL_BAND_MM * 0.6, text))
     if page is not None:
         pg.labels.append(Label(PAGE_MARGIN_MM, PAGE_TOP_MM - 5.0,
                                "Print at 100 % (actual size, no fit to page); measure a square after printing.",
@@ -402,7 +414,8 @@ def _board_page(kind: str, groups: list[Group], board_w: float, board_h: float, 
 def chessboard_page(cols: int, rows: int, square_mm: float, page: str | None = None, label: bool = True) -> Page:
     """A chessboard with `cols` x `rows` INNER corners (OpenCV's patternSize),
     i.e. (cols + 1) x (rows + 1) squares of `square_mm`, top-left square black,
-    with a white border one square wide."""
+    with a white border one square wide (on a paper size: the blank paper
+    around it, at least the page margin)."""
     square_mm = check_positive(square_mm, "--square-mm")
     for v, name in ((cols, "--cols"), (rows, "--rows")):
         if int(v) != v or v < 2:
@@ -461,7 +474,7 @@ def charuco_page(squares_x: int, squares_y: int, square_mm: float, marker_mm: fl
                for j in range(ny) for i in range(nx) if (i, j) not in white]
     q = marker_mm / module_count(dictionary)
     text = (f"ChArUco {nx} x {ny} squares, square {_fmt_mm(square_mm)}, marker {_fmt_mm(marker_mm)}, "
-            f"{dictionary}{', legacy pattern' if legacy else ''}")
+            f"{_dict_label(dictionary)}{', legacy pattern' if legacy else ''}")
     return _board_page("charuco", [Group("squares", squares), *groups], nx * square_mm, ny * square_mm,
                        q, text, page, label)
 

@@ -217,13 +217,21 @@ def test_chessboard_errors_and_page():
         gm.chessboard_page(1, 6, 25.0)
     with pytest.raises(InputError, match="--square-mm"):
         gm.chessboard_page(9, 6, -25.0)
-    with pytest.raises(InputError, match="either way round"):
-        gm.chessboard_page(9, 6, 30.0, page="a4")       # 300 x 210 mm board plus border
-    pg = gm.chessboard_page(9, 6, 18.0, page="a4")       # 216 x 170 mm with border: A4 landscape only
+    with pytest.raises(InputError, match="300 x 210 mm plus its label, .* either way round"):
+        gm.chessboard_page(9, 6, 30.0, page="a4")
+    # the usual 9 x 6 inner corners, 25 mm board (250 x 175 mm) fits A4 landscape only
+    pg = gm.chessboard_page(9, 6, 25.0, page="a4")
     assert (pg.width_mm, pg.height_mm) == (297.0, 210.0)
     (pl,) = pg.placements
-    assert pl.x_mm - 18.0 >= gm.PAGE_MARGIN_MM - 1e-9 and pl.x_mm + pl.w_mm + 18.0 <= 297 - gm.PAGE_MARGIN_MM + 1e-9
-    assert pl.y_mm - 18.0 >= gm.PAGE_TOP_MM - 1e-9 and pl.y_mm + pl.h_mm + 18.0 <= 210 - gm.PAGE_MARGIN_MM + 1e-9
+    assert pl.x_mm >= gm.PAGE_MARGIN_MM - 1e-9 and pl.x_mm + pl.w_mm <= 297 - gm.PAGE_MARGIN_MM + 1e-9
+    assert pl.y_mm >= gm.PAGE_TOP_MM - 1e-9
+    label = next(lb for lb in pg.labels if lb.text.startswith("chessboard"))
+    assert pl.y_mm + pl.h_mm + 3.0 < label.y_mm <= 210 - gm.PAGE_MARGIN_MM
+    img = gm.raster(pg, 40)
+    assert cv2.findChessboardCorners(img, (9, 6))[0]
+    pg = gm.chessboard_page(5, 4, 25.0, page="letter")       # small: portrait, centred
+    assert (pg.width_mm, pg.height_mm) == (215.9, 279.4)
+    assert pg.placements[0].x_mm == pytest.approx((215.9 - 150.0) / 2)
 
 
 # ---------------------------------------------------------------------------
@@ -332,6 +340,12 @@ def test_pdf_declares_the_exact_size(tmp_path):
     pl = pg.placements[0]
     assert (x0, y0) == pytest.approx((pl.x_mm, pl.y_mm), abs=0.1)
     assert "DICT_6X6_250" in page.extract_text()
+
+
+def test_pdf_is_reproducible(tmp_path):
+    a = gm.gen_marker("DICT_6X6_250", [7], 100.0, tmp_path / "a.pdf")
+    b = gm.gen_marker("DICT_6X6_250", [7], 100.0, tmp_path / "b.pdf")
+    assert a.output.read_bytes() == b.output.read_bytes()
 
 
 def test_pdf_sheet_pages_are_a4(tmp_path):
@@ -460,3 +474,12 @@ def test_png_buffer_round_trip():
     Image.fromarray(gm.raster(pg, 150)).save(buf, format="PNG", dpi=(150, 150))
     img = np.array(Image.open(io.BytesIO(buf.getvalue())))
     assert detect_ids(img, "DICT_5X5_50") == [3]
+
+
+def test_custom_dictionary_file(data_dir):
+    path = str(data_dir / "config" / "tutorial_dict.yml")
+    (pg,) = gm.marker_pages(path, [12], 80.0)
+    assert pg.labels[0].text.startswith("tutorial_dict.yml  id 12")
+    assert detect_ids(gm.raster(pg, 50), path) == [12]
+    with pytest.raises(InputError, match="valid ids are 0 to 34"):
+        gm.marker_pages(path, [35], 80.0)
