@@ -77,6 +77,7 @@ class View:
     image_points: np.ndarray
     path: Path | None = None
     frame: int | None = None
+    edge_px: float | None = None  # chessboards: mean edge (10-90 %) width, pixels; lower = sharper
 
 
 @dataclass
@@ -369,6 +370,17 @@ class Detector:
             return self._chessboard(gray)
         return self._charuco(gray)
 
+    def edge_width(self, gray: np.ndarray, image_points: np.ndarray) -> float | None:
+        """Chessboards: mean width in pixels of the board's black-white edges
+        (``cv2.estimateChessboardSharpness``; about 2-3 px when sharp). None for ChArUco."""
+        if not isinstance(self.target, ChessboardTarget):
+            return None
+        try:
+            val, _ = cv2.estimateChessboardSharpness(gray, self.pattern, image_points.reshape(-1, 1, 2))
+        except cv2.error:
+            return None
+        return float(val[0]) if val[0] > 0 else None
+
     def _chessboard(self, gray: np.ndarray) -> tuple[np.ndarray, np.ndarray] | str:
         cols, rows = self.pattern
         # big frames: find the board on a reduced copy, refine at full resolution
@@ -607,6 +619,7 @@ class CalibrateOptions:
     sb: bool = False
     outlier_ratio: float = 3.0
     min_views: int = MIN_VIEWS
+    edge_blur_ratio: float = 2.0
 
 
 @dataclass
@@ -643,6 +656,27 @@ class CalibrationRun:
         c = self.solution.camera
         return Camera(K=c.K, dist=c.dist, width=c.width, height=c.height, name=name,
                       distortion_model=c.distortion_model, calibration=self.info())
+
+
+def reject_blurred_views(views: list[View], ratio: float = 2.0, min_count: int = 5) -> tuple[list[View], list[Rejection]]:
+    """Drop chessboard views whose edges are more than `ratio` x the median edge width.
+
+    Blur smears the corners the detector found (they are still found, but
+    less precisely). Relative to the set, so it does not depend on the
+    camera's resolution; needs `min_count` measured views; `ratio` 0 = off.
+    """
+    widths = [v.edge_px for v in views if v.edge_px is not None]
+    if ratio <= 0 or len(widths) < min_count:
+        return views, []
+    med = float(np.median(widths))
+    keep, out = [], []
+    for v in views:
+        if v.edge_px is not None and v.edge_px > ratio * med:
+            out.append(Rejection(v.source, f"too blurred (edge width {v.edge_px:.1f} px > {ratio:g} x median "
+                                           f"{med:.1f} px)"))
+        else:
+            keep.append(v)
+    return keep, out
 
 
 def _reason_summary(rejected: list[Rejection]) -> str:
@@ -717,7 +751,7 @@ def calibrate(
             rejected.append(Rejection(item.source, found))
             continue
         obj, img = found
-        views.append(View(item.source, obj, img, item.path, item.frame))
+        views.append(View(item.source, obj, img, item.path, item.frame, detector.edge_width(item.gray, img)))
     if n_frames == 0:
         lines = ["no readable images in the inputs"] + [f"  {r.source}: {r.reason}" for r in rejected[:10]]
         raise InputError("\n".join(lines))
@@ -730,6 +764,8 @@ def calibrate(
     image_size = next(iter(sizes))
     if not views:
         raise InputError(never_found_message(target, n_frames, detector, sample))
+    views, blurred = reject_blurred_views(views, opt.edge_blur_ratio)
+    rejected += blurred
     if len(views) < opt.min_views:
         why = (f"; the other {len(rejected)}: {_reason_summary(rejected)}" if rejected
                else f": add views (every one of the {n_frames} images was used)")

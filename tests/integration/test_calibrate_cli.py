@@ -259,3 +259,17 @@ def test_bad_report_name_is_refused_before_any_work(run_cli, tmp_path, monkeypat
     r = run_cli("calibrate", str(DATA / "left*.jpg"), *CHESS_ARGS, "--report", "report.txt")
     assert r.code == 2 and "--report" in _one_error(r)
     assert not (tmp_path / "camera.yaml").exists()
+
+
+def test_blurred_still_is_dropped_with_its_reason(run_cli, tmp_path, left_dir, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    g = cv2.imread(str(left_dir / "left05.jpg"), cv2.IMREAD_GRAYSCALE)
+    cv2.imwrite(str(left_dir / "left05_shaky.png"), cv2.GaussianBlur(g, (0, 0), 2.5))  # still detected, but soft
+    r = run_cli("calibrate", left_dir, *CHESS_ARGS, "-o", "cam.yaml")
+    assert r.code == 0, r.err
+    info = load_camera("cam.yaml").calibration
+    assert [(Path(v.source).name, v.reason.split(" (")[0]) for v in info.views_rejected] == [
+        ("left05_shaky.png", "too blurred")]
+    assert len(info.views_used) == 13
+    r = run_cli("calibrate", left_dir, *CHESS_ARGS, "-o", "cam2.yaml", "--edge-blur-ratio", "0")
+    assert r.code == 0 and len(load_camera("cam2.yaml").calibration.views_used) == 14
