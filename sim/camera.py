@@ -69,6 +69,7 @@ class FastRenderer:
     """
 
     name = "fast"
+    NEAR_M = 1e-3
 
     def __init__(self, planes: list[TexturedPlane], camera: Camera) -> None:
         self.planes = planes
@@ -88,25 +89,55 @@ class FastRenderer:
         self._origins_ned = np.array([pl.T_world_plane[:3, 3] for pl in planes])
 
     def visible(self, T_ned_cam: np.ndarray) -> list[TexturedPlane]:
-        """The planes that may show in the image from `T_ned_cam`."""
+        """The planes that may show in the image from `T_ned_cam` (4, 4; camera -> NED).
+
+        A bounded plane is dropped if it faces away, or if its outline, clipped
+        to the half-space in front of the camera, projects wholly outside the
+        image's ray bounds (a conservative test: it never drops a visible plane).
+        """
         R, t = T_ned_cam[:3, :3], T_ned_cam[:3, 3]
         facing = np.einsum("ij,ij->i", self._normals_ned, t - self._origins_ned) > 0.0
         p_cam = (self._corners_ned - t) @ R                              # (N, 4, 3) in the camera frame
-        z = p_cam[..., 2]
-        in_front = np.all(z > 1e-3, axis=1)
-        zs = np.where(z > 1e-3, z, 1.0)
-        x, y = p_cam[..., 0] / zs, p_cam[..., 1] / zs
         x0, x1, y0, y1 = self._ray_box
-        outside = in_front & ((x.max(1) < x0) | (x.min(1) > x1) | (y.max(1) < y0) | (y.min(1) > y1))
-        behind = np.all(z <= 1e-3, axis=1)
-        keep = facing & ~(np.array(self._bounded) & (outside | behind))
-        return [pl for pl, k in zip(self.planes, keep) if k]
+        keep = []
+        for i, plane in enumerate(self.planes):
+            if not facing[i]:
+                continue
+            if self._bounded[i]:
+                poly = _clip_in_front(p_cam[i], self.NEAR_M)
+                if poly is None:
+                    continue
+                x, y = poly[:, 0] / poly[:, 2], poly[:, 1] / poly[:, 2]
+                if x.max() < x0 or x.min() > x1 or y.max() < y0 or y.min() > y1:
+                    continue
+            keep.append(plane)
+        return keep
 
     def render(self, T_ned_cam: np.ndarray) -> np.ndarray:
         return render_fast.render(self.visible(T_ned_cam), self.camera, T_ned_cam, background_bgr=SKY_BGR)
 
     def close(self) -> None:
         pass
+
+
+def _clip_in_front(poly_cam: np.ndarray, near_m: float) -> np.ndarray | None:
+    """Clip a planar polygon (n, 3) (camera frame) to z >= near_m; None if nothing is left."""
+    z = poly_cam[:, 2]
+    inside = z >= near_m
+    if inside.all():
+        return poly_cam
+    if not inside.any():
+        return None
+    out = []
+    n = len(poly_cam)
+    for k in range(n):
+        a, b = poly_cam[k], poly_cam[(k + 1) % n]
+        if inside[k]:
+            out.append(a)
+        if inside[k] != inside[(k + 1) % n]:
+            s = (near_m - a[2]) / (b[2] - a[2])
+            out.append(a + s * (b - a))
+    return np.array(out)
 
 
 def gl_projection_from_K(K: np.ndarray, width: int, height: int, near_m: float, far_m: float) -> np.ndarray:

@@ -298,23 +298,26 @@ def test_frame_recorder_refuses_a_file_as_folder(tmp_path):
 
 
 @pytest.mark.parametrize("distortion", DISTORTIONS)
-def test_fast_culling_changes_no_pixel(distortion):
-    """Dropping the planes out of view gives the very image of drawing them all."""
+@pytest.mark.parametrize("pitch_deg", [-90.0, -10.0])
+def test_fast_culling_changes_no_pixel(distortion, pitch_deg):
+    """Dropping the planes out of view gives the very image of drawing them all
+    (down- and forward-looking, camera above and below the box tops)."""
     from sim import render_fast
     from sim.camera import SKY_BGR
 
     w = load_world(EXAMPLE_WORLD).model_copy(update={"camera_distortion": distortion})
-    cam = SimCamera(w, renderer="fast")
+    cam = SimCamera(w, vehicle=VehicleConfig(mount=MountAngles(pitch_deg=pitch_deg)), renderer="fast")
     try:
         m, d = w.markers[0], w.distractors[0]
         poses = [([m.north_m, m.east_m, -4.0], 0.0), ([m.north_m - 1.9, m.east_m + 2.0, -3.0], 0.5),
-                 ([d.north_m + 1.5, d.east_m - 1.0, -4.0], -1.0), ([0.0, 0.0, -4.0], 2.0)]
+                 ([d.north_m + 1.5, d.east_m - 1.0, -4.0], -1.0), ([d.north_m + 2.5, d.east_m, -0.5], math.pi),
+                 ([d.north_m - 0.6, d.east_m + 0.2, -0.7], 0.3), ([-30.0, 0.0, -4.0], 2.0)]
         kept = []
         for p, yaw in poses:
             T = cam.T_ned_cam(p, frames.R_ned_body_from_attitude(0.05, -0.04, yaw))
             kept.append(len(cam._renderer.visible(T)))
             full = render_fast.render(cam.scene.planes, cam.camera_model(), T, background_bgr=SKY_BGR)
             assert np.array_equal(cam.render_camera(T), full)
-        assert kept[-1] == 1 and max(kept) >= 3      # only the ground over home; boxes where they are
+        assert kept[-1] == 1 and max(kept) >= 3      # only the ground far away; boxes where they are
     finally:
         cam.close()
