@@ -184,3 +184,12 @@ def test_generated_marker_pose_scale_is_right(here, run_cli):
     obj = np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]])
     ok, _, tvec = cv2.solvePnP(obj, corners[0].reshape(4, 2), K, None, flags=cv2.SOLVEPNP_IPPE_SQUARE)
     assert ok and float(tvec[2, 0]) == pytest.approx(f / 10_000.0, rel=0.01)
+
+
+def test_generated_yaml_drives_detect(here, run_cli):
+    """What gen writes is what detect reads: `detect --markers marker.yaml`."""
+    assert run_cli("gen", "marker", "-d", "DICT_5X5_50", "--id", "3", "--size-mm", "30", "--dpi", "100",
+                   "-o", "m.png").code == 0
+    r = run_cli("detect", "m.png", "--markers", "m.yaml")
+    assert r.code == 0, r.err
+    assert "id 3" in r.out

@@ -93,3 +93,16 @@ def test_version_and_help(run_cli):
         assert cmd in r.out
     r = run_cli("init", "--help")
     assert r.code == 0 and "--force" in r.out
+
+
+def test_bad_config_file_through_a_command_is_exit_2(here, run_cli):
+    """A command that loads a config file: one line per problem, file and field named."""
+    (here / "bad.yaml").write_text("dictionary: DICT_6X6_25\nsize_m: -1\nsizemm: 3\n")
+    r = run_cli("detect", "nothing.png", "--markers", "bad.yaml")
+    assert r.code == 2
+    assert len(r.err_lines) == 3, r.err
+    assert r.err_lines[0].startswith("error: bad.yaml: dictionary: unknown dictionary 'DICT_6X6_25'")
+    assert r.err_lines[1] == "error: bad.yaml: size_m: Input should be greater than 0"
+    assert r.err_lines[2] == "error: bad.yaml: sizemm: unknown key (check the spelling)"
+    r = run_cli("detect", "nothing.png", "--markers", "missing.yaml")
+    assert r.code == 2 and r.err_lines == ["error: missing.yaml: markers file not found"]
