@@ -19,6 +19,8 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.patches import Patch, Polygon  # noqa: E402
+import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from markercli.calibrate import CalibrationRun, distortion_field  # noqa: E402
@@ -34,18 +36,29 @@ def write_report(run: CalibrationRun, path: str | Path, dpi: int = 110) -> Path:
     """Draw the report of a calibration run into a PNG at `path` (atomically)."""
     sol, cam = run.solution, run.solution.camera
     w, h = run.image_size
-    fig = plt.figure(figsize=(15, 5.4), constrained_layout=True)
-    gs = fig.add_gridspec(1, 3, width_ratios=[1.0, 1.15, 1.0])
+    notes = [f"warning: {t}" for t in run.coverage.warnings]
+    fig = plt.figure(figsize=(15, 5.6 + 0.25 * len(notes)), constrained_layout=True)
+    gs = fig.add_gridspec(2, 3, width_ratios=[1.0, 1.15, 1.0], height_ratios=[1.0, 0.02 + 0.05 * len(notes)])
+    note_ax = fig.add_subplot(gs[1, :])
+    note_ax.axis("off")
+    note_ax.text(0.0, 1.0, "\n".join(notes) if notes else "coverage: corners reach every image edge",
+                 va="top", ha="left", fontsize=9, color="C3" if notes else "C2", transform=note_ax.transAxes)
 
     # 1. coverage
-    ax = fig.add_subplot(gs[0])
+    ax = fig.add_subplot(gs[0, 0])
     cells = run.coverage.cells
     gy, gx = cells.shape
     ax.imshow(cells > 0, extent=(0, w, h, 0), cmap="Greens", vmin=0, vmax=3, alpha=0.6, interpolation="nearest")
     cmap = plt.get_cmap("tab20")
+    hulls = []
     for i, v in enumerate(sol.views):
         p = v.image_points
+        hull = cv2.convexHull(p.reshape(-1, 1, 2).astype(np.float32)).reshape(-1, 2)
+        hulls.append(hull)
+        ax.add_patch(Polygon(hull, closed=True, fill=False, ec=cmap(i % 20), lw=0.6, alpha=0.7))
         ax.plot(p[:, 0], p[:, 1], ".", ms=2.5, color=cmap(i % 20))
+    for v, _e, _w in sol.outliers:
+        ax.plot(v.image_points[:, 0], v.image_points[:, 1], "x", ms=3, color="C3", alpha=0.6)
     for x in np.linspace(0, w, gx + 1):
         ax.axvline(x, color="0.8", lw=0.5)
     for y in np.linspace(0, h, gy + 1):
@@ -60,7 +73,7 @@ def write_report(run: CalibrationRun, path: str | Path, dpi: int = 110) -> Path:
     ax.set_ylabel("v [px]")
 
     # 2. per-view errors
-    ax = fig.add_subplot(gs[1])
+    ax = fig.add_subplot(gs[0, 1])
     labels = [_short(v.source) for v in sol.views]
     errs = list(sol.per_view_rms_px)
     colours = ["C0"] * len(errs)
@@ -73,18 +86,19 @@ def write_report(run: CalibrationRun, path: str | Path, dpi: int = 110) -> Path:
     med = float(np.median(sol.per_view_rms_px))
     ax.axhline(sol.rms_px, color="k", lw=1, label=f"overall RMS {sol.rms_px:.3f} px")
     ax.axhline(med, color="C2", lw=1, ls="--", label=f"median {med:.3f} px")
+    handles, _ = ax.get_legend_handles_labels()
     if sol.outliers:
-        ax.bar([], [], color="C3", label="dropped as outlier")
+        handles.append(Patch(color="C3", label="dropped as outlier"))
     ax.set_xticks(x)
     ax.set_xticklabels(labels, rotation=70, fontsize=7 if len(x) < 30 else 5, ha="right")
     ax.set_ylabel("reprojection RMS [px]")
     ax.set_title(f"per-view error ({len(sol.views)} used, {len(sol.outliers)} outliers)")
-    ax.legend(fontsize=8, loc="upper left")
+    ax.legend(handles=handles, fontsize=8, loc="best")
     if errs and max(errs) > 8 * max(med, 1e-9):
         ax.set_yscale("log")
 
     # 3. distortion field
-    ax = fig.add_subplot(gs[2])
+    ax = fig.add_subplot(gs[0, 2])
     step = max(8, int(max(w, h) / 24))
     u, v, du, dv = distortion_field(cam, step)
     mag = np.hypot(du, dv)
@@ -92,12 +106,19 @@ def write_report(run: CalibrationRun, path: str | Path, dpi: int = 110) -> Path:
     gain = 0.9 * step / max(float(mag.max()), 1e-9)  # longest arrow = 0.9 grid steps
     ax.quiver(u, v, du, dv, color="white", angles="xy", scale_units="xy", scale=1.0 / gain, width=0.004)
     ax.plot([cam.cx], [cam.cy], "r+", ms=12, mew=2)
+    # where the calibration saw corners; outside it the model is extrapolated
+    mask = np.zeros((h, w), np.uint8)
+    for hull in hulls:
+        cv2.fillConvexPoly(mask, np.round(hull).astype(np.int32), 1)
+    if mask.any():
+        ax.contour(np.arange(w), np.arange(h), mask, levels=[0.5], colors="red", linewidths=1.0, linestyles="--")
     ax.set_xlim(0, w)
     ax.set_ylim(h, 0)
     ax.set_aspect("equal")
     fig.colorbar(im, ax=ax, shrink=0.8, label="distortion [px]")
     d = ", ".join(f"{c:.3g}" for c in cam.dist)
-    ax.set_title(f"distortion field (max {mag.max():.1f} px, arrows x{gain:.2g})\n[{d}]", fontsize=9)
+    ax.set_title(f"distortion field: max {mag.max():.1f} px, arrows x{gain:.2g}\n"
+                 f"red dashes: area the views covered\n[{d}]", fontsize=9)
 
     fig.suptitle(f"{run.image_size[0]}x{run.image_size[1]}  fx {cam.fx:.1f}  fy {cam.fy:.1f}  "
                  f"cx {cam.cx:.1f}  cy {cam.cy:.1f}  RMS {sol.rms_px:.3f} px  ({sol.model})")

@@ -470,6 +470,20 @@ def _calibrate_once(views: list[View], size: tuple[int, int], flags: int):
         raise MarkercliError(f"OpenCV could not calibrate from these {len(views)} views: {msg}") from None
 
 
+def view_rms(view: View, K: np.ndarray, dist: np.ndarray) -> float | None:
+    """Reprojection RMS (px) of one view under intrinsics (K, dist), its pose fitted by solvePnP."""
+    obj = view.object_points.reshape(-1, 1, 3).astype(np.float64)
+    img = view.image_points.reshape(-1, 1, 2).astype(np.float64)
+    try:
+        ok, rvec, tvec = cv2.solvePnP(obj, img, K, dist, flags=cv2.SOLVEPNP_ITERATIVE)
+    except cv2.error:
+        return None
+    if not ok:
+        return None
+    proj, _ = cv2.projectPoints(obj, rvec, tvec, K, dist)
+    return float(np.sqrt(np.mean(np.sum((proj - img) ** 2, axis=2))))
+
+
 def solve(
     views: list[View],
     image_size: tuple[int, int],
@@ -509,15 +523,23 @@ def solve(
         # can inflate the others' errors; the re-solve sorts that out)
         drop = bad[: max(1, min(room, len(bad), len(current) // 2))]
         for i in drop:
-            outliers.append((current[i], float(per_view[i]),
-                             f"outlier: reprojection RMS {per_view[i]:.2f} px > {outlier_ratio:g} x median "
-                             f"{med:.2f} px"))
+            outliers.append((current[i], float(per_view[i]), ""))
         keep = set(range(len(current))) - set(int(i) for i in drop)
         current = [v for i, v in enumerate(current) if i in keep]
     dist = np.asarray(dist, dtype=float).ravel()
     n_dist = 8 if model == "rational" else 5
     dist = dist[:n_dist]
     std_in = np.asarray(std_in, dtype=float).ravel()
+    # state each outlier's error under the FINAL calibration (its pose re-fitted),
+    # against the final median: the numbers a user can compare with the report
+    med = float(np.median(per_view))
+    final_outliers = []
+    for v, e_round, _ in outliers:
+        e = view_rms(v, K, dist)
+        e = e_round if e is None else e
+        final_outliers.append((v, e, f"outlier: reprojection RMS {e:.2f} px, over {outlier_ratio:g} x the "
+                                     f"median {med:.2f} px of the used views"))
+    outliers = final_outliers
     camera = Camera(K=np.asarray(K, dtype=float), dist=dist, width=int(image_size[0]), height=int(image_size[1]),
                     distortion_model=ROS_MODEL_NAMES[model])
     return Solution(camera=camera, rms_px=float(rms), views=current, per_view_rms_px=per_view,

@@ -550,6 +550,14 @@ class WorldMarker(Strict):
 
     _check_dictionary = field_validator("dictionary")(lambda cls, v: _dictionary_name(v))
 
+    @model_validator(mode="after")
+    def _id_in_dictionary(self) -> WorldMarker:
+        if self.dictionary in dictionaries.DICTIONARY_NAMES:
+            n = dictionaries.dictionary_size(self.dictionary)
+            if not self.id < n:
+                raise ValueError(f"id {self.id} is not in {self.dictionary} (valid ids 0 to {n - 1})")
+        return self
+
 
 class Distractor(Strict):
     """A box in the world that is not a marker: a size and a place."""

@@ -68,7 +68,6 @@ class Detection:
     size_m: float | None = None
     board: str | None = None
     marker_ids: list[int] | None = None
-    rvec: NDArray[np.float64] | None = None
     tvec: NDArray[np.float64] | None = None
     reprojection_error_px: float | None = None
     distance_m: float | None = None
@@ -76,8 +75,10 @@ class Detection:
     bearing_deg: float | None = None
     yaw_to_align_deg: float | None = None
     ambiguity: float | None = None
-    R_body_marker: NDArray[np.float64] | None = field(default=None, repr=False)
-    R_marker_flu: NDArray[np.float64] | None = field(default=None, repr=False)
+    R_cam_marker: NDArray[np.float64] | None = field(default=None, repr=False)
+    _R_body_cam: NDArray[np.float64] | None = field(default=None, repr=False, compare=False)
+    _R_flu_cam: NDArray[np.float64] | None = field(default=None, repr=False, compare=False)
+    _rvec: NDArray[np.float64] | None = field(default=None, repr=False, compare=False)
     _euler: dict[str, float] | None = field(default=None, repr=False, compare=False)
     _quat: NDArray[np.float64] | None = field(default=None, repr=False, compare=False)
 
@@ -85,17 +86,37 @@ class Detection:
     def has_pose(self) -> bool:
         return self.tvec is not None
 
-    # The thesis's angles are derived on first use (most callers never need them).
+    # Rotations in other forms are derived on first use: a flight loop reads
+    # the offset and yaw_to_align_deg, and never pays for these.
+    @property
+    def rvec(self) -> NDArray[np.float64] | None:
+        """OpenCV Rodrigues vector (3,) of R_cam_marker (marker -> camera)."""
+        if self._rvec is None and self.R_cam_marker is not None:
+            self._rvec = frames.rvec_from_R(self.R_cam_marker)
+        return self._rvec
+
+    @property
+    def R_body_marker(self) -> NDArray[np.float64] | None:
+        """(3, 3) marker axes in the FRD body frame."""
+        return None if self.R_cam_marker is None else self._R_body_cam @ self.R_cam_marker
+
+    @property
+    def R_marker_flu(self) -> NDArray[np.float64] | None:
+        """(3, 3) thesis eq. 4.3.1: the FLU body relative to the marker."""
+        if self.R_cam_marker is None:
+            return None
+        return frames.R_marker_flu_thesis(self.R_cam_marker, self._R_flu_cam)
+
     @property
     def euler_zyx_deg(self) -> dict[str, float] | None:
-        if self._euler is None and self.R_marker_flu is not None:
+        if self._euler is None and self.R_cam_marker is not None:
             yaw, pitch, roll = frames.euler_zyx_from_R(self.R_marker_flu)
             self._euler = {"yaw": math.degrees(yaw), "pitch": math.degrees(pitch), "roll": math.degrees(roll)}
         return self._euler
 
     @property
     def quaternion_wxyz(self) -> NDArray[np.float64] | None:
-        if self._quat is None and self.R_marker_flu is not None:
+        if self._quat is None and self.R_cam_marker is not None:
             self._quat = frames.quat_wxyz_from_R(self.R_marker_flu)
         return self._quat
 
@@ -431,3 +452,121 @@ def _grid_points(board: _Board, corners, ids):
         obj.append(np.asarray(obj_all[board_ids.index(int(i))]).reshape(4, 3))
         img.append(c.reshape(4, 2))
     return np.concatenate(obj), np.concatenate(img)
+
+
+# ---------------------------------------------------------------------------
+# IPPE for square markers, in plain floats.
+#
+# cv2.solvePnPGeneric(SOLVEPNP_IPPE_SQUARE) costs ~15-30 us a call with its
+# argument conversions; with 10 markers in a 640x480 frame that alone is
+# ~10 % of detectMarkers. This is the same closed form (Collins & Bartoli
+# 2014, "Infinitesimal Plane-Based Pose Estimation", the method of OpenCV's
+# ippe.cpp) on the corners undistorted by one cv2.undistortPoints call per
+# frame; it runs in about half the time. tests/unit/test_detect_ippe.py checks
+# it against cv2.solvePnPGeneric (same solutions to 1e-9).
+# ---------------------------------------------------------------------------
+
+
+def ippe_square(c: list[float]) -> list[tuple[tuple[float, ...], tuple[float, float, float], float]]:
+    """Both IPPE poses of a square of side 1 from its undistorted normalised
+    image corners `c` = [u0, v0, ..., u3, v3] (OpenCV IPPE_SQUARE order:
+    top-left, top-right, bottom-right, bottom-left).
+
+    Returns two (R, t, err): R the rotation marker -> camera as 9 floats row
+    by row, t (3 floats) the translation for side 1 (scale by the side), err
+    the RMS reprojection error per coordinate in normalised image units (as
+    OpenCV reports it, but before the focal length)."""
+    x0, y0, x1, y1, x2, y2, x3, y3 = c
+    # Heckbert's square -> quad homography, (s, t) in [0,1]^2 with s = x + 1/2, t = 1/2 - y
+    dx1, dx2, sx = x1 - x2, x3 - x2, x0 - x1 + x2 - x3
+    dy1, dy2, sy = y1 - y2, y3 - y2, y0 - y1 + y2 - y3
+    den = dx1 * dy2 - dx2 * dy1
+    g = (sx * dy2 - dx2 * sy) / den
+    h = (dx1 * sy - sx * dy1) / den
+    a, b, cc = x1 - x0 + g * x1, x3 - x0 + h * x3, x0
+    d, e, f = y1 - y0 + g * y1, y3 - y0 + h * y3, y0
+    # the image of the centre (p, q) and the Jacobian J there, w.r.t. marker (x, y)
+    w = 0.5 * (g + h) + 1.0
+    p = (0.5 * (a + b) + cc) / w
+    q = (0.5 * (d + e) + f) / w
+    j00 = (a - p * g) / w
+    j01 = -(b - p * h) / w
+    j10 = (d - q * g) / w
+    j11 = -(e - q * h) / w
+    s2 = p * p + q * q
+    s = math.sqrt(s2 + 1.0)
+    cth = 1.0 / s
+    if s2 > 1e-24:
+        tt = math.sqrt(s2)
+        k0, k1 = p / tt, q / tt
+    else:
+        k0, k1 = 1.0, 0.0
+    sth = math.sqrt(max(0.0, 1.0 - cth * cth))
+    cm = cth - 1.0
+    # Rv: the rotation taking the camera's z axis onto the ray through the centre
+    rv00, rv01, rv02 = cm * k0 * k0 + 1.0, k0 * k1 * cm, k0 * sth
+    rv10, rv11, rv12 = rv01, cm * k1 * k1 + 1.0, k1 * sth
+    rv20, rv21, rv22 = -k0 * sth, -k1 * sth, cth
+    # B = [[1, 0, -p], [0, 1, -q]] Rv (first two columns); A = B^-1 J = R~ / t_z
+    b00, b01 = rv00 - p * rv20, rv01 - p * rv21
+    b10, b11 = rv10 - q * rv20, rv11 - q * rv21
+    dinv = 1.0 / (b00 * b11 - b01 * b10)
+    a00 = dinv * (b11 * j00 - b01 * j10)
+    a01 = dinv * (b11 * j01 - b01 * j11)
+    a10 = dinv * (b00 * j10 - b10 * j00)
+    a11 = dinv * (b00 * j11 - b10 * j01)
+    ata00 = a00 * a00 + a01 * a01
+    ata01 = a00 * a10 + a01 * a11
+    ata11 = a10 * a10 + a11 * a11
+    gamma = math.sqrt(0.5 * (ata00 + ata11 + math.sqrt((ata00 - ata11) ** 2 + 4.0 * ata01 * ata01)))
+    r00, r01, r10, r11 = a00 / gamma, a01 / gamma, a10 / gamma, a11 / gamma
+    bb0 = math.sqrt(max(0.0, 1.0 - r00 * r00 - r10 * r10))
+    bb1 = math.sqrt(max(0.0, 1.0 - r01 * r01 - r11 * r11))
+    if -r00 * r01 - r10 * r11 < 0.0:
+        bb1 = -bb1
+    # the two solutions differ in the sign of the third row of R~'s columns
+    su = x0 + x1 + x2 + x3
+    sv = y0 + y1 + y2 + y3
+    suv = x0 * x0 + x1 * x1 + x2 * x2 + x3 * x3 + y0 * y0 + y1 * y1 + y2 * y2 + y3 * y3
+    det_z = suv - 0.25 * (su * su + sv * sv)
+    out = []
+    for sgn in (1.0, -1.0):
+        m20, m21 = sgn * bb0, sgn * bb1
+        # third column = c1 x c2
+        m02 = r10 * m21 - m20 * r11
+        m12 = m20 * r01 - r00 * m21
+        m22 = r00 * r11 - r10 * r01
+        # R = Rv @ M
+        R00 = rv00 * r00 + rv01 * r10 + rv02 * m20
+        R01 = rv00 * r01 + rv01 * r11 + rv02 * m21
+        R02 = rv00 * m02 + rv01 * m12 + rv02 * m22
+        R10 = rv10 * r00 + rv11 * r10 + rv12 * m20
+        R11 = rv10 * r01 + rv11 * r11 + rv12 * m21
+        R12 = rv10 * m02 + rv11 * m12 + rv12 * m22
+        R20 = rv20 * r00 + rv21 * r10 + rv22 * m20
+        R21 = rv20 * r01 + rv21 * r11 + rv22 * m21
+        R22 = rv20 * m02 + rv21 * m12 + rv22 * m22
+        # translation by least squares over the 4 corners (model (+-1/2, +-1/2))
+        r0 = r1 = r2 = 0.0
+        pts = []
+        for (mx, my, u, v) in ((-0.5, 0.5, x0, y0), (0.5, 0.5, x1, y1), (0.5, -0.5, x2, y2), (-0.5, -0.5, x3, y3)):
+            X = R00 * mx + R01 * my
+            Y = R10 * mx + R11 * my
+            Z = R20 * mx + R21 * my
+            ru = u * Z - X
+            rvv = v * Z - Y
+            r0 += ru
+            r1 += rvv
+            r2 -= u * ru + v * rvv
+            pts.append((X, Y, Z, u, v))
+        tz = (r2 + 0.25 * (su * r0 + sv * r1)) / det_z
+        tx = 0.25 * (r0 + su * tz)
+        ty = 0.25 * (r1 + sv * tz)
+        e2 = 0.0
+        for X, Y, Z, u, v in pts:
+            iz = 1.0 / (Z + tz)
+            du = (X + tx) * iz - u
+            dv = (Y + ty) * iz - v
+            e2 += du * du + dv * dv
+        out.append(((R00, R01, R02, R10, R11, R12, R20, R21, R22), (tx, ty, tz), math.sqrt(e2 / 8.0)))
+    return out

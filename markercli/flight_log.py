@@ -103,6 +103,7 @@ class FlightLog:
 
     def event(self, row: dict) -> None:
         self.events.write(row)
+        self.events.f.flush()  # state changes are visible while flying (tail -f events.jsonl.part)
 
     def close(self) -> None:
         """Finish the streamed files (idempotent)."""
@@ -127,13 +128,17 @@ class FlightLog:
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        fig, ax = plt.subplots(figsize=(7, 7), dpi=110)
+        fig, ax = plt.subplots(figsize=(9.5, 7), dpi=110, layout="constrained")
         try:
             if len(plan_ne):
                 ax.plot(plan_ne[:, 1], plan_ne[:, 0], "-", color="black", lw=1.5, label="planned mission")
+                labels: dict[tuple[float, float], list[str]] = {}
                 for i, (n, e) in enumerate(plan_ne, start=1):
+                    labels.setdefault((round(n, 2), round(e, 2)), []).append(f"WP{i}")
+                for (n, e), names in labels.items():  # one label per place ("WP1/WP5" closes the square)
                     ax.plot(e, n, "o", color="red", ms=5)
-                    ax.annotate(f"WP{i}", (e, n), textcoords="offset points", xytext=(6, 6), color="red", fontsize=9)
+                    ax.annotate("/".join(names), (e, n), textcoords="offset points", xytext=(6, 6), color="red",
+                                fontsize=9)
             tel = [r for r in self.telemetry.rows if r.get("north_m") is not None]
             if tel:
                 ax.plot([r["east_m"] for r in tel], [r["north_m"] for r in tel], ".", color="gold", ms=3,
@@ -155,7 +160,7 @@ class FlightLog:
             ax.set_ylabel("north of home (m)")
             ax.set_aspect("equal", adjustable="datalim")
             ax.grid(True, alpha=0.3)
-            ax.legend(loc="best", fontsize=8)
+            ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8, borderaxespad=0)
             ax.set_title(title or "markercli fly")
             with atomic_path(self.png_path) as tmp:
                 fig.savefig(tmp, format="png")

@@ -907,21 +907,25 @@ class FlyMission:
                                        "horizontal_m": s.horizontal_m, "height_m": s.height_m,
                                        "yaw_to_align_deg": s.yaw_to_align_deg}
         truth_ne = None
-        if self.truth is not None and self.truth_markers:
-            truth_ne = [(tm.north_m, tm.east_m) for tm in self.truth_markers]
+        if self.truth is not None:
             t, p, _v, R, armed, mode = _truth_tuple(self.truth())
             yaw = math.degrees(frames.attitude_from_R_ned_body(R)[2])
-            tm = next((m for m in self.truth_markers if m.marker_id == self.tracker.confirmed_id), None)
-            if tm is None:
-                tm = min(self.truth_markers, key=lambda m: math.hypot(m.north_m - p[0], m.east_m - p[1]))
-            summary["truth"] = {
-                "marker_id": tm.marker_id, "marker_north_m": tm.north_m, "marker_east_m": tm.east_m,
-                "vehicle_north_m": float(p[0]), "vehicle_east_m": float(p[1]), "vehicle_down_m": float(p[2]),
-                "horizontal_error_m": float(math.hypot(p[0] - tm.north_m, p[1] - tm.east_m)),
-                "yaw_error_deg": frames.wrap_180(yaw - tm.yaw_deg),
-                "estimate_error_m": (float(math.hypot(est[0] - tm.north_m, est[1] - tm.east_m))
-                                     if est is not None else None),
-            }
+            tr: dict[str, Any] = {"vehicle_north_m": float(p[0]), "vehicle_east_m": float(p[1]),
+                                  "vehicle_down_m": float(p[2]), "vehicle_yaw_deg": frames.wrap_360(yaw),
+                                  "armed": bool(armed), "mode": mode}
+            if self.truth_markers:
+                truth_ne = [(tm.north_m, tm.east_m) for tm in self.truth_markers]
+                tm = next((m for m in self.truth_markers if m.marker_id == self.tracker.confirmed_id), None)
+                if tm is None:
+                    tm = min(self.truth_markers, key=lambda m: math.hypot(m.north_m - p[0], m.east_m - p[1]))
+                tr.update({
+                    "marker_id": tm.marker_id, "marker_north_m": tm.north_m, "marker_east_m": tm.east_m,
+                    "horizontal_error_m": float(math.hypot(p[0] - tm.north_m, p[1] - tm.east_m)),
+                    "yaw_error_deg": frames.wrap_180(yaw - tm.yaw_deg),
+                    "estimate_error_m": (float(math.hypot(est[0] - tm.north_m, est[1] - tm.east_m))
+                                         if est is not None else None),
+                })
+            summary["truth"] = tr
         self.log.close()
         try:
             self.log.plot(plan_ne(self.plan) if self.plan else np.zeros((0, 2)), est, truth_ne,

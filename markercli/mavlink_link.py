@@ -154,8 +154,8 @@ class VehicleLink:
             raise LinkError(f"cannot open MAVLink connection '{connection}': {exc}") from exc
         self._tlog = None
         if tlog_path is not None:
-            self.conn.setup_logfile(str(tlog_path))  # received messages, with timestamps
-            self._tlog = self.conn.logfile
+            # our own writer: pymavlink's logfile option is skipped by its UDP reader
+            self._tlog = open(tlog_path, "wb")
             self.conn.mav.set_send_callback(self._log_sent)
         self.target_system = 0
         self.target_component = 0
@@ -177,6 +177,7 @@ class VehicleLink:
     # ---- low level ------------------------------------------------------
 
     def _log_sent(self, msg, *args) -> None:
+        """Append one message to the .tlog: big-endian 64-bit microseconds, then the packet."""
         if self._tlog is not None and not self._tlog.closed:
             usec = int(time.time() * 1.0e6) & ~3
             self._tlog.write(struct.pack(">Q", usec) + msg.get_msgbuf())
@@ -224,6 +225,7 @@ class VehicleLink:
         t = msg.get_type()
         if t == "BAD_DATA":
             return
+        self._log_sent(msg)  # the .tlog holds both directions, same layout
         src = msg.get_srcSystem()
         if t == "HEARTBEAT":
             if msg.type == mavlink.MAV_TYPE_GCS or msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID:

@@ -31,6 +31,9 @@ from markercli.project_init import example_text
 pytest.importorskip("sim.runner")
 
 SPEEDUP = "25"
+# behind the relay the fly command renders the camera itself from telemetry, in the
+# same process as the simulator: a lower speed-up leaves it enough frames per metre
+RELAY_SPEEDUP = "10"
 FAST_SIM = {"boot_s": 1.0, "ekf_ready_s": 2.0, "rtl_alt_m": 5.0, "rtl_loiter_s": 1.0, "land_alt_low_m": 3.0,
             "disarm_delay_s": 10.0}
 
@@ -189,13 +192,13 @@ def _fly_through_relay(tmp_path, relay_action, deny_command=None):
     relay = Relay(fly_port, deny_command)
     relay.start()
     sim = EmbeddedSim(load_world(wp), VehicleConfig(), connection=f"udpout:127.0.0.1:{relay.port}",
-                      speedup=float(SPEEDUP), packet_loss=0.0, camera=False)
+                      speedup=float(RELAY_SPEEDUP), packet_loss=0.0, camera=False)
     d = tmp_path / "log"
     res = {}
 
     def fly():
         res["rc"] = main(["fly", "--sitl", f"udpin:127.0.0.1:{fly_port}", "--camera-source", "sim",
-                          "--world", str(wp), "--log-dir", str(d), "--speedup", SPEEDUP])
+                          "--world", str(wp), "--log-dir", str(d), "--speedup", RELAY_SPEEDUP])
 
     t = threading.Thread(target=fly, daemon=True)
     sim.start()
@@ -225,7 +228,7 @@ def test_link_cut_mid_flight_commands_failsafe_on_return(tmp_path):
     def action(sim, relay):
         _wait_airborne(sim)
         relay.cut.set()
-        time.sleep(1.5)  # > link_timeout_s (3 s) of vehicle time at this speed-up, and > 1 s wall
+        time.sleep(1.5)  # > link_timeout_s (3 s) of vehicle time at x10, and > 1 s wall
         relay.cut.clear()
 
     rc, s, truth, _ = _fly_through_relay(tmp_path, action)
