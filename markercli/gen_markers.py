@@ -269,7 +269,7 @@ def _dict_label(dictionary: str) -> str:
 
 
 def marker_label(dictionary: str, marker_id: int, size_mm: float) -> str:
-    return f"{_dict_label(dictionary)}  id {marker_id}  {_fmt_mm(size_mm)}"
+    return f"{_dict_label(dictionary)}, id {marker_id}, {_fmt_mm(size_mm)}"
 
 
 def marker_pages(dictionary: str, ids: list[int], size_mm: float, page: str | None = None,

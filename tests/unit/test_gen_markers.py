@@ -479,7 +479,7 @@ def test_png_buffer_round_trip():
 def test_custom_dictionary_file(data_dir):
     path = str(data_dir / "config" / "tutorial_dict.yml")
     (pg,) = gm.marker_pages(path, [12], 80.0)
-    assert pg.labels[0].text.startswith("tutorial_dict.yml  id 12")
+    assert pg.labels[0].text.startswith("tutorial_dict.yml, id 12")
     assert detect_ids(gm.raster(pg, 50), path) == [12]
     with pytest.raises(InputError, match="valid ids are 0 to 34"):
         gm.marker_pages(path, [35], 80.0)
