@@ -576,10 +576,13 @@ class Autopilot:
         if self._took_off:
             if self.mode in ("LAND", "RTL") or (self.mode == "AUTO" and self._nav is not None and
                                                  self._nav.get("landing")):
-                self.disarm(force=True, reason="landed")
                 if self.mode == "AUTO":
+                    self.events.reached.append(self._nav["item"].seq)
+                    self._nav = None
                     self._mission_done = True
-            elif self.time_s - self._armed_at > 0 and self._landed_timer >= 0:
+                self.disarm(force=True, reason="landed")
+            else:
+                # landed in GUIDED/LOITER/STABILIZE: DISARM_DELAY counts from the touch-down
                 self._took_off = False
                 self._armed_at = self.time_s
         elif self.time_s - self._armed_at > self.spec.disarm_delay_s:
@@ -746,16 +749,12 @@ class Autopilot:
                 self._advance()
         elif n["kind"] == "rtl":
             self._run_rtl(p)
-            if self.landed:
-                self.events.reached.append(item.seq)
         elif n["kind"] == "land_goto":
             if ref.reached(0.1):
                 n["kind"] = "landing"
                 self._land = {"xy": n["xy"]}
         elif n["kind"] == "landing":
             self._land_step(p, n["xy"])
-            if self.landed:
-                self.events.reached.append(item.seq)
 
 
 def hover_fraction(dyn: QuadDynamics) -> float:
