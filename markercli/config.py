@@ -656,6 +656,15 @@ class WorldConfig(Strict):
 
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
 
+    @field_validator("camera_distortion")
+    @classmethod
+    def _distortion(cls, v: list[float]) -> list[float]:
+        if len(v) not in (4, 5, 8):
+            raise ValueError(f"expected 4, 5 or 8 OpenCV coefficients (k1 k2 p1 p2 [k3 [k4 k5 k6]]), got {len(v)}")
+        if not all(math.isfinite(x) for x in v):
+            raise ValueError("coefficients must be finite numbers")
+        return v
+
 
 def load_world(path: str | Path) -> WorldConfig:
     return load_model(WorldConfig, path, "world")

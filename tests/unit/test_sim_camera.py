@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 from markercli import frames
-from markercli.config import MountAngles, VehicleConfig, WorldConfig, WorldMarker, load_camera, load_world
-from markercli.errors import InputError
+from markercli.config import (MountAngles, VehicleConfig, WorldConfig, WorldMarker, load_camera, load_world,
+                              parse_model)
+from markercli.errors import ConfigError, InputError
 from sim import textures
 from sim.camera import FrameRecorder, SimCamera, gl_projection_from_K, sim_camera_model
 from sim.render_fast import TexturedPlane
@@ -64,11 +65,18 @@ def test_camera_model_from_fov_and_distortion(tmp_path):
     assert (back.width, back.height) == (640, 480)
 
 
-def test_bad_renderer_and_distortion_are_input_errors():
+def test_bad_renderer_and_world_camera_are_clear_errors():
     with pytest.raises(InputError, match="renderer"):
         SimCamera(_world(), renderer="opengl")
+    # model_copy(update=...) skips validation: the camera model still refuses
     with pytest.raises(InputError, match="camera_distortion"):
-        sim_camera_model(_world(camera_distortion=[0.1, 0.2, 0.3]))
+        sim_camera_model(_world().model_copy(update={"camera_distortion": [0.1, 0.2, 0.3]}))
+    with pytest.raises(ConfigError, match=r"w.yaml: camera_distortion: expected 4, 5 or 8"):
+        parse_model(WorldConfig, {"camera_distortion": [0.1, 0.2, 0.3]}, "w.yaml")
+    with pytest.raises(ConfigError, match=r"w.yaml: markers\[0\]: id 250 is not in DICT_6X6_250"):
+        parse_model(WorldConfig, {"markers": [{"id": 250, "north_m": 1.0, "east_m": 0.0}]}, "w.yaml")
+    with pytest.raises(ConfigError, match=r"distractors\[0\].size_m"):
+        parse_model(WorldConfig, {"distractors": [{"north_m": 1.0, "east_m": 0.0, "size_m": [1.0, 2.0]}]}, "w.yaml")
 
 
 def test_camera_pose_follows_the_mount():
