@@ -350,7 +350,7 @@ def calibrate_run(
         raise InputError(f"--report {report}: use a .png, .pdf, .svg or .jpg file name")
     if model not in cal.MODELS:
         raise InputError(f"--model: expected one of {', '.join(cal.MODELS)}, got {model!r}")
-    paths = cal.expand_inputs(inputs)
+    paths = cal.expand_inputs(inputs, exclude=[p for p in (output, report, undistort_preview) if p is not None])
     opts = cal.CalibrateOptions(model=model, every=every, blur_ratio=blur_ratio, min_sharpness=min_sharpness,
                                 duplicate_level=duplicate_level, sb=sb, outlier_ratio=outlier_ratio,
                                 min_views=min_views, edge_blur_ratio=edge_blur_ratio)
