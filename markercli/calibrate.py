@@ -110,13 +110,15 @@ def is_video(path: Path) -> bool:
     return path.suffix.lower() in VIDEO_SUFFIXES
 
 
-def expand_inputs(inputs: Iterable[str | Path]) -> list[Path]:
+def expand_inputs(inputs: Iterable[str | Path], exclude: Iterable[str | Path] = ()) -> list[Path]:
     """Image/video paths from files, folders (their files, not recursive) and globs.
 
     Order: as given; a folder's or glob's files sorted by name; duplicates
     dropped. A path that does not exist and matches nothing is an InputError.
     Files in folders are all returned (except hidden ones): the reader lists
-    non-images as skipped rather than silently ignoring them.
+    non-images as skipped rather than silently ignoring them. `exclude`: files
+    and folders never to read (this run's own outputs, on a re-run in the
+    same folder).
     """
     paths: list[Path] = []
     missing: list[str] = []
@@ -139,10 +141,13 @@ def expand_inputs(inputs: Iterable[str | Path]) -> list[Path]:
             missing.append(f"{text}: no such file or folder")
     if missing:
         raise InputError("\n".join(missing))
+    skip = [Path(e).expanduser().resolve() for e in exclude]
     seen: set[Path] = set()
     unique = []
     for p in paths:
         key = p.resolve()
+        if any(key == e or e in key.parents for e in skip):
+            continue
         if key not in seen:
             seen.add(key)
             unique.append(p)

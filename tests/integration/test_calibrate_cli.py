@@ -273,3 +273,12 @@ def test_blurred_still_is_dropped_with_its_reason(run_cli, tmp_path, left_dir, m
     assert len(info.views_used) == 13
     r = run_cli("calibrate", left_dir, *CHESS_ARGS, "-o", "cam2.yaml", "--edge-blur-ratio", "0")
     assert r.code == 0 and len(load_camera("cam2.yaml").calibration.views_used) == 14
+
+
+def test_rerun_in_the_same_folder_ignores_its_own_outputs(run_cli, tmp_path, left_dir, monkeypatch):
+    monkeypatch.chdir(left_dir)
+    args = ["calibrate", ".", *CHESS_ARGS, "-o", "camera.yaml", "--report", "report.png", "--undistort-preview", "prev"]
+    assert run_cli(*args).code == 0
+    r = run_cli(*args)  # report.png (1650 px wide) and prev/ must not be read as views
+    assert r.code == 0, r.err
+    assert len(load_camera("camera.yaml").calibration.views_rejected) == 0
