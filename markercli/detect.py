@@ -206,7 +206,11 @@ class MarkerDetector:
     With "flat", the flat solution is still dropped when its reprojection
     error exceeds both `flat_reject_ratio` times the other's and
     `flat_reject_px`: the corners then rule it out (a marker not lying flat,
-    or a hand-held camera far from level).
+    or a hand-held camera far from level). pose_backend: "ippe" (the IPPE
+    closed form below, on corners undistorted once per frame; fast) or
+    "opencv" (cv2.solvePnPGeneric per marker; the reference, same result).
+    Reprojection errors of the "ippe" backend are measured on the
+    undistorted image plane (times sqrt(fx * fy)); OpenCV's on the image.
     """
 
     def __init__(
@@ -220,6 +224,7 @@ class MarkerDetector:
         aruco3: bool = False,
         pose_prior: str = "flat",
         full_every: int = 15,
+        pose_backend: str = "ippe",
         flat_reject_ratio: float = 4.0,
         flat_reject_px: float = 0.5,
         params: cv2.aruco.DetectorParameters | None = None,
@@ -234,6 +239,11 @@ class MarkerDetector:
         self.tracking = tracking
         self.full_every = max(1, int(full_every))
         self.pose_prior = pose_prior
+        if pose_backend not in ("ippe", "opencv"):
+            from markercli.errors import InputError
+
+            raise InputError(f"pose backend '{pose_backend}' is not one of: ippe, opencv")
+        self.pose_backend = pose_backend
         self.flat_reject_ratio = float(flat_reject_ratio)
         self.flat_reject_px = float(flat_reject_px)
         self.dictionary_name = dictionaries.canonical_name(markers.dictionary)
@@ -253,11 +263,14 @@ class MarkerDetector:
         self.cam_offset_frd_m = np.asarray(self.vehicle.camera_offset_frd_m, dtype=float)
         self.R_flu_cam = frames.R_flu_frd @ R_body_cam
         # the camera's view of "up" for a level vehicle; attitude-dependent otherwise
-        self._up_cam_level = R_body_cam.T @ _UP_NED
-        self._R_level_cam_level = R_body_cam.copy()
+        up_level = R_body_cam.T @ _UP_NED
+        self._ctx_level = (up_level, R_body_cam.copy(), up_level.tolist(), R_body_cam[:2].ravel().tolist())
+        self._Rb = R_body_cam.ravel().tolist()
+        self._ob = self.cam_offset_frd_m.tolist()
         if camera is not None:
             self._K = np.ascontiguousarray(camera.K, dtype=np.float64)
             self._dist = np.ascontiguousarray(camera.dist, dtype=np.float64).reshape(-1, 1)
+            self._f_px = math.sqrt(camera.fx * camera.fy)
         self._unit_square = frames.marker_object_points(1.0)
         self._last_box: tuple[int, int, int, int] | None = None
         self._last_count = 0
@@ -316,22 +329,42 @@ class MarkerDetector:
             if (w, h) != (self.camera.width, self.camera.height):
                 self.camera.check_image_size(w, h)
         corners, ids = self.detect_corners(image)
-        if ids is None:
+        if ids is None or not len(ids):
             return []
-        ctx = self._frame_context(attitude_rad) if self.camera is not None else None
         ids_list = ids.ravel().tolist()
+        name, size_of = self.dictionary_name, self.markers.size_of
+        if self.camera is None:
+            pts = np.concatenate(corners).astype(np.float64)  # (N, 4, 2)
+            return [Detection(mid, name, pts[k], size_m=size_of(mid)) for k, mid in enumerate(ids_list)]
+        ctx = self._frame_context(attitude_rad)
         dets: list[Detection] = []
         pooled: dict[int, list[int]] = {}
-        for k, marker_id in enumerate(ids_list):
-            board = self._board_of_id.get(marker_id)
-            if board is not None and self.camera is not None:
-                pooled.setdefault(id(board), []).append(k)
-                continue
-            c = corners[k].reshape(4, 2).astype(np.float64)
-            det = Detection(marker_id, self.dictionary_name, c, size_m=self.markers.size_of(marker_id))
-            if ctx is not None:
-                self._marker_pose(det, c, ctx)
-            dets.append(det)
+        if self._board_of_id:
+            singles = []
+            for k, marker_id in enumerate(ids_list):
+                board = self._board_of_id.get(marker_id)
+                if board is None:
+                    singles.append(k)
+                else:
+                    pooled.setdefault(id(board), []).append(k)
+            corners_s = [corners[k] for k in singles]
+        else:
+            singles, corners_s = range(len(ids_list)), corners
+        if corners_s:
+            pts32 = np.concatenate(corners_s)  # (N, 4, 2) float32
+            pts = pts32.astype(np.float64)
+            if self.pose_backend == "opencv":
+                for j, k in enumerate(singles):
+                    det = Detection(ids_list[k], name, pts[j], size_m=size_of(ids_list[k]))
+                    self._marker_pose(det, pts[j], ctx)
+                    dets.append(det)
+            else:
+                und = cv2.undistortPoints(pts32.reshape(-1, 1, 2), self._K, self._dist).reshape(-1, 8).tolist()
+                for j, k in enumerate(singles):
+                    mid = ids_list[k]
+                    det = Detection(mid, name, pts[j], size_m=size_of(mid))
+                    self._fast_pose(det, und[j], ctx)
+                    dets.append(det)
         if pooled:
             for board in self.boards:
                 ks = pooled.get(id(board))
@@ -354,19 +387,64 @@ class MarkerDetector:
             raise InputError("pose needs a camera calibration")
         c = np.asarray(corners_px, dtype=np.float64).reshape(4, 2)
         det = Detection(int(marker_id), self.dictionary_name, c, size_m=self.markers.size_of(int(marker_id)))
-        self._marker_pose(det, c, self._frame_context(attitude_rad))
+        ctx = self._frame_context(attitude_rad)
+        if self.pose_backend == "opencv":
+            self._marker_pose(det, c, ctx)
+        else:
+            und = cv2.undistortPoints(c.reshape(-1, 1, 2), self._K, self._dist).reshape(8).tolist()
+            self._fast_pose(det, und, ctx)
         return det
 
-    def _frame_context(self, attitude_rad) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Per-frame constants: "up" in the camera frame, and R_level_cam (camera
-        -> heading-aligned level frame) for yaw_to_align."""
+    def _frame_context(self, attitude_rad) -> tuple:
+        """Per-frame constants: "up" in the camera frame (3,), R_level_cam (3, 3)
+        (camera -> heading-aligned level frame) for yaw_to_align, and both as
+        plain floats for the fast path."""
         if attitude_rad is None:
-            return self._up_cam_level, self._R_level_cam_level
+            return self._ctx_level
         roll, pitch = attitude_rad
-        R_level_body = frames.R_level_body_from_attitude(roll, pitch)
-        R_level_cam = R_level_body @ self.R_body_cam
+        R_level_cam = frames.R_level_body_from_attitude(roll, pitch) @ self.R_body_cam
         # the level frame's z is down, so "up" in the camera is -(third row of R_level_cam)
-        return -R_level_cam[2], R_level_cam
+        up = -R_level_cam[2]
+        return up, R_level_cam, up.tolist(), R_level_cam[:2].ravel().tolist()
+
+    def _fast_pose(self, det: Detection, c8: list[float], ctx) -> None:
+        """Pose from undistorted normalised corners `c8` (8 floats) with the
+        float IPPE; same choice rule as :meth:`_choose`."""
+        (Ra, ta, ea), (Rb, tb, eb) = ippe_square(c8)
+        u0, u1, u2 = ctx[2]
+        za = Ra[2] * u0 + Ra[5] * u1 + Ra[8] * u2
+        zb = Rb[2] * u0 + Rb[5] * u1 + Rb[8] * u2
+        hi = ea if ea > eb else eb
+        ambiguity = (eb if ea > eb else ea) / hi if hi > 0 else 1.0
+        if self.pose_prior == "lowest_error":
+            first = ea <= eb
+        else:
+            first = za >= zb
+            e_i, e_j = (ea, eb) if first else (eb, ea)
+            if e_i > self.flat_reject_ratio * e_j and e_i * self._f_px > self.flat_reject_px:
+                first = not first
+        R, t, e = (Ra, ta, ea) if first else (Rb, tb, eb)
+        size = det.size_m
+        tx, ty, tz = t[0] * size, t[1] * size, t[2] * size
+        b = self._Rb
+        o = self._ob
+        f0 = b[0] * tx + b[1] * ty + b[2] * tz + o[0]
+        f1 = b[3] * tx + b[4] * ty + b[5] * tz + o[1]
+        f2 = b[6] * tx + b[7] * ty + b[8] * tz + o[2]
+        L = ctx[3]
+        # marker +X in the level frame; its heading is frames.heading_rad_of(x_level)
+        xl0 = L[0] * R[0] + L[1] * R[3] + L[2] * R[6]
+        xl1 = L[3] * R[0] + L[4] * R[3] + L[5] * R[6]
+        det.tvec = np.array((tx, ty, tz))
+        det.reprojection_error_px = e * self._f_px
+        det.distance_m = math.sqrt(tx * tx + ty * ty + tz * tz)
+        det.marker_offset_frd_m = np.array((f0, f1, f2))
+        det.bearing_deg = math.degrees(math.atan2(f1, f0))
+        det.yaw_to_align_deg = frames.wrap_180(math.degrees(math.atan2(xl1, xl0)))
+        det.ambiguity = ambiguity
+        det.R_cam_marker = np.array(R).reshape(3, 3)
+        det._R_body_cam = self.R_body_cam
+        det._R_flu_cam = self.R_flu_cam
 
     def _choose(self, rvecs, errs, ctx):
         """Index of the chosen IPPE solution, its R_cam_marker, and the ambiguity (lower/higher error)."""
@@ -399,7 +477,7 @@ class MarkerDetector:
 
     def _fill_pose(self, det: Detection, rvec, tvec, R_cam_marker, err: float, ambiguity: float, ctx) -> None:
         offset = self.R_body_cam @ tvec + self.cam_offset_frd_m
-        det.rvec = rvec
+        det._rvec = rvec
         det.tvec = tvec
         det.reprojection_error_px = err
         det.distance_m = math.sqrt(float(tvec @ tvec))
@@ -409,8 +487,9 @@ class MarkerDetector:
         x_level = ctx[1] @ R_cam_marker[:, 0]
         det.yaw_to_align_deg = frames.wrap_180(math.degrees(frames.heading_rad_of(x_level)))
         det.ambiguity = ambiguity
-        det.R_body_marker = self.R_body_cam @ R_cam_marker
-        det.R_marker_flu = frames.R_marker_flu_thesis(R_cam_marker, self.R_flu_cam)
+        det.R_cam_marker = R_cam_marker
+        det._R_body_cam = self.R_body_cam
+        det._R_flu_cam = self.R_flu_cam
 
     def _board_pose(self, board: _Board, image, corners, ids, ctx) -> Detection | None:
         if board.charuco is not None:
