@@ -160,6 +160,7 @@ def parse_ids(text: str) -> list[int]:
 
     Order is kept, repeats dropped. InputError for anything else."""
     ids: list[int] = []
+    seen: set[int] = set()
     for item in str(text).split(","):
         m = _ID_ITEM.match(item)
         if not m:
@@ -170,7 +171,10 @@ def parse_ids(text: str) -> list[int]:
             raise InputError(f"--ids '{text}': range {lo}-{hi} runs backwards")
         if hi - lo >= 100_000:
             raise InputError(f"--ids '{text}': range {lo}-{hi} is too long")
-        ids.extend(i for i in range(lo, hi + 1) if i not in ids)
+        for i in range(lo, hi + 1):
+            if i not in seen:
+                seen.add(i)
+                ids.append(i)
     return ids
 
 
