@@ -820,6 +820,14 @@ def _fly_run(project, sitl, mission_p, world_p, camera_p, markers_p, vehicle_p, 
     link = None
     old_handlers = {}
     try:
+        if source in ("embedded", "sim"):
+            from sim.camera import sim_camera_model
+
+            cam_model = sim_camera_model(wcfg)
+        else:
+            cam_model = given_cam
+        cam = given_cam or cam_model
+        cam.check_image_size(cam_model.width, cam_model.height, "the simulator's camera")
         if embedded:
             from sim.runner import EmbeddedSim
 
@@ -827,19 +835,12 @@ def _fly_run(project, sitl, mission_p, world_p, camera_p, markers_p, vehicle_p, 
             link_conn = f"udpin:127.0.0.1:{port}"
             sim = EmbeddedSim(wcfg, vcfg, connection=f"udpout:127.0.0.1:{port}", speedup=scale,
                               packet_loss=packet_loss, camera=True)
-            cam_model = sim.camera_model()
         else:
             link_conn = sitl
             if source == "sim":
                 from sim.camera import SimCamera
 
                 simcam = SimCamera(wcfg, vcfg)
-                cam_model = simcam.camera_model()
-            else:
-                cam_model = given_cam
-        cam = given_cam or cam_model
-        cam.check_image_size(cam_model.width, cam_model.height,
-                             f"the {'simulated' if source in ('embedded', 'sim') else ''} camera".replace("  ", " "))
         det = MarkerDetector(mk, cam, vcfg)
         log = FlightLog(folder)
         link = VehicleLink(link_conn, tlog_path=log.tlog_part, time_scale=scale,
