@@ -170,11 +170,12 @@ def gen_marker_cmd(
     if marker_id is None and ids is None:
         raise InputError("which marker? give --id N, or --ids 0-11 for a sheet")
     id_list = [marker_id] if marker_id is not None else gen_markers.parse_ids(ids)
-    if len(id_list) > 1 and page is None:
-        page = "a4"
-        err.print("several ids: tiling them on A4 pages (--page letter for US letter)")
-    result = gen_markers.gen_marker(dictionary, id_list, size_mm, output, page=page, dpi=dpi, label=label)
+    default_page = len(id_list) > 1 and page is None
+    result = gen_markers.gen_marker(dictionary, id_list, size_mm, output, page="a4" if default_page else page,
+                                    dpi=dpi, label=label)
     out.print(gen_markers.describe(result), markup=False)
+    if default_page:
+        err.print("note: several ids, so they are tiled on A4 pages (--page letter for US letter)")
 
 
 @gen_app.command("chessboard")

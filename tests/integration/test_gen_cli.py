@@ -112,8 +112,8 @@ def test_custom_dictionary_file_is_named_relative_to_the_yaml(here, run_cli, dat
 def test_errors_are_one_line_exit_2_and_leave_nothing(here, run_cli, args, words):
     r = run_cli("gen", *args)
     assert r.code == 2
-    assert len(r.err_lines) == 1 + ("several ids" in r.err), r.err
-    line = r.err_lines[-1]
+    assert len(r.err_lines) == 1, r.err
+    line = r.err_lines[0]
     assert line.startswith("error: ")
     for w in words:
         assert w in line
