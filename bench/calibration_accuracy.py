@@ -42,23 +42,35 @@ CHESS = ChessboardTarget(kind="chessboard", cols=9, rows=6, square_size_m=0.025)
 DATA = ROOT / "tests" / "data" / "calibrate"
 
 
-def synthetic_case(n_views: int, seed: int) -> dict:
+def synthetic_case(n_views: int, seed: int, corrupted: int = 0) -> dict:
+    """One solve; `corrupted` > 0 adds that many bad views (alternately bent images and other-camera photos)."""
     true = calib_synth.true_camera()
     synth = calib_synth.synthetic_views(n_views, seed=seed)
     det = cal.Detector(CHESS)
+    images = [v.image for v in synth]
+    names = [f"v{i}" for i in range(n_views)]
+    for k in range(corrupted):
+        if k % 2 == 0:
+            images.append(calib_synth.corrupt_warp(synth[k], seed=seed + k, amplitude_px=4.0))
+        else:
+            images.append(calib_synth.other_camera_view(seed=seed + 100 + k).image)
+        names.append(f"bad{k}")
     t0 = time.perf_counter()
     views = []
-    for i, v in enumerate(synth):
-        found = det.detect(v.image)
+    for name, img in zip(names, images):
+        found = det.detect(img)
         if not isinstance(found, str):
-            views.append(cal.View(f"v{i}", *found))
+            views.append(cal.View(name, *found))
     t_detect = time.perf_counter() - t0
     t0 = time.perf_counter()
     sol = cal.solve(views, (true.width, true.height), min_views=min(5, n_views))
     t_solve = time.perf_counter() - t0
     c = sol.camera
+    dropped = sorted(v.source for v, _e, _w in sol.outliers)
     return {
-        "views": n_views, "seed": seed, "detected": len(views), "used": len(sol.views),
+        "views": n_views, "corrupted": corrupted, "seed": seed, "detected": len(views), "used": len(sol.views),
+        "corrupted_all_dropped": all(f"bad{k}" in dropped for k in range(corrupted)),
+        "good_views_dropped": sum(not d.startswith("bad") for d in dropped),
         "fx_err_pct": 100 * (c.fx - true.fx) / true.fx, "fy_err_pct": 100 * (c.fy - true.fy) / true.fy,
         "cx_err_px": c.cx - true.cx, "cy_err_px": c.cy - true.cy, "k1_err": float(c.dist[0] - true.dist[0]),
         "std_fx_px": float(sol.std_intrinsics[0]), "rms_px": sol.rms_px,
@@ -92,14 +104,16 @@ def real_cases() -> list[dict]:
 
 def summarise(cases: list[dict]) -> list[dict]:
     out = []
-    for n in sorted({c["views"] for c in cases}):
-        cs = [c for c in cases if c["views"] == n]
+    for n, bad in sorted({(c["views"], c["corrupted"]) for c in cases}):
+        cs = [c for c in cases if c["views"] == n and c["corrupted"] == bad]
 
         def worst(key):
             return max(abs(c[key]) for c in cs)
 
         out.append({
-            "views": n, "seeds": len(cs),
+            "views": n, "corrupted": bad, "seeds": len(cs),
+            "corrupted_all_dropped": all(c["corrupted_all_dropped"] for c in cs),
+            "good_views_dropped": sum(c["good_views_dropped"] for c in cs),
             "max_abs_fx_err_pct": worst("fx_err_pct"), "max_abs_fy_err_pct": worst("fy_err_pct"),
             "max_abs_cx_err_px": worst("cx_err_px"), "max_abs_cy_err_px": worst("cy_err_px"),
             "max_abs_k1_err": worst("k1_err"), "median_rms_px": statistics.median(c["rms_px"] for c in cs),
@@ -120,10 +134,10 @@ def main() -> None:
     console = Console() if sys.stdout.isatty() else Console(width=140)
     cases = []
     with Progress(console=console, transient=True) as progress:
-        task = progress.add_task("synthetic calibrations", total=len(counts) * args.seeds)
-        for n in counts:
+        task = progress.add_task("synthetic calibrations", total=(len(counts) + 1) * args.seeds)
+        for n, bad in [(n, 0) for n in counts] + [(20, 2)]:
             for seed in range(args.seeds):
-                cases.append(synthetic_case(n, 1000 + seed))
+                cases.append(synthetic_case(n, 1000 + seed, bad))
                 progress.advance(task)
     real = real_cases()
     summary = summarise(cases)
@@ -131,11 +145,13 @@ def main() -> None:
 
     t = Table(title=f"synthetic: recovered - true (fx {true.fx}, fy {true.fy}, cx {true.cx}, cy {true.cy}, "
               f"k1 {true.dist[0]}), worst over {args.seeds} seeds")
-    for col in ("views", "|fx| %", "|fy| %", "|cx| px", "|cy| px", "|k1|", "median RMS px", "median solve s",
+    for col in ("views", "+bad", "bad dropped", "|fx| %", "|fy| %", "|cx| px", "|cy| px", "|k1|", "median RMS px", "median solve s",
                 "issue targets"):
         t.add_column(col, justify="right")
     for s in summary:
-        t.add_row(str(s["views"]), f"{s['max_abs_fx_err_pct']:.3f}", f"{s['max_abs_fy_err_pct']:.3f}",
+        t.add_row(str(s["views"]), str(s["corrupted"]),
+                  ("all" if s["corrupted_all_dropped"] else "NOT all") if s["corrupted"] else "-",
+                  f"{s['max_abs_fx_err_pct']:.3f}", f"{s['max_abs_fy_err_pct']:.3f}",
                   f"{s['max_abs_cx_err_px']:.2f}", f"{s['max_abs_cy_err_px']:.2f}", f"{s['max_abs_k1_err']:.4f}",
                   f"{s['median_rms_px']:.3f}", f"{s['median_solve_s']:.3f}", "met" if s["meets_issue_targets"] else "NOT met")
     console.print(t)
@@ -159,14 +175,19 @@ def main() -> None:
           f"OpenCV {cv2.__version__}. Synthetic camera 640x480, fx {true.fx}, fy {true.fy}, cx {true.cx}, "
           f"cy {true.cy}, dist {true.dist.tolist()}; 9x6 chessboard, random poses, blur 0.6 px, noise 2 grey levels. "
           f"Worst absolute error over {args.seeds} seeds. Solve times are noisy (shared 2-core machine).", "",
-          "| views | fx % | fy % | cx px | cy px | k1 | median RMS px | median solve s | issue targets |",
-          "|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+          "| views | + corrupted | corrupted dropped | good dropped | fx % | fy % | cx px | cy px | k1 | median RMS px "
+          "| median solve s | issue targets |",
+          "|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
     for s in summary:
-        md.append(f"| {s['views']} | {s['max_abs_fx_err_pct']:.3f} | {s['max_abs_fy_err_pct']:.3f} | "
+        dropped = ("all" if s["corrupted_all_dropped"] else "NOT all") if s["corrupted"] else "-"
+        md.append(f"| {s['views']} | {s['corrupted']} | {dropped} | {s['good_views_dropped']} | "
+                  f"{s['max_abs_fx_err_pct']:.3f} | {s['max_abs_fy_err_pct']:.3f} | "
                   f"{s['max_abs_cx_err_px']:.2f} | {s['max_abs_cy_err_px']:.2f} | {s['max_abs_k1_err']:.4f} | "
                   f"{s['median_rms_px']:.3f} | {s['median_solve_s']:.3f} | "
                   f"{'met' if s['meets_issue_targets'] else 'NOT met'} |")
-    md += ["", "Issue targets (20 views): fx, fy within 0.5 %, cx, cy within 2 px, k1 within 0.02.", "",
+    md += ["", "Issue targets (20 views, also with 2 corrupted views added: one image bent by a smooth 4 px "
+           "displacement field, one photo from another camera): fx, fy within 0.5 %, cx, cy within 2 px, "
+           "k1 within 0.02.", "",
            "## Real photos", "", "| set | reference | fx % | fy % | cx % | cy % | RMS px |", "|---|---|---:|---:|---:|---:|---:|"]
     for r in real:
         md.append(f"| {r['set']} | {r['reference']} | {r['fx_err_pct']:+.2f} | {r['fy_err_pct']:+.2f} | "
