@@ -395,7 +395,7 @@ class Detector:
             ok, corners = cv2.findChessboardCornersSB(small, self.pattern, flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
             if not ok:
                 return "pattern not found"
-            corners = corners.reshape(-1, 2) / scale
+            corners = (corners.reshape(-1, 2) + 0.5) / scale - 0.5  # pixel centres are at integers
             if scale != 1.0:
                 corners = self._refine(gray, corners, cols, rows)
             return self.object_points, corners.astype(np.float32)
@@ -403,7 +403,7 @@ class Detector:
         ok, corners = cv2.findChessboardCorners(small, self.pattern, flags=flags)
         if not ok:
             return "pattern not found"
-        corners = corners.reshape(-1, 2) / scale
+        corners = (corners.reshape(-1, 2) + 0.5) / scale - 0.5
         return self.object_points, self._refine(gray, corners, cols, rows)
 
     @staticmethod

@@ -275,3 +275,14 @@ def test_rescale_matches_a_resized_image_detection():
     R, t = view.T_cam_board[:3, :3], view.T_cam_board[:3, 3]
     uv, _ = cv2.projectPoints(obj.astype(float), cv2.Rodrigues(R)[0], t, new.K, new.dist)
     assert np.abs(uv.reshape(-1, 2) - img_big).max() < 0.6
+
+
+@pytest.mark.parametrize("sb", [False, True])
+def test_big_frames_are_found_on_a_reduced_copy_and_refined_at_full_size(sb):
+    g = cv2.imread(str(DATA / "left01.jpg"), cv2.IMREAD_GRAYSCALE)
+    big = cv2.resize(g, (1920, 1440), interpolation=cv2.INTER_CUBIC)  # > 1600 px: detection runs on a copy
+    _, small_pts = cal.Detector(CHESS).detect(g)
+    _, big_pts = cal.Detector(CHESS, sb=sb).detect(big)  # sb: findChessboardCornersSB, then cornerSubPix
+    expected = (small_pts + 0.5) * 3 - 0.5
+    err = min(np.abs(big_pts - expected).max(), np.abs(big_pts[::-1] - expected).max())
+    assert err < 1.0  # px at 3x: the same corners, refined at full resolution
