@@ -99,8 +99,9 @@ def euler_zyx_from_R(R: ArrayLike) -> tuple[float, float, float]:
     cos_pitch = math.hypot(m[0, 0], m[1, 0])
     pitch = math.atan2(-m[2, 0], cos_pitch)
     if cos_pitch < 1e-9:
-        return 0.0, pitch, math.atan2(-m[1, 2], m[1, 1])
-    return math.atan2(m[1, 0], m[0, 0]), pitch, math.atan2(m[2, 1], m[2, 2])
+        return 0.0, pitch, wrap_pi(math.atan2(-m[1, 2], m[1, 1]))
+    # wrap_pi: atan2 gives -pi for a -0.0 numerator; the documented range is (-pi, pi]
+    return wrap_pi(math.atan2(m[1, 0], m[0, 0])), pitch, wrap_pi(math.atan2(m[2, 1], m[2, 2]))
 
 
 # ---------------------------------------------------------------------------
@@ -364,4 +365,4 @@ def yaw_to_align_rad(R_body_marker: ArrayLike, roll_rad: float = 0.0, pitch_rad:
     the horizontal plane. `roll_rad`, `pitch_rad` are the vehicle's attitude
     (0 for a level vehicle)."""
     x_level = R_level_body_from_attitude(roll_rad, pitch_rad) @ np.asarray(R_body_marker, dtype=float)[:, 0]
-    return math.atan2(x_level[1], x_level[0])
+    return wrap_pi(math.atan2(x_level[1], x_level[0]))

@@ -29,6 +29,11 @@ def quaternions(draw):
 rotations = quaternions().map(F.R_from_quat_wxyz)
 
 
+def ang_diff(a, b) -> float:
+    """|a - b| on the circle, radians."""
+    return abs(F.wrap_pi(a - b))
+
+
 def assert_rotation(R):
     assert R.shape == (3, 3)
     np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-9)
@@ -126,7 +131,7 @@ def test_quaternion_convention_is_wxyz_active():
 @given(rotations)
 def test_euler_from_any_R_rebuilds_R(R):
     yaw, pitch, roll = F.euler_zyx_from_R(R)
-    assert -math.pi <= yaw <= math.pi and -math.pi / 2 <= pitch <= math.pi / 2 and -math.pi <= roll <= math.pi
+    assert -math.pi < yaw <= math.pi and -math.pi / 2 <= pitch <= math.pi / 2 and -math.pi < roll <= math.pi
     np.testing.assert_allclose(F.R_from_euler_zyx(yaw, pitch, roll), R, atol=1e-9)
 
 
@@ -135,9 +140,9 @@ def test_euler_from_any_R_rebuilds_R(R):
 def test_euler_round_trip_away_from_gimbal_lock(yaw, pitch, roll):
     y2, p2, r2 = F.euler_zyx_from_R(F.R_from_euler_zyx(yaw, pitch, roll))
     tol = 1e-9 / max(math.cos(pitch), 1e-3) + 1e-9
-    assert F.wrap_pi(y2 - yaw) == pytest.approx(0.0, abs=tol)
+    assert ang_diff(y2, yaw) < tol
     assert p2 == pytest.approx(pitch, abs=1e-9)
-    assert F.wrap_pi(r2 - roll) == pytest.approx(0.0, abs=tol)
+    assert ang_diff(r2, roll) < tol
 
 
 @PROPS
@@ -152,7 +157,7 @@ def test_euler_at_pitch_plus_minus_90(yaw, pitch, roll):
     np.testing.assert_allclose(F.R_from_euler_zyx(y2, p2, r2), R, atol=1e-9)
     # only roll - yaw (pitch +90) or roll + yaw (pitch -90) is defined
     combined = roll - yaw if pitch > 0 else roll + yaw
-    assert F.wrap_pi(r2 - combined) == pytest.approx(0.0, abs=1e-9) or abs(abs(F.wrap_pi(r2 - combined)) - 2 * math.pi) < 1e-9
+    assert ang_diff(r2, combined) < 1e-9
 
 
 @PROPS
@@ -284,7 +289,7 @@ def test_mount_angles(pitch, yaw, roll):
     axis = R @ [0, 0, 1]              # optical axis in the body
     assert axis[2] == pytest.approx(-math.sin(pitch), abs=1e-12)    # pitch down (negative) looks down
     if abs(math.cos(pitch)) > 1e-6:
-        assert math.atan2(axis[1], axis[0]) == pytest.approx(yaw, abs=1e-9) or abs(abs(yaw) - math.pi) < 1e-9
+        assert ang_diff(math.atan2(axis[1], axis[0]), yaw) < 1e-9
 
 
 # ---------------------------------------------------------------------------
@@ -304,7 +309,7 @@ def test_marker_flat(yaw):
     assert_rotation(R)
     np.testing.assert_allclose(R @ [0, 0, 1], [0, 0, -1], atol=1e-12)          # z out of the print = up
     x = R @ [1, 0, 0]
-    assert F.heading_rad_of(x) == pytest.approx(yaw, abs=1e-9) or abs(abs(yaw) - math.pi) < 1e-9
+    assert ang_diff(F.heading_rad_of(x), yaw) < 1e-9
 
 
 @PROPS
@@ -319,10 +324,20 @@ def test_thesis_yaw_equals_yaw_to_align_on_a_level_vehicle(vehicle_yaw, marker_y
     R_cam_marker = R_ned_cam.T @ F.R_ned_marker_flat(marker_yaw)
     thesis_yaw, thesis_pitch, thesis_roll = F.euler_zyx_from_R(F.R_marker_flu_thesis(R_cam_marker))
     align = F.yaw_to_align_rad(F.R_body_cam_down @ R_cam_marker)
-    assert F.wrap_pi(thesis_yaw - align) == pytest.approx(0, abs=1e-9) or abs(abs(F.wrap_pi(thesis_yaw - align)) - 2 * math.pi) < 1e-9
-    assert F.wrap_pi(align - F.wrap_pi(marker_yaw - vehicle_yaw)) == pytest.approx(0, abs=1e-9) \
-        or abs(abs(align - F.wrap_pi(marker_yaw - vehicle_yaw)) - 2 * math.pi) < 1e-9
+    assert ang_diff(thesis_yaw, align) < 1e-9
+    assert ang_diff(align, marker_yaw - vehicle_yaw) < 1e-9
+    assert -math.pi < align <= math.pi
     assert thesis_pitch == pytest.approx(0, abs=1e-9) and thesis_roll == pytest.approx(0, abs=1e-9)
+
+
+@pytest.mark.parametrize("marker_yaw", [math.pi, -math.pi])
+def test_yaw_half_turn_is_plus_pi(marker_yaw):
+    """Ranges are (-pi, pi]: a marker pointing backwards gives +pi, never -pi."""
+    R_cam_marker = F.R_body_cam_down.T @ F.R_ned_marker_flat(marker_yaw)
+    assert F.yaw_to_align_rad(F.R_body_cam_down @ R_cam_marker) == pytest.approx(math.pi, abs=1e-12)
+    yaw, pitch, roll = F.euler_zyx_from_R(F.R_marker_flu_thesis(R_cam_marker))
+    assert yaw == pytest.approx(math.pi, abs=1e-12) and roll == 0.0 and pitch == 0.0
+    assert F.euler_zyx_from_R(F.rot_z(-math.pi))[0] == pytest.approx(math.pi)
 
 
 def test_yaw_to_align_is_clockwise():
@@ -337,8 +352,7 @@ def test_yaw_to_align_ignores_tilt(roll, pitch, vehicle_yaw, marker_yaw):
     R_ned_body = F.R_ned_body_from_attitude(roll, pitch, vehicle_yaw)
     R_body_marker = R_ned_body.T @ F.R_ned_marker_flat(marker_yaw)
     align = F.yaw_to_align_rad(R_body_marker, roll, pitch)
-    d = F.wrap_pi(align - F.wrap_pi(marker_yaw - vehicle_yaw))
-    assert min(abs(d), abs(abs(d) - 2 * math.pi)) < 1e-9
+    assert ang_diff(align, marker_yaw - vehicle_yaw) < 1e-9
 
 
 # ---------------------------------------------------------------------------
