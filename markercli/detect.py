@@ -200,7 +200,9 @@ class MarkerDetector:
     tracking: for video, search a region around the last detections first
     and fall back to the full frame (a full-frame search at least every
     `full_every` frames finds markers that enter the view). aruco3: OpenCV's
-    ArUco3 candidate search on a downscaled image (useAruco3Detection).
+    ArUco3 candidate search on a downscaled image (useAruco3Detection);
+    markers shorter than `aruco3_min_ratio` of the image's larger side are
+    then missed.
     pose_prior: "flat" (markers lie flat; see the module docstring) or
     "lowest_error" (the IPPE solution with the lower reprojection error).
     With "flat", the flat solution is still dropped when its reprojection
@@ -222,6 +224,7 @@ class MarkerDetector:
         tracking: bool = False,
         *,
         aruco3: bool = False,
+        aruco3_min_ratio: float = 0.03,
         pose_prior: str = "flat",
         full_every: int = 15,
         pose_backend: str = "ippe",
@@ -252,7 +255,11 @@ class MarkerDetector:
         if refine_subpix and params is None:
             self.params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
         if aruco3:
+            # ArUco3 (Romero-Ramirez et al. 2018): find candidates on an image scaled so
+            # that the smallest marker wanted (aruco3_min_ratio of the image's larger
+            # side) is minSideLengthCanonicalImg pixels long
             self.params.useAruco3Detection = True
+            self.params.minMarkerLengthRatioOriginalImg = float(aruco3_min_ratio)
         self.detector = cv2.aruco.ArucoDetector(self.dictionary, self.params)
         n_dict = int(self.dictionary.bytesList.shape[0])
         self.boards = [_board_of(spec, self.dictionary, n_dict) for spec in markers.boards]
