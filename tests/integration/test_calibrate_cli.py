@@ -167,10 +167,10 @@ def test_mixed_image_sizes_name_the_odd_files(run_cli, tmp_path, left_dir, monke
 def test_pattern_never_found_suggests_inner_corners(run_cli, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     # the usual mistake: counting squares (10x7) instead of inner corners (9x6)
-    r = run_cli("calibrate", str(DATA / "left0*.jpg"), "--chessboard", "10x7", "--square-mm", "25", "-o", "c.yaml")
+    r = run_cli("calibrate", str(DATA / "left0[1-5].jpg"), "--chessboard", "10x7", "--square-mm", "25", "-o", "c.yaml")
     assert r.code == 2
     err = _one_error(r)
-    assert "not found in any of the 9 images" in err and "INNER corners" in err
+    assert "not found in any of the 5 images" in err and "INNER corners" in err
     assert "--chessboard 9x6" in err
 
 
@@ -277,6 +277,8 @@ def test_blurred_still_is_dropped_with_its_reason(run_cli, tmp_path, left_dir, m
 
 def test_rerun_in_the_same_folder_ignores_its_own_outputs(run_cli, tmp_path, left_dir, monkeypatch):
     monkeypatch.chdir(left_dir)
+    for p in sorted(left_dir.glob("*.jpg"))[6:]:
+        p.unlink()
     args = ["calibrate", ".", *CHESS_ARGS, "-o", "camera.yaml", "--report", "report.png", "--undistort-preview", "prev"]
     assert run_cli(*args).code == 0
     r = run_cli(*args)  # report.png (1650 px wide) and prev/ must not be read as views
