@@ -277,3 +277,139 @@ def test_ctrl_c_loiters_and_reports(tmp_path):
     assert "vehicle left at" in outp and "mode LOITER" in outp
     s = summary_of(d)
     assert s["final_state"] == "ABORTED" and s["vehicle_left"]["mode"] == "LOITER"
+
+
+# ---------------------------------------------------------------------------
+# Target lost during the approach (the marker covered for a while), in-process.
+# ---------------------------------------------------------------------------
+
+
+def _mission_run(tmp_path, cover, mission_changes=None):
+    """Fly FlyMission in-process against the embedded sim; cover(mission) -> True blanks a frame."""
+    import numpy as np
+
+    from markercli.config import MissionConfig, VehicleConfig, load_world
+    from markercli.detect import MarkerDetector
+    from markercli.flight_log import FlightLog
+    from markercli.fly import CallbackFrames, FlyMission, markers_from_world, truth_markers_of
+    from markercli.mavlink_link import VehicleLink
+    from sim.runner import EmbeddedSim
+
+    world = load_world(world_file(tmp_path))
+    port = _free_port()
+    scale = float(SPEEDUP)
+    sim = EmbeddedSim(world, VehicleConfig(), connection=f"udpout:127.0.0.1:{port}", speedup=scale, camera=True)
+    log = FlightLog(tmp_path / "log")
+    link = VehicleLink(f"udpin:127.0.0.1:{port}", tlog_path=log.tlog_part, time_scale=scale)
+    mk = markers_from_world(world)
+    cam = sim.camera_model()
+    holder = {}
+
+    class Covered(CallbackFrames):
+        def read(self):
+            f = super().read()
+            if f is not None and cover(holder["m"]):
+                f.image = np.full_like(f.image, 90)
+            return f
+
+    mission = FlyMission(link, Covered(sim.latest_frame, cam), MarkerDetector(mk, cam, VehicleConfig()),
+                         MissionConfig(**(mission_changes or {})), log, markers=mk, truth=sim.truth,
+                         truth_markers=truth_markers_of(world))
+    holder["m"] = mission
+    sim.start()
+    try:
+        result = mission.run()
+    finally:
+        link.close()
+        sim.stop()
+    return result
+
+
+def _reacquired(m) -> bool:
+    return any(s["state"] == "REACQUIRE" for s in m.state_times)
+
+
+def test_target_lost_then_reacquired(tmp_path):
+    r = _mission_run(tmp_path, lambda m: m.state == "APPROACH_VISUAL" and not _reacquired(m))
+    st = states_of(r.summary)
+    assert "REACQUIRE" in st
+    i = st.index("REACQUIRE")
+    assert st[i + 1] == "APPROACH_GPS"  # re-confirmed, approached again
+    assert r.success, r.reason
+    assert r.summary["truth"]["horizontal_error_m"] <= 0.15
+
+
+def test_target_lost_for_good_returns_to_launch(tmp_path):
+    r = _mission_run(tmp_path, lambda m: m.state in ("APPROACH_VISUAL", "REACQUIRE", "RTL") or _reacquired(m),
+                     {"timeouts": {"reacquire_s": 8.0}})
+    assert not r.success
+    assert "not re-acquired within 8 s" in r.reason and "returned to launch" in r.reason
+    st = states_of(r.summary)
+    assert st[-2:] == ["REACQUIRE", "RTL"]
+
+
+# ---------------------------------------------------------------------------
+# Lawnmower search and landing on the marker.
+# ---------------------------------------------------------------------------
+
+
+def test_lawnmower_search_and_land(tmp_path, capsys):
+    mp = tmp_path / "mission.yaml"
+    mp.write_text(yaml.safe_dump({"pattern": "lawnmower", "speed_mps": 3.0,
+                                  "area": {"north_min_m": -5, "north_max_m": 5, "east_min_m": -5, "east_max_m": 5}}))
+    wp = world_file(tmp_path)
+    w = yaml.safe_load(wp.read_text())
+    w["markers"][0].update(north_m=-3.0, east_m=-2.0, yaw_deg=-120.0, on_box_m=0.0)
+    wp.write_text(yaml.safe_dump(w))
+    d = tmp_path / "log"
+    rc = main(["fly", "--world", str(wp), "--mission", str(mp), "--log-dir", str(d), "--speedup", SPEEDUP, "--land"])
+    s = summary_of(d)
+    assert rc == 0, s["reason"]
+    assert "LAND" in states_of(s) and "landed on marker 7" in s["reason"]
+    assert not s["truth"]["armed"] and s["truth"]["vehicle_down_m"] > -0.2
+    assert s["truth"]["horizontal_error_m"] <= 0.25
+    items = read_wpl(d / "plan.waypoints")
+    assert len(items) > 7 and {round(i.alt_m, 3) for i in items[2:]} == {4.0}
+
+
+# ---------------------------------------------------------------------------
+# Refusals: one line, exit 2 (bad input) or 1 (no vehicle), nothing hangs.
+# ---------------------------------------------------------------------------
+
+
+def test_refuses_a_calibration_of_another_size(tmp_path, capsys):
+    from markercli.config import Camera, save_camera
+
+    cam = save_camera(Camera.from_fov(320, 240, 60.0), tmp_path / "camera.yaml")
+    rc = main(["fly", "--camera", str(cam), "--world", str(world_file(tmp_path)), "--log-dir", str(tmp_path / "l")])
+    e = capsys.readouterr().err
+    assert rc == 2 and "640x480" in e and "320x240" in e
+    assert not (tmp_path / "l").exists()
+
+
+def test_refuses_bad_camera_sources(tmp_path, capsys):
+    from markercli.config import Camera, save_camera
+
+    cam = save_camera(Camera.from_fov(640, 480, 60.0), tmp_path / "camera.yaml")
+    (tmp_path / "markers.yaml").write_text("dictionary: DICT_6X6_250\nsize_m: 0.4\n")
+    assert main(["fly", "--camera-source", "0"]) == 2
+    assert "needs --sitl" in capsys.readouterr().err
+    port = _free_port()
+    rc = main(["fly", "--sitl", f"udpin:127.0.0.1:{port}", "--camera-source", str(tmp_path / "none.mp4"),
+               "--markers", str(tmp_path / "markers.yaml"), "--log-dir", str(tmp_path / "l1")])
+    assert rc == 2 and "needs a calibration" in capsys.readouterr().err
+    rc = main(["fly", "--sitl", f"udpin:127.0.0.1:{port}", "--camera-source", str(tmp_path / "none.mp4"),
+               "--camera", str(cam), "--markers", str(tmp_path / "markers.yaml"), "--log-dir", str(tmp_path / "l2")])
+    assert rc == 2 and "OpenCV cannot open it" in capsys.readouterr().err
+    assert main(["fly", "--sitl", f"udpin:127.0.0.1:{port}", "--packet-loss", "0.2"]) == 2
+
+
+def test_no_vehicle_times_out(tmp_path, capsys):
+    mp = tmp_path / "mission.yaml"
+    mp.write_text("timeouts: {connect_s: 1.5}\n")
+    port = _free_port()
+    rc = main(["fly", "--sitl", f"udpin:127.0.0.1:{port}", "--mission", str(mp), "--world",
+               str(world_file(tmp_path)), "--log-dir", str(tmp_path / "l")])
+    o = capsys.readouterr().out
+    assert rc == 1 and "result: FAILED: timed out after 1.5 s waiting for a HEARTBEAT" in o
+    assert summary_of(tmp_path / "l")["final_state"] == "ABORTED"
