@@ -391,8 +391,11 @@ def calibrate_run(
         s.add_row(name, f"{val:.6f}", f"{sd:.6f}")
     s.add_row("views used / rejected", f"{len(sol.views)} / {len(run.rejected)}", "")
     out.print(s)
+    if run.legacy_charuco:
+        err.print("note: the ChArUco board uses the pre-OpenCV-4.6 layout (even number of rows, as made by "
+                  "OpenCV < 4.6 or calib.io); detected with setLegacyPattern(True)")
     for w in run.coverage.warnings:
-        err.print(f"[yellow]warning:[/] {w}")
+        err.print(f"[yellow]warning:[/] {w}", markup=True)
     if report is not None:
         from markercli.calib_report import write_report
 
