@@ -368,6 +368,7 @@ class Detector:
             self.board = charuco_board(target)
             self.charuco = cv2.aruco.CharucoDetector(self.board)
         self.markers_seen = 0  # ChArUco: views with markers but too few corners (for the hint)
+        self.legacy = False  # ChArUco: switched to the pre-OpenCV-4.6 layout (found by trying it)
 
     def detect(self, gray: np.ndarray) -> tuple[np.ndarray, np.ndarray] | str:
         """(object_points (N,3) float32, image_points (N,2) float32), or why not."""
@@ -419,6 +420,16 @@ class Detector:
         n = 0 if ci is None else len(ci)
         if n_markers == 0:
             return "pattern not found (no markers of the dictionary)"
+        if n == 0 and n_markers >= 4 and not self.legacy and self.target.squares_y % 2 == 0:
+            # Boards with an even number of rows made by OpenCV < 4.6 (or calib.io) put the
+            # markers in the other squares: OpenCV then finds markers but no corners, silently.
+            legacy = charuco_board(self.target)
+            legacy.setLegacyPattern(True)
+            legacy_detector = cv2.aruco.CharucoDetector(legacy)
+            cc2, ci2, _mc2, _mi2 = legacy_detector.detectBoard(gray)
+            if ci2 is not None and len(ci2) > 0:
+                self.board, self.charuco, self.legacy = legacy, legacy_detector, True
+                cc, ci, n = cc2, ci2, len(ci2)
         if n < self.min_charuco_corners:
             self.markers_seen += 1
             return f"too few ChArUco corners ({n} < {self.min_charuco_corners}; {n_markers} markers seen)"
@@ -659,6 +670,7 @@ class CalibrationRun:
     rejected: list[Rejection]
     inputs_seen: int
     coverage: Coverage
+    legacy_charuco: bool = False
 
     @property
     def camera(self) -> Camera:
@@ -738,7 +750,7 @@ def never_found_message(target: Target, n_frames: int, detector: Detector, frame
     if detector.markers_seen:
         return (f"the ChArUco board was not found in any of the {n_frames} images: markers of {target.dictionary} "
                 f"are visible but give too few ChArUco corners; check squares_x x squares_y (SQUARES, not inner "
-                f"corners) and the square/marker sizes, or the board may use the pre-OpenCV-4.6 layout")
+                f"corners) and the square/marker sizes")
     return (f"the ChArUco board was not found in any of the {n_frames} images: no markers of {target.dictionary} "
             f"were detected; check --dictionary and that the board is in view")
 
@@ -805,7 +817,7 @@ def calibrate(
     sol = solve(views, image_size, opt.model, opt.outlier_ratio, min_views=opt.min_views)
     rejected += [Rejection(v.source, why) for v, _e, why in sol.outliers]
     cov = coverage([v.image_points for v in sol.views], image_size)
-    return CalibrationRun(sol, target, image_size, rejected, n_frames, cov)
+    return CalibrationRun(sol, target, image_size, rejected, n_frames, cov, legacy_charuco=detector.legacy)
 
 
 # ---------------------------------------------------------------------------

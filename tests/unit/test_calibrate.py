@@ -286,3 +286,22 @@ def test_big_frames_are_found_on_a_reduced_copy_and_refined_at_full_size(sb):
     expected = (small_pts + 0.5) * 3 - 0.5
     err = min(np.abs(big_pts - expected).max(), np.abs(big_pts[::-1] - expected).max())
     assert err < 1.0  # px at 3x: the same corners, refined at full resolution
+
+
+def test_legacy_charuco_layout_is_detected_by_trying_it():
+    """An even-row board printed with OpenCV < 4.6's layout: markers found, corners only in legacy mode."""
+    from markercli import dictionaries
+    from markercli.config import CharucoTarget
+
+    tgt = CharucoTarget(kind="charuco", squares_x=5, squares_y=4, square_size_m=0.04, marker_size_m=0.03,
+                        dictionary="DICT_5X5_100")
+    old = cv2.aruco.CharucoBoard((5, 4), 0.04, 0.03, dictionaries.get_dictionary("DICT_5X5_100"))
+    old.setLegacyPattern(True)
+    page = cv2.copyMakeBorder(old.generateImage((500, 400)), 40, 40, 40, 40, cv2.BORDER_CONSTANT, value=255)
+    size_m = (page.shape[1] / 500 * 0.2, page.shape[0] / 400 * 0.16)
+    img = calib_synth.plane_views(page, size_m, 1, seed=2, depth_m=(0.35, 0.4), max_tilt_deg=15)[0]
+    plain = cv2.aruco.CharucoDetector(cal.charuco_board(tgt)).detectBoard(img)
+    assert plain[3] is not None and len(plain[3]) >= 4 and (plain[1] is None or len(plain[1]) == 0)
+    det = cal.Detector(tgt)
+    obj, pts = det.detect(img)
+    assert det.legacy and len(obj) == 12  # 4 x 3 inner corners
