@@ -101,9 +101,11 @@ class FrameSource:
         cap = cv2.VideoCapture(target)
         try:
             if not cap.isOpened():
-                what = {"device": "camera device", "stream": "stream"}.get(item.kind, "video")
-                self._fail(item, f"OpenCV cannot open this {what}" +
-                           ("" if item.kind in ("device", "stream") else " (corrupt or unsupported format)"))
+                reason = {"device": "OpenCV cannot open this camera device",
+                          "stream": "OpenCV cannot open this stream",
+                          "video": "OpenCV cannot open this video (corrupt or unsupported format)",
+                          }.get(item.kind, "not an image or video that OpenCV can read")
+                self._fail(item, reason)
                 return
             fps = cap.get(cv2.CAP_PROP_FPS) or 0.0
             index = 0
