@@ -53,7 +53,12 @@ def _command_params(group, path: list[str]) -> dict[str, str] | None:
             return None
         cmd = cmd.commands[name]
     names: dict[str, str] = {}
-    for p in cmd.params:
+    params = list(cmd.params)
+    default = getattr(cmd, "default_command", None)
+    if default in getattr(cmd, "commands", {}):
+        # a group that runs a default subcommand (calibrate -> calibrate run) takes its options too
+        params += cmd.commands[default].params
+    for p in params:
         if not p.name:
             continue
         names[p.name] = p.name
