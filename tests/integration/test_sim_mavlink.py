@@ -467,3 +467,23 @@ def test_embedded_sim_threaded_takeoff_and_frames():
         es.stop()   # idempotent
         client.close()
 
+
+
+def test_stock_mavproxy_arms_takes_off_and_flies_a_waypoint_file():
+    """MAVProxy from PyPI (if installed): wp load, GUIDED, arm throttle, takeoff 4, AUTO."""
+    import importlib.util
+    import shutil
+    import sys
+    from pathlib import Path
+
+    exe = shutil.which("mavproxy.py") or str(Path(sys.executable).with_name("mavproxy.py"))
+    if not Path(exe).exists():
+        pytest.skip("MAVProxy is not installed (pip install MAVProxy); see bench/mavproxy_sim.py")
+    path = Path(__file__).resolve().parents[2] / "bench" / "mavproxy_sim.py"
+    spec = importlib.util.spec_from_file_location("mavproxy_sim", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    r = mod.fly(speedup=4.0, timeout_s=90.0)
+    assert r["took_off"] and r["missions_items"] == 5, r
+    assert r["reached_last_wp"], r
+    assert r["max_alt_m"] == pytest.approx(4.05, abs=0.4)
