@@ -750,7 +750,7 @@ def fly(
         out.print(f"final offset from the camera: {fo['horizontal_m']:.3f} m horizontal, "
                   f"yaw to align {fo['yaw_to_align_deg']:+.1f} deg", markup=False)
     tr = s.get("truth")
-    if tr and "horizontal_error_m" in tr:
+    if tr and "horizontal_error_m" in tr and s.get("marker_id") is not None:
         out.print(f"true error (simulator): {tr['horizontal_error_m']:.3f} m horizontal, "
                   f"{tr['yaw_error_deg']:+.2f} deg yaw", markup=False)
     out.print(f"logs: {result.log_dir}", markup=False)
