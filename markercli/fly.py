@@ -595,6 +595,11 @@ class FlyMission:
         tel = self.tel()
         if not (tel and tel.armed and tel.rel_alt_m > 0.8 * self.m.altitude_m):
             if not self.link.armed:
+                # arm only once the EKF uses GPS: ArduPilot refuses the take-off before, and
+                # disarms again after DISARM_DELAY if the vehicle does not take off
+                if not self.link.ekf_ready():
+                    self.note("waiting for the vehicle's EKF to use GPS (EKF_STATUS_REPORT)")
+                    self.wait_ticks(self.link.ekf_ready, self.m.timeouts.connect_s, "the EKF to use GPS")
                 self.link.arm(timeout_s=lim)
             self.link.takeoff(self.m.altitude_m, timeout_s=lim)
             self.airborne = True

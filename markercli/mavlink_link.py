@@ -402,7 +402,8 @@ class VehicleLink:
         e = self.latest.get("EKF_STATUS_REPORT")
         if e is None:
             return self.gps_fix() >= 3
-        return (e.flags & EKF_READY_FLAGS) == EKF_READY_FLAGS and not e.flags & mavlink.EKF_UNINITIALIZED
+        bad = mavlink.EKF_UNINITIALIZED | mavlink.EKF_CONST_POS_MODE  # const-pos: not using GPS yet
+        return (e.flags & EKF_READY_FLAGS) == EKF_READY_FLAGS and not e.flags & bad
 
     # ---- streams ----------------------------------------------------------
 
