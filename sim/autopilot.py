@@ -573,6 +573,9 @@ class Autopilot:
     def _auto_disarm(self) -> None:
         if not self.armed or not self.landed:
             return
+        if self.mode == "LAND":          # LAND disarms as soon as it is on the ground
+            self.disarm(force=True, reason="landed")
+            return
         if self._took_off:
             if self.mode in ("LAND", "RTL") or (self.mode == "AUTO" and self._nav is not None and
                                                  self._nav.get("landing")):

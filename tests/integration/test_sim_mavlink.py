@@ -66,9 +66,13 @@ class Lockstep:
         port = free_port()
         self.client = Client(port)
         self.sim = Simulation(w, connection=f"udpout:127.0.0.1:{port}", packet_loss=packet_loss, camera=False)
-        self.mav = self.client.conn.mav
         self.sim.run_for(0.1)
         self.pump()
+
+    @property
+    def mav(self):
+        """The client's MAVLink sender (pymavlink switches it to MAVLink 2 on the first v2 message)."""
+        return self.client.conn.mav
 
     def pump(self) -> None:
         self.client.pump()
@@ -175,6 +179,9 @@ def test_thesis_scenario_over_udp(ls):
     CONDITION_YAW relative, RTL and land, disarm."""
     run = ls
     takeoff(run, 4.0)
+    assert run.client.conn.WIRE_PROTOCOL_VERSION == "2.0"     # the vehicle speaks MAVLink 2
+    hb = run.hb()
+    assert (hb.type, hb.autopilot) == (M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_ARDUPILOTMEGA)
     t = run.sim.truth()
     assert abs(-t.p_ned_m[2] - 4.05) < 0.15
 
@@ -487,3 +494,87 @@ def test_stock_mavproxy_arms_takes_off_and_flies_a_waypoint_file():
     assert r["took_off"] and r["missions_items"] == 5, r
     assert r["reached_last_wp"], r
     assert r["max_alt_m"] == pytest.approx(4.05, abs=0.4)
+
+
+def _settle(run: Lockstep, expect: np.ndarray, timeout_s: float = 20.0, tol: float = 0.15) -> bool:
+    return run.until(lambda: np.linalg.norm(run.sim.truth().p_ned_m - expect) < tol and
+                     np.linalg.norm(run.sim.truth().v_ned_mps) < 0.1, timeout_s)
+
+
+def test_guided_frames_type_mask_and_landing_target(ls):
+    """SET_POSITION_TARGET_LOCAL_NED in every frame ArduCopter takes, with its type_mask
+    semantics; SET_POSITION_TARGET_GLOBAL_INT; then LAND onto a LANDING_TARGET (BODY_FRD)."""
+    run = ls
+    takeoff(run, 4.0)
+    mav = run.mav
+    POS = 0b110111111000             # x y z only
+    VEL = 0b110111000111             # vx vy vz only
+    POS_YAW = 0b100111111000         # position and yaw
+    # CONDITION_YAW absolute to 90 deg: nose east, so body frames differ from NED
+    assert run.command(M.MAV_CMD_CONDITION_YAW, 90, 0, 0, 0) == M.MAV_RESULT_ACCEPTED
+    run.sim.run_for(3.0)
+    yaw = frames.attitude_from_R_ned_body(run.sim.truth().R_ned_body)[2]
+    assert math.degrees(yaw) == pytest.approx(90, abs=1.5)
+    # LOCAL_NED: absolute position from the EKF origin
+    mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, POS, 2.0, 1.0, -5.0, 0, 0, 0, 0, 0, 0, 0, 0)
+    assert _settle(run, np.array([2.0, 1.0, -5.0]))
+    # LOCAL_OFFSET_NED: offset in NED from the current position
+    p = run.sim.truth().p_ned_m.copy()
+    mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_OFFSET_NED, POS, 1.0, 0.0, 1.0,
+                                           0, 0, 0, 0, 0, 0, 0, 0)
+    assert _settle(run, p + [1.0, 0.0, 1.0])
+    # a target 2 m or more away turns the nose toward it (WP_YAW_BEHAVIOR 2), as ArduCopter does
+    yaw = frames.attitude_from_R_ned_body(run.sim.truth().R_ned_body)[2]
+    assert math.degrees(yaw) == pytest.approx(math.degrees(math.atan2(1.0, 2.0)), abs=2.0)
+    assert run.command(M.MAV_CMD_CONDITION_YAW, 90, 0, 0, 0) == M.MAV_RESULT_ACCEPTED
+    run.sim.run_for(3.0)
+    # BODY_NED (position also an offset, rotated by the heading): 1.5 m forward = 1.5 m east
+    p = run.sim.truth().p_ned_m.copy()
+    mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_BODY_NED, POS, 1.5, 0.0, 0.0, 0, 0, 0, 0, 0, 0, 0, 0)
+    assert _settle(run, p + [0.0, 1.5, 0.0])
+    # BODY_OFFSET_NED with yaw: yaw is relative in body frames (+90 -> heading 180)
+    p = run.sim.truth().p_ned_m.copy()
+    mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_BODY_OFFSET_NED, POS_YAW, 0.0, -1.0, 0.0,
+                                           0, 0, 0, 0, 0, 0, math.pi / 2, 0)
+    assert _settle(run, p + [1.0, 0.0, 0.0])
+    run.sim.run_for(2.0)
+    yaw = frames.attitude_from_R_ned_body(run.sim.truth().R_ned_body)[2]
+    assert abs(math.degrees(frames.wrap_pi(yaw - math.pi))) < 2.0
+    # velocity only, in the body frame: forward (now south) 1 m/s, stops 3 s after the last one
+    mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_BODY_NED, VEL, 0, 0, 0, 1.0, 0, 0, 0, 0, 0, 0, 0)
+    run.sim.run_for(2.0)
+    v = run.sim.truth().v_ned_mps
+    assert v[0] == pytest.approx(-1.0, abs=0.1) and abs(v[1]) < 0.1
+    run.sim.run_for(3.0)
+    assert np.linalg.norm(run.sim.truth().v_ned_mps) < 0.1
+    # an unsupported frame stops the vehicle where it is (ArduCopter: guided init)
+    p = run.sim.truth().p_ned_m.copy()
+    mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_GLOBAL, POS, 50, 50, -5, 0, 0, 0, 0, 0, 0, 0, 0)
+    run.sim.run_for(2.0)
+    assert np.linalg.norm(run.sim.truth().p_ned_m - p) < 0.2
+    # GLOBAL_INT, relative altitude
+    lat, lon = geodesy.offset_ned(run.sim.home.lat_deg, run.sim.home.lon_deg, -2.0, 3.0)
+    mav.set_position_target_global_int_send(0, 1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, POS,
+                                            int(round(lat * 1e7)), int(round(lon * 1e7)), 4.0, 0, 0, 0, 0, 0, 0, 0, 0)
+    assert _settle(run, np.array([-2.0, 3.0, -4.05]), tol=0.2)
+    # streams a ground station asks for
+    assert run.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION) == M.MAV_RESULT_ACCEPTED
+    run.sim.run_for(0.2)
+    run.pump()
+    hp = run.client.last["HOME_POSITION"]
+    assert hp.latitude == int(round(run.sim.ap.home_lat_deg * 1e7))
+    # LAND on a target 1 m north, 0.5 m west of the vehicle, told as LANDING_TARGET in BODY_FRD
+    target = run.sim.truth().p_ned_m[:2] + [1.0, -0.5]
+    assert run.set_mode("LAND")
+    while run.armed() and run.sim.time_s < 200:
+        t = run.sim.truth()
+        rel_frd = t.R_ned_body.T @ (np.array([target[0], target[1], 0.0]) - t.p_ned_m)
+        mav.landing_target_send(int(t.time_s * 1e6), 0, M.MAV_FRAME_BODY_FRD, 0, 0, float(np.linalg.norm(rel_frd)),
+                                0, 0, float(rel_frd[0]), float(rel_frd[1]), float(rel_frd[2]), [1, 0, 0, 0],
+                                M.LANDING_TARGET_TYPE_VISION_FIDUCIAL, 1)
+        run.sim.step(24)
+        run.pump()
+    t = run.sim.truth()
+    assert not run.armed()
+    assert np.linalg.norm(t.p_ned_m[:2] - target) < 0.15
+    assert "PrecLand: Target Found" in [m.text for m in run.client.of("STATUSTEXT")]

@@ -1,0 +1,67 @@
+"""`markercli sim`: the real command, over real UDP."""
+
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+
+from markercli.cli import main
+
+EXE = Path(sys.executable).with_name("markercli")
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_bad_options_exit_2(tmp_path, capsys):
+    w = tmp_path / "world.yaml"
+    w.write_text("seed: 1\n")
+    assert main(["sim", "--world", str(w), "--out", "tcp:127.0.0.1:5760"]) == 2
+    assert "expected udpout:HOST:PORT" in capsys.readouterr().err
+    assert main(["sim", "--world", str(w), "--out", "udpout:127.0.0.1:1", "--listen", "udpin:127.0.0.1:2"]) == 2
+    assert main(["sim", "--world", str(w), "--speedup", "0"]) == 2
+    assert main(["sim", "--world", str(w), "--packet-loss", "1.5"]) == 2
+    assert main(["sim", "--world", str(w), "--out", "udpout:127.0.0.1:99999"]) == 2
+    w.write_text("sim:\n  boot_sec: 3\n")
+    assert main(["sim", "--world", str(w)]) == 2
+    assert "sim.boot_sec: unknown key" in capsys.readouterr().err
+    assert main(["sim", "--world", str(tmp_path / "missing.yaml")]) == 2
+
+
+def test_sim_command_listens_and_answers_a_ground_station(tmp_path):
+    w = tmp_path / "world.yaml"
+    w.write_text("seed: 1\nsim:\n  boot_s: 0.5\n  ekf_ready_s: 1.0\n")
+    port = free_port()
+    proc = subprocess.Popen([str(EXE), "sim", "--world", str(w), "--listen", f"udpin:127.0.0.1:{port}",
+                             "--speedup", "5", "--duration-s", "12", "--no-camera"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255, source_component=190)
+    try:
+        hb = None
+        deadline = time.monotonic() + 20
+        while hb is None and time.monotonic() < deadline:
+            gcs.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
+        assert hb is not None and hb.type == mavutil.mavlink.MAV_TYPE_QUADROTOR
+        gcs.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+                                  mavutil.mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)
+        ack = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=5)
+        assert ack is not None and ack.result == mavutil.mavlink.MAV_RESULT_ACCEPTED
+        assert gcs.recv_match(type="AUTOPILOT_VERSION", blocking=True, timeout=5) is not None
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        gcs.close()
+    assert proc.returncode == 0, err
+    assert "sim stopped at t=12" in out
