@@ -865,9 +865,15 @@ def _fly_run(project, sitl, mission_p, world_p, camera_p, markers_p, vehicle_p, 
                                                       wcfg.camera_rate_hz)
         else:
             frames_src = flymod.VideoFrames(source, cam, link.now)
+        def on_signal(signum, _frame):
+            if stop.is_set():  # a second Ctrl-C: stop waiting for the safe mode
+                raise KeyboardInterrupt
+            stop.set()
+            note("stopping: commanding the safe mode (Ctrl-C again to quit at once)")
+
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
-                old_handlers[sig] = signal.signal(sig, lambda *_: stop.set())
+                old_handlers[sig] = signal.signal(sig, on_signal)
         if sim is not None:
             sim.start()
         note(f"flying {'the embedded simulator' if embedded else sitl} (x{scale:g}), logs in {folder}")
