@@ -43,6 +43,9 @@ from markercli.flight_log import FlightLog
 from markercli.geolocate import geolocate_offset
 from markercli.missions import Waypoint, fence_problem, plan_fence_problem, plan_for, plan_ne, wpl_items, write_wpl
 
+#: visual corrections aimed at half the tolerance before the full tolerance is accepted
+TIGHT_STEPS = 4
+
 STATES = ("CONNECT", "TAKEOFF", "SEARCH", "APPROACH_GPS", "APPROACH_VISUAL", "REACQUIRE", "ALIGN",
           "DESCEND", "LAND", "RTL", "DONE", "ABORTED")
 
@@ -732,6 +735,7 @@ class FlyMission:
         lim = self.m.timeouts.approach_visual_s if name == "APPROACH_VISUAL" else self.m.timeouts.descend_s
         t0 = self.now()
         t_cmd = self.now()
+        steps = 0
         while True:
             if self.now() - t0 > lim:
                 raise _StateTimeout(f"{name} took longer than {lim:g} s")
@@ -745,8 +749,10 @@ class FlyMission:
                 self.transition("REACQUIRE", f"marker lost in {name} ({self.frames_without_target} frames without it)")
                 return False
             tel = self.tel()
-            step = visual_step([s.offset_fr_m for s in fresh], self.m.tolerance_m, self.m.max_step_m,
-                               tel.rel_alt_m, target_alt)
+            # aim at half the tolerance first (wind and GPS drift move a hovering vehicle a
+            # few centimetres between corrections); after TIGHT_STEPS corrections, accept the tolerance
+            goal = self.m.tolerance_m * (0.5 if steps < TIGHT_STEPS else 1.0)
+            step = visual_step([s.offset_fr_m for s in fresh], goal, self.m.max_step_m, tel.rel_alt_m, target_alt)
             if step.done:
                 self.log.event({"t_s": self.now(), "state": name, "converged": step.reason})
                 return True
@@ -762,6 +768,7 @@ class FlyMission:
             self.log.event({"t_s": self.now(), "state": name, "move_body_offset_frd_m":
                             [step.forward_m, step.right_m, step.down_m], "why": step.reason})
             t_cmd = self.now()
+            steps += 1
 
     def reacquire(self) -> None:
         """Hold, climb to the search altitude over the last estimate, wait for re-confirmation."""
