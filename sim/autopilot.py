@@ -88,6 +88,7 @@ class YawState:
     rate: float = math.radians(60.0)
     rate_cmd: float = 0.0       # rate mode: rad/s
     rate_until: float = 0.0
+    look: float = 0.0           # look mode: the bearing to face (rad)
 
 
 @dataclass
@@ -373,7 +374,7 @@ class Autopilot:
             d = p_ned[:2] - self.est_p_ned[:2]
             if yaw_rad is None and yaw_rate is None and self.spec.wp_yaw_behavior in (1, 2) and \
                     math.hypot(*d) >= WPNAV_YAW_DIST_MIN_M:
-                self.yaw.mode, self.yaw.target = "look", math.atan2(d[1], d[0])
+                self._look_at(math.atan2(d[1], d[0]))
         elif v_ned is not None:
             if not np.all(np.isfinite(v_ned)):
                 self._guided_stop()
@@ -508,6 +509,10 @@ class Autopilot:
         w = sigma * math.sqrt(1 - phi * phi) * self.rng.standard_normal(2)
         self.gps_err[:2] = phi * self.gps_err[:2] + w
 
+    def _look_at(self, bearing_rad: float) -> None:
+        self.yaw.mode, self.yaw.look = "look", bearing_rad
+        self.yaw.rate = math.radians(self.spec.yaw_rate_deg_s)
+
     def _yaw_rate_ff(self) -> float:
         y = self.yaw
         if y.mode == "fixed" and abs(y.remaining) > 1e-3:
@@ -529,7 +534,10 @@ class Autopilot:
             if abs(y.remaining) < 1e-9:
                 y.remaining = 0.0
         elif y.mode == "look":
-            pass  # target set when the leg starts
+            # turn toward the leg's bearing at the yaw slew rate
+            err = frames.wrap_pi(y.look - y.target)
+            step = min(abs(err), y.rate * dt)
+            y.target = frames.wrap_pi(y.target + math.copysign(step, err))
         elif y.mode == "rate":
             if self.time_s > y.rate_until:
                 y.mode = "hold"
@@ -647,7 +655,7 @@ class Autopilot:
             ref.set_destination(np.array([home[0], home[1], home[2] - r["alt"]]))
             d = home[:2] - p[:2]
             if math.hypot(*d) >= WPNAV_YAW_DIST_MIN_M and self.spec.wp_yaw_behavior == 1:
-                self.yaw.mode, self.yaw.target = "look", math.atan2(d[1], d[0])
+                self._look_at(math.atan2(d[1], d[0]))
             r["state"] = "return"
         elif r["state"] == "return" and ref.reached(0.1):
             r["state"], r["until"] = "loiter", self.time_s + self.spec.rtl_loiter_s
@@ -719,7 +727,7 @@ class Autopilot:
             ref.set_destination(target)
             d = target[:2] - ref.p[:2]
             if self.spec.wp_yaw_behavior in (1, 2) and math.hypot(*d) >= WPNAV_YAW_DIST_MIN_M:
-                self.yaw.mode, self.yaw.target = "look", math.atan2(d[1], d[0])
+                self._look_at(math.atan2(d[1], d[0]))
             return {"item": item, "kind": "goto"}
         if c == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             self._rtl = {"state": "climb"}

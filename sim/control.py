@@ -24,6 +24,11 @@ from markercli.config import QuadSpec, SimSpec
 from sim.dynamics import GRAVITY_MPS2
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b for 3-vectors (np.cross is slow for one pair)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 def _clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
     n = float(np.linalg.norm(v))
     return v * (limit / n) if n > limit > 0 else v
@@ -149,9 +154,9 @@ def thrust_vector_attitude(a_ned: np.ndarray, yaw_rad: float, mass_kg: float, ma
         f[:2] *= lim / fxy
     b3 = -f / np.linalg.norm(f)
     b1c = np.array([math.cos(yaw_rad), math.sin(yaw_rad), 0.0])
-    b2 = np.cross(b3, b1c)
+    b2 = _cross(b3, b1c)
     b2 /= np.linalg.norm(b2)
-    b1 = np.cross(b2, b3)
+    b1 = _cross(b2, b3)
     return f, np.column_stack([b1, b2, b3])
 
 
@@ -166,13 +171,20 @@ class AttitudeController:
 
     def torque(self, R_ned_body: np.ndarray, w_body: np.ndarray, R_des: np.ndarray,
                yaw_rate_ff: float = 0.0) -> np.ndarray:
-        """Body torques (3,) N m to turn R_ned_body toward R_des."""
-        err = frames.rvec_from_R(R_ned_body.T @ R_des)
+        """Body torques (3,) N m to turn R_ned_body toward R_des.
+
+        The attitude error is the geometric controller's (Lee et al.):
+        e = vee(E - E^T) / 2 with E = R^T R_des, i.e. sin(angle) * axis. It
+        equals the rotation vector for small errors; the heading target is
+        slewed (ATC_SLEW_YAW) so errors stay well below 90 degrees.
+        """
+        E = R_ned_body.T @ R_des
+        err = 0.5 * np.array([E[2, 1] - E[1, 2], E[0, 2] - E[2, 0], E[1, 0] - E[0, 1]])
         w_des = np.clip(self.kp_ang * err, -self.max_rate, self.max_rate)
         # the heading rate feed-forward, seen in the body
         w_des = w_des + R_ned_body.T @ np.array([0.0, 0.0, yaw_rate_ff])
         Jw = self.J * w_body
-        return self.J * (self.kp_rate * (w_des - w_body)) + np.cross(w_body, Jw)
+        return self.J * (self.kp_rate * (w_des - w_body)) + _cross(w_body, Jw)
 
 
 class FlightController:

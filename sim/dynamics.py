@@ -119,7 +119,8 @@ class QuadDynamics:
     def _read(self) -> RigidState:
         pos, q_xyzw = p.getBasePositionAndOrientation(self.body, physicsClientId=self.client)
         lin, ang = p.getBaseVelocity(self.body, physicsClientId=self.client)
-        R_enu_flu = frames.R_from_quat_wxyz(frames.quat_wxyz_from_xyzw(q_xyzw))
+        # PyBullet's own (fast) quaternion -> matrix of its FLU-in-ENU body
+        R_enu_flu = np.array(p.getMatrixFromQuaternion(q_xyzw, physicsClientId=self.client)).reshape(3, 3)
         R_ned_body = frames.R_ned_frd_from_R_enu_flu(R_enu_flu)
         p_ned = frames.ned_from_enu(pos)
         w_body = R_ned_body.T @ frames.ned_from_enu(ang)
