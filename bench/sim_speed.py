@@ -43,7 +43,7 @@ sys.path.insert(0, str(ROOT))
 from markercli.config import MarkersConfig, WorldConfig, load_world  # noqa: E402
 
 RESULTS = ROOT / "bench" / "results"
-console = Console()
+console = Console(width=150)
 
 
 def _mission_items(ap, altitude_m: float):
@@ -99,7 +99,7 @@ def fly_mission(world: WorldConfig, camera: bool, detect: bool = False, mavlink:
                                           cam.camera_model(), cam.vehicle, tracking=True)
         ap = sim.ap
         task = progress.add_task(label, total=max_sim_s) if progress else None
-        wall0 = time.perf_counter()
+        wall0, cpu0 = time.perf_counter(), time.process_time()
         phases: dict[str, float] = {}
 
         def run_until(pred, timeout_s):
@@ -126,11 +126,13 @@ def fly_mission(world: WorldConfig, camera: bool, detect: bool = False, mavlink:
             raise RuntimeError("the vehicle did not land and disarm")
         phases["disarmed_s"] = sim.time_s
         wall = time.perf_counter() - wall0
+        cpu = time.process_time() - cpu0
         if progress:
             progress.update(task, completed=max_sim_s)
         t = sim.truth()
         return {
-            "sim_s": sim.time_s, "wall_s": wall, "rtf": sim.time_s / wall, "phases": phases,
+            "sim_s": sim.time_s, "wall_s": wall, "rtf": sim.time_s / wall, "cpu_s": cpu,
+            "rtf_cpu": sim.time_s / cpu, "phases": phases,
             "frames": len(render_s), "landed_ne_m": [float(t.p_ned_m[0]), float(t.p_ned_m[1])],
             "render_ms": _stats(render_s), "detect_ms": _stats(detect_s) if detect else None,
             "frames_with_marker": seen if detect else None,
@@ -165,6 +167,9 @@ def main() -> int:
         world = world.model_copy(update={"sim": world.sim.model_copy(update={"boot_s": 2.0, "ekf_ready_s": 5.0})})
     renderers = [r for r in args.renderers.split(",") if r]
 
+    import os
+
+    load_before = os.getloadavg()
     rows: list[dict] = []
     plan = [("physics alone", dict(camera=False), None)]
     for r in renderers:
@@ -186,7 +191,8 @@ def main() -> int:
             rows.append({"row": label, "renderer": renderer, **res})
 
     table = Table(title="Simulator speed (whole thesis mission, lockstep, headless)")
-    for col in ("row", "sim s", "wall s", "RTF", "frames", "render ms mean", "p95", "detect ms", "note"):
+    for col in ("row", "sim s", "wall s", "RTF", "CPU s", "RTF (CPU)", "frames", "render ms mean", "p95",
+                "detect ms", "note"):
         table.add_column(col, justify="left" if col in ("row", "note") else "right")
 
     def f(x, fmt):
@@ -196,7 +202,7 @@ def main() -> int:
         rm = r.get("render_ms") or {}
         dm = r.get("detect_ms") or {}
         table.add_row(r["row"], f(r.get("sim_s"), ".1f"), f(r.get("wall_s"), ".1f"), f(r.get("rtf"), ".1f"),
-                      f(r.get("frames"), "d"), f(rm.get("mean"), ".2f"), f(rm.get("p95"), ".2f"),
+                      f(r.get("cpu_s"), ".1f"), f(r.get("rtf_cpu"), ".1f"), f(r.get("frames"), "d"), f(rm.get("mean"), ".2f"), f(rm.get("p95"), ".2f"),
                       f(dm.get("mean"), ".2f"), r.get("note", ""))
     console.print(table)
 
@@ -207,6 +213,7 @@ def main() -> int:
             "machine": platform.machine(), "cpus": __import__("os").cpu_count(),
             "camera": f"{world.camera_width}x{world.camera_height} {world.camera_hfov_deg:g} deg {world.camera_rate_hz:g} Hz",
             "physics_hz": world.sim.physics_hz, "quick": args.quick,
+            "loadavg_1m_before_after": [round(load_before[0], 2), round(os.getloadavg()[0], 2)],
             "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime())}
     RESULTS.mkdir(parents=True, exist_ok=True)
     from markercli.fileio import atomic_write_text
@@ -218,16 +225,19 @@ def main() -> int:
         f"Whole thesis mission in lockstep (sim.runner.Simulation), headless: boot until the EKF uses GPS "
         f"({world.sim.ekf_ready_s:g} s), GUIDED take-off to 4 m, the 5-waypoint 8 m square in AUTO, RTL "
         f"(RTL_ALT {world.sim.rtl_alt_m:g} m), land, disarm. Physics {world.sim.physics_hz:g} Hz; camera {meta['camera']}. "
-        f"RTF = sim s / wall s. {meta['cpus']} CPUs shared with other jobs while measured: noisy. "
+        f"RTF = sim s / wall s; RTF (CPU) = sim s / CPU s of this process (all its threads), "
+        f"less sensitive to other jobs. {meta['cpus']} CPUs shared with other jobs while measured (1-minute load "
+        f"average {meta['loadavg_1m_before_after'][0]:g} before, {meta['loadavg_1m_before_after'][1]:g} after): noisy. "
         f"{meta['date_utc']} UTC, OpenCV {meta['opencv']}, PyBullet {meta['pybullet']}.", "",
-        "| row | sim s | wall s | RTF | frames | render ms mean | render ms p95 | detect ms mean | note |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---|",
+        "| row | sim s | wall s | RTF | CPU s | RTF (CPU) | frames | render ms mean | render ms p95 | detect ms mean | note |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     for r in rows:
         rm = r.get("render_ms") or {}
         dm = r.get("detect_ms") or {}
         lines.append(f"| {r['row']} | {f(r.get('sim_s'), '.1f')} | {f(r.get('wall_s'), '.1f')} | "
-                     f"{f(r.get('rtf'), '.1f')} | {f(r.get('frames'), 'd')} | {f(rm.get('mean'), '.2f')} | "
+                     f"{f(r.get('rtf'), '.1f')} | {f(r.get('cpu_s'), '.1f')} | {f(r.get('rtf_cpu'), '.1f')} | "
+                     f"{f(r.get('frames'), 'd')} | {f(rm.get('mean'), '.2f')} | "
                      f"{f(rm.get('p95'), '.2f')} | {f(dm.get('mean'), '.2f')} | {r.get('note', '')} |")
     if fast is not None:
         verdict = "met" if fast["rtf"] >= 10 else "NOT met"
