@@ -228,6 +228,8 @@ class EmbeddedSim:
         self._error: BaseException | None = None
         self.achieved_speedup = 0.0
         self._stopped = False
+        #: sim time at which the thread stops by itself (None: never)
+        self.stop_at_s: float | None = None
 
     @property
     def home(self) -> HomeSpec:
@@ -258,6 +260,12 @@ class EmbeddedSim:
     def __exit__(self, *exc) -> None:
         self.stop()
 
+    def step(self, n: int = 1) -> None:
+        """Lockstep use without the thread: advance n physics steps (deterministic for a seed)."""
+        if self._thread is not None:
+            raise RuntimeError("EmbeddedSim.step() is for lockstep use; the simulator thread is running")
+        self.sim.step(n)
+
     def truth(self) -> VehicleTruth:
         return self.sim.truth()
 
@@ -284,10 +292,15 @@ class EmbeddedSim:
         win_wall, win_sim = wall0, sim0
         try:
             while not self._stop.is_set():
+                if self.stop_at_s is not None and sim.time_s >= self.stop_at_s - 1e-9:
+                    break
                 now = time.monotonic()
                 target = sim0 + self.speedup * (now - wall0) if math.isfinite(self.speedup) else math.inf
                 if target - sim.time_s >= dt * chunk:
-                    sim.step(chunk)
+                    n = chunk
+                    if self.stop_at_s is not None:
+                        n = max(1, min(chunk, int(round((self.stop_at_s - sim.time_s) / dt))))
+                    sim.step(n)
                     # too far behind: drop the debt instead of sprinting forever
                     if target - sim.time_s > 0.5 * max(self.speedup, 1.0) and math.isfinite(self.speedup):
                         wall0, sim0 = time.monotonic(), sim.time_s
@@ -314,14 +327,13 @@ def serve(world: WorldConfig, vehicle: VehicleConfig | None, connection: str, sp
     stopped EmbeddedSim (for its figures). KeyboardInterrupt stops it cleanly.
     """
     es = EmbeddedSim(world, vehicle, connection, speedup, packet_loss, camera, record_dir)
+    es.stop_at_s = duration_s
     try:
         es.start()
         last = time.monotonic()
-        while True:
-            time.sleep(0.05)
+        while es.running:
+            time.sleep(0.02)
             if es.error is not None:
-                raise es.error
-            if duration_s is not None and es.time_s >= duration_s:
                 break
             if status is not None and time.monotonic() - last >= status_every_s:
                 last = time.monotonic()
@@ -330,4 +342,6 @@ def serve(world: WorldConfig, vehicle: VehicleConfig | None, connection: str, sp
         pass
     finally:
         es.stop()
+    if es.error is not None:
+        raise es.error
     return es

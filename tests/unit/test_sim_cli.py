@@ -8,6 +8,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from pymavlink import mavutil
 
@@ -65,3 +66,28 @@ def test_sim_command_listens_and_answers_a_ground_station(tmp_path):
         gcs.close()
     assert proc.returncode == 0, err
     assert "sim stopped at t=12" in out
+
+
+def test_record_saves_frames_csv_and_camera_yaml(tmp_path):
+    pytest.importorskip("sim.camera")
+    import csv
+
+    from markercli.config import load_camera
+
+    w = tmp_path / "world.yaml"
+    w.write_text("seed: 1\ncamera_rate_hz: 10\ncamera_width: 320\ncamera_height: 240\n")
+    rec = tmp_path / "rec"
+    port = free_port()
+    assert main(["sim", "--world", str(w), "--out", f"udpout:127.0.0.1:{port}", "--speedup", "4",
+                 "--duration-s", "1.0", "--record", str(rec)]) == 0
+    rows = list(csv.DictReader((rec / "frames.csv").open()))
+    assert 9 <= len(rows) <= 12                      # 10 Hz of sim time
+    assert all((rec / r["file"]).exists() for r in rows)
+    times = [float(r["time_s"]) for r in rows]
+    assert np.allclose(np.diff(times), 0.1, atol=0.02)
+    cam = load_camera(rec / "camera.yaml")
+    assert (cam.width, cam.height) == (320, 240)
+    # a file where the folder should be: one clear error, exit 2
+    bad = tmp_path / "file.txt"
+    bad.write_text("x")
+    assert main(["sim", "--world", str(w), "--duration-s", "0.2", "--record", str(bad)]) == 2
