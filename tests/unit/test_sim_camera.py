@@ -101,6 +101,18 @@ def test_camera_pose_follows_the_mount():
         cam.close()
 
 
+def test_opengl_camera_pose_at_the_pybullet_boundary():
+    """frames.T_enu_glcam_from_T_ned_cam: a point seen by the OpenCV camera at
+    (x, y, z) is at (x, -y, -z) in OpenGL eye coordinates of the ENU world."""
+    T_ned_cam = frames.T_from_R_t(frames.R_ned_body_from_attitude(0.1, -0.2, 0.7) @ frames.R_body_cam_down, [1.0, -2.0, -3.0])
+    p_cam = np.array([0.3, -0.4, 2.5])
+    p_ned = T_ned_cam[:3, :3] @ p_cam + T_ned_cam[:3, 3]
+    view = frames.T_inverse(frames.T_enu_glcam_from_T_ned_cam(T_ned_cam))
+    eye = view @ np.append(frames.enu_from_ned(p_ned), 1.0)
+    np.testing.assert_allclose(eye[:3], [0.3, 0.4, -2.5], atol=1e-12)
+    assert frames.is_rotation(view[:3, :3])
+
+
 def test_gl_projection_maps_K_pixels():
     K = np.array([[500.0, 0, 300.0], [0, 510.0, 200.0], [0, 0, 1]])
     P = gl_projection_from_K(K, 640, 480, 0.1, 100.0)
