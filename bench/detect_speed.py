@@ -20,11 +20,14 @@ pose part alone (corners given), a load-insensitive view of the overhead:
 pose / bare.
 
 Part 2, tracking. A seeded flight over one 0.5 m marker at 6 m (1280x720,
-10 Hz, 200 frames). Modes: full-frame search every frame; ROI tracking
+10 Hz, 200 frames, 0.2 m/s with attitude wobble and slow yaw). Modes: full-frame search every frame; ROI tracking
 (search around the last detection, fall back to the full frame, full search
 at least every 15 frames); OpenCV's ArUco3 (useAruco3Detection,
 minSideLengthCanonicalImg 32, markers down to 3 % of the
-image width); both. Recall = frames with the marker found /
+image width); both. (OpenCV 5.1's ArUco3 loses markers here, and its recall
+swings with minSideLengthCanonicalImg / minMarkerLengthRatioOriginalImg: a
+known sensitivity, see opencv/opencv PR 28645. `detect --track` therefore
+uses the ROI search alone.) Recall = frames with the marker found /
 frames with the marker fully in view; speed-up = mean time of full search /
 mean time of the mode.
 
@@ -138,37 +141,44 @@ def tracking(n_frames: int, progress: Progress) -> list[dict]:
     planes = marker_planes(markers, "grass", 0)
     frames = []
     task = progress.add_task("render flight", total=n_frames)
-    for p, roll, pitch, yaw in flight_path(n_frames, altitude_m=6.0, speed_mps=0.4, seed=5):
+    for p, roll, pitch, yaw in flight_path(n_frames, altitude_m=6.0, speed_mps=0.2, seed=5):
         s = render_scene(markers, cam, p, roll, pitch, yaw, planes=planes, seed=len(frames), noise_sigma=2.0)
         frames.append((s.image, (s.roll_rad, s.pitch_rad), s.truth[7]))
         progress.advance(task)
     modes = {"full search": dict(), "ROI tracking": dict(tracking=True), "ArUco3": dict(aruco3=True),
              "ROI tracking + ArUco3": dict(tracking=True, aruco3=True)}
-    rows = []
-    task = progress.add_task("tracking modes", total=len(modes))
-    for name, kw in modes.items():
-        det = MarkerDetector(MarkersConfig(size_m=0.5), cam, **kw)
-        times, hits, in_view, corner_err = [], 0, 0, []
-        for rep in range(2):  # the second pass is timed (warm caches)
-            det.reset_tracking()
-            times.clear()
-            hits = in_view = 0
-            corner_err.clear()
-            for img, att, truth in frames:
+    dets = {name: MarkerDetector(MarkersConfig(size_m=0.5), cam, **kw) for name, kw in modes.items()}
+    times = {name: [] for name in modes}
+    hits = {name: 0 for name in modes}
+    corner_err = {name: [] for name in modes}
+    in_view = 0
+    task = progress.add_task("tracking modes", total=2 * len(frames))
+    for rep in range(2):  # the second pass is the one kept (warm caches)
+        for name in modes:
+            dets[name].reset_tracking()
+            times[name].clear()
+            hits[name] = 0
+            corner_err[name].clear()
+        in_view = 0
+        for img, att, truth in frames:
+            in_view += truth.in_view
+            # the modes take turns on each frame, so machine load hits them alike
+            for name, det in dets.items():
                 t0 = time.perf_counter()
-                dets = det.detect(img, att)
-                times.append(time.perf_counter() - t0)
-                if truth.in_view:
-                    in_view += 1
-                    d = [x for x in dets if x.id == 7]
-                    if d:
-                        hits += 1
-                        corner_err.append(float(np.abs(d[0].corners_px - truth.corners_px).max()))
-        rows.append({"mode": name, "mean_ms": float(np.mean(times)) * 1e3, "median_ms": statistics.median(times) * 1e3,
-                     "recall": hits / max(in_view, 1), "frames_in_view": in_view, "frames": len(frames),
-                     "corner_err_median_px": statistics.median(corner_err) if corner_err else math.nan,
-                     "roi_hits": det.stats["roi_hits"]})
-        progress.advance(task)
+                found = det.detect(img, att)
+                times[name].append(time.perf_counter() - t0)
+                d = [x for x in found if x.id == 7]
+                if truth.in_view and d:
+                    hits[name] += 1
+                    corner_err[name].append(float(np.abs(d[0].corners_px - truth.corners_px).max()))
+            progress.advance(task)
+    rows = []
+    for name in modes:
+        t = times[name]
+        rows.append({"mode": name, "mean_ms": float(np.mean(t)) * 1e3, "median_ms": statistics.median(t) * 1e3,
+                     "recall": hits[name] / max(in_view, 1), "frames_in_view": in_view, "frames": len(frames),
+                     "corner_err_median_px": statistics.median(corner_err[name]) if corner_err[name] else math.nan,
+                     "roi_hits": dets[name].stats["roi_hits"] // 2})
     base = rows[0]["mean_ms"]
     for r in rows:
         r["speedup"] = base / r["mean_ms"]

@@ -21,7 +21,7 @@ _YELLOW = (0, 230, 255)
 def draw_detections(image: np.ndarray, detections: Sequence[Detection], camera: Camera | None = None) -> np.ndarray:
     """A BGR copy of `image` ((H, W) or (H, W, 3) uint8) with each detection's
     outline (first corner marked red), its id, and with a pose its axes
-    (x red, y green, z blue; half the marker side long) and distance in metres."""
+    (x red, y green, z blue; 3/4 of the marker side long) and distance in metres."""
     out = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR) if image.ndim == 2 else image.copy()
     scale = max(0.4, min(out.shape[:2]) / 800.0)
     thick = max(1, int(round(2 * scale)))
@@ -34,7 +34,7 @@ def draw_detections(image: np.ndarray, detections: Sequence[Detection], camera: 
             label += f"  {det.distance_m:.2f} m"
         if camera is not None and det.rvec is not None:
             side = det.size_m if det.size_m else 0.2 * float(det.distance_m)
-            cv2.drawFrameAxes(out, camera.K, camera.dist, det.rvec, det.tvec, 0.5 * side, thick)
+            cv2.drawFrameAxes(out, camera.K, camera.dist, det.rvec, det.tvec, 0.75 * side, thick + 1)
         org = pts.min(axis=0)
         org = (int(org[0]), max(12, int(org[1]) - 6))
         cv2.putText(out, label, org, cv2.FONT_HERSHEY_SIMPLEX, 0.5 * scale * 1.2, (0, 0, 0), thick + 2, cv2.LINE_AA)

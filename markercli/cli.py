@@ -603,7 +603,9 @@ def geolocate(
         raise InputError(f"--roll-deg {roll_deg} is out of range: expected -180 to 180 degrees")
     cam, mk, veh = _detect_setup(ctx, camera, markers, vehicle, dictionary, size_m, require_camera=True)
     src = open_inputs([image], max_frames=1)
-    frame = next(iter(src))
+    frame = next(iter(src), None)
+    if frame is None:
+        raise InputError(f"{image}: no readable image" + (f" ({src.bad[0][0]}: {src.bad[0][1]})" if src.bad else ""))
     cam.check_image_size(frame.width, frame.height, what=frame.source)
     roll, pitch, yaw = math.radians(roll_deg), math.radians(pitch_deg), math.radians(heading_deg)
     dets = MarkerDetector(mk, cam, veh).detect(frame.image, attitude_rad=(roll, pitch))

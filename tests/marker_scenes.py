@@ -50,7 +50,8 @@ class Truth:
     body frame. p_ned_m (3,): marker centre in NED. bearing_deg: body-relative
     atan2(right, forward). true_bearing_deg: from north, [0, 360).
     yaw_to_align_deg: heading change so the body forward points along the
-    marker's +X. T_cam_marker (4, 4). corners_px (4, 2): projected corners."""
+    marker's +X. T_cam_marker (4, 4). corners_px (4, 2): projected corners.
+    in_view: the marker and its quiet zone are inside the image."""
 
     offset_frd_m: np.ndarray
     p_ned_m: np.ndarray
@@ -143,9 +144,16 @@ def render_scene(markers: list[SceneMarker], camera: Camera, p_ned_vehicle=(0.0,
         uv, _ = cv2.projectPoints(obj, frames.rvec_from_R(T_cam_marker[:3, :3]), T_cam_marker[:3, 3],
                                   camera.K, camera.dist)
         uv = uv.reshape(4, 2)
+        # in view: the marker with its white quiet zone, 3 px from the border
+        # (OpenCV's minDistanceToBorder); a detector cannot see more
+        obj_q = frames.marker_object_points(m.size_m * _texture(m.dictionary, m.id)[1])
+        uvq, _ = cv2.projectPoints(obj_q, frames.rvec_from_R(T_cam_marker[:3, :3]), T_cam_marker[:3, 3],
+                                   camera.K, camera.dist)
+        uvq = uvq.reshape(4, 2)
+        pq = obj_q @ T_cam_marker[:3, :3].T + T_cam_marker[:3, 3]
         margin = 3
-        in_view = bool(np.all(pc[:, 2] > 0) and np.all(uv[:, 0] >= margin) and np.all(uv[:, 1] >= margin)
-                       and np.all(uv[:, 0] <= camera.width - 1 - margin) and np.all(uv[:, 1] <= camera.height - 1 - margin))
+        in_view = bool(np.all(pc[:, 2] > 0) and np.all(pq[:, 2] > 0) and np.all(uvq >= margin)
+                       and np.all(uvq[:, 0] <= camera.width - 1 - margin) and np.all(uvq[:, 1] <= camera.height - 1 - margin))
         scene.truth[m.id] = Truth(
             offset_frd_m=offset,
             p_ned_m=p,
