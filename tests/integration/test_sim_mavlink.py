@@ -203,6 +203,13 @@ def test_thesis_scenario_over_udp(ls):
         assert got[seq].x == int(round(wps[seq - 1][0] * 1e7)) and got[seq].y == int(round(wps[seq - 1][1] * 1e7))
         assert got[seq].z == pytest.approx(4.0)
 
+    # MISSION_SET_CURRENT answers with MISSION_CURRENT (seq, total = items after home)
+    run.mav.mission_set_current_send(1, 1, 3)
+    assert run.until(lambda: any(m.seq == 3 for m in run.client.of("MISSION_CURRENT")), 2.0)
+    assert run.client.of("MISSION_CURRENT")[-1].total == 5
+    run.mav.mission_set_current_send(1, 1, 1)
+    assert run.until(lambda: run.client.of("MISSION_CURRENT")[-1].seq == 1, 2.0)
+
     # fly it in AUTO: every waypoint reached in order, at the right place
     reached_at: dict[int, np.ndarray] = {}
     assert run.set_mode("AUTO")
