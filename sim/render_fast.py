@@ -49,6 +49,7 @@ class TexturedPlane:
     tile_m: float | None = None
     shade: float = 1.0
     _pyramid: list[np.ndarray] = field(default_factory=list, repr=False)
+    _tiled: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
         tex = np.asarray(self.texture)
@@ -73,6 +74,24 @@ class TexturedPlane:
             size = (max(1, prev.shape[1] // 2), max(1, prev.shape[0] // 2))
             self._pyramid.append(cv2.resize(prev, size, interpolation=cv2.INTER_AREA))
         return self._pyramid[min(lvl, len(self._pyramid) - 1)]
+
+
+def _untiled(plane: TexturedPlane, tex: np.ndarray, u_lo: float, u_hi: float, v_lo: float, v_hi: float):
+    """A tiled plane's texture repeated to cover texel coordinates [u_lo, u_hi] x [v_lo, v_hi]
+    of `tex` (one pyramid level) without wrapping: (texture, u offset, v offset), or None
+    if that would exceed 4096 px. OpenCV's BORDER_WRAP takes a slow generic path
+    (about 4x slower than BORDER_REPLICATE for a 640 x 480 warp); sampling a
+    pre-tiled copy at the shifted coordinates gives the same pixels."""
+    th, tw = tex.shape[:2]
+    ox, oy = math.floor(u_lo / tw) * tw, math.floor(v_lo / th) * th
+    nx, ny = math.ceil((u_hi - ox + 2.0) / tw), math.ceil((v_hi - oy + 2.0) / th)
+    if not (0 < nx * tw <= 4096 and 0 < ny * th <= 4096):
+        return None
+    big = plane._tiled.get(tex.shape)
+    if big is None or big.shape[0] < ny * th or big.shape[1] < nx * tw:
+        reps = (max(ny, 0 if big is None else big.shape[0] // th), max(nx, 0 if big is None else big.shape[1] // tw), 1)
+        big = plane._tiled[tex.shape] = np.ascontiguousarray(np.tile(tex, reps))
+    return big, ox, oy
 
 
 def pixel_rays(camera: Camera) -> tuple[np.ndarray, np.ndarray]:
@@ -175,9 +194,19 @@ def render(planes: list[TexturedPlane], camera: Camera, T_world_cam: NDArray, ba
             # distortion-free ground: one homography from pixels to texels. Nothing
             # lies below the ground, so it needs no depth test (zbuf stays inf).
             Ht_pix = A @ H_plane_ray @ np.linalg.inv(camera.K)
-            if np.all((Ht_pix[2] @ np.array([[0, W - 1, 0, W - 1], [0, 0, H - 1, H - 1], [1, 1, 1, 1]])) > 1e-12):
-                cv2.warpPerspective(tex, Ht_pix, (W, H), dst=image, flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                                    borderMode=cv2.BORDER_WRAP)
+            q = Ht_pix @ np.array([[0, W - 1, 0, W - 1], [0, 0, H - 1, H - 1], [1, 1, 1, 1]])
+            if np.all(q[2] > 1e-12):
+                # all image corners see the ground: the frame's texels lie in their hull
+                u, v = q[0] / q[2], q[1] / q[2]
+                tiled = _untiled(plane, tex, u.min(), u.max(), v.min(), v.max())
+                if tiled is None:
+                    cv2.warpPerspective(tex, Ht_pix, (W, H), dst=image, flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                        borderMode=cv2.BORDER_WRAP)
+                else:
+                    big, ox, oy = tiled
+                    shift = np.array([[1.0, 0.0, -ox], [0.0, 1.0, -oy], [0.0, 0.0, 1.0]])
+                    cv2.warpPerspective(big, shift @ Ht_pix, (W, H), dst=image,
+                                        flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
                 first_full = False
                 continue
         Ht = (A @ H_plane_ray).astype(np.float32)
@@ -194,7 +223,17 @@ def render(planes: list[TexturedPlane], camera: Camera, T_world_cam: NDArray, ba
         depth[~front] = np.inf
         if plane.tile_m is not None:
             mask = front
-            sampled = cv2.remap(tex, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+            tiled = None
+            if front.any():
+                fx_, fy_ = mx[front], my[front]
+                tiled = _untiled(plane, tex, float(fx_.min()), float(fx_.max()), float(fy_.min()), float(fy_.max()))
+            if tiled is None:
+                sampled = cv2.remap(tex, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+            else:
+                big, ox, oy = tiled
+                mx -= ox
+                my -= oy
+                sampled = cv2.remap(big, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         else:
             mask = front & (mx >= -0.5) & (mx <= tw - 0.5) & (my >= -0.5) & (my <= th - 0.5)
             sampled = cv2.remap(tex, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)

@@ -341,3 +341,26 @@ def test_fast_culling_changes_no_pixel(distortion, pitch_deg):
         assert kept[-1] == 1 and max(kept) >= 3      # only the ground far away; boxes where they are
     finally:
         cam.close()
+
+
+def test_tiled_ground_matches_opencv_wrap_reference():
+    """render_fast samples the infinite ground from a pre-tiled copy (fast
+    BORDER_REPLICATE) instead of BORDER_WRAP: the pixels must be the same."""
+    from sim import render_fast
+    from sim.camera import SKY_BGR
+
+    g = textures.grass(2)
+    plane = TexturedPlane(g.image, frames.T_from_R_t(frames.R_ned_marker_flat(0.0), [0.0, 0.0, 0.0]), tile_m=g.tile_m)
+    cam = sim_camera_model(_world())
+    th, tw = g.image.shape[:2]
+    A = np.array([[tw / g.tile_m, 0.0, 0.5 * tw - 0.5], [0.0, -th / g.tile_m, 0.5 * th - 0.5], [0.0, 0.0, 1.0]])
+    for p, yaw in (([1.3, -2.2, -4.0], 0.7), ([-37.0, 55.5, -3.0], -2.0)):
+        T_ned_cam = frames.T_from_R_t(frames.R_ned_body_from_attitude(0.05, 0.02, yaw) @ frames.R_body_cam_down, p)
+        T_cam_plane = frames.T_inverse(T_ned_cam) @ plane.T_world_plane
+        H_pc = np.column_stack([T_cam_plane[:3, 0], T_cam_plane[:3, 1], T_cam_plane[:3, 3]])
+        Ht_pix = A @ np.linalg.inv(H_pc) @ np.linalg.inv(cam.K)
+        ref = cv2.warpPerspective(g.image, Ht_pix, (cam.width, cam.height), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                  borderMode=cv2.BORDER_WRAP)
+        got = render_fast.render([plane], cam, T_ned_cam, background_bgr=SKY_BGR)
+        diff = np.abs(got.astype(int) - ref)
+        assert diff.max() <= 1 and (diff > 0).mean() < 0.01
