@@ -36,7 +36,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from markercli import frames, geodesy
 from markercli.config import WorldConfig
 from sim.control import FlightController
-from sim.dynamics import GRAVITY_MPS2, QuadDynamics
+from sim.dynamics import QuadDynamics
 
 MODES: dict[str, int] = {"STABILIZE": 0, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9}
 MODE_NAMES: dict[int, str] = {v: k for k, v in MODES.items()}
@@ -229,7 +229,7 @@ class Autopilot:
         self._last_gcs_hb = self.time_s
 
     def set_mode(self, name: str) -> int:
-        """MAV_RESULT of a mode change; during start-up the request is ignored (None)."""
+        """MAV_RESULT of a mode change (the endpoint ignores requests during start-up)."""
         if name not in MODES:
             return R.MAV_RESULT_UNSUPPORTED
         if name == self.mode:
@@ -366,9 +366,7 @@ class Autopilot:
             self.text("Guided: target below home ignored", mavlink.MAV_SEVERITY_WARNING)
             self._guided_stop()
             return False
-        if self._guided.get("kind") == "takeoff" and not self.fc.ref.reached(0.3):
-            pass  # ArduCopter also lets a target replace a running take-off
-        if p_ned is not None:
+        if p_ned is not None:       # also replaces a running take-off, as in ArduCopter
             self.fc.ref.set_destination(p_ned)
             self._guided = {"kind": "pos"}
             d = p_ned[:2] - self.est_p_ned[:2]
@@ -381,9 +379,6 @@ class Autopilot:
                 return False
             self.fc.ref.set_velocity(v_ned)
             self._guided = {"kind": "vel", "until": self.time_s + GUIDED_VEL_TIMEOUT_S}
-        if self.landed and self.armed and p_ned is not None and p_ned[2] < self.est_p_ned[2] - 0.5 and self.ekf_ready:
-            self.landed = False
-            self._took_off = True
         if yaw_rad is not None:
             target = self.yaw_rad + yaw_rad if yaw_relative else yaw_rad
             self._fixed_yaw(frames.wrap_pi(target) % (2 * math.pi), 0.0, 0, False)
@@ -393,10 +388,9 @@ class Autopilot:
         return True
 
     def _guided_stop(self) -> None:
-        p, v = self.est_p_ned, self.est_v_ned
+        """Hold where the reference can stop (ArduCopter's guided init on a bad target)."""
         self.fc.ref.set_destination(self._stopping_point(self.fc.ref.p, self.fc.ref.v))
         self._guided = {"kind": "pos"}
-        del p, v
 
     def mission_start(self) -> int:
         if self.mode != "AUTO":
@@ -474,7 +468,6 @@ class Autopilot:
         return not self.landed
 
     def _outer(self, dt: float) -> None:
-        t = self.time_s
         self._update_gps(dt)
         if not self._booted_msg and self.booted:
             self._booted_msg = True
@@ -499,7 +492,6 @@ class Autopilot:
             self.fc.ref.reset(p)
             self.yaw.target = self.yaw_rad
             self.yaw.mode = "hold"
-        del t
 
     def _update_gps(self, dt: float) -> None:
         sigma = self.world.gps_noise_m
@@ -773,4 +765,4 @@ def hover_fraction(dyn: QuadDynamics) -> float:
     return dyn.hover_thrust_n() / (4 * dyn.quad.max_thrust_per_motor_n)
 
 
-__all__ = ["Autopilot", "MissionItem", "MODES", "MODE_NAMES", "check_mission_item", "GRAVITY_MPS2"]
+__all__ = ["Autopilot", "MissionItem", "MODES", "MODE_NAMES", "check_mission_item", "hover_fraction"]

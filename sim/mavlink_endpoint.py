@@ -35,8 +35,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from markercli import frames
 from markercli.errors import InputError, LinkError
-from sim.autopilot import (FORCE_MAGIC, MODE_NAMES, MODES, Autopilot, MissionItem, check_mission_item,
-                           hover_fraction)
+from sim.autopilot import FORCE_MAGIC, MODE_NAMES, MODES, Autopilot, MissionItem, check_mission_item
 
 M = mavlink
 _SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL | M.MAV_SYS_STATUS_SENSOR_3D_MAG
