@@ -225,7 +225,7 @@ def render(planes: list[TexturedPlane], camera: Camera, T_world_cam: NDArray, ba
             mask = front
             tiled = None
             if front.any():
-                fx_, fy_ = mx[front], my[front]
+                fx_, fy_ = (mx, my) if front.all() else (mx[front], my[front])
                 tiled = _untiled(plane, tex, float(fx_.min()), float(fx_.max()), float(fy_.min()), float(fy_.max()))
             if tiled is None:
                 sampled = cv2.remap(tex, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
