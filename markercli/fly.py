@@ -44,7 +44,19 @@ from markercli.geolocate import geolocate_offset
 from markercli.missions import Waypoint, fence_problem, plan_fence_problem, plan_for, plan_ne, wpl_items, write_wpl
 
 #: visual corrections aimed at half the tolerance before the full tolerance is accepted
-TIGHT_STEPS = 4
+TIGHT_STEPS = 6
+#: shortest time between two visual corrections (vehicle s)
+SERVO_PERIOD_S = 0.3
+#: a new visual target is sent when the marker's estimated place moved more than this (m)
+DEADBAND_M = 0.04
+#: an unchanged visual target is sent again after this long (vehicle s): packets get lost
+RESEND_S = 1.5
+#: largest altitude change of one correction (m): the marker stays in view while descending
+MAX_ALT_STEP_M = 0.6
+#: times the target may be lost (and re-acquired) during one approach
+MAX_LOSSES = 3
+#: yaw rate asked for in CONDITION_YAW (deg/s)
+YAW_RATE_DPS = 30.0
 
 STATES = ("CONNECT", "TAKEOFF", "SEARCH", "APPROACH_GPS", "APPROACH_VISUAL", "REACQUIRE", "ALIGN",
           "DESCEND", "LAND", "RTL", "DONE", "ABORTED")
@@ -338,6 +350,10 @@ class _StateTimeout(Exception):
     pass
 
 
+class PilotOverride(MissionError):
+    """Someone else changed the flight mode: stop commanding the vehicle at once."""
+
+
 @dataclass
 class TruthMarker:
     """A marker's true place in the simulator: metres from home, yaw of its +X (deg, from north)."""
@@ -410,11 +426,22 @@ class FlyMission:
         self._next_status = 0.0
         self.airborne = False
         self.link_was_lost = False
+        self.expected_mode: str | None = None  # the mode we last commanded; anything else = someone else's
+        self.losses = 0
+        self.converged: list[Sighting] = []
+        self.final_sighting: Sighting | None = None
 
     # ---- plumbing ---------------------------------------------------------
 
     def now(self) -> float:
         return self.link.now()
+
+    def set_mode(self, mode: str) -> None:
+        """Command a mode and remember it: a different mode later means the pilot (or the
+        vehicle's own failsafe) took over, and the mission stops commanding."""
+        self.expected_mode = None
+        self.link.set_mode(mode)
+        self.expected_mode = mode
 
     def transition(self, new: str, reason: str) -> None:
         t = self.now()
@@ -439,10 +466,8 @@ class FlyMission:
         return float(n), float(e)
 
     def _tel_at(self, t: float):
-        if not self.tel_hist:
-            return self.tel()
-        best = min(self.tel_hist, key=lambda x: abs(x.time_s - t))
-        return best if abs(best.time_s - t) < 0.5 else self.tel_hist[-1]
+        at = getattr(self.link, "telemetry_at", None)
+        return at(t) if at is not None else self.tel()
 
     def tick(self) -> Sighting | None:
         """One step of the background work: telemetry, link check, interrupt, camera + detect.
@@ -454,6 +479,9 @@ class FlyMission:
             raise LinkError(f"link lost in {self.state}: nothing heard from the vehicle for "
                             f"{self.link.link_timeout_s:g} s")
         tel = self.tel()
+        if tel is not None and self.expected_mode is not None and tel.mode != self.expected_mode:
+            raise PilotOverride(f"the vehicle switched to {tel.mode} in {self.state} (expected "
+                                f"{self.expected_mode}): the pilot or a vehicle failsafe has control")
         if tel is not None and (not self.tel_hist or tel.time_s != self.tel_hist[-1].time_s):
             self.tel_hist.append(tel)
         now = self.now()
@@ -576,8 +604,15 @@ class FlyMission:
                     reason += f"; RTL failed too ({exc2})"
             else:
                 self.transition("ABORTED", reason)
+        except PilotOverride as exc:
+            self.expected_mode = None
+            self.transition("ABORTED", str(exc))
+            reason = f"{exc}; markercli sent no further commands"
         except MissionError as exc:
             reason = self._safe_stop("loiter" if self.airborne else "none", f"mission aborted: {exc}")
+        except Exception as exc:  # noqa: BLE001 - a bug or bad input mid-flight must still leave the vehicle safe
+            what = str(exc) if isinstance(exc, MarkercliError) else f"internal error: {type(exc).__name__}: {exc}"
+            reason = self._safe_stop("loiter" if self.airborne else "none", f"mission aborted: {what}")
         return self._finish(success, reason)
 
     def do_connect(self) -> None:
@@ -594,7 +629,7 @@ class FlyMission:
 
     def do_takeoff(self) -> None:
         lim = self.m.timeouts.takeoff_s
-        self.link.set_mode("GUIDED")
+        self.set_mode("GUIDED")
         tel = self.tel()
         if not (tel and tel.armed and tel.rel_alt_m > 0.8 * self.m.altitude_m):
             if not self.link.armed:
@@ -626,7 +661,9 @@ class FlyMission:
                   for it in items]
         self.link.upload_mission(mitems, timeout_s=20.0)
         self.note(f"search plan: {len(self.plan)} waypoints uploaded ({self.m.pattern})")
+        self.expected_mode = None
         self.link.start_mission(1)
+        self.expected_mode = "AUTO"
         last = len(items) - 1
         lim = self.m.timeouts.search_s
         while True:
@@ -665,7 +702,7 @@ class FlyMission:
         return True
 
     def do_approach(self) -> str:
-        self.link.set_mode("GUIDED")
+        self.set_mode("GUIDED")
         while True:
             self.approach_gps()
             if not self.approach_visual(self.m.altitude_m, "APPROACH_VISUAL"):
@@ -680,15 +717,23 @@ class FlyMission:
             if not self.approach_visual(self.m.final_altitude_m, "DESCEND"):
                 self.reacquire()
                 continue
-            err = self._yaw_error_now()
-            if err is not None and abs(err) > self.m.yaw_tolerance_deg:
+            # the frames that showed convergence also tell the yaw: no extra wait (drift)
+            err = statistics.median(x.yaw_to_align_deg for x in self.converged)
+            if abs(err) > self.m.yaw_tolerance_deg:
                 self.transition("ALIGN", f"yaw off by {err:.1f} deg after the descent")
                 self.align()
                 self.transition("DESCEND", "re-centring after the final alignment")
                 if not self.approach_visual(self.m.final_altitude_m, "DESCEND"):
                     self.reacquire()
                     continue
-            s = self.last_sighting
+            c = self.converged  # the frames that showed convergence: their median
+            last = c[-1]
+            s = Sighting(last.time_s, last.marker_id, statistics.median(x.north_m for x in c),
+                         statistics.median(x.east_m for x in c),
+                         (statistics.median(x.offset_fr_m[0] for x in c), statistics.median(x.offset_fr_m[1] for x in c)),
+                         statistics.median(x.height_m for x in c), statistics.median(x.yaw_to_align_deg for x in c),
+                         last.lat_deg, last.lon_deg)
+            self.final_sighting = s
             return (f"hovering {self.tel().rel_alt_m:.2f} m above home over marker {self.tracker.confirmed_id}, "
                     f"offset {s.horizontal_m:.3f} m, yaw to align {s.yaw_to_align_deg:+.1f} deg")
 
@@ -728,50 +773,85 @@ class FlyMission:
 
     def _settled(self) -> bool:
         tel = self.tel()
-        return tel is not None and tel.ground_speed_mps < 0.15 and abs(tel.v_ned_mps[2]) < 0.15
+        return tel is not None and tel.ground_speed_mps < 0.25 and abs(tel.v_ned_mps[2]) < 0.2
 
     def approach_visual(self, target_alt: float, name: str) -> bool:
-        """Closed loop to within tolerance_m at target_alt. False: the target was lost."""
+        """Closed loop to within tolerance_m at target_alt. False: the target was lost.
+
+        The marker's place in the vehicle's own local frame is the median geolocation of the
+        newest frames (each from the pose interpolated at its frame's time, so the vehicle's
+        motion does not matter). The vehicle is sent there with a body-frame offset whenever
+        that place moves by more than DEADBAND_M from the last target (GPS drift, wind), the
+        altitude stepping by at most MAX_ALT_STEP_M so the marker stays in view. Converged when
+        the measured offsets of the newest frames (camera only, no GPS) are within the goal,
+        the altitude within 0.15 m, and the vehicle has stopped.
+        """
         lim = self.m.timeouts.approach_visual_s if name == "APPROACH_VISUAL" else self.m.timeouts.descend_s
         t0 = self.now()
-        t_cmd = self.now()
+        t_cmd = -math.inf
         steps = 0
+        window: deque = deque(maxlen=5)
+        last_target: tuple[float, float, float] | None = None
+        alt_cmd = None
         while True:
             if self.now() - t0 > lim:
                 raise _StateTimeout(f"{name} took longer than {lim:g} s")
-            # settle: the vehicle has stopped moving (or the settle time passed)
-            t_set = self.now()
-            while self.now() - t_set < self.m.settle_s * 4 and not (self._settled() and self.now() - t_cmd > self.m.settle_s):
-                self.tick()
-            fresh = self._fresh_sightings(self.now() - 1e-3, 3, 5.0)
-            if fresh is None:
+            s = self.tick()
+            if self.frames_without_target >= self.m.lost_frames:
                 self._hold_here()
                 self.transition("REACQUIRE", f"marker lost in {name} ({self.frames_without_target} frames without it)")
                 return False
+            if s is None:
+                continue
+            window.append(s)
             tel = self.tel()
-            # aim at half the tolerance first (wind and GPS drift move a hovering vehicle a
-            # few centimetres between corrections); after TIGHT_STEPS corrections, accept the tolerance
             goal = self.m.tolerance_m * (0.5 if steps < TIGHT_STEPS else 1.0)
-            step = visual_step([s.offset_fr_m for s in fresh], goal, self.m.max_step_m, tel.rel_alt_m, target_alt)
-            if step.done:
-                self.log.event({"t_s": self.now(), "state": name, "converged": step.reason})
-                return True
+            recent = [x for x in window if x.time_s > t_cmd][-3:]
+            if len(recent) >= 3 and self._settled():
+                step = visual_step([x.offset_fr_m for x in recent], goal, self.m.max_step_m, tel.rel_alt_m, target_alt)
+                if step.done:
+                    self.log.event({"t_s": self.now(), "state": name, "converged": step.reason})
+                    self.converged = recent
+                    return True
+            if len(window) < 3 or self.now() - t_cmd < SERVO_PERIOD_S:
+                continue
+            mn = statistics.median(x.north_m for x in window)
+            me = statistics.median(x.east_m for x in window)
+            # altitude: step toward the target altitude once the last step is done
+            if alt_cmd is None or abs(tel.rel_alt_m - alt_cmd) < 0.2:
+                alt_cmd = max(target_alt, tel.rel_alt_m - MAX_ALT_STEP_M) if tel.rel_alt_m > target_alt else \
+                    min(target_alt, tel.rel_alt_m + MAX_ALT_STEP_M)
+            target = (mn, me, alt_cmd)
+            # unchanged target: no new command, except a re-send now and then (a lost packet)
+            if last_target is not None and math.hypot(mn - last_target[0], me - last_target[1]) < DEADBAND_M \
+                    and abs(alt_cmd - last_target[2]) < 0.05 and self.now() - t_cmd < RESEND_S:
+                continue
             n, e = self.ne_of(tel)
             c, s_ = math.cos(tel.yaw_rad), math.sin(tel.yaw_rad)
-            tn, te = n + c * step.forward_m - s_ * step.right_m, e + s_ * step.forward_m + c * step.right_m
-            why = fence_problem(tn, te, tel.rel_alt_m - step.down_m, self.m.max_distance_m, self.m.min_altitude_m)
+            dn, de = mn - n, me - e
+            fwd, right = c * dn + s_ * de, -s_ * dn + c * de
+            h = math.hypot(fwd, right)
+            if h > self.m.max_step_m:
+                fwd, right = fwd * self.m.max_step_m / h, right * self.m.max_step_m / h
+            down = tel.rel_alt_m - alt_cmd
+            why = fence_problem(n + dn, e + de, alt_cmd, self.m.max_distance_m, self.m.min_altitude_m)
             if why:
-                self.log.event({"t_s": self.now(), "discarded_step": [step.forward_m, step.right_m, step.down_m],
-                                "reason": why})
+                self.log.event({"t_s": self.now(), "discarded_step": [fwd, right, down], "reason": why})
+                window.clear()
                 continue
-            self.link.move_body_offset(step.forward_m, step.right_m, step.down_m)
-            self.log.event({"t_s": self.now(), "state": name, "move_body_offset_frd_m":
-                            [step.forward_m, step.right_m, step.down_m], "why": step.reason})
+            self.link.move_body_offset(fwd, right, down)
+            self.log.event({"t_s": self.now(), "state": name, "move_body_offset_frd_m": [fwd, right, down],
+                            "why": f"marker {h:.3f} m away, altitude {tel.rel_alt_m:.2f} m -> {alt_cmd:.2f} m"})
             t_cmd = self.now()
+            last_target = target
             steps += 1
 
     def reacquire(self) -> None:
-        """Hold, climb to the search altitude over the last estimate, wait for re-confirmation."""
+        """Hold, climb to the search altitude over the last estimate, wait for re-confirmation.
+        Gives up (-> RTL) after timeouts.reacquire_s, or when the marker was lost MAX_LOSSES times."""
+        self.losses += 1
+        if self.losses > MAX_LOSSES:
+            raise _StateTimeout(f"marker lost {self.losses} times during the approach: giving up")
         lim = self.m.timeouts.reacquire_s
         est = self.tracker.estimate_ne()
         self.tracker.reset_confirmation()
@@ -809,16 +889,24 @@ class FlyMission:
                 return
             yaw0 = self.tel().yaw_rad
             target = yaw0 + math.radians(delta)
-            self.link.condition_yaw_relative(delta)
+            self.link.condition_yaw_relative(delta, YAW_RATE_DPS)
             self.log.event({"t_s": self.now(), "state": "ALIGN", "condition_yaw_deg": delta})
-            self.wait_ticks(lambda: abs(heading_error_deg(self.tel().yaw_rad, target)) < 1.0
-                            and abs(self.link.latest["ATTITUDE"].yawspeed) < math.radians(3),
-                            max(1.0, lim - (self.now() - t0)), "the yaw turn (ATTITUDE)")
+            t_turn = self.now()
+            turn_s = abs(delta) / YAW_RATE_DPS + 1.0
+
+            def turned() -> bool:
+                # ATTITUDE: at the expected heading, or the turn is over (the vehicle may count a
+                # relative turn from its yaw target rather than its yaw); the camera then re-checks
+                still = abs(self.link.latest["ATTITUDE"].yawspeed) < math.radians(2)
+                return still and (abs(heading_error_deg(self.tel().yaw_rad, target)) < 1.0
+                                  or self.now() - t_turn > turn_s)
+
+            self.wait_ticks(turned, max(1.0, lim - (self.now() - t0)), "the yaw turn (ATTITUDE)")
         self.log.event({"t_s": self.now(), "state": "ALIGN", "note": "3 turns done"})
 
     def do_land(self) -> str:
         """LAND with LANDING_TARGET (MAV_FRAME_BODY_FRD) from every fresh detection."""
-        self.link.set_mode("LAND")
+        self.set_mode("LAND")
         lim = self.m.timeouts.land_s
         t0 = self.now()
         K = self.frames.camera
@@ -839,7 +927,7 @@ class FlyMission:
 
     def do_rtl(self, reason: str) -> None:
         self.transition("RTL", reason)
-        self.link.rtl()
+        self.set_mode("RTL")
         lim = self.m.timeouts.rtl_s
         t0 = self.now()
         while self.now() - t0 < lim:
@@ -857,6 +945,7 @@ class FlyMission:
 
     def _safe_stop(self, mode: str, reason: str) -> str:
         """Put the vehicle in `mode` (loiter/rtl; 'none' on the ground: disarm if armed)."""
+        self.expected_mode = None
         self.transition("ABORTED", reason)
         try:
             self.link.poll()
@@ -872,6 +961,8 @@ class FlyMission:
     def _on_link_lost(self, why: str) -> str:
         """No motion commands any more; wait for the link; on its return command the failsafe."""
         self.link_was_lost = True
+        was_returning = self.state == "RTL"
+        self.expected_mode = None
         self.transition("ABORTED", why)
         self.note(f"{why}: motion commands stopped, waiting for the link")
         wait_s = max(3 * self.m.link_timeout_s, 10.0)
@@ -882,7 +973,7 @@ class FlyMission:
                 break
             self.link.sleep(0.05)
             if self.link.heartbeats > hb0 and not self.link.link_lost():
-                mode = "RTL" if self.m.failsafe == "rtl" else "LOITER"
+                mode = "RTL" if self.m.failsafe == "rtl" or was_returning else "LOITER"
                 try:
                     self.link.set_mode(mode)
                 except MarkercliError as exc:
@@ -903,7 +994,7 @@ class FlyMission:
 
     def _finish(self, success: bool, reason: str) -> FlyResult:
         est = self.tracker.estimate_ne()
-        s = self.last_sighting
+        s = self.final_sighting or self.last_sighting
         summary: dict[str, Any] = {
             "success": success, "final_state": self.state, "reason": reason,
             "marker_id": self.tracker.confirmed_id, "mission": self.m.model_dump(),

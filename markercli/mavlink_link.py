@@ -160,6 +160,8 @@ class VehicleLink:
         self.target_system = 0
         self.target_component = 0
         self.latest: dict[str, Any] = {}
+        #: the last few seconds of ATTITUDE and GLOBAL_POSITION_INT, for the pose at a frame's time
+        self.history: dict[str, deque] = {"ATTITUDE": deque(maxlen=200), "GLOBAL_POSITION_INT": deque(maxlen=100)}
         self.protocol: deque = deque(maxlen=500)
         self.statustext: deque = deque(maxlen=50)
         self._vt = None  # (vehicle time s, wall time) of the newest timed message
@@ -247,6 +249,8 @@ class VehicleLink:
                 self._vt = (vt, wall)
                 self._measure_rate(vt, wall)
         self.latest[t] = msg
+        if t in ("ATTITUDE", "GLOBAL_POSITION_INT"):
+            self.history[t].append(msg)
         if t in _PROTOCOL_TYPES:
             self.protocol.append(msg)
         if t == "STATUSTEXT":
@@ -384,6 +388,42 @@ class VehicleLink:
             v_ned_mps=(g.vx / 100.0, g.vy / 100.0, g.vz / 100.0),
             roll_rad=float(a.roll), pitch_rad=float(a.pitch), yaw_rad=float(a.yaw),
             mode=self.mode, armed=self.armed)
+
+    def telemetry_at(self, time_s: float) -> Telemetry | None:
+        """The state at vehicle time `time_s`, interpolated between the stored ATTITUDE and
+        GLOBAL_POSITION_INT messages around it (the newest when `time_s` is outside them)."""
+        now = self.telemetry()
+        ga, gg = self.history["ATTITUDE"], self.history["GLOBAL_POSITION_INT"]
+        if now is None or len(ga) < 2 or len(gg) < 2:
+            return now
+
+        def around(h):
+            ts = [m.time_boot_ms / 1000.0 for m in h]
+            if not ts[0] <= time_s <= ts[-1]:
+                return None
+            for i in range(len(ts) - 1, 0, -1):
+                if ts[i - 1] <= time_s <= ts[i]:
+                    dt = ts[i] - ts[i - 1]
+                    return h[i - 1], h[i], (time_s - ts[i - 1]) / dt if dt > 0 else 0.0
+            return None
+
+        a = around(ga)
+        g = around(gg)
+        if a is None or g is None:
+            return now
+
+        def lerp(x, y, f):
+            return x + (y - x) * f
+
+        a0, a1, fa = a
+        g0, g1, fg = g
+        dyaw = math.atan2(math.sin(a1.yaw - a0.yaw), math.cos(a1.yaw - a0.yaw))
+        return Telemetry(
+            time_s=time_s, lat_deg=lerp(g0.lat, g1.lat, fg) * 1e-7, lon_deg=lerp(g0.lon, g1.lon, fg) * 1e-7,
+            alt_amsl_m=lerp(g0.alt, g1.alt, fg) / 1000.0, rel_alt_m=lerp(g0.relative_alt, g1.relative_alt, fg) / 1000.0,
+            v_ned_mps=(lerp(g0.vx, g1.vx, fg) / 100.0, lerp(g0.vy, g1.vy, fg) / 100.0, lerp(g0.vz, g1.vz, fg) / 100.0),
+            roll_rad=lerp(a0.roll, a1.roll, fa), pitch_rad=lerp(a0.pitch, a1.pitch, fa), yaw_rad=a0.yaw + dyaw * fa,
+            mode=now.mode, armed=now.armed)
 
     def home(self) -> tuple[float, float, float] | None:
         """(lat_deg, lon_deg, alt_amsl_m) of HOME_POSITION, or None."""

@@ -413,3 +413,24 @@ def test_no_vehicle_times_out(tmp_path, capsys):
     o = capsys.readouterr().out
     assert rc == 1 and "result: FAILED: timed out after 1.5 s waiting for a HEARTBEAT" in o
     assert summary_of(tmp_path / "l")["final_state"] == "ABORTED"
+
+
+def test_pilot_takes_over(tmp_path):
+    """Another ground station (the pilot) switches the vehicle to LOITER mid-search:
+    the mission stops commanding at once and leaves the vehicle as the pilot set it."""
+    from pymavlink.dialects.v20 import ardupilotmega as mav2
+
+    def action(sim, relay):
+        _wait_airborne(sim)
+        time.sleep(0.3)
+        packer = mav2.MAVLink(None, srcSystem=250, srcComponent=190)
+        msg = mav2.MAVLink_command_long_message(1, 1, mav2.MAV_CMD_DO_SET_MODE, 0,
+                                                mav2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 5, 0, 0, 0, 0, 0)
+        for _ in range(3):
+            relay.sim_side.sendto(msg.pack(packer), relay.sim_addr)
+            time.sleep(0.05)
+
+    rc, s, truth, _ = _fly_through_relay(tmp_path, action)
+    assert rc == 1
+    assert "switched to LOITER" in s["reason"] and "no further commands" in s["reason"], s["reason"]
+    assert truth.mode == "LOITER" and truth.armed
