@@ -14,9 +14,9 @@ MISSION_CURRENT, EKF_STATUS_REPORT, SYSTEM_TIME, EXTENDED_SYS_STATE.
 STATUSTEXT, MISSION_ITEM_REACHED, MISSION_CURRENT (on change) and
 HOME_POSITION (when home changes) are sent as they happen.
 
-Rates, heartbeats and timestamps run on SIM time (like SITL at a speedup);
-protocol retransmissions (mission upload requests) on wall time, because the
-client retries on its own clock.
+Rates, heartbeats, timestamps and the mission protocol's retransmissions and
+timeouts all run on SIM time, like ArduPilot SITL at a speedup (its clock is
+the simulated one).
 
 Garbage bytes, bad CRCs and malformed messages are dropped. With
 ``packet_loss`` P every datagram in and out is dropped with probability P
@@ -61,8 +61,9 @@ DATA_STREAMS = {
     M.MAV_DATA_STREAM_EXTRA2: [M.MAVLINK_MSG_ID_VFR_HUD],
     M.MAV_DATA_STREAM_EXTRA3: [M.MAVLINK_MSG_ID_EKF_STATUS_REPORT, M.MAVLINK_MSG_ID_SYSTEM_TIME],
 }
-MISSION_RETRY_WALL_S = 0.4
-MISSION_ABANDON_WALL_S = 10.0
+#: mission upload: re-request an item after this long, give up after that long without progress (sim s)
+MISSION_RETRY_S = 1.0
+MISSION_ABANDON_S = 8.0
 MAX_MISSION_ITEMS = 700
 
 
@@ -631,7 +632,7 @@ class MavlinkEndpoint:
     def _request_item(self, seq: int) -> None:
         self.mav.mission_request_int_send(self.gcs_sysid, self.gcs_compid, seq, M.MAV_MISSION_TYPE_MISSION)
         if self._upload is not None:
-            self._upload["sent_wall"] = time.monotonic()
+            self._upload["sent_t"] = self.ap.time_s
 
     def _mission(self, msg, t: str) -> None:
         ap = self.ap
@@ -647,7 +648,7 @@ class MavlinkEndpoint:
             elif msg.count > MAX_MISSION_ITEMS:
                 self._mission_ack(M.MAV_MISSION_NO_SPACE)
             else:
-                self._upload = {"count": msg.count, "items": [], "start_wall": time.monotonic()}
+                self._upload = {"count": msg.count, "items": [], "progress_t": self.ap.time_s}
                 self._last_upload_done = None
                 self._request_item(0)
         elif t in ("MISSION_ITEM", "MISSION_ITEM_INT"):
@@ -669,7 +670,7 @@ class MavlinkEndpoint:
                 ap.text(f"Mission item {item.seq} rejected", M.MAV_SEVERITY_WARNING)
                 return
             up["items"].append(item)
-            up["start_wall"] = time.monotonic()
+            up["progress_t"] = self.ap.time_s
             if len(up["items"]) == up["count"]:
                 ap.set_mission(up["items"])
                 self._upload = None
@@ -702,12 +703,12 @@ class MavlinkEndpoint:
         up = self._upload
         if up is None:
             return
-        now = time.monotonic()
-        if now - up["start_wall"] > MISSION_ABANDON_WALL_S:
+        now = self.ap.time_s
+        if now - up["progress_t"] > MISSION_ABANDON_S:
             self._upload = None
             self._mission_ack(M.MAV_MISSION_OPERATION_CANCELLED)
             self.ap.text("Mission upload timed out", M.MAV_SEVERITY_WARNING)
-        elif now - up.get("sent_wall", 0.0) > MISSION_RETRY_WALL_S:
+        elif now - up.get("sent_t", 0.0) > MISSION_RETRY_S:
             self._request_item(len(up["items"]))
 
     # ------------------------------------------------------------------ parameters
