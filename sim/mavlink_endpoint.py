@@ -98,7 +98,8 @@ class UdpLink:
                 self.sock.bind((host, port))
                 self.peer = None
             else:
-                self.sock.bind((host if host not in ("", "0.0.0.0") else "127.0.0.1", 0))
+                loopback = host.startswith("127.") or host == "localhost"
+                self.sock.bind(("127.0.0.1" if loopback else "", 0))
                 self.peer = (host, port)
         except OSError as exc:
             self.sock.close()
