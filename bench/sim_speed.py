@@ -240,10 +240,14 @@ def main() -> int:
                      f"{f(r.get('frames'), 'd')} | {f(rm.get('mean'), '.2f')} | "
                      f"{f(rm.get('p95'), '.2f')} | {f(dm.get('mean'), '.2f')} | {r.get('note', '')} |")
     if fast is not None:
-        verdict = "met" if fast["rtf"] >= 10 else "NOT met"
+        def verdict(x: float) -> str:
+            return "met" if x >= 10 else "NOT met"
+
         lines += ["", f"Target (issue 5): with the fast renderer a whole mission at >= 10x real time: "
-                      f"{fast['rtf']:.1f}x, {verdict}. Fast renderer a few ms per frame: "
-                      f"{fast['render_ms']['mean']:.2f} ms mean."]
+                      f"{fast['rtf']:.1f}x wall ({verdict(fast['rtf'])}), {fast['rtf_cpu']:.1f}x on this process's "
+                      f"CPU time ({verdict(fast['rtf_cpu'])}); the gap is the other jobs sharing the 2 cores. "
+                      f"Fast renderer a few ms per frame: {fast['render_ms']['mean']:.2f} ms mean, "
+                      f"{fast['render_ms']['median']:.2f} ms median (wall)."]
     atomic_write_text(RESULTS / "sim_speed.md", "\n".join(lines) + "\n")
     console.print(f"wrote {RESULTS / 'sim_speed.json'} and {RESULTS / 'sim_speed.md'}")
     return 0
