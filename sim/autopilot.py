@@ -370,7 +370,7 @@ class Autopilot:
             self.fc.ref.set_destination(p_ned)
             self._guided = {"kind": "pos"}
             d = p_ned[:2] - self.est_p_ned[:2]
-            if yaw_rad is None and yaw_rate is None and self.spec.wp_yaw_behavior in (1, 2) and \
+            if yaw_rad is None and yaw_rate is None and self.spec.wp_yaw_behavior in (1, 2, 3) and \
                     math.hypot(*d) >= WPNAV_YAW_DIST_MIN_M:
                 self._look_at(math.atan2(d[1], d[0]))
         elif v_ned is not None:
@@ -502,7 +502,9 @@ class Autopilot:
         self.gps_err[:2] = phi * self.gps_err[:2] + w
 
     def _look_at(self, bearing_rad: float) -> None:
-        self.yaw.mode, self.yaw.look = "look", bearing_rad
+        """WP_YAW_BEHAVIOR: 1/2 face the next waypoint, 3 face along the course flown."""
+        self.yaw.mode = "course" if self.spec.wp_yaw_behavior == 3 else "look"
+        self.yaw.look = bearing_rad
         self.yaw.rate = math.radians(self.spec.yaw_rate_deg_s)
 
     def _yaw_rate_ff(self) -> float:
@@ -525,8 +527,11 @@ class Autopilot:
             y.remaining -= step
             if abs(y.remaining) < 1e-9:
                 y.remaining = 0.0
-        elif y.mode == "look":
-            # turn toward the leg's bearing at the yaw slew rate
+        elif y.mode in ("look", "course"):
+            # turn toward the leg's bearing (or the course, when moving) at the yaw slew rate
+            v = self.fc.ref.v
+            if y.mode == "course" and math.hypot(v[0], v[1]) > 1.0:
+                y.look = math.atan2(v[1], v[0])
             err = frames.wrap_pi(y.look - y.target)
             step = min(abs(err), y.rate * dt)
             y.target = frames.wrap_pi(y.target + math.copysign(step, err))
@@ -646,7 +651,7 @@ class Autopilot:
         elif r["state"] == "climbing" and ref.reached(0.1):
             ref.set_destination(np.array([home[0], home[1], home[2] - r["alt"]]))
             d = home[:2] - p[:2]
-            if math.hypot(*d) >= WPNAV_YAW_DIST_MIN_M and self.spec.wp_yaw_behavior == 1:
+            if math.hypot(*d) >= WPNAV_YAW_DIST_MIN_M and self.spec.wp_yaw_behavior in (1, 3):
                 self._look_at(math.atan2(d[1], d[0]))
             r["state"] = "return"
         elif r["state"] == "return" and ref.reached(0.1):
@@ -718,7 +723,7 @@ class Autopilot:
             target = self._item_target(item, p)
             ref.set_destination(target)
             d = target[:2] - ref.p[:2]
-            if self.spec.wp_yaw_behavior in (1, 2) and math.hypot(*d) >= WPNAV_YAW_DIST_MIN_M:
+            if self.spec.wp_yaw_behavior in (1, 2, 3) and math.hypot(*d) >= WPNAV_YAW_DIST_MIN_M:
                 self._look_at(math.atan2(d[1], d[0]))
             return {"item": item, "kind": "goto"}
         if c == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:

@@ -564,6 +564,14 @@ def test_guided_frames_type_mask_and_landing_target(ls):
     mav.set_position_target_global_int_send(0, 1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, POS,
                                             int(round(lat * 1e7)), int(round(lon * 1e7)), 4.0, 0, 0, 0, 0, 0, 0, 0, 0)
     assert _settle(run, np.array([-2.0, 3.0, -4.05]), tol=0.2)
+    # COMMAND_INT DO_REPOSITION (lat/lon degE7, relative altitude) in GUIDED: ACCEPTED and flown
+    lat, lon = geodesy.offset_ned(run.sim.home.lat_deg, run.sim.home.lon_deg, 0.5, 1.0)
+    n0 = len(run.client.log)
+    mav.command_int_send(1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_CMD_DO_REPOSITION, 0, 0, -1, 0, 0, 0,
+                         int(round(lat * 1e7)), int(round(lon * 1e7)), 3.0)
+    assert run.until(lambda: any(m.get_type() == "COMMAND_ACK" for m in run.client.log[n0:]), 2.0)
+    assert [m for m in run.client.log[n0:] if m.get_type() == "COMMAND_ACK"][0].result == M.MAV_RESULT_ACCEPTED
+    assert _settle(run, np.array([0.5, 1.0, -3.05]), tol=0.2)
     # streams a ground station asks for
     assert run.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION) == M.MAV_RESULT_ACCEPTED
     run.sim.run_for(0.2)

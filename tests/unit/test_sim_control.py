@@ -169,3 +169,15 @@ def test_auto_mission_with_takeoff_loiter_and_land():
         assert ap._mission_done
     finally:
         sim.close()
+
+
+@pytest.mark.parametrize("behavior, expect_deg", [(0, 0.0), (1, 90.0), (3, 90.0)])
+def test_wp_yaw_behavior(behavior, expect_deg):
+    sim = make(sim={"wp_yaw_behavior": behavior})
+    try:
+        airborne(sim, 3.0)
+        sim.ap.guided_target(np.array([0.0, 6.0, -3.05]), None)     # 6 m east
+        sim.run_for(2.5)
+        assert math.degrees(sim.ap.yaw_rad) == pytest.approx(expect_deg, abs=2.0)
+    finally:
+        sim.close()
