@@ -2,8 +2,9 @@
 
 Each run is one full `markercli fly` (the real command, over MAVLink on
 127.0.0.1) in a seeded world: the thesis scenario with the marker at a random
-place inside the search square (north and east uniform in +-4.5 m) and a
-random heading, wind 0 to 3 m/s from a random direction (gusts a third of
+place in the area the search square sweeps (uniform over the points of
++-5.5 m within 1.2 m of the flown path: the camera footprint at 4 m, less the
+marker's own size) and a random heading, wind 0 to 3 m/s from a random direction (gusts a third of
 that), and GPS noise 0 to 1 m. Records success, the true final horizontal
 and yaw errors (simulator truth), the mission time (vehicle s) and the wall
 time of each run.
@@ -21,6 +22,7 @@ from __future__ import annotations
 import argparse
 import io
 import json
+import math
 import os
 import platform
 import statistics
@@ -46,12 +48,33 @@ from markercli.project_init import example_text  # noqa: E402
 FAST_SIM = {"boot_s": 2.0, "ekf_ready_s": 4.0, "rtl_alt_m": 6.0, "rtl_loiter_s": 1.0}
 
 
+#: the path the square search flies (north, east): take-off at home, then WP1..WP5
+PATH_NE = np.array([[0, 0], [4, 4], [-4, 4], [-4, -4], [4, -4], [4, 4]], dtype=float)
+#: the camera sees 1.73 m either side of its track at 4 m (the short side of the 60 deg,
+#: 640 x 480 footprint); a 0.4 m marker with its quiet zone must fit inside: 1.2 m
+SWEPT_HALF_WIDTH_M = 1.2
+
+
+def distance_to_path(p: np.ndarray) -> float:
+    best = math.inf
+    for a, b in zip(PATH_NE[:-1], PATH_NE[1:]):
+        ab = b - a
+        t = float(np.clip((p - a) @ ab / (ab @ ab), 0.0, 1.0))
+        best = min(best, float(np.linalg.norm(p - (a + t * ab))))
+    return best
+
+
 def scenario(seed: int) -> dict:
+    """The seeded world: the marker uniform over the part of +-5.5 m that the search sweeps."""
     rng = np.random.default_rng(seed)
     w = yaml.safe_load(example_text("world.yaml"))
     m = w["markers"][0]
-    m["north_m"] = float(np.round(rng.uniform(-4.5, 4.5), 3))
-    m["east_m"] = float(np.round(rng.uniform(-4.5, 4.5), 3))
+    while True:
+        p = rng.uniform(-5.5, 5.5, 2)
+        if distance_to_path(p) <= SWEPT_HALF_WIDTH_M:
+            break
+    m["north_m"] = float(np.round(p[0], 3))
+    m["east_m"] = float(np.round(p[1], 3))
     m["yaw_deg"] = float(np.round(rng.uniform(-180, 180), 2))
     wind = float(np.round(rng.uniform(0, 3), 2))
     w["wind"] = {"speed_mps": wind, "from_deg": float(np.round(rng.uniform(0, 360), 1)), "gust_mps": round(wind / 3, 2)}
@@ -149,7 +172,7 @@ def main_(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     (out / "approach_accuracy.json").write_text(json.dumps(res, indent=2, default=float) + "\n")
     md = ["# approach_accuracy", "", f"{len(rows)} seeded runs of `markercli fly` in the embedded simulator "
-          f"(marker uniform in +-4.5 m, random heading, wind 0-3 m/s, GPS noise 0-1 m, speed-up x{args.speedup:g}).", "",
+          f"(marker uniform over the swept search area, random heading, wind 0-3 m/s, GPS noise 0-1 m, speed-up x{args.speedup:g}).", "",
           "| metric | value |", "|---|---|"]
     md += [f"| success rate | {len(ok)}/{len(rows)} |",
            f"| horizontal error median / p95 / max (m) | {f(res['horizontal_error_m']['median'])} / {f(res['horizontal_error_m']['p95'])} / {f(res['horizontal_error_m']['max'])} |",

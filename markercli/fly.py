@@ -719,7 +719,7 @@ class FlyMission:
                 continue
             # the frames that showed convergence also tell the yaw: no extra wait (drift)
             err = statistics.median(x.yaw_to_align_deg for x in self.converged)
-            if abs(err) > self.m.yaw_tolerance_deg:
+            if abs(err) > 0.5 * self.m.yaw_tolerance_deg:
                 self.transition("ALIGN", f"yaw off by {err:.1f} deg after the descent")
                 self.align()
                 self.transition("DESCEND", "re-centring after the final alignment")
