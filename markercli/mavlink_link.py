@@ -236,6 +236,8 @@ class VehicleLink:
                 self.target_system, self.target_component = src, msg.get_srcComponent()
         if self.target_system and src != self.target_system:
             return
+        if t == "HEARTBEAT" and msg.get_srcComponent() != self.target_component:
+            return  # another component of the vehicle (gimbal, camera, companion): not the autopilot's mode
         wall = time.monotonic()
         self._last_rx_wall = wall
         if t == "HEARTBEAT":
