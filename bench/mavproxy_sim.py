@@ -73,8 +73,14 @@ def fly(speedup: float, timeout_s: float = 60.0) -> dict:
         es.start()
         while not es.sim.ap.ekf_ready and time.monotonic() - t0 < timeout_s:
             time.sleep(0.1)
-        say(f"wp load {wpf}")
-        time.sleep(2.0)
+        # MAVProxy may still be starting (modules, first HEARTBEAT): load until the vehicle has it
+        for _ in range(5):
+            say(f"wp load {wpf}")
+            t_load = time.monotonic()
+            while len(es.sim.ap.mission) - 1 != len(CORNERS) and time.monotonic() - t_load < 3.0:
+                time.sleep(0.1)
+            if len(es.sim.ap.mission) - 1 == len(CORNERS):
+                break
         while es.truth().mode != "GUIDED" and time.monotonic() - t0 < timeout_s:
             say("mode GUIDED")
             time.sleep(1.0)
@@ -86,10 +92,6 @@ def fly(speedup: float, timeout_s: float = 60.0) -> dict:
             time.sleep(0.1)
         result["took_off"] = bool(-es.truth().p_ned_m[2] >= 3.8)
         result["missions_items"] = len(es.sim.ap.mission) - 1
-        if result["missions_items"] < len(CORNERS):
-            say(f"wp load {wpf}")          # the first load can race MAVProxy's own start-up
-            time.sleep(3.0)
-            result["missions_items"] = len(es.sim.ap.mission) - 1
         say("mode AUTO")
         last_n, last_e = CORNERS[-1]
         while time.monotonic() - t0 < timeout_s:

@@ -497,7 +497,7 @@ def test_stock_mavproxy_arms_takes_off_and_flies_a_waypoint_file():
     spec = importlib.util.spec_from_file_location("mavproxy_sim", path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    r = mod.fly(speedup=4.0, timeout_s=90.0)
+    r = mod.fly(speedup=8.0, timeout_s=90.0)
     assert r["took_off"] and r["missions_items"] == 5, r
     assert r["reached_last_wp"], r
     assert r["max_alt_m"] == pytest.approx(4.05, abs=0.4)
