@@ -24,7 +24,10 @@ Part 2, tracking. A seeded flight over one 0.5 m marker at 6 m (1280x720,
 (search around the last detection, fall back to the full frame, full search
 at least every 15 frames); OpenCV's ArUco3 (useAruco3Detection,
 minSideLengthCanonicalImg 32, markers down to 3 % of the
-image width); both. (OpenCV 5.1's ArUco3 loses markers here, and its recall
+image width); both. Recall (truth) = frames with the marker found / frames
+with the marker and its quiet zone in view (ArUco itself misses markers within
+~10 px of the image border); recall (vs full search) = frames where the mode
+finds what the full-frame search finds. (OpenCV 5.1's ArUco3 loses markers here, and its recall
 swings with minSideLengthCanonicalImg / minMarkerLengthRatioOriginalImg: a
 known sensitivity, see opencv/opencv PR 28645. `detect --track` therefore
 uses the ROI search alone.) Recall = frames with the marker found /
@@ -151,6 +154,7 @@ def tracking(n_frames: int, progress: Progress) -> list[dict]:
     times = {name: [] for name in modes}
     hits = {name: 0 for name in modes}
     corner_err = {name: [] for name in modes}
+    seen = {name: [] for name in modes}  # per frame: marker found?
     in_view = 0
     task = progress.add_task("tracking modes", total=2 * len(frames))
     for rep in range(2):  # the second pass is the one kept (warm caches)
@@ -159,6 +163,7 @@ def tracking(n_frames: int, progress: Progress) -> list[dict]:
             times[name].clear()
             hits[name] = 0
             corner_err[name].clear()
+            seen[name].clear()
         in_view = 0
         for img, att, truth in frames:
             in_view += truth.in_view
@@ -168,15 +173,19 @@ def tracking(n_frames: int, progress: Progress) -> list[dict]:
                 found = det.detect(img, att)
                 times[name].append(time.perf_counter() - t0)
                 d = [x for x in found if x.id == 7]
+                seen[name].append(bool(d))
                 if truth.in_view and d:
                     hits[name] += 1
                     corner_err[name].append(float(np.abs(d[0].corners_px - truth.corners_px).max()))
             progress.advance(task)
     rows = []
+    full = seen["full search"]
     for name in modes:
         t = times[name]
+        both = sum(1 for a, b in zip(full, seen[name]) if a and b)
         rows.append({"mode": name, "mean_ms": float(np.mean(t)) * 1e3, "median_ms": statistics.median(t) * 1e3,
                      "recall": hits[name] / max(in_view, 1), "frames_in_view": in_view, "frames": len(frames),
+                     "recall_vs_full": both / max(sum(full), 1), "frames_found_by_full": sum(full),
                      "corner_err_median_px": statistics.median(corner_err[name]) if corner_err[name] else math.nan,
                      "roi_hits": dets[name].stats["roi_hits"] // 2})
     base = rows[0]["mean_ms"]
@@ -206,11 +215,13 @@ def main() -> None:
     console.print(t)
     t2 = Table(title=f"tracking on a synthetic flight (1280x720, {track[0]['frames']} frames, "
                      f"{track[0]['frames_in_view']} with the marker in view)")
-    for col in ("mode", "mean ms", "median ms", "speed-up", "recall", "corner err px", "ROI hits"):
+    for col in ("mode", "mean ms", "median ms", "speed-up", "recall (truth)", "recall (vs full search)",
+                "corner err px", "ROI hits"):
         t2.add_column(col, justify="right")
     for r in track:
         t2.add_row(r["mode"], f"{r['mean_ms']:.2f}", f"{r['median_ms']:.2f}", f"{r['speedup']:.2f}x",
-                   f"{100 * r['recall']:.1f} %", f"{r['corner_err_median_px']:.2f}", str(r["roi_hits"]))
+                   f"{100 * r['recall']:.1f} %", f"{100 * r['recall_vs_full']:.1f} %",
+                   f"{r['corner_err_median_px']:.2f}", str(r["roi_hits"]))
     console.print(t2)
 
     RESULTS.mkdir(parents=True, exist_ok=True)
@@ -228,10 +239,14 @@ def main() -> None:
                   f"{r['ratio_json']:.3f} | "
                   f"{r['pose_only_ms']:.3f} | {100 * r['pose_overhead']:.1f} % |")
     md += ["", "## Tracking (synthetic flight, 1280x720)", "",
-           "| mode | mean ms | median ms | speed-up | recall | corner err px | ROI hits |", "|---|---|---|---|---|---|---|"]
+           f"{track[0]['frames']} frames, {track[0]['frames_in_view']} with the marker and its quiet zone in view, "
+           f"{track[0]['frames_found_by_full']} found by the full search.", "",
+           "| mode | mean ms | median ms | speed-up | recall (truth) | recall (vs full search) | corner err px | ROI hits |",
+           "|---|---|---|---|---|---|---|---|"]
     for r in track:
         md.append(f"| {r['mode']} | {r['mean_ms']:.2f} | {r['median_ms']:.2f} | {r['speedup']:.2f}x | "
-                  f"{100 * r['recall']:.1f} % | {r['corner_err_median_px']:.2f} | {r['roi_hits']} |")
+                  f"{100 * r['recall']:.1f} % | {100 * r['recall_vs_full']:.1f} % | {r['corner_err_median_px']:.2f} | "
+                  f"{r['roi_hits']} |")
     (RESULTS / "detect_speed.md").write_text("\n".join(md) + "\n")
     console.print(f"wrote {RESULTS / 'detect_speed.json'} and .md")
 
