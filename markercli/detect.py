@@ -117,7 +117,7 @@ class Detection:
     @property
     def quaternion_wxyz(self) -> NDArray[np.float64] | None:
         if self._quat is None and self.R_cam_marker is not None:
-            self._quat = frames.quat_wxyz_from_R(self.R_marker_flu)
+            self._quat = frames.quat_wxyz_from_R_fast(self.R_marker_flu)
         return self._quat
 
     def to_json(self) -> dict[str, Any]:
@@ -125,7 +125,7 @@ class Detection:
         pose fields are null without a camera calibration)."""
 
         def vec(a, nd=6):
-            return None if a is None else [round(float(x), nd) for x in np.asarray(a).ravel()]
+            return None if a is None else [round(x, nd) for x in np.asarray(a, dtype=float).ravel().tolist()]
 
         def num(x, nd=4):
             return None if x is None else round(float(x), nd)
@@ -133,7 +133,7 @@ class Detection:
         d: dict[str, Any] = {
             "id": int(self.id),
             "dictionary": self.dictionary,
-            "corners_px": [[round(float(u), 3), round(float(v), 3)] for u, v in self.corners_px],
+            "corners_px": [[round(u, 3), round(v, 3)] for u, v in self.corners_px.tolist()],
             "size_m": self.size_m,
         }
         if self.board is not None:

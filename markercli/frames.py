@@ -129,6 +129,31 @@ def quat_wxyz_from_R(R: ArrayLike) -> NDArray[np.float64]:
     return -q if q[0] < 0 else q
 
 
+def quat_wxyz_from_R_fast(R: ArrayLike) -> NDArray[np.float64]:
+    """Same as :func:`quat_wxyz_from_R` for an exact rotation matrix (3, 3), by
+    Shepperd's method in plain floats: ~20x faster than SciPy's per call (the
+    per-detection JSON of `detect`). Use quat_wxyz_from_R for matrices that
+    are only nearly orthonormal (SciPy projects them first)."""
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = np.asarray(R, dtype=float).tolist()
+    tr = m00 + m11 + m22
+    if tr > 0.0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        w, x, y, z = 0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s
+    elif m00 > m11 and m00 > m22:
+        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        w, x, y, z = (m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s
+    elif m11 > m22:
+        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        w, x, y, z = (m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s
+    else:
+        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+        w, x, y, z = (m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if w < 0.0:
+        n = -n
+    return np.array([w / n, x / n, y / n, z / n])
+
+
 def R_from_quat_wxyz(q_wxyz: ArrayLike) -> Mat3:
     """Rotation matrix from a quaternion [w, x, y, z] (normalised here)."""
     w, x, y, z = np.asarray(q_wxyz, dtype=float)
