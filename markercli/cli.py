@@ -805,6 +805,12 @@ def _fly_run(project, sitl, mission_p, world_p, camera_p, markers_p, vehicle_p, 
         mk = flymod.markers_from_world(wcfg)
     else:
         raise ConfigError("no markers file: give --markers FILE (dictionary, size_m, target_ids) or put a markers.yaml here")
+    if kp is not None and source in ("embedded", "sim"):
+        for wm in wcfg.markers:
+            if mk.is_wanted(wm.id) and abs(mk.size_of(wm.id) - wm.size_m) > 1e-6:
+                err.print(f"warning: {kp} says marker {wm.id} is {mk.size_of(wm.id):g} m but the world's is "
+                          f"{wm.size_m:g} m: distances to it will be off by x{wm.size_m / mk.size_of(wm.id):.2f}",
+                          markup=False)
     if land:
         mcfg = mcfg.model_copy(update={"land": True})
     cp = project.path_for("camera", camera_p)
