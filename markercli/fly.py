@@ -807,7 +807,9 @@ class FlyMission:
             tel = self.tel()
             goal = self.m.tolerance_m * (0.5 if steps < TIGHT_STEPS else 1.0)
             recent = [x for x in window if x.time_s > t_cmd][-3:]
-            if len(recent) >= 3 and self._settled():
+            att = self.link.latest.get("ATTITUDE")
+            still_yaw = att is None or abs(att.yawspeed) < math.radians(2.0)
+            if len(recent) >= 3 and self._settled() and still_yaw:
                 step = visual_step([x.offset_fr_m for x in recent], goal, self.m.max_step_m, tel.rel_alt_m, target_alt)
                 if step.done:
                     self.log.event({"t_s": self.now(), "state": name, "converged": step.reason})
