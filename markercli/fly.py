@@ -600,7 +600,9 @@ class FlyMission:
                 try:
                     self.do_rtl(reason)
                     reason += ": returned to launch"
-                except MarkercliError as exc2:
+                except Interrupted:
+                    reason += f"; interrupted while returning (vehicle left in {self.link.mode})"
+                except Exception as exc2:  # noqa: BLE001 - the summary must still be written
                     reason += f"; RTL failed too ({exc2})"
             else:
                 self.transition("ABORTED", reason)
