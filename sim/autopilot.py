@@ -338,7 +338,7 @@ class Autopilot:
         """MAV_CMD_CONDITION_YAW like ArduCopter's auto_yaw.set_fixed_yaw."""
         if not (math.isfinite(angle_deg) and 0.0 <= angle_deg <= 360.0) or relative not in (0.0, 1.0):
             return R.MAV_RESULT_FAILED
-        if not math.isfinite(rate_deg_s) or rate_deg_s < 0:
+        if not math.isfinite(rate_deg_s) or rate_deg_s < 0 or not math.isfinite(direction):
             return R.MAV_RESULT_FAILED
         self._fixed_yaw(math.radians(angle_deg), math.radians(rate_deg_s), int(np.sign(direction)), bool(relative))
         return R.MAV_RESULT_ACCEPTED
@@ -379,11 +379,16 @@ class Autopilot:
                 return False
             self.fc.ref.set_velocity(v_ned)
             self._guided = {"kind": "vel", "until": self.time_s + GUIDED_VEL_TIMEOUT_S}
+        if yaw_rad is not None and not math.isfinite(yaw_rad):
+            yaw_rad = None
+        if yaw_rate is not None and not math.isfinite(yaw_rate):
+            yaw_rate = None
         if yaw_rad is not None:
             target = self.yaw_rad + yaw_rad if yaw_relative else yaw_rad
             self._fixed_yaw(frames.wrap_pi(target) % (2 * math.pi), 0.0, 0, False)
         elif yaw_rate is not None:
-            self.yaw.mode, self.yaw.rate_cmd = "rate", yaw_rate
+            lim = math.radians(self.spec.yaw_rate_deg_s)
+            self.yaw.mode, self.yaw.rate_cmd = "rate", min(max(yaw_rate, -lim), lim)
             self.yaw.rate_until = self.time_s + GUIDED_VEL_TIMEOUT_S
         return True
 
@@ -431,7 +436,7 @@ class Autopilot:
         s = self.dyn.state
         los = np.asarray(los_body_frd, dtype=float)
         n = float(np.linalg.norm(los))
-        if not np.all(np.isfinite(los)) or n < 1e-9:
+        if not np.all(np.isfinite(los)) or n < 1e-9 or not math.isfinite(distance_m):
             return
         los_ned = s.R_ned_body @ (los / n)
         if distance_m > 0:
@@ -439,8 +444,10 @@ class Autopilot:
         else:
             if los_ned[2] < 0.05:
                 return
-            rel = los_ned * (max(-self.est_p_ned[2], 0.0) + 0.0) / los_ned[2]
+            rel = los_ned * max(self.height_above_home_m(), 0.0) / los_ned[2]
         target = self.est_p_ned + rel
+        if not np.all(np.isfinite(target)):
+            return
         if self._precland is None or self.time_s - self._precland["t"] > PRECLAND_TIMEOUT_S:
             self.text("PrecLand: Target Found")
             self._precland = {"xy": target[:2].copy(), "t": self.time_s}
@@ -704,8 +711,9 @@ class Autopilot:
 
     def _do_command(self, item: MissionItem) -> None:
         if item.command == mavlink.MAV_CMD_CONDITION_YAW:
-            self._fixed_yaw(math.radians(item.param1), math.radians(item.param2), int(np.sign(item.param3)),
-                            bool(item.param4))
+            rate = math.radians(item.param2) if math.isfinite(item.param2) and item.param2 > 0 else 0.0
+            direction = int(np.sign(item.param3)) if math.isfinite(item.param3) else 0
+            self._fixed_yaw(math.radians(item.param1), rate, direction, item.param4 == 1.0)
         elif item.command == mavlink.MAV_CMD_DO_CHANGE_SPEED and item.param2 > 0:
             self.fc.ref.speed_xy = min(float(item.param2), 20.0)
 

@@ -180,9 +180,9 @@ class AttitudeController:
         """
         E = R_ned_body.T @ R_des
         err = 0.5 * np.array([E[2, 1] - E[1, 2], E[0, 2] - E[2, 0], E[1, 0] - E[0, 1]])
-        w_des = np.clip(self.kp_ang * err, -self.max_rate, self.max_rate)
-        # the heading rate feed-forward, seen in the body
-        w_des = w_des + R_ned_body.T @ np.array([0.0, 0.0, yaw_rate_ff])
+        # P on the error plus the heading-rate feed-forward (seen in the body), rate limited
+        w_des = self.kp_ang * err + R_ned_body.T @ np.array([0.0, 0.0, yaw_rate_ff])
+        w_des = np.clip(w_des, -self.max_rate, self.max_rate)
         Jw = self.J * w_body
         return self.J * (self.kp_rate * (w_des - w_body)) + _cross(w_body, Jw)
 

@@ -27,7 +27,9 @@ from __future__ import annotations
 
 import math
 import socket
+import struct
 import time
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -195,6 +197,8 @@ class MavlinkEndpoint:
         self._upload: dict | None = None
         self._last_upload_done: dict | None = None
         self.bad_messages = 0
+        self.last_error = ""
+        self.errors: deque = deque(maxlen=20)     # the last handler errors, for debugging
 
     # ------------------------------------------------------------------ loop
     def poll(self) -> None:
@@ -210,8 +214,10 @@ class MavlinkEndpoint:
                     continue
                 try:
                     self._handle(msg)
-                except Exception:  # noqa: BLE001 - same: drop what we cannot handle
+                except Exception as exc:  # noqa: BLE001 - same: drop what we cannot handle
                     self.bad_messages += 1
+                    self.last_error = f"{msg.get_type()}: {exc!r}"
+                    self.errors.append(self.last_error)
         self._mission_upload_timeouts()
         self._events()
         self._streams()
@@ -228,7 +234,7 @@ class MavlinkEndpoint:
         for msgid, interval in list(self.intervals.items()):
             due = self.next_due.get(msgid, t)
             if t + 1e-9 >= due:
-                self.send_message(msgid)
+                self._send_safely(msgid)
                 self.next_due[msgid] = max(due + interval, t + 0.5 * interval)
 
     def _events(self) -> None:
@@ -240,10 +246,17 @@ class MavlinkEndpoint:
             self.mav.mission_item_reached_send(ev.reached.popleft())
         if ev.mission_current_changed:
             ev.mission_current_changed = False
-            self.send_message(M.MAVLINK_MSG_ID_MISSION_CURRENT)
+            self._send_safely(M.MAVLINK_MSG_ID_MISSION_CURRENT)
         if ev.home_changed:
             ev.home_changed = False
-            self.send_message(M.MAVLINK_MSG_ID_HOME_POSITION)
+            self._send_safely(M.MAVLINK_MSG_ID_HOME_POSITION)
+
+    def _send_safely(self, msgid: int) -> None:
+        """send_message, but a value that does not fit its field skips the message (never crashes)."""
+        try:
+            self.send_message(msgid)
+        except (struct.error, OverflowError, ValueError) as exc:
+            self.errors.append(f"sending {msgid}: {exc!r}")
 
     def send_message(self, msgid: int) -> bool:
         """Send one message by id now; False if this vehicle does not have it."""
@@ -387,6 +400,12 @@ class MavlinkEndpoint:
 
     # ------------------------------------------------------------------ commands
     def _command(self, cmd: int, p: list, frame: int | None) -> None:
+        try:
+            self._command_inner(cmd, p, frame)
+        except (ValueError, OverflowError):   # NaN / inf where a number is needed: out of range
+            self._ack(cmd, M.MAV_RESULT_DENIED)
+
+    def _command_inner(self, cmd: int, p: list, frame: int | None) -> None:
         ap = self.ap
         is_int = frame is not None
         if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
@@ -413,12 +432,12 @@ class MavlinkEndpoint:
         elif cmd == M.MAV_CMD_NAV_LAND:
             self._ack(cmd, ap.set_mode("LAND") if ap.booted else M.MAV_RESULT_TEMPORARILY_REJECTED)
         elif cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
-            self._ack(cmd, self._set_interval(int(p[0]), float(p[1])))
+            self._ack(cmd, self._set_interval(int(p[0]) if math.isfinite(p[0]) else -1, float(p[1])))
         elif cmd == M.MAV_CMD_REQUEST_MESSAGE:
             msgid = int(p[0])
             if msgid in STREAMABLE or msgid in REQUEST_ONLY:
                 self._ack(cmd, M.MAV_RESULT_ACCEPTED)
-                self.send_message(msgid)
+                self._send_safely(msgid)
             else:
                 self._ack(cmd, M.MAV_RESULT_FAILED)
         elif cmd == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
@@ -446,7 +465,8 @@ class MavlinkEndpoint:
         ap = self.ap
         lat, lon = self._latlon(p, is_int)
         alt = float(p[6])
-        if not (math.isfinite(lat) and math.isfinite(lon) and -90 <= lat <= 90 and -180 <= lon <= 180):
+        if not (math.isfinite(lat) and math.isfinite(lon) and -90 <= lat <= 90 and -180 <= lon <= 180
+                and math.isfinite(alt)):
             return M.MAV_RESULT_DENIED
         target = self._global_to_local(lat, lon, alt, frame)
         if target is None or target[2] > ap.home_ned[2]:
@@ -463,7 +483,7 @@ class MavlinkEndpoint:
             ap._set_home_here()
             return M.MAV_RESULT_ACCEPTED
         lat, lon = self._latlon(p, is_int)
-        if not (-90 <= lat <= 90 and -180 <= lon <= 180) or not math.isfinite(p[6]):
+        if not (-90 <= lat <= 90 and -180 <= lon <= 180) or not (math.isfinite(p[6]) and -500 <= p[6] <= 9000):
             return M.MAV_RESULT_DENIED
         ap.home_lat_deg, ap.home_lon_deg, ap.home_alt_m = lat, lon, float(p[6])
         ap.home_ned = ap.local_of(lat, lon)
@@ -473,7 +493,7 @@ class MavlinkEndpoint:
         return M.MAV_RESULT_ACCEPTED
 
     def _set_interval(self, msgid: int, interval_us: float) -> int:
-        if msgid not in STREAMABLE:
+        if msgid not in STREAMABLE or not math.isfinite(interval_us):
             return M.MAV_RESULT_FAILED
         if interval_us < 0:
             self.intervals.pop(msgid, None)
@@ -521,6 +541,9 @@ class MavlinkEndpoint:
         pos = vel = None
         if not pos_ignore:
             pos = np.array([msg.x, msg.y, msg.z], dtype=float)
+            if not np.all(np.isfinite(pos)):
+                ap._guided_stop()
+                return
             if body:
                 pos = np.array([*(Rz[:2, :2] @ pos[:2]), pos[2]])
             if f != M.MAV_FRAME_LOCAL_NED:
@@ -592,6 +615,11 @@ class MavlinkEndpoint:
     def _landing_target(self, msg) -> None:
         ap = self.ap
         if not ap.spec.precland_enabled:
+            return
+        values = [msg.angle_x, msg.angle_y, msg.distance, msg.x, msg.y, msg.z]
+        if not all(math.isfinite(v) for v in values) or msg.distance < 0:
+            return     # a malformed measurement is dropped, like a target not seen
+        if not (abs(msg.angle_x) < math.pi / 2 and abs(msg.angle_y) < math.pi / 2):
             return
         if getattr(msg, "position_valid", 0) == 1:
             if msg.frame != M.MAV_FRAME_BODY_FRD:

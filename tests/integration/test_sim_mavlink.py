@@ -593,3 +593,67 @@ def test_guided_frames_type_mask_and_landing_target(ls):
     assert not run.armed()
     assert np.linalg.norm(t.p_ned_m[:2] - target) < 0.15
     assert "PrecLand: Target Found" in [m.text for m in run.client.of("STATUSTEXT")]
+
+
+@pytest.mark.parametrize("seed", [7, 42])
+def test_fuzzed_messages_never_hurt_the_vehicle(ls, seed):
+    """Random field values (NaN, inf, huge, negative) in every message the vehicle handles:
+    each command still gets an ACK, nothing raises, and the vehicle then flies normally."""
+    run = ls
+    takeoff(run, 3.0)
+    rng = np.random.default_rng(seed)
+    specials = [math.nan, math.inf, -math.inf, 1e30, -1e30, -5.0, 0.0, 200.0, 361.0]
+
+    def f() -> float:
+        return float(rng.choice(specials)) if rng.random() < 0.6 else float(rng.normal(0, 100))
+
+    def i32() -> int:
+        return int(rng.integers(-2**31, 2**31 - 1))
+
+    cmds = [M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_CONDITION_YAW, M.MAV_CMD_DO_REPOSITION, M.MAV_CMD_DO_CHANGE_SPEED,
+            M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAV_CMD_REQUEST_MESSAGE, M.MAV_CMD_DO_SET_MISSION_CURRENT,
+            M.MAV_CMD_DO_SET_HOME, M.MAV_CMD_MISSION_START, 31337]
+    mav = run.mav
+    n_cmd = 0
+    for k in range(300):
+        kind = k % 6
+        if kind == 0:
+            mav.command_long_send(1, 1, int(rng.choice(cmds)), 0, *[f() for _ in range(7)])
+            n_cmd += 1
+        elif kind == 1:
+            mav.command_int_send(1, 1, int(rng.integers(0, 12)), int(rng.choice(cmds)), 0, 0, *[f() for _ in range(4)],
+                                 i32(), i32(), f())
+            n_cmd += 1
+        elif kind == 2:
+            mav.set_position_target_local_ned_send(0, 1, 1, int(rng.choice([1, 7, 8, 9, 12])),
+                                                   int(rng.integers(0, 4096)), *[f() for _ in range(11)])
+        elif kind == 3:
+            mav.set_position_target_global_int_send(0, 1, 1, int(rng.choice([0, 3, 5, 6, 10, 11, 2])),
+                                                    int(rng.integers(0, 4096)), i32(), i32(), *[f() for _ in range(9)])
+        elif kind == 4:
+            mav.landing_target_send(0, 0, int(rng.choice([12, 1])), f(), f(), f(), f(), f(), f(), f(), f(),
+                                    [f(), f(), f(), f()], 2, int(rng.integers(0, 2)))
+        else:
+            mav.param_set_send(1, 1, rng.choice([b"WPNAV_SPEED", b"RTL_ALT", b"ANGLE_MAX", b"NOPE"]), f(),
+                               M.MAV_PARAM_TYPE_REAL32)
+        if k % 10 == 9:
+            run.sim.step(3)
+    run.sim.run_for(1.0)
+    run.pump()
+    # the fuzz may have slowed the HEARTBEAT stream (a legal request): ask for 1 Hz again
+    assert run.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_HEARTBEAT, 1e6) == M.MAV_RESULT_ACCEPTED
+    acks = [m for m in run.client.log if m.get_type() == "COMMAND_ACK"]
+    assert len(acks) >= n_cmd * 0.95          # (DO_SET_MODE is not in the mix, so every command answers)
+    assert run.sim.endpoint.bad_messages == 0 and not run.sim.endpoint.errors, list(run.sim.endpoint.errors)
+    # whatever state it was left in, a client can still take control: GUIDED, go somewhere, land
+    assert np.all(np.isfinite(run.sim.truth().p_ned_m))
+    assert run.armed() and run.sim.ap.mode == "GUIDED"
+    if run.sim.ap.landed:      # a fuzzed descent can put it on the ground: GUIDED then needs a take-off
+        assert run.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 3.0) == M.MAV_RESULT_ACCEPTED
+    run.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0b110111111000, 1.0, 1.0, -3.0,
+                                               0, 0, 0, 0, 0, 0, 0, 0)
+    assert _settle(run, np.array([1.0, 1.0, -3.0]), timeout_s=60.0, tol=0.3)
+    p_land = run.sim.truth().p_ned_m[:2].copy()
+    assert run.set_mode("LAND")
+    assert run.until(lambda: not run.armed(), 60.0)
+    assert np.linalg.norm(run.sim.truth().p_ned_m[:2] - p_land) < 0.2
