@@ -634,7 +634,9 @@ class MavlinkEndpoint:
     # ------------------------------------------------------------------ mission protocol
     def _item_from(self, msg, t: str) -> MissionItem:
         if t == "MISSION_ITEM":
-            x, y = int(round(msg.x * 1e7)), int(round(msg.y * 1e7))
+            bad = 2**31 - 1      # a NaN/inf/huge degree value becomes an out-of-range one (refused)
+            x = int(round(msg.x * 1e7)) if math.isfinite(msg.x) and abs(msg.x) < 1000 else bad
+            y = int(round(msg.y * 1e7)) if math.isfinite(msg.y) and abs(msg.y) < 1000 else bad
         else:
             x, y = int(msg.x), int(msg.y)
         frame = msg.frame
