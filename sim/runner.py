@@ -158,6 +158,12 @@ class Simulation:
         """The camera matching the frames (from the renderer when there is one)."""
         if self.camera is not None:
             return self.camera.camera_model()
+        try:
+            from sim.camera import sim_camera_model
+        except ImportError:
+            pass
+        else:
+            return sim_camera_model(self.world)
         w = self.world
         cam = Camera.from_fov(w.camera_width, w.camera_height, w.camera_hfov_deg, name="sim")
         return Camera(K=cam.K, dist=np.asarray(w.camera_distortion, dtype=float), width=cam.width,
