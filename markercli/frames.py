@@ -154,6 +154,18 @@ def quat_wxyz_from_R_fast(R: ArrayLike) -> NDArray[np.float64]:
     return np.array([w / n, x / n, y / n, z / n])
 
 
+def rvec_from_R_fast(R: ArrayLike) -> Vec3:
+    """Same as :func:`rvec_from_R` (angle in [0, pi], exact for tiny angles)
+    for an exact rotation matrix, through :func:`quat_wxyz_from_R_fast`:
+    angle = 2 atan2(|xyz|, w) along xyz."""
+    w, x, y, z = quat_wxyz_from_R_fast(R).tolist()
+    s = math.sqrt(x * x + y * y + z * z)
+    if s == 0.0:
+        return np.zeros(3)
+    k = 2.0 * math.atan2(s, w) / s
+    return np.array([k * x, k * y, k * z])
+
+
 def R_from_quat_wxyz(q_wxyz: ArrayLike) -> Mat3:
     """Rotation matrix from a quaternion [w, x, y, z] (normalised here)."""
     w, x, y, z = np.asarray(q_wxyz, dtype=float)
