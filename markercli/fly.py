@@ -953,7 +953,10 @@ class FlyMission:
         self.transition("ABORTED", reason)
         try:
             self.link.poll()
-            if mode == "none" or not self.airborne:
+            tel = self.tel()
+            if tel is not None and tel.armed and tel.rel_alt_m > 0.3:
+                self.airborne = True  # whatever we thought: it is flying
+            if not self.airborne:
                 if self.link.armed:
                     self.link.disarm()
                 return reason

@@ -62,6 +62,9 @@ STREAMS_HZ: dict[str, float] = {
     "SYSTEM_TIME": 1.0,
 }
 
+#: a wait that re-sends its request gives up only after this many sends
+MIN_SENDS = 4
+
 _PROTOCOL_TYPES = {"COMMAND_ACK", "MISSION_REQUEST", "MISSION_REQUEST_INT", "MISSION_ACK",
                    "MISSION_ITEM_REACHED", "STATUSTEXT"}
 
@@ -303,6 +306,7 @@ class VehicleLink:
         w0 = time.monotonic()
         wall_deadline = w0 + timeout_s / min(self.rate, self.time_scale) * 2.0 + 2.0
         next_send, next_send_wall = t0, w0
+        sends = 0
         while True:
             self.poll()
             v = pred()
@@ -311,13 +315,16 @@ class VehicleLink:
             now, wall = self.now(), time.monotonic()
             if check_link and self.link_lost():
                 raise LinkError(f"link lost while waiting for {what} (no message for {self.link_timeout_s:g} s)")
-            # a sped-up vehicle still needs real round trips: at least min_wait_wall_s of wall time
-            if (now - t0 > timeout_s and wall - w0 > self.min_wait_wall_s) or wall > wall_deadline:
+            # a sped-up vehicle still needs real round trips: at least min_wait_wall_s of wall
+            # time, and a few re-sends (packets get lost) before giving up
+            enough = wall - w0 > self.min_wait_wall_s and (resend is None or sends >= MIN_SENDS)
+            if (now - t0 > timeout_s and enough) or wall > wall_deadline:
                 if on_timeout is None:
                     return None
                 raise on_timeout(f"timed out after {timeout_s:g} s waiting for {what}")
             if resend is not None and now >= next_send and wall >= next_send_wall:
                 resend()
+                sends += 1
                 next_send, next_send_wall = now + resend_every_s, wall + self.min_wait_wall_s
             self.sleep(0.02)
 
@@ -549,7 +556,9 @@ class VehicleLink:
         """MAV_CMD_NAV_TAKEOFF to `alt_m` above home, retried while MAV_RESULT_FAILED
         (ArduPilot refuses until the EKF is ready). Returns once accepted."""
         def accepted():
-            return self._takeoff_ok
+            # ACCEPTED, or (its ACK lost and a re-send refused as "already flying") climbing
+            tel = self.telemetry()
+            return self._takeoff_ok or (self.armed and tel is not None and tel.rel_alt_m > min(0.5, 0.5 * alt_m))
         self._takeoff_ok = False
         self._retry_until(mavlink.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, math.nan, 0, 0, alt_m), accepted, timeout_s,
                           f"take-off to {alt_m:g} m", mark_accept="_takeoff_ok")
