@@ -859,6 +859,9 @@ def _fly_run(project, sitl, mission_p, world_p, camera_p, markers_p, vehicle_p, 
 
                 simcam = SimCamera(wcfg, vcfg)
         det = MarkerDetector(mk, cam, vcfg)
+        if source not in ("embedded", "sim"):
+            # opened (and its frame size checked) before anything is written or bound
+            frames_src = flymod.VideoFrames(source, cam, lambda: link.now() if link is not None else 0.0)
         log = FlightLog(folder)
         link = VehicleLink(link_conn, tlog_path=log.tlog_part, time_scale=scale,
                            link_timeout_s=mcfg.link_timeout_s, log=lambda s: None)
@@ -871,8 +874,7 @@ def _fly_run(project, sitl, mission_p, world_p, camera_p, markers_p, vehicle_p, 
             frames_src = flymod.TelemetryRenderFrames(simcam.render, cam, link,
                                                       (wcfg.home.lat_deg, wcfg.home.lon_deg, wcfg.home.alt_m),
                                                       wcfg.camera_rate_hz)
-        else:
-            frames_src = flymod.VideoFrames(source, cam, link.now)
+
         def on_signal(signum, _frame):
             if stop.is_set():  # a second Ctrl-C: stop waiting for the safe mode
                 raise KeyboardInterrupt
