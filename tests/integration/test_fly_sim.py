@@ -402,6 +402,20 @@ def test_refuses_bad_camera_sources(tmp_path, capsys):
                "--camera", str(cam), "--markers", str(tmp_path / "markers.yaml"), "--log-dir", str(tmp_path / "l2")])
     assert rc == 2 and "OpenCV cannot open it" in capsys.readouterr().err
     assert main(["fly", "--sitl", f"udpin:127.0.0.1:{port}", "--packet-loss", "0.2"]) == 2
+    # a real video file whose frames are not the calibrated size
+    import cv2
+    import numpy as np
+
+    vid = tmp_path / "small.avi"
+    w = cv2.VideoWriter(str(vid), cv2.VideoWriter_fourcc(*"MJPG"), 10, (320, 240))
+    for _ in range(5):
+        w.write(np.full((240, 320, 3), 128, np.uint8))
+    w.release()
+    rc = main(["fly", "--sitl", f"udpin:127.0.0.1:{port}", "--camera-source", str(vid), "--camera", str(cam),
+               "--markers", str(tmp_path / "markers.yaml"), "--log-dir", str(tmp_path / "l3")])
+    e = capsys.readouterr().err
+    assert rc == 2 and "is 320x240 but the camera calibration" in e and "640x480" in e
+    assert not any((tmp_path / d).exists() for d in ("l1", "l2", "l3"))  # a refused start writes nothing
 
 
 def test_no_vehicle_times_out(tmp_path, capsys):

@@ -122,3 +122,19 @@ def test_mission_config_checks():
         parse_model(MissionConfig, {"altitud_m": 4}, "mission.yaml")
     with pytest.raises(ConfigError, match="north_max_m"):
         parse_model(MissionConfig, {"area": {"north_min_m": 5, "north_max_m": 1}}, "mission.yaml")
+
+
+def test_example_mission_is_the_defaults():
+    from pathlib import Path
+
+    from markercli.config import load_mission
+
+    ex = load_mission(Path(__file__).resolve().parents[2] / "examples" / "mission.yaml")
+    assert ex == MissionConfig()
+
+
+def test_wpl_with_speed_item():
+    plan = square_plan(HOME[0], HOME[1], 4.0, 8.0)
+    items = wpl_items(*HOME, plan, speed_mps=2.5)
+    assert [i.command for i in items] == [16, 178, 16, 16, 16, 16, 16]
+    assert items[1].params[:2] == (1, 2.5) and [i.seq for i in items] == list(range(7))
