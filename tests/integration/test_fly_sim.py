@@ -448,3 +448,31 @@ def test_pilot_takes_over(tmp_path):
     assert rc == 1
     assert "switched to LOITER" in s["reason"] and "no further commands" in s["reason"], s["reason"]
     assert truth.mode == "LOITER" and truth.armed
+
+
+def test_sitl_recipe_with_markercli_sim_as_the_vehicle(tmp_path):
+    """The README's SITL recipe, with `markercli sim` standing in for ArduPilot SITL: two
+    processes, the vehicle sending to 127.0.0.1:PORT and `fly --sitl udp:...:PORT --camera-source sim`."""
+    exe = Path(sys.executable).with_name("markercli")
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "markercli.cli"]
+    wp = world_file(tmp_path)
+    port = _free_port()
+    vehicle = subprocess.Popen(cmd + ["sim", "--world", str(wp), "--out", f"udpout:127.0.0.1:{port}", "--speedup",
+                                      RELAY_SPEEDUP, "--no-camera", "--duration-s", "400"],
+                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    d = tmp_path / "log"
+    try:
+        fly = subprocess.run(cmd + ["fly", "--sitl", f"udp:127.0.0.1:{port}", "--camera-source", "sim", "--world",
+                                    str(wp), "--speedup", RELAY_SPEEDUP, "--log-dir", str(d)],
+                             capture_output=True, text=True, timeout=150, cwd=tmp_path)
+    finally:
+        vehicle.send_signal(signal.SIGINT)
+        try:
+            vehicle.wait(10)
+        except subprocess.TimeoutExpired:
+            vehicle.kill()
+    assert fly.returncode == 0, fly.stdout + fly.stderr
+    assert "result: SUCCESS" in fly.stdout
+    s = summary_of(d)
+    assert s["success"] and "truth" not in s  # an external vehicle: no simulator truth
+    assert s["final_offset"]["horizontal_m"] <= 0.10
