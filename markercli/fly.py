@@ -41,6 +41,7 @@ from markercli.config import Camera, MarkersConfig, MissionConfig, VehicleConfig
 from markercli.errors import InputError, LinkError, MarkercliError, MissionError
 from markercli.flight_log import FlightLog
 from markercli.geolocate import geolocate_offset
+from markercli.mavlink_link import WaitInterrupted
 from markercli.missions import Waypoint, fence_problem, plan_fence_problem, plan_for, plan_ne, wpl_items, write_wpl
 
 #: visual corrections aimed at half the tolerance before the full tolerance is accepted
@@ -572,6 +573,7 @@ class FlyMission:
     # ---- states -----------------------------------------------------------
 
     def run(self) -> FlyResult:
+        self.link.interrupt = self.stop  # Ctrl-C also ends the link's own waits
         self.state_t0 = 0.0
         self.state_times.append({"state": "CONNECT", "t_s": 0.0, "reason": "start"})
         success, reason = False, ""
@@ -586,7 +588,7 @@ class FlyMission:
                 done_reason = self.do_approach()
                 success, reason = True, done_reason
                 self.transition("DONE", reason)
-        except Interrupted:
+        except (Interrupted, WaitInterrupted):
             reason = self._safe_stop(self.m.on_interrupt, "interrupted (Ctrl-C / SIGTERM)")
         except LinkError as exc:
             if self.home is None:
@@ -600,7 +602,7 @@ class FlyMission:
                 try:
                     self.do_rtl(reason)
                     reason += ": returned to launch"
-                except Interrupted:
+                except (Interrupted, WaitInterrupted):
                     reason += f"; interrupted while returning (vehicle left in {self.link.mode})"
                 except Exception as exc2:  # noqa: BLE001 - the summary must still be written
                     reason += f"; RTL failed too ({exc2})"
@@ -950,6 +952,7 @@ class FlyMission:
     def _safe_stop(self, mode: str, reason: str) -> str:
         """Put the vehicle in `mode` (loiter/rtl; 'none' on the ground: disarm if armed)."""
         self.expected_mode = None
+        self.link.interrupt = None  # the safe-mode commands must not be cut short
         self.transition("ABORTED", reason)
         try:
             self.link.poll()
@@ -968,6 +971,7 @@ class FlyMission:
     def _on_link_lost(self, why: str) -> str:
         """No motion commands any more; wait for the link; on its return command the failsafe."""
         self.link_was_lost = True
+        self.link.interrupt = None
         was_returning = self.state == "RTL"
         self.expected_mode = None
         self.transition("ABORTED", why)

@@ -88,6 +88,10 @@ def mission_result_name(t: int) -> str:
     return e.name.replace("MAV_MISSION_", "") if e is not None else f"result {t}"
 
 
+class WaitInterrupted(Exception):
+    """A wait ended early because `VehicleLink.interrupt` was set (Ctrl-C, SIGTERM)."""
+
+
 @dataclass(frozen=True)
 class Telemetry:
     """The newest vehicle state. Angles radians, lat/lon degrees, altitudes metres.
@@ -175,6 +179,8 @@ class VehicleLink:
         self.closed = False
         self._next_gcs_hb = -math.inf
         self.rate = self.time_scale  # measured vehicle s per wall s
+        #: a threading.Event that, once set, ends any wait with WaitInterrupted (Ctrl-C)
+        self.interrupt = None
         self.min_wall_s = 1.0       # a lost link is silent for at least this long (wall s)
         self.min_wait_wall_s = 0.3  # shortest wait for an answer / between re-sends (wall s)
         self._rate_ref: tuple[float, float] | None = None
@@ -312,6 +318,8 @@ class VehicleLink:
             v = pred()
             if v:
                 return v
+            if self.interrupt is not None and self.interrupt.is_set():
+                raise WaitInterrupted(f"interrupted while waiting for {what}")
             now, wall = self.now(), time.monotonic()
             if check_link and self.link_lost():
                 raise LinkError(f"link lost while waiting for {what} (no message for {self.link_timeout_s:g} s)")
