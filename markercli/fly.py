@@ -88,6 +88,7 @@ class Sighting:
     yaw_to_align_deg: float
     lat_deg: float = 0.0
     lon_deg: float = 0.0
+    offset_frd_m: tuple[float, float, float] | None = None  # as measured, body FRD (not levelled)
 
     @property
     def horizontal_m(self) -> float:
@@ -538,7 +539,8 @@ class FlyMission:
                                    tel.pitch_rad, tel.yaw_rad)
             fwd, right, down = horizontal_offset_fr(d.marker_offset_frd_m, tel.roll_rad, tel.pitch_rad)
             s = Sighting(f.time_s, d.id, vn + fix.north_m, ve + fix.east_m, (fwd, right), down,
-                         float(d.yaw_to_align_deg), fix.lat_deg, fix.lon_deg)
+                         float(d.yaw_to_align_deg), fix.lat_deg, fix.lon_deg,
+                         tuple(float(x) for x in d.marker_offset_frd_m))
             why = fence_problem(s.north_m, s.east_m, self.m.altitude_m, self.m.max_distance_m, 0.0)
             row = {"t_s": f.time_s, "state": self.state, "marker_id": d.id, "marker_north_m": s.north_m,
                    "marker_east_m": s.east_m, "marker_lat": fix.lat_deg, "marker_lon": fix.lon_deg,
@@ -915,20 +917,18 @@ class FlyMission:
         self.set_mode("LAND")
         lim = self.m.timeouts.land_s
         t0 = self.now()
-        K = self.frames.camera
         while self.link.armed or self.tel().rel_alt_m > 0.3:
             s = self.tick()
-            if s is not None and s.height_m > 0:
-                fwd, right = s.offset_fr_m
-                # angles in the camera image (x right, y down) of the down camera, image top = nose
-                ax, ay = math.atan2(right, s.height_m), math.atan2(-fwd, s.height_m)
-                dist = math.sqrt(fwd * fwd + right * right + s.height_m ** 2)
-                self.link.landing_target(ax, ay, dist, (fwd, right, s.height_m))
+            if s is not None and s.offset_frd_m is not None and s.offset_frd_m[2] > 0:
+                # the line of sight in the body frame, as ArduPilot's precision landing reads it:
+                # (-tan(angle_y), tan(angle_x), 1) ~ (forward, right, down) / down
+                fwd, right, down = s.offset_frd_m
+                ax, ay = math.atan2(right, down), math.atan2(-fwd, down)
+                self.link.landing_target(ax, ay, math.sqrt(fwd * fwd + right * right + down * down), (fwd, right, down))
             if self.now() - t0 > lim:
                 raise _StateTimeout(f"LAND took longer than {lim:g} s")
             if not self.link.armed and self.tel().rel_alt_m < 0.5:
                 break
-        del K
         return f"landed on marker {self.tracker.confirmed_id}"
 
     def do_rtl(self, reason: str) -> None:
