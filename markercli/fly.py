@@ -10,10 +10,13 @@ each wanted marker is geolocated (markercli.geolocate) from the telemetry
 closest in time to the frame, and :class:`TargetTracker` confirms a target
 once it is seen in `confirm_frames` consecutive frames within `gate_m`.
 
-Unlike the thesis's one-shot approach, APPROACH_VISUAL is closed loop:
-body-frame position offsets (SET_POSITION_TARGET_LOCAL_NED,
-MAV_FRAME_BODY_OFFSET_NED) from fresh detections (taken after the vehicle
-settled) until the horizontal offset is within `tolerance_m`.
+Unlike the thesis's one-shot approach, APPROACH_VISUAL (and DESCEND) is
+closed loop: body-frame position offsets (SET_POSITION_TARGET_LOCAL_NED,
+MAV_FRAME_BODY_OFFSET_NED) toward the marker's median place in the
+vehicle's own local frame, from fresh detections (each geolocated with the
+pose interpolated at its frame's time), re-sent when that place moves (GPS
+drift, wind), until the camera measures the horizontal offset within
+`tolerance_m` with the vehicle still.
 
 Every state has a timeout (vehicle seconds) and every transition is logged
 with its reason. Safety: link loss, refused commands, geofence, Ctrl-C and
