@@ -718,7 +718,8 @@ class FlyMission:
                 self.reacquire()
                 continue
             self.transition("ALIGN", "centred over the marker")
-            self.align()
+            if not self.align():
+                continue
             if self.land:
                 self.transition("LAND", f"landing on the marker with LANDING_TARGET")
                 return self.do_land()
@@ -730,7 +731,8 @@ class FlyMission:
             err = statistics.median(x.yaw_to_align_deg for x in self.converged)
             if abs(err) > 0.5 * self.m.yaw_tolerance_deg:
                 self.transition("ALIGN", f"yaw off by {err:.1f} deg after the descent")
-                self.align()
+                if not self.align():
+                    continue
                 self.transition("DESCEND", "re-centring after the final alignment")
                 if not self.approach_visual(self.m.final_altitude_m, "DESCEND"):
                     self.reacquire()
@@ -817,7 +819,7 @@ class FlyMission:
             goal = self.m.tolerance_m * (0.5 if steps < TIGHT_STEPS else 1.0)
             recent = [x for x in window if x.time_s > t_cmd][-3:]
             att = self.link.latest.get("ATTITUDE")
-            still_yaw = att is None or abs(att.yawspeed) < math.radians(2.0)
+            still_yaw = att is None or abs(att.yawspeed) < math.radians(1.0)
             if len(recent) >= 3 and self._settled() and still_yaw:
                 step = visual_step([x.offset_fr_m for x in recent], goal, self.m.max_step_m, tel.rel_alt_m, target_alt)
                 if step.done:
@@ -886,18 +888,22 @@ class FlyMission:
             return None
         return statistics.median(s.yaw_to_align_deg for s in fresh)
 
-    def align(self) -> None:
+    def align(self) -> bool:
         """CONDITION_YAW relative by the measured yaw_to_align_deg; ATTITUDE checks the turn;
-        repeated (3 tries) until the camera agrees within yaw_tolerance_deg."""
+        repeated (3 tries) until the camera agrees within half the yaw tolerance.
+        False: the marker went out of view (the caller re-acquires it)."""
         lim = self.m.timeouts.align_s
         t0 = self.now()
         for _attempt in range(3):
             delta = self._yaw_error_now()
             if delta is None:
-                raise _StateTimeout("marker not visible to align with")
+                self._hold_here()
+                self.transition("REACQUIRE", "marker out of view while aligning")
+                self.reacquire()
+                return False
             if abs(delta) <= self.m.yaw_tolerance_deg * 0.5:
                 self.log.event({"t_s": self.now(), "state": "ALIGN", "aligned_deg": delta})
-                return
+                return True
             yaw0 = self.tel().yaw_rad
             target = yaw0 + math.radians(delta)
             self.link.condition_yaw_relative(delta, YAW_RATE_DPS)
@@ -914,6 +920,7 @@ class FlyMission:
 
             self.wait_ticks(turned, max(1.0, lim - (self.now() - t0)), "the yaw turn (ATTITUDE)")
         self.log.event({"t_s": self.now(), "state": "ALIGN", "note": "3 turns done"})
+        return True
 
     def do_land(self) -> str:
         """LAND with LANDING_TARGET (MAV_FRAME_BODY_FRD) from every fresh detection."""
