@@ -9,6 +9,9 @@ that), and GPS noise 0 to 1 m. Records success, the true final horizontal
 and yaw errors (simulator truth), the mission time (vehicle s) and the wall
 time of each run.
 
+The worlds are seeded, but the simulator runs in real time (x speed-up) beside
+the flying process, so two runs of the bench differ a little (thread timing).
+
 Targets (issue 6): every run succeeds, median horizontal error <= 0.10 m,
 yaw error <= 3 degrees.
 
@@ -179,7 +182,8 @@ def main_(argv=None) -> int:
            f"| abs yaw error median / p95 / max (deg) | {f(res['yaw_error_deg']['median'], 2)} / {f(res['yaw_error_deg']['p95'], 2)} / {f(res['yaw_error_deg']['max'], 2)} |",
            f"| mission time median / p95 (vehicle s) | {f(res['mission_time_s']['median'], 1)} / {f(res['mission_time_s']['p95'], 1)} |",
            f"| wall time median / p95 / total (s) | {f(res['wall_time_s']['median'], 1)} / {f(res['wall_time_s']['p95'], 1)} / {f(res['wall_time_s']['total'], 0)} |",
-           "", "Wall times were measured on 2 shared cores with other work running: noisy.", ""]
+           "", "Wall times were measured on 2 shared cores with other work running: noisy. The worlds are "
+           "seeded but the simulator runs in real time beside the flying process, so runs differ a little.", ""]
     fails = [r for r in rows if not r["success"]]
     if fails:
         md += ["Failed runs:", ""] + [f"- seed {r['seed']}: {r.get('reason', '')}" for r in fails] + [""]
