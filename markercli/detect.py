@@ -92,7 +92,7 @@ class Detection:
     def rvec(self) -> NDArray[np.float64] | None:
         """OpenCV Rodrigues vector (3,) of R_cam_marker (marker -> camera)."""
         if self._rvec is None and self.R_cam_marker is not None:
-            self._rvec = frames.rvec_from_R_fast(self.R_cam_marker)
+            self._rvec = frames.rvec_from_R(self.R_cam_marker)
         return self._rvec
 
     @property
@@ -117,7 +117,7 @@ class Detection:
     @property
     def quaternion_wxyz(self) -> NDArray[np.float64] | None:
         if self._quat is None and self.R_cam_marker is not None:
-            self._quat = frames.quat_wxyz_from_R_fast(self.R_marker_flu)
+            self._quat = frames.quat_wxyz_from_R(self.R_marker_flu)
         return self._quat
 
     def to_json(self) -> dict[str, Any]:

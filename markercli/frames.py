@@ -115,25 +115,14 @@ def R_from_rvec(rvec: ArrayLike) -> Mat3:
     return R
 
 
-def rvec_from_R(R: ArrayLike) -> Vec3:
-    """OpenCV Rodrigues vector (3,) (axis * angle, rad, angle in [0, pi]) from a
-    rotation matrix. SciPy, not cv2.Rodrigues: OpenCV returns a zero vector
-    for rotations below about 1e-5 rad."""
-    return Rotation.from_matrix(np.asarray(R, dtype=float)).as_rotvec()
-
-
 def quat_wxyz_from_R(R: ArrayLike) -> NDArray[np.float64]:
-    """Unit quaternion [w, x, y, z] with w >= 0 from a rotation matrix."""
-    xyzw = Rotation.from_matrix(np.asarray(R, dtype=float)).as_quat()
-    q = np.array([xyzw[3], xyzw[0], xyzw[1], xyzw[2]])
-    return -q if q[0] < 0 else q
+    """Unit quaternion [w, x, y, z] with w >= 0 from a rotation matrix (3, 3).
 
-
-def quat_wxyz_from_R_fast(R: ArrayLike) -> NDArray[np.float64]:
-    """Same as :func:`quat_wxyz_from_R` for an exact rotation matrix (3, 3), by
-    Shepperd's method in plain floats: ~20x faster than SciPy's per call (the
-    per-detection JSON of `detect`). Use quat_wxyz_from_R for matrices that
-    are only nearly orthonormal (SciPy projects them first)."""
+    Shepperd's method in plain floats (tested against SciPy's Rotation): about
+    20x faster than SciPy per call, which matters on the per-detection path.
+    A matrix that is only nearly orthonormal gives the quaternion of a nearby
+    rotation (the result is normalised).
+    """
     (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = np.asarray(R, dtype=float).tolist()
     tr = m00 + m11 + m22
     if tr > 0.0:
@@ -154,11 +143,12 @@ def quat_wxyz_from_R_fast(R: ArrayLike) -> NDArray[np.float64]:
     return np.array([w / n, x / n, y / n, z / n])
 
 
-def rvec_from_R_fast(R: ArrayLike) -> Vec3:
-    """Same as :func:`rvec_from_R` (angle in [0, pi], exact for tiny angles)
-    for an exact rotation matrix, through :func:`quat_wxyz_from_R_fast`:
-    angle = 2 atan2(|xyz|, w) along xyz."""
-    w, x, y, z = quat_wxyz_from_R_fast(R).tolist()
+def rvec_from_R(R: ArrayLike) -> Vec3:
+    """OpenCV Rodrigues vector (3,) (axis * angle, rad, angle in [0, pi]) from a
+    rotation matrix, through :func:`quat_wxyz_from_R`: angle = 2 atan2(|xyz|, w)
+    along xyz. Not cv2.Rodrigues: OpenCV returns a zero vector for rotations
+    below about 1e-5 rad."""
+    w, x, y, z = quat_wxyz_from_R(R).tolist()
     s = math.sqrt(x * x + y * y + z * z)
     if s == 0.0:
         return np.zeros(3)

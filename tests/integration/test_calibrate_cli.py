@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import shutil
-import sys
 from pathlib import Path
 
 import cv2
@@ -13,7 +12,6 @@ import yaml
 
 from markercli.config import load_camera
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import calib_synth  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "calibrate"

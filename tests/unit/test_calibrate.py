@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import shutil
-import sys
 from pathlib import Path
 
 import cv2
@@ -17,7 +16,6 @@ from markercli import calibrate as cal
 from markercli.config import CalibrationInfo, Camera, ChessboardTarget
 from markercli.errors import InputError
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import calib_synth  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "calibrate"

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -11,7 +10,6 @@ import pytest
 from markercli import calibrate as cal
 from markercli.config import CharucoTarget, ChessboardTarget, load_camera
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import calib_synth  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "calibrate"

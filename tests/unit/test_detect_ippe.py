@@ -62,28 +62,3 @@ def test_fast_backend_equals_opencv_backend(prior):
         assert a.reprojection_error_px == pytest.approx(b.reprojection_error_px, rel=0.35, abs=0.02)
         assert a.ambiguity == pytest.approx(b.ambiguity, abs=0.1)
         assert math.isfinite(a.ambiguity) and 0.0 <= a.ambiguity <= 1.0
-
-
-def test_fast_quaternion_matches_scipy():
-    rng = np.random.default_rng(3)
-    mats = [frames.R_from_euler_zyx(*rng.uniform(-math.pi, math.pi, 3)) for _ in range(300)]
-    mats += [np.eye(3), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]), np.diag([-1.0, -1.0, 1.0]),
-             frames.rot_z(math.pi), frames.rot_x(math.pi - 1e-9)]
-    for R in mats:
-        a, b = frames.quat_wxyz_from_R_fast(R), frames.quat_wxyz_from_R(R)
-        # q and -q are the same rotation; both functions pick w >= 0 (ties at w = 0 may differ)
-        assert np.allclose(a, b, atol=1e-9) or (abs(a[0]) < 1e-9 and np.allclose(a, -b, atol=1e-9))
-        assert frames.R_from_quat_wxyz(a) == pytest.approx(R, abs=1e-9)
-
-
-def test_fast_rvec_matches_scipy():
-    rng = np.random.default_rng(8)
-    mats = [frames.R_from_euler_zyx(*rng.uniform(-math.pi, math.pi, 3)) for _ in range(300)]
-    mats += [np.eye(3), frames.rot_x(1e-7), frames.rot_z(-3e-6), frames.rot_y(math.pi - 1e-7), frames.rot_x(math.pi)]
-    for R in mats:
-        a, b = frames.rvec_from_R_fast(R), frames.rvec_from_R(R)
-        if np.linalg.norm(b) > math.pi - 1e-6:  # at pi, v and -v are the same rotation
-            assert np.allclose(a, b, atol=1e-6) or np.allclose(a, -b, atol=1e-6)
-        else:
-            assert np.allclose(a, b, atol=1e-12, rtol=1e-9)
-        assert frames.R_from_rvec(a) == pytest.approx(R, abs=1e-9)

@@ -2,13 +2,11 @@
 distorted camera, vehicle with a known position and attitude)."""
 
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from marker_scenes import SceneMarker, distorted_camera, flight_path, marker_planes, render_scene  # noqa: E402
 
 from markercli import frames, geodesy  # noqa: E402

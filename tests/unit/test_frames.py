@@ -10,6 +10,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from markercli import frames as F
+from scipy.spatial.transform import Rotation
 
 PROPS = settings(derandomize=True, max_examples=150, deadline=None)
 
@@ -398,3 +399,30 @@ def test_heading_of():
     assert F.heading_rad_of([0, 1, 5]) == pytest.approx(math.pi / 2)
     assert F.heading_rad_of([-1, 0, 0]) == pytest.approx(math.pi)
     assert F.heading_rad_of([0, -1, 0]) == pytest.approx(-math.pi / 2)
+
+
+def test_quaternion_matches_scipy():
+    rng = np.random.default_rng(3)
+    mats = [F.R_from_euler_zyx(*rng.uniform(-math.pi, math.pi, 3)) for _ in range(300)]
+    mats += [np.eye(3), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]), np.diag([-1.0, -1.0, 1.0]),
+             F.rot_z(math.pi), F.rot_x(math.pi - 1e-9)]
+    for R in mats:
+        a = F.quat_wxyz_from_R(R)
+        x, y, z, w = Rotation.from_matrix(R).as_quat()
+        b = np.array([w, x, y, z]) * (1.0 if w >= 0 else -1.0)
+        # q and -q are the same rotation; both functions pick w >= 0 (ties at w = 0 may differ)
+        assert np.allclose(a, b, atol=1e-9) or (abs(a[0]) < 1e-9 and np.allclose(a, -b, atol=1e-9))
+        assert F.R_from_quat_wxyz(a) == pytest.approx(R, abs=1e-9)
+
+
+def test_rvec_matches_scipy():
+    rng = np.random.default_rng(8)
+    mats = [F.R_from_euler_zyx(*rng.uniform(-math.pi, math.pi, 3)) for _ in range(300)]
+    mats += [np.eye(3), F.rot_x(1e-7), F.rot_z(-3e-6), F.rot_y(math.pi - 1e-7), F.rot_x(math.pi)]
+    for R in mats:
+        a, b = F.rvec_from_R(R), Rotation.from_matrix(R).as_rotvec()
+        if np.linalg.norm(b) > math.pi - 1e-6:  # at pi, v and -v are the same rotation
+            assert np.allclose(a, b, atol=1e-6) or np.allclose(a, -b, atol=1e-6)
+        else:
+            assert np.allclose(a, b, atol=1e-12, rtol=1e-9)
+        assert F.R_from_rvec(a) == pytest.approx(R, abs=1e-9)
