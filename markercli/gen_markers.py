@@ -32,7 +32,7 @@ import numpy as np
 
 from markercli import config, dictionaries
 from markercli.errors import InputError
-from markercli.fileio import atomic_path, atomic_write_text
+from markercli.fileio import atomic_path
 
 #: Paper sizes (width, height) in millimetres, portrait.
 PAGE_SIZES_MM: dict[str, tuple[float, float]] = {"a4": (210.0, 297.0), "letter": (215.9, 279.4)}

@@ -2,7 +2,6 @@
 distorted camera, vehicle with a known position and attitude)."""
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
