@@ -106,3 +106,18 @@ def test_bad_config_file_through_a_command_is_exit_2(here, run_cli):
     assert r.err_lines[2] == "error: bad.yaml: sizemm: unknown key (check the spelling)"
     r = run_cli("detect", "nothing.png", "--markers", "missing.yaml")
     assert r.code == 2 and r.err_lines == ["error: missing.yaml: markers file not found"]
+
+
+def test_written_files_get_the_usual_permissions(here, run_cli):
+    """Atomic writes go through mkstemp (0600); the result must be readable like a plain open()'s file."""
+    import os
+
+    mask = os.umask(0o022)
+    try:
+        assert run_cli("init").code == 0
+        assert (here / "markers.yaml").stat().st_mode & 0o777 == 0o644
+        (here / "markers.yaml").chmod(0o640)
+        assert run_cli("init", "--force").code == 0
+        assert (here / "markers.yaml").stat().st_mode & 0o777 == 0o640  # a replaced file keeps its mode
+    finally:
+        os.umask(mask)
