@@ -819,7 +819,9 @@ class FlyMission:
             goal = self.m.tolerance_m * (0.5 if steps < TIGHT_STEPS else 1.0)
             recent = [x for x in window if x.time_s > t_cmd][-3:]
             att = self.link.latest.get("ATTITUDE")
-            still_yaw = att is None or abs(att.yawspeed) < math.radians(1.0)
+            # the final hover (DESCEND) must also hold its heading: a swinging yaw is a yaw error
+            yaw_rate_max = math.radians(1.5 if steps < TIGHT_STEPS else 3.0)
+            still_yaw = name != "DESCEND" or att is None or abs(att.yawspeed) < yaw_rate_max
             if len(recent) >= 3 and self._settled() and still_yaw:
                 step = visual_step([x.offset_fr_m for x in recent], goal, self.m.max_step_m, tel.rel_alt_m, target_alt)
                 if step.done:
