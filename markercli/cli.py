@@ -918,9 +918,24 @@ def _fly_run(project, sitl, mission_p, world_p, camera_p, markers_p, vehicle_p, 
 
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI; returns the exit code (also used by tests in-process)."""
+    from typer._click.exceptions import ClickException, NoArgsIsHelpError
+    from typer.exceptions import Abort
+
     command = typer.main.get_command(app)
     try:
-        command.main(args=argv if argv is not None else sys.argv[1:], prog_name="markercli", standalone_mode=True)
+        rv = command.main(args=argv if argv is not None else sys.argv[1:], prog_name="markercli",
+                          standalone_mode=False)
+        return rv if isinstance(rv, int) else 0
+    except NoArgsIsHelpError as exc:  # the help has been printed already
+        return exc.exit_code
+    except ClickException as exc:  # a bad option value, a missing option, an unknown command: one line
+        ctx = getattr(exc, "ctx", None)
+        hint = f" (see '{ctx.command_path} --help')" if ctx is not None else ""
+        err.print(f"error: {exc.format_message().rstrip('.')}{hint}", markup=False)
+        return exc.exit_code
+    except Abort:
+        err.print("aborted")
+        return 1
     except MarkercliError as exc:
         for line in exc.lines:
             err.print(f"error: {line}", markup=False)

@@ -121,3 +121,18 @@ def test_written_files_get_the_usual_permissions(here, run_cli):
         assert (here / "markers.yaml").stat().st_mode & 0o777 == 0o640  # a replaced file keeps its mode
     finally:
         os.umask(mask)
+
+
+def test_usage_errors_are_one_line_exit_2(here, run_cli):
+    """click's own errors (missing/unknown option, bad value, a folder for a file) are one line, not a box."""
+    r = run_cli("gen", "marker", "--id", "1")
+    assert r.code == 2
+    assert r.err_lines == ["error: Missing option '--size-mm' (see 'markercli gen marker --help')"]
+    r = run_cli("gen", "marker", "--id", "x", "--size-mm", "3")
+    assert r.code == 2 and len(r.err_lines) == 1 and "Invalid value for '--id'" in r.err_lines[0]
+    r = run_cli("gen", "marker", "--id", "1", "--size-mm", "3", "-o", str(here))
+    assert r.code == 2 and len(r.err_lines) == 1 and "is a directory" in r.err_lines[0]
+    r = run_cli("nosuch")
+    assert r.code == 2 and r.err_lines == ["error: No such command 'nosuch' (see 'markercli --help')"]
+    assert list(here.iterdir()) == []
+    assert run_cli("--help").code == 0
