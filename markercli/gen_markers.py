@@ -568,6 +568,11 @@ def raster(pg: Page, dpi: float) -> np.ndarray:
     w, h = round(pg.width_mm * ppm), round(pg.height_mm * ppm)
     if w * h > MAX_PIXELS:
         raise InputError(f"a {w} x {h} pixel PNG is too large: lower --dpi (now {dpi:g})")
+    smallest_mm = min((min(r.w_mm, r.h_mm) for g in pg.groups for r in g.rects), default=None)
+    if smallest_mm is not None and smallest_mm * ppm < 1.0:
+        raise InputError(f"at --dpi {dpi:g} a module of {smallest_mm:.3g} mm is {smallest_mm * ppm:.2g} px, too small "
+                         f"to draw: use --dpi {math.ceil(25.4 / smallest_mm)} or more, a bigger size, "
+                         "or a .pdf/.svg output")
     img = np.full((max(h, 1), max(w, 1)), 255, np.uint8)
     for g in pg.groups:
         for r in g.rects:

@@ -102,6 +102,7 @@ def test_custom_dictionary_file_is_named_relative_to_the_yaml(here, run_cli, dat
     (["marker", "--size-mm", "50"], ["--id"]),
     (["marker", "--id", "1", "--size-mm", "50", "-o", "m.jpg"], ["unknown output format"]),
     (["marker", "--id", "1", "--size-mm", "50", "-o", "m.png", "--dpi", "-3"], ["--dpi"]),
+    (["marker", "--id", "1", "--size-mm", "0.01", "-o", "m.png"], ["0.015 px", "--dpi 20321"]),
     (["chessboard", "--square-mm", "0"], ["--square-mm"]),
     (["chessboard", "--cols", "1"], ["--cols"]),
     (["chessboard", "--square-mm", "40", "--page", "letter"], ["letter"]),
