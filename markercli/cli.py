@@ -272,6 +272,11 @@ def _calibration_target(ctx: typer.Context, target_file, chessboard, charuco, sq
         flag = "--chessboard" if chessboard else "--charuco"
         if square_mm is None:
             raise InputError(f"{flag} needs --square-mm (the side of one square)")
+        if not 0 < square_mm < float("inf"):
+            raise InputError(f"--square-mm must be a positive number of millimetres, got {square_mm:g}")
+        if marker_mm is not None and not 0 < marker_mm < square_mm:
+            raise InputError(f"--marker-mm must be a positive number of millimetres smaller than --square-mm "
+                             f"({square_mm:g}), got {marker_mm:g}")
         try:
             if chessboard:
                 if marker_mm is not None:

@@ -185,7 +185,12 @@ def test_charuco_wrong_dictionary_says_so(run_cli, tmp_path, monkeypatch):
     (["--chessboard", "nine", "--square-mm", "25"], "--chessboard: expected COLSxROWS"),
     (["--chessboard", "9x6", "--charuco", "5x7", "--square-mm", "25"], "not both"),
     (["--charuco", "5x7", "--square-mm", "40"], "needs --marker-mm"),
-    (["--charuco", "5x7", "--square-mm", "40", "--marker-mm", "50"], "marker_size_m must be smaller"),
+    (["--charuco", "5x7", "--square-mm", "40", "--marker-mm", "50"], "--marker-mm must be a positive number of "
+     "millimetres smaller than --square-mm (40), got 50"),
+    (["--charuco", "5x7", "--square-mm", "40", "--marker-mm", "0"], "--marker-mm must be a positive"),
+    (["--chessboard", "9x6", "--square-mm", "-25"], "--square-mm must be a positive number of millimetres, got -25"),
+    (["--chessboard", "9x6", "--square-mm", "nan"], "--square-mm must be a positive"),
+    (["--chessboard", "0x0", "--square-mm", "25"], "--chessboard: both numbers must be positive"),
     (["--chessboard", "9x6", "--square-mm", "25", "--model", "fisheye"], "--model"),
     (["--target", "missing.yaml"], "target file not found"),
 ])
