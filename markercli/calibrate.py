@@ -95,11 +95,11 @@ class Frame:
 # ---------------------------------------------------------------------------
 
 
-def parse_size(text: str, what: str = "size") -> tuple[int, int]:
-    """'9x6' -> (9, 6). InputError naming `what` for anything else."""
+def parse_size(text: str, what: str = "size", form: str = "COLSxROWS such as 9x6") -> tuple[int, int]:
+    """'9x6' -> (9, 6). InputError naming `what` (and the expected `form`) for anything else."""
     m = re.fullmatch(r"\s*(\d+)\s*[xX×*,]\s*(\d+)\s*", text or "")
     if not m:
-        raise InputError(f"{what}: expected COLSxROWS such as 9x6, got {text!r}")
+        raise InputError(f"{what}: expected {form}, got {text!r}")
     a, b = int(m.group(1)), int(m.group(2))
     if a <= 0 or b <= 0:
         raise InputError(f"{what}: both numbers must be positive, got {text!r}")

@@ -428,7 +428,7 @@ def calibrate_rescale(
     from markercli.calibrate import parse_size, rescale_camera
     from markercli.config import load_camera, save_camera
 
-    w, h = parse_size(size, "--size")
+    w, h = parse_size(size, "--size", "WxH in pixels such as 1280x960")
     cam = load_camera(camera)
     new = rescale_camera(cam, w, h, allow_crop=allow_crop)
     save_camera(new, output, f"Rescaled by `markercli calibrate rescale` from {camera} "

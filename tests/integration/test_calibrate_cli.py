@@ -129,6 +129,11 @@ def test_rescale_command(run_cli, tmp_path, monkeypatch):
     assert not (tmp_path / "cam720.yaml").exists()
     r = run_cli("calibrate", "rescale", "cam.yaml", "--size", "1280x720", "--output", "cam720.yaml", "--allow-crop")
     assert r.code == 0 and load_camera("cam720.yaml").size == (1280, 720)
+    for size in ("0x0", "-640x480", "big"):
+        r = run_cli("calibrate", "rescale", "cam.yaml", "--size", size, "--output", "bad.yaml")
+        assert r.code == 2 and len(r.err_lines) == 1 and r.err_lines[0].startswith("error: --size: "), r.err
+    assert "expected WxH in pixels such as 1280x960" in r.err
+    assert not (tmp_path / "bad.yaml").exists()
 
 
 # --- bad input: one clear message, non-zero exit, no output file ------------------------
