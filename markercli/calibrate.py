@@ -39,6 +39,7 @@ from markercli import dictionaries
 from markercli.config import CalibrationInfo, Camera, CharucoTarget, ChessboardTarget, RejectedView, Target
 from markercli.errors import InputError, MarkercliError
 from markercli.fileio import atomic_path
+from markercli.sources import open_capture
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".pgm", ".ppm", ".pbm", ".pnm",
                   ".jp2", ".sr", ".ras"}
@@ -199,7 +200,7 @@ def read_image(path: Path, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray | No
 
 def read_video_frame(path: Path, frame: int) -> np.ndarray | None:
     """Frame `frame` (0-based) of a video as BGR, or None."""
-    cap = cv2.VideoCapture(str(path))
+    cap = open_capture(str(path))
     try:
         if not cap.isOpened():
             return None
@@ -215,7 +216,7 @@ def count_work(paths: list[Path], every: int) -> int:
     n = 0
     for p in paths:
         if is_video(p):
-            cap = cv2.VideoCapture(str(p))
+            cap = open_capture(str(p))
             total = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) if cap.isOpened() else 0
             cap.release()
             n += max(1, math.ceil(total / max(1, every)))
@@ -263,7 +264,7 @@ def read_frames(
                 continue
             yield Frame(name, gray, path)
             continue
-        cap = cv2.VideoCapture(str(path))
+        cap = open_capture(str(path))
         if not cap.isOpened():
             if on_frame:
                 on_frame(name)

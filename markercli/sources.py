@@ -12,6 +12,7 @@ read is an InputError.
 from __future__ import annotations
 
 import glob as _glob
+import os
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -98,7 +99,7 @@ class FrameSource:
 
     def _video(self, item: _Item) -> Iterator[Frame]:
         target: int | str = int(item.target) if item.kind == "device" else item.target
-        cap = cv2.VideoCapture(target)
+        cap = open_capture(target)
         try:
             if not cap.isOpened():
                 reason = {"device": "OpenCV cannot open this camera device",
@@ -121,6 +122,21 @@ class FrameSource:
                 self._fail(item, "no frames could be read")
         finally:
             cap.release()
+
+
+def open_capture(target: int | str) -> cv2.VideoCapture:
+    """``cv2.VideoCapture(target)`` without OpenCV's and FFmpeg's own log lines
+    (multi-line warnings, C++ exception texts): the caller reports a failure in
+    one line. Setting OPENCV_LOG_LEVEL or OPENCV_FFMPEG_LOGLEVEL brings them back."""
+    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")  # AV_LOG_QUIET; read when FFmpeg is first used
+    if "OPENCV_LOG_LEVEL" in os.environ:
+        return cv2.VideoCapture(target)
+    previous = cv2.utils.logging.getLogLevel()
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+    try:
+        return cv2.VideoCapture(target)
+    finally:
+        cv2.utils.logging.setLogLevel(previous)
 
 
 def _kind_of(path: Path) -> str:

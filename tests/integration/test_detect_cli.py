@@ -243,3 +243,21 @@ def test_geolocate_needs_camera_and_a_marker(capsys, tmp_path, monkeypatch):
     code, out, err = run(capsys, "geolocate", img, "--markers", mk, "--lat", 1, "--lon", 1, "--alt-m", 10,
                          "--heading-deg", 0)
     assert code == 2 and "no camera file" in err
+
+
+@pytest.mark.parametrize("source", ["corrupt.mp4", "7", "rtsp://127.0.0.1:1/none"])
+def test_unopenable_video_camera_or_stream_is_one_line_without_opencv_noise(tmp_path, source):
+    """OpenCV/FFmpeg print multi-line warnings on the process's stderr when a capture fails to open:
+    only markercli's own line may be there (a real process, as a user runs it)."""
+    import os
+    import subprocess
+    import sys
+
+    (tmp_path / "corrupt.mp4").write_bytes(b"\x00\x00\x00\x18ftypmp42" + bytes(3000))
+    env = {k: v for k, v in os.environ.items() if k not in ("OPENCV_LOG_LEVEL", "OPENCV_FFMPEG_LOGLEVEL")}
+    p = subprocess.run([sys.executable, "-c", "from markercli.cli import run; run()", "detect", source,
+                        "--camera", str(CAM_TUT), "--markers", str(MK_SINGLE)],
+                       cwd=tmp_path, env=env, capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith(f"error: {source}: OpenCV cannot open"), p.stderr
