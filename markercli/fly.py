@@ -630,6 +630,13 @@ class FlyMission:
         self.link.wait_ready(self.m.timeouts.connect_s)
         self.home = self.link.home()
         self.log.event({"t_s": self.now(), "home": list(self.home)})
+        world_home = getattr(self.frames, "home", None)
+        if world_home is not None:
+            d = geodesy.inverse(self.home[0], self.home[1], world_home[0], world_home[1])[0]
+            if d > 50.0:
+                self.note(f"warning: the vehicle's home is {d:.0f} m from the rendered world's home: the "
+                          f"synthetic camera will see none of its markers (match the world's home, or "
+                          f"sim_vehicle.py -L)")
         tel = self.tel()
         if tel is not None and tel.armed and tel.rel_alt_m > 0.5:
             self.airborne = True

@@ -476,3 +476,18 @@ def test_sitl_recipe_with_markercli_sim_as_the_vehicle(tmp_path):
     s = summary_of(d)
     assert s["success"] and "truth" not in s  # an external vehicle: no simulator truth
     assert s["final_offset"]["horizontal_m"] <= 0.10
+
+
+def test_wind_and_gps_noise(tmp_path):
+    """A bench scenario in CI: 2 m/s wind with gusts, ~1 m GPS noise, marker off the square's corner."""
+    wp = world_file(tmp_path, wind={"speed_mps": 2.0, "from_deg": 165.0, "gust_mps": 0.65}, gps_noise_m=0.9, seed=22)
+    w = yaml.safe_load(wp.read_text())
+    w["markers"][0].update(north_m=-2.7, east_m=-5.0, yaw_deg=-70.0)
+    wp.write_text(yaml.safe_dump(w))
+    d = tmp_path / "log"
+    rc = main(["fly", "--world", str(wp), "--log-dir", str(d), "--speedup", SPEEDUP])
+    s = summary_of(d)
+    assert rc == 0, s["reason"]
+    assert s["truth"]["horizontal_error_m"] <= 0.2 and abs(s["truth"]["yaw_error_deg"]) <= 4.0, s["truth"]
+    # the GPS error shows: the estimate (in the vehicle's GPS frame) is off, the camera still centres it
+    assert s["truth"]["estimate_error_m"] > 0.05
