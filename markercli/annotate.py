@@ -65,4 +65,6 @@ def annotation_path(out: str | Path, source: str, index: int, single: bool, vide
     return o / (f"{stem}_{index:06d}.png" if video else f"{stem}.png")
 
 
-_IMAGE_OUT = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
+#: suffixes that make `--annotate OUT` one image file (for a single still) rather than a folder
+IMAGE_OUT_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
+_IMAGE_OUT = IMAGE_OUT_SUFFIXES

@@ -512,16 +512,20 @@ def detect(
 
     from rich.table import Table
 
-    from markercli.annotate import annotation_path, draw_detections, write_image
+    from markercli.annotate import IMAGE_OUT_SUFFIXES, annotation_path, draw_detections, write_image
     from markercli.detect import MarkerDetector
     from markercli.sources import open_inputs
 
     cam, mk, veh = _detect_setup(ctx, camera, markers, vehicle, dictionary, size_m, require_camera=False)
     source = open_inputs(inputs, max_frames=max_frames)
+    single = len(source.items) == 1
+    if (annotate is not None and annotate.suffix.lower() in IMAGE_OUT_SUFFIXES and not annotate.is_dir()
+            and not (single and source.items[0].kind == "image")):
+        raise InputError(f"--annotate {annotate} names one image file, but the input has several images or a "
+                         "video: give a folder for the annotated frames")
     det = MarkerDetector(mk, cam, veh, refine_subpix=subpix, tracking=track, pose_prior=pose_prior)
     if cam is None:
         err.print("note: no camera calibration (--camera): ids and corners only; pose needs a calibration")
-    single = len(source.items) == 1
     n_frames = n_dets = 0
     last_source = None
     for frame in source:

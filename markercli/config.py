@@ -60,8 +60,10 @@ def read_yaml(path: str | Path, kind: str) -> Any:
         raise ConfigError(f"{p}: is a folder, expected a {kind} YAML file")
     try:
         text = p.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{p}: cannot read {kind} file ({exc})") from exc
+    except UnicodeDecodeError:
+        raise ConfigError(f"{p}: not a {kind} YAML file (binary data, not UTF-8 text)") from None
+    except OSError as exc:
+        raise ConfigError(f"{p}: cannot read {kind} file ({exc.strerror or exc})") from exc
     try:
         return yaml.safe_load(text)
     except yaml.YAMLError as exc:

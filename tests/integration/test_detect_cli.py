@@ -261,3 +261,21 @@ def test_unopenable_video_camera_or_stream_is_one_line_without_opencv_noise(tmp_
     assert p.returncode == 2
     lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith(f"error: {source}: OpenCV cannot open"), p.stderr
+
+
+def test_annotate_image_name_for_several_frames_is_refused(capsys, tmp_path):
+    """`--annotate one.png` with a video or several images would make a folder called one.png: refused up front."""
+    shutil.copy(PHOTO, tmp_path / "a.jpg")
+    shutil.copy(PHOTO, tmp_path / "b.jpg")
+    code, out, err = run(capsys, "detect", tmp_path / "a.jpg", tmp_path / "b.jpg", "--markers", MK_SINGLE,
+                         "--annotate", tmp_path / "one.png")
+    assert code == 2 and not out
+    assert err.strip().splitlines() == [f"error: --annotate {tmp_path / 'one.png'} names one image file, but the input "
+                                        "has several images or a video: give a folder for the annotated frames"]
+    assert not (tmp_path / "one.png").exists()
+
+
+def test_binary_file_as_camera_is_one_clear_line(capsys, tmp_path):
+    code, out, err = run(capsys, "detect", PHOTO, "--camera", PHOTO, "--markers", MK_SINGLE)
+    assert code == 2
+    assert err.strip().splitlines() == [f"error: {PHOTO}: not a camera YAML file (binary data, not UTF-8 text)"]
