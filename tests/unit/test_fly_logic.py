@@ -141,3 +141,21 @@ def test_flight_log_outputs(tmp_path):
 
     with pytest.raises(InputError, match="already holds a flight"):
         FlightLog(tmp_path / "f")
+
+
+def test_callback_frames_hand_out_each_frame_once():
+    from types import SimpleNamespace
+
+    from markercli.config import Camera
+    from markercli.fly import CallbackFrames
+
+    cur = {"f": None}
+    src = CallbackFrames(lambda: cur["f"], Camera.from_fov(64, 48, 60.0))
+    assert src.read() is None
+    cur["f"] = SimpleNamespace(image=np.zeros((48, 64, 3), np.uint8), time_s=1.0, p_ned_m=np.zeros(3),
+                               R_ned_body=np.eye(3))
+    f = src.read()
+    assert f is not None and f.time_s == 1.0 and f.image.shape == (48, 64, 3)
+    assert src.read() is None  # the same frame again: nothing new
+    cur["f"] = SimpleNamespace(image=np.zeros((48, 64, 3), np.uint8), time_s=1.1)
+    assert src.read().time_s == 1.1
