@@ -10,6 +10,7 @@ their unit in the name (``--size-mm``, ``--alt-m``); angles are degrees.
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 from typing import Annotated, Optional
@@ -31,7 +32,10 @@ app = typer.Typer(
 )
 
 #: stdout for results, stderr for progress, notes and errors
-out = Console(highlight=False, soft_wrap=True)
+#: (piped into a file or another program, tables get 200 columns rather than rich's 80, so that
+#: latitudes and paths are not cut to "-35.3632…")
+out = Console(highlight=False, soft_wrap=True,
+              width=None if sys.stdout.isatty() or os.environ.get("COLUMNS") else 200)
 err = Console(stderr=True, highlight=False, soft_wrap=True)
 
 
@@ -637,7 +641,7 @@ def geolocate(
     else:
         table = Table(title=f"{frame.source}: {len(fixes)} marker(s)", title_justify="left")
         for col in ("id", "lat", "lon", "alt m", "north m", "east m", "ground m", "bearing"):
-            table.add_column(col, justify="right")
+            table.add_column(col, justify="right", overflow="fold")  # never cut digits in a narrow terminal
         for p, f in fixes:
             table.add_row(p.get("board") or str(p["id"]), f"{f.lat_deg:.8f}", f"{f.lon_deg:.8f}", f"{f.alt_m:.2f}",
                           f"{f.north_m:+.3f}", f"{f.east_m:+.3f}", f"{f.ground_distance_m:.3f}", f"{f.bearing_deg:.1f}")

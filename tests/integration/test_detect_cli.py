@@ -2,6 +2,7 @@
 
 import json
 import math
+import re
 import shutil
 from pathlib import Path
 
@@ -279,3 +280,20 @@ def test_binary_file_as_camera_is_one_clear_line(capsys, tmp_path):
     code, out, err = run(capsys, "detect", PHOTO, "--camera", PHOTO, "--markers", MK_SINGLE)
     assert code == 2
     assert err.strip().splitlines() == [f"error: {PHOTO}: not a camera YAML file (binary data, not UTF-8 text)"]
+
+
+def test_geolocate_table_keeps_every_digit_when_piped(tmp_path):
+    """Piped (not a terminal), the table is not squeezed to 80 columns: lat/lon are printed in full, not '-35.3632…'."""
+    import os
+    import subprocess
+    import sys
+
+    cam_yaml, mk, img, _ = _geo_scene(tmp_path, 0.0, 0.0, 30.0)
+    env = {k: v for k, v in os.environ.items() if k != "COLUMNS"}
+    p = subprocess.run([sys.executable, "-c", "from markercli.cli import run; run()", "geolocate", str(img),
+                        "--camera", str(cam_yaml), "--markers", str(mk), "--lat", str(LAT), "--lon", str(LON),
+                        "--alt-m", "589", "--heading-deg", "30"], env=env, capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    assert "…" not in p.stdout
+    rows = [ln for ln in p.stdout.splitlines() if ln.startswith("│")]
+    assert len(rows) == 2 and all(re.search(r"-35\.\d{8} .*149\.\d{8} ", r) for r in rows), p.stdout
