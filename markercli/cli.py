@@ -616,6 +616,9 @@ def geolocate(
         raise InputError(f"--roll-deg {roll_deg} is out of range: expected -180 to 180 degrees")
     cam, mk, veh = _detect_setup(ctx, camera, markers, vehicle, dictionary, size_m, require_camera=True)
     src = open_inputs([image], max_frames=1)
+    if len(src.items) != 1 or Path(image).is_dir():
+        raise InputError(f"{image}: geolocate takes one image (or a video, for its first frame), not a folder or "
+                         "several files: the position and attitude belong to one view")
     frame = next(iter(src), None)
     if frame is None:
         raise InputError(f"{image}: no readable image" + (f" ({src.bad[0][0]}: {src.bad[0][1]})" if src.bad else ""))

@@ -297,3 +297,16 @@ def test_geolocate_table_keeps_every_digit_when_piped(tmp_path):
     assert "…" not in p.stdout
     rows = [ln for ln in p.stdout.splitlines() if ln.startswith("│")]
     assert len(rows) == 2 and all(re.search(r"-35\.\d{8} .*149\.\d{8} ", r) for r in rows), p.stdout
+
+
+def test_geolocate_refuses_a_folder_or_several_files(capsys, tmp_path):
+    """One position and attitude belong to one view: a folder (it used to take its first image) is refused."""
+    cam_yaml, mk, img, _ = _geo_scene(tmp_path, 0.0, 0.0, 0.0)
+    shutil.copy(img, tmp_path / "second.png")
+    for source in (tmp_path, tmp_path / "*.png"):
+        code, out, err = run(capsys, "geolocate", source, "--camera", cam_yaml, "--markers", mk, "--lat", LAT,
+                             "--lon", LON, "--alt-m", 10, "--heading-deg", 0)
+        assert code == 2 and not out
+        assert err.strip().splitlines() == [f"error: {source}: geolocate takes one image (or a video, for its first "
+                                            "frame), not a folder or several files: the position and attitude "
+                                            "belong to one view"]
