@@ -305,11 +305,11 @@ class VideoFrames:
     A reader thread keeps only the newest frame (no stale queue)."""
 
     def __init__(self, source: str, camera: Camera, clock: Callable[[], float]):
-        import cv2
+        from markercli.sources import open_capture  # OpenCV without its multi-line log noise
 
         self.camera = camera
         self.clock = clock
-        self.cap = cv2.VideoCapture(int(source) if source.isdigit() else source)
+        self.cap = open_capture(int(source) if source.isdigit() else source)
         if not self.cap.isOpened():
             raise InputError(f"camera source '{source}': OpenCV cannot open it")
         ok, img = self.cap.read()
