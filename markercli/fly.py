@@ -665,7 +665,7 @@ class FlyMission:
     def do_search(self) -> bool:
         from markercli.mavlink_link import MissionItem, mavlink
 
-        self.plan = plan_for(self.m, self.home[0], self.home[1], self.frames.camera)
+        self.plan = plan_for(self.m, self.home[0], self.home[1], self.frames.camera, self.ne_of(self.tel()))
         why = plan_fence_problem(self.plan, self.m.max_distance_m, self.m.min_altitude_m)
         if why:
             raise MissionError(f"search plan outside the geofence: {why}")

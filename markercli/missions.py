@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from markercli import geodesy
-from markercli.config import Camera, MissionConfig, SearchArea, VehicleConfig
+from markercli.config import Camera, MissionConfig, SearchArea
 from markercli.errors import InputError
 from markercli.fileio import atomic_write_text
 
@@ -74,30 +74,39 @@ def line_spacing_m(camera: Camera, altitude_m: float, overlap: float = 0.3) -> f
 
 
 def lawnmower_plan(home_lat_deg: float, home_lon_deg: float, altitude_m: float, area: SearchArea,
-                   spacing_m: float) -> list[Waypoint]:
+                   spacing_m: float, start_ne_m: tuple[float, float] = (0.0, 0.0)) -> list[Waypoint]:
     """Back-and-forth lines running north-south across `area`, `spacing_m` apart,
-    the first and last half a spacing inside the east/west edges."""
+    the first and last half a spacing inside the east/west edges. The sweep starts at
+    the corner nearest `start_ne_m` (metres from home: where the vehicle is)."""
     if spacing_m <= 0:
         raise InputError("lawnmower line spacing must be positive")
     width = area.east_max_m - area.east_min_m
     n_lines = max(1, math.ceil(width / spacing_m))
     step = width / n_lines
-    pts = []
-    for i in range(n_lines):
-        e = area.east_min_m + step * (i + 0.5)
-        ns = (area.north_min_m, area.north_max_m) if i % 2 == 0 else (area.north_max_m, area.north_min_m)
-        pts += [(ns[0], e), (ns[1], e)]
-    return [_wp(home_lat_deg, home_lon_deg, n, e, altitude_m) for n, e in pts]
+    best = None
+    for west_first in (True, False):
+        for south_first in (True, False):
+            pts = []
+            for i in range(n_lines):
+                k = i if west_first else n_lines - 1 - i
+                e = area.east_min_m + step * (k + 0.5)
+                up = (i % 2 == 0) == south_first
+                ns = (area.north_min_m, area.north_max_m) if up else (area.north_max_m, area.north_min_m)
+                pts += [(ns[0], e), (ns[1], e)]
+            d = math.hypot(pts[0][0] - start_ne_m[0], pts[0][1] - start_ne_m[1])
+            if best is None or d < best[0] - 1e-9:
+                best = (d, pts)
+    return [_wp(home_lat_deg, home_lon_deg, n, e, altitude_m) for n, e in best[1]]
 
 
 def plan_for(mission: MissionConfig, home_lat_deg: float, home_lon_deg: float, camera: Camera,
-             vehicle: VehicleConfig | None = None) -> list[Waypoint]:
-    """The search plan a mission config asks for (square or lawnmower)."""
-    del vehicle  # footprint assumes the down-looking mount; kept for forward compatibility
+             start_ne_m: tuple[float, float] = (0.0, 0.0)) -> list[Waypoint]:
+    """The search plan a mission config asks for: the square around home, or the lawnmower
+    over `area` from its corner nearest `start_ne_m` (the footprint assumes a down-looking camera)."""
     if mission.pattern == "square":
         return square_plan(home_lat_deg, home_lon_deg, mission.altitude_m, mission.square_side_m)
     spacing = line_spacing_m(camera, mission.altitude_m, mission.footprint_overlap)
-    return lawnmower_plan(home_lat_deg, home_lon_deg, mission.altitude_m, mission.area, spacing)
+    return lawnmower_plan(home_lat_deg, home_lon_deg, mission.altitude_m, mission.area, spacing, start_ne_m)
 
 
 # ---------------------------------------------------------------------------

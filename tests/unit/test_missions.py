@@ -138,3 +138,12 @@ def test_wpl_with_speed_item():
     items = wpl_items(*HOME, plan, speed_mps=2.5)
     assert [i.command for i in items] == [16, 178, 16, 16, 16, 16, 16]
     assert items[1].params[:2] == (1, 2.5) and [i.seq for i in items] == list(range(7))
+
+
+def test_lawnmower_starts_at_the_nearest_corner():
+    area = SearchArea(north_min_m=0, north_max_m=20, east_min_m=0, east_max_m=10)
+    for start, first in (((0, 0), (0, "w")), ((20, 10), (20, "e")), ((19, 1), (20, "w")), ((1, 9), (0, "e"))):
+        ne = plan_ne(lawnmower_plan(HOME[0], HOME[1], 4.0, area, 2.5, start_ne_m=start))
+        assert ne[0, 0] == pytest.approx(first[0])
+        assert (ne[0, 1] < 5) == (first[1] == "w")
+        assert len(ne) == 8  # 4 lines, whatever the corner
