@@ -25,6 +25,7 @@ Garbage bytes, bad CRCs and malformed messages are dropped. With
 
 from __future__ import annotations
 
+import errno
 import math
 import socket
 import struct
@@ -93,18 +94,27 @@ class UdpLink:
         self.kind, host, port = parse_connection(connection)
         self.loss = packet_loss
         self.rng = np.random.default_rng([seed, 0x1055])
+        try:
+            host = socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)[0][4][0]
+        except (socket.gaierror, UnicodeError):
+            raise InputError(f"connection {connection!r}: {host!r} is not an IPv4 address or a known host name") from None
+        # no SO_REUSEADDR: on Linux it would let two listeners share a UDP port without an error
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             if self.kind == "udpin":
                 self.sock.bind((host, port))
                 self.peer = None
             else:
-                loopback = host.startswith("127.") or host == "localhost"
+                loopback = host.startswith("127.")
                 self.sock.bind(("127.0.0.1" if loopback else "", 0))
                 self.peer = (host, port)
         except OSError as exc:
             self.sock.close()
+            if exc.errno == errno.EADDRINUSE:
+                raise InputError(f"{connection}: UDP port {port} is already in use on {host} (another simulator "
+                                 "or ground station?)") from None
+            if exc.errno == errno.EADDRNOTAVAIL:
+                raise InputError(f"{connection}: {host} is not an address of this machine") from None
             raise LinkError(f"{connection}: cannot open the UDP socket ({exc.strerror})") from None
         self.sock.setblocking(False)
         self.sent = self.dropped_out = self.received = self.dropped_in = 0

@@ -38,6 +38,27 @@ def test_bad_options_exit_2(tmp_path, capsys):
     assert main(["sim", "--world", str(tmp_path / "missing.yaml")]) == 2
 
 
+def test_bad_address_or_port_in_use_is_one_line_exit_2(tmp_path, capsys):
+    w = tmp_path / "world.yaml"
+    w.write_text("seed: 1\n")
+    args = ["sim", "--world", str(w), "--duration-s", "0.5", "--no-camera"]
+
+    def errors() -> list[str]:
+        return [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("error")]
+
+    assert main([*args, "--out", "udpout:256.1.1.1:14550"]) == 2
+    assert errors() == ["error: connection 'udpout:256.1.1.1:14550': '256.1.1.1' is not an IPv4 address or a known "
+                        "host name"]
+    assert main([*args, "--listen", "udpin:192.0.2.1:14550"]) == 2  # TEST-NET-1: never this machine's
+    assert errors() == ["error: udpin:192.0.2.1:14550: 192.0.2.1 is not an address of this machine"]
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:  # a ground station already on the port
+        busy.bind(("127.0.0.1", 0))
+        port = busy.getsockname()[1]
+        assert main([*args, "--listen", f"udpin:127.0.0.1:{port}"]) == 2
+        assert errors() == [f"error: udpin:127.0.0.1:{port}: UDP port {port} is already in use on 127.0.0.1 "
+                            "(another simulator or ground station?)"]
+
+
 def test_sim_command_listens_and_answers_a_ground_station(tmp_path):
     w = tmp_path / "world.yaml"
     w.write_text("seed: 1\nsim:\n  boot_s: 0.5\n  ekf_ready_s: 1.0\n")
