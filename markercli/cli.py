@@ -454,9 +454,14 @@ def _detect_setup(ctx: typer.Context, camera: Optional[Path], markers: Optional[
     from markercli.config import MarkersConfig, load_camera, load_markers, load_vehicle
 
     project = project_of(ctx)
-    cam_path = project.require("camera", camera) if require_camera else project.path_for("camera", camera)
+
+    def existing(kind: str, flag: Optional[Path]) -> Optional[Path]:
+        # a missing file says where its name came from (the flag or markercli.yaml)
+        return project.require(kind, flag) if project.path_for(kind, flag) is not None else None
+
+    cam_path = project.require("camera", camera) if require_camera else existing("camera", camera)
     cam = load_camera(cam_path) if cam_path is not None else None
-    mk_path = project.path_for("markers", markers)
+    mk_path = existing("markers", markers)
     if mk_path is not None:
         mk = load_markers(mk_path)
     else:
@@ -471,7 +476,7 @@ def _detect_setup(ctx: typer.Context, camera: Optional[Path], markers: Optional[
         if not size_m > 0:
             raise InputError(f"--size-m must be positive, got {size_m}")
         mk = mk.model_copy(update={"size_m": size_m, "sizes_m": {}})
-    veh_path = project.path_for("vehicle", vehicle)
+    veh_path = existing("vehicle", vehicle)
     veh = load_vehicle(veh_path) if veh_path is not None else None
     return cam, mk, veh
 
@@ -934,6 +939,7 @@ def _fly_run(project, sitl, mission_p, world_p, camera_p, markers_p, vehicle_p, 
 
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI; returns the exit code (also used by tests in-process)."""
+    from typer._click.core import ParameterSource
     from typer._click.exceptions import ClickException, NoArgsIsHelpError
     from typer.exceptions import Abort
 
@@ -947,6 +953,12 @@ def main(argv: list[str] | None = None) -> int:
     except ClickException as exc:  # a bad option value, a missing option, an unknown command: one line
         ctx = getattr(exc, "ctx", None)
         hint = f" (see '{ctx.command_path} --help')" if ctx is not None else ""
+        param = getattr(exc, "param", None)
+        if ctx is not None and param is not None and param.name and \
+                ctx.get_parameter_source(param.name) == ParameterSource.DEFAULT_MAP:
+            root = ctx.find_root().obj
+            src = getattr(root, "source", None) or "markercli.yaml"
+            hint = f" (the value comes from 'defaults:' in {src})"
         err.print(f"error: {exc.format_message().rstrip('.')}{hint}", markup=False)
         return exc.exit_code
     except Abort:

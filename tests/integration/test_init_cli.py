@@ -105,7 +105,22 @@ def test_bad_config_file_through_a_command_is_exit_2(here, run_cli):
     assert r.err_lines[1] == "error: bad.yaml: size_m: Input should be greater than 0"
     assert r.err_lines[2] == "error: bad.yaml: sizemm: unknown key (check the spelling)"
     r = run_cli("detect", "nothing.png", "--markers", "missing.yaml")
-    assert r.code == 2 and r.err_lines == ["error: missing.yaml: markers file not found"]
+    assert r.code == 2 and r.err_lines == ["error: missing.yaml: markers file not found (from --markers)"]
+
+
+def test_errors_say_where_a_name_or_value_came_from(here, run_cli):
+    """A file named in markercli.yaml that is missing, or a bad value in its defaults, points at markercli.yaml."""
+    (here / "markercli.yaml").write_text("camera: cams/none.yaml\ndefaults:\n  gen marker: {id: x}\n")
+    (here / "photo.png").write_bytes(b"not reached")
+    r = run_cli("detect", "photo.png")
+    assert r.code == 2
+    assert r.err_lines == [f"error: {here / 'cams/none.yaml'}: camera file not found (from 'camera:' in "
+                           f"{here / 'markercli.yaml'})"]
+    r = run_cli("gen", "marker", "--size-mm", "20")
+    assert r.code == 2 and len(r.err_lines) == 1
+    assert r.err_lines[0].startswith("error: Invalid value for '--id': ")
+    assert r.err_lines[0].endswith(f"(the value comes from 'defaults:' in {here / 'markercli.yaml'})")
+    assert not (here / "marker.pdf").exists()
 
 
 def test_written_files_get_the_usual_permissions(here, run_cli):
