@@ -156,6 +156,8 @@ app.add_typer(gen_app, name="gen")
 
 _GEN_PAGE_HELP = "Paper: a4 or letter. Markers are tiled with cut marks; sizes that do not fit are refused. " \
     "Default: a page just big enough for the output."
+_GEN_BOARD_PAGE_HELP = "Paper: a4 or letter. The board is placed on it (turned landscape if it must); a board " \
+    "that does not fit is refused. Default: a page just big enough for the output."
 _GEN_DPI_HELP = "Resolution of .png output in dots per inch (stored in the file)."
 _GEN_LABEL_HELP = "Print a label (what it is, its size) outside the white border."
 
@@ -193,7 +195,7 @@ def gen_chessboard_cmd(
     rows: Annotated[int, typer.Option("--rows", help="Inner corners per column (squares down minus 1).")] = 6,
     square_mm: Annotated[float, typer.Option("--square-mm", help="Side of one square in mm.")] = 25.0,
     output: Annotated[Path, typer.Option("--output", "-o", help="Output file; format from the suffix: .pdf, .svg, .png.", dir_okay=False)] = Path("board.pdf"),
-    page: Annotated[Optional[str], typer.Option("--page", help=_GEN_PAGE_HELP)] = None,
+    page: Annotated[Optional[str], typer.Option("--page", help=_GEN_BOARD_PAGE_HELP)] = None,
     dpi: Annotated[float, typer.Option("--dpi", help=_GEN_DPI_HELP)] = 300.0,
     label: Annotated[bool, typer.Option("--label/--no-label", help=_GEN_LABEL_HELP)] = True,
 ) -> None:
@@ -212,7 +214,7 @@ def gen_charuco_cmd(
     marker_mm: Annotated[float, typer.Option("--marker-mm", help="Side of the markers' black square in mm (less than --square-mm).")] = 30.0,
     dictionary: Annotated[str, typer.Option("--dictionary", "-d", help="OpenCV dictionary of the markers.")] = "DICT_5X5_100",
     output: Annotated[Path, typer.Option("--output", "-o", help="Output file; format from the suffix: .pdf, .svg, .png.", dir_okay=False)] = Path("charuco.pdf"),
-    page: Annotated[Optional[str], typer.Option("--page", help=_GEN_PAGE_HELP)] = None,
+    page: Annotated[Optional[str], typer.Option("--page", help=_GEN_BOARD_PAGE_HELP)] = None,
     dpi: Annotated[float, typer.Option("--dpi", help=_GEN_DPI_HELP)] = 300.0,
     label: Annotated[bool, typer.Option("--label/--no-label", help=_GEN_LABEL_HELP)] = True,
 ) -> None:
@@ -316,8 +318,8 @@ def calibrate_run(
                                                       "10x7 squares.")] = None,
     charuco: Annotated[Optional[str], typer.Option("--charuco", metavar="SXxSY",
                                                    help="Inline ChArUco board: SQUARES, e.g. 7x5.")] = None,
-    square_mm: Annotated[Optional[float], typer.Option("--square-mm", help="Square side [mm] (inline target).")] = None,
-    marker_mm: Annotated[Optional[float], typer.Option("--marker-mm", help="Marker side [mm] (inline ChArUco).")] = None,
+    square_mm: Annotated[Optional[float], typer.Option("--square-mm", help="Side of one square in mm (inline target).")] = None,
+    marker_mm: Annotated[Optional[float], typer.Option("--marker-mm", help="Side of one marker's black square in mm (inline ChArUco).")] = None,
     dictionary: Annotated[Optional[str], typer.Option("--dictionary", help="ArUco dictionary of an inline ChArUco "
                                                       "board (default DICT_5X5_100).")] = None,
     model: Annotated[str, typer.Option("--model", help="Distortion model: plumb_bob (k1 k2 p1 p2 k3) or rational "
@@ -326,7 +328,8 @@ def calibrate_run(
     blur_ratio: Annotated[float, typer.Option("--blur-ratio", min=0.0, help="Videos: drop frames whose sharpness "
                                               "(variance of Laplacian) is below this x the recent median.")] = 0.5,
     min_sharpness: Annotated[float, typer.Option("--min-sharpness", min=0.0, help="Drop any image or frame below "
-                                                 "this absolute sharpness (0 = off).")] = 0.0,
+                                                 "this absolute sharpness: variance of the Laplacian, in grey "
+                                                 "levels squared (0 = off).")] = 0.0,
     duplicate_level: Annotated[float, typer.Option("--duplicate-level", min=0.0, help="Videos: drop frames that "
                                                    "differ from the last kept one by less than this mean grey "
                                                    "level (0 = off).")] = 2.0,
@@ -590,7 +593,8 @@ def geolocate(
     heading_deg: Annotated[float, typer.Option("--heading-deg", help="Vehicle heading (yaw), degrees clockwise from true north.")],
     pitch_deg: Annotated[float, typer.Option("--pitch-deg", help="Vehicle pitch, degrees, nose up positive.")] = 0.0,
     roll_deg: Annotated[float, typer.Option("--roll-deg", help="Vehicle roll, degrees, right wing down positive.")] = 0.0,
-    camera: _CameraOpt = None,
+    camera: Annotated[Optional[Path], typer.Option("--camera", help="Camera calibration (camera.yaml); required "
+                                                   "(default: the project's camera file).", dir_okay=False)] = None,
     markers: _MarkersOpt = None,
     vehicle: _VehicleOpt = None,
     dictionary: _DictOpt = None,

@@ -292,3 +292,15 @@ def test_rerun_in_the_same_folder_ignores_its_own_outputs(run_cli, tmp_path, lef
     r = run_cli(*args)  # report.png (1650 px wide) and prev/ must not be read as views
     assert r.code == 0, r.err
     assert len(load_camera("camera.yaml").calibration.views_rejected) == 0
+
+
+def test_help_names_units(run_cli):
+    """rich read '[mm]' in the help as markup and dropped it: the unit must reach the screen."""
+    r = run_cli("calibrate", "run", "--help")
+    assert r.code == 0
+    text = " ".join(r.out.replace("│", " ").split())
+    assert "--square-mm <float> Side of one square in mm (inline target)" in text
+    assert "Side of one marker's black square in mm (inline ChArUco)" in text
+    assert "variance of the Laplacian, in grey levels squared" in text
+    r = run_cli("calibrate", "rescale", "--help")
+    assert r.code == 0 and "in pixels" in r.out

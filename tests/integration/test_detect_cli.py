@@ -310,3 +310,12 @@ def test_geolocate_refuses_a_folder_or_several_files(capsys, tmp_path):
         assert err.strip().splitlines() == [f"error: {source}: geolocate takes one image (or a video, for its first "
                                             "frame), not a folder or several files: the position and attitude "
                                             "belong to one view"]
+
+
+def test_geolocate_help_says_the_camera_is_required(capsys):
+    assert main(["geolocate", "--help"]) == 0
+    text = " ".join(capsys.readouterr().out.replace("│", " ").split())
+    assert "Camera calibration (camera.yaml); required" in text and "ids and corners only" not in text
+    for unit in ("--lat <float> Vehicle latitude, degrees", "--alt-m <float> Vehicle altitude, metres",
+                 "--heading-deg <float> Vehicle heading (yaw), degrees clockwise from true north"):
+        assert unit in text

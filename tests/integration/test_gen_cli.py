@@ -194,3 +194,10 @@ def test_generated_yaml_drives_detect(here, run_cli):
     r = run_cli("detect", "m.png", "--markers", "m.yaml")
     assert r.code == 0, r.err
     assert "id 3" in r.out
+
+
+def test_board_page_help_is_about_boards(run_cli):
+    for cmd in ("chessboard", "charuco"):
+        r = run_cli("gen", cmd, "--help")
+        text = " ".join(r.out.replace("│", " ").split())
+        assert r.code == 0 and "The board is placed on it" in text and "Markers are tiled" not in text
