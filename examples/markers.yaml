@@ -8,7 +8,8 @@
 dictionary: DICT_6X6_250
 
 # Side of the black square of every marker, in metres (measure the print!).
-size_m: 0.2
+# 0.4 m is the marker of the example world.yaml, which `markercli fly` flies to.
+size_m: 0.4
 
 # Per-id sizes that differ from size_m (id: metres).
 sizes_m:

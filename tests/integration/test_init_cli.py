@@ -151,3 +151,14 @@ def test_usage_errors_are_one_line_exit_2(here, run_cli):
     assert r.code == 2 and r.err_lines == ["error: No such command 'nosuch' (see 'markercli --help')"]
     assert list(here.iterdir()) == []
     assert run_cli("--help").code == 0
+
+
+def test_starter_markers_and_world_agree_on_the_marker_size(here, run_cli):
+    """`init` then `fly`: the starter markers.yaml must not contradict the starter world (fly warned 'off by x2')."""
+    assert run_cli("init").code == 0
+    markers = config.load_markers(here / "markers.yaml")
+    world = config.load_world(here / "world.yaml")
+    assert world.markers
+    for wm in world.markers:
+        if markers.is_wanted(wm.id):
+            assert markers.size_of(wm.id) == pytest.approx(wm.size_m), wm.id
