@@ -38,9 +38,10 @@ PositiveFloat = Annotated[float, Field(gt=0)]
 
 
 class Strict(BaseModel):
-    """Base for every schema: unknown keys are errors, values are checked on assignment."""
+    """Base for every schema: unknown keys are errors, values are checked on assignment,
+    and no number is infinite or NaN (YAML's .inf / .nan)."""
 
-    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, allow_inf_nan=False)
 
 
 M = TypeVar("M", bound=BaseModel)

@@ -319,3 +319,17 @@ def test_geolocate_help_says_the_camera_is_required(capsys):
     for unit in ("--lat <float> Vehicle latitude, degrees", "--alt-m <float> Vehicle altitude, metres",
                  "--heading-deg <float> Vehicle heading (yaw), degrees clockwise from true north"):
         assert unit in text
+
+
+def test_infinite_or_nan_numbers_in_config_files_are_refused(capsys, tmp_path):
+    """YAML's .inf passed 'greater than 0' and gave a detector with infinite marker sizes."""
+    mk = tmp_path / "markers.yaml"
+    mk.write_text("dictionary: DICT_6X6_250\nsize_m: .inf\nsizes_m: {3: .nan}\n")
+    veh = tmp_path / "vehicle.yaml"
+    veh.write_text("mount: {pitch_deg: .nan}\n")
+    code, out, err = run(capsys, "detect", PHOTO, "--markers", mk)
+    assert code == 2 and not out
+    assert [ln for ln in err.splitlines() if ln.strip()] == [f"error: {mk}: size_m: Input should be a finite number",
+                                                             f"error: {mk}: sizes_m[3]: Input should be a finite number"]
+    code, out, err = run(capsys, "detect", PHOTO, "--markers", MK_SINGLE, "--vehicle", veh)
+    assert code == 2 and err.strip().splitlines() == [f"error: {veh}: mount.pitch_deg: Input should be a finite number"]
