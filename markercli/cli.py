@@ -369,6 +369,13 @@ def calibrate_run(
     if model not in cal.MODELS:
         raise InputError(f"--model: expected one of {', '.join(cal.MODELS)}, got {model!r}")
     paths = cal.expand_inputs(inputs, exclude=[p for p in (output, report, undistort_preview) if p is not None])
+    from markercli.fileio import check_writable
+
+    check_writable(output)  # before the work, not after it: no camera.yaml with a failed report
+    if report is not None:
+        check_writable(report)
+    if undistort_preview is not None:
+        check_writable(undistort_preview, folder=True)
     opts = cal.CalibrateOptions(model=model, every=every, blur_ratio=blur_ratio, min_sharpness=min_sharpness,
                                 duplicate_level=duplicate_level, sb=sb, outlier_ratio=outlier_ratio,
                                 min_views=min_views, edge_blur_ratio=edge_blur_ratio)

@@ -50,6 +50,31 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         raise
 
 
+def check_writable(path: str | os.PathLike, folder: bool = False) -> None:
+    """InputError now, before a long run, if the file `path` (or, with
+    `folder`, files inside the folder `path`) could not be written later.
+    Creates missing parent folders, as writing would; writes nothing else."""
+    target = Path(path)
+    where = target if folder else (target.parent if str(target.parent) else Path("."))
+    if folder and target.exists() and not target.is_dir():
+        raise InputError(f"{target} is a file, expected a folder")
+    if not folder and target.is_dir():
+        raise InputError(f"{target} is a folder, expected a file name")
+    blocker = next((p for p in (where, *where.parents) if p.exists() and not p.is_dir()), None)
+    if blocker is not None:
+        raise InputError(f"cannot write {target}: {blocker} is a file, not a folder")
+    try:
+        where.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"cannot create folder {where}: {exc.strerror}") from exc
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".markercli-probe.", dir=where)
+    except OSError as exc:
+        raise InputError(f"cannot write {target}: {exc.strerror}") from exc
+    os.close(fd)
+    os.unlink(probe)
+
+
 def _umask() -> int:
     mask = os.umask(0o022)
     os.umask(mask)

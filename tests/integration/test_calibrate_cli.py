@@ -304,3 +304,17 @@ def test_help_names_units(run_cli):
     assert "variance of the Laplacian, in grey levels squared" in text
     r = run_cli("calibrate", "rescale", "--help")
     assert r.code == 0 and "in pixels" in r.out
+
+
+def test_unwritable_outputs_are_refused_before_the_work(run_cli, tmp_path, monkeypatch):
+    """A report or preview folder that cannot be written used to fail after camera.yaml was written."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "afile").write_text("x")
+    for args, blocked in ((["-o", "c.yaml", "--report", "afile/r.png"], "afile/r.png"),
+                          (["-o", "c.yaml", "--undistort-preview", "afile/prev"], "afile/prev"),
+                          (["-o", "afile/cam.yaml"], "afile/cam.yaml")):
+        r = run_cli("calibrate", str(DATA / "left0*.jpg"), *CHESS_ARGS, *args)
+        assert r.code == 2, r.err
+        assert r.err_lines[-1] == f"error: cannot write {blocked}: afile is a file, not a folder"
+        assert "views used" not in r.out and not (tmp_path / "c.yaml").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]
