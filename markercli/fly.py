@@ -654,8 +654,19 @@ class FlyMission:
                 if not self.link.ekf_ready():
                     self.note("waiting for the vehicle's EKF to use GPS (EKF_STATUS_REPORT)")
                     self.wait_ticks(self.link.ekf_ready, self.m.timeouts.connect_s, "the EKF to use GPS")
-                self.link.arm(timeout_s=lim)
-            self.link.takeoff(self.m.altitude_m, timeout_s=lim)
+            for attempt in range(3):
+                if not self.link.armed:
+                    self.link.arm(timeout_s=lim)
+                try:
+                    self.link.takeoff(self.m.altitude_m, timeout_s=lim)
+                    break
+                except MissionError as exc:
+                    # ArduPilot disarms DISARM_DELAY after arming without a take-off (a lost
+                    # command, a slow link): arm again; any other refusal stands
+                    self.link.sleep(0.5)
+                    if self.link.armed or attempt == 2 or (tel := self.tel()) is None or tel.rel_alt_m > 0.3:
+                        raise
+                    self.note(f"the vehicle disarmed before taking off ({exc}): arming again")
             self.airborne = True
             self.wait_ticks(lambda: (t := self.tel()) is not None and t.rel_alt_m >= 0.92 * self.m.altitude_m,
                             lim, f"take-off to {self.m.altitude_m:g} m")

@@ -63,7 +63,7 @@ STREAMS_HZ: dict[str, float] = {
 }
 
 #: a wait that re-sends its request gives up only after this many sends
-MIN_SENDS = 4
+MIN_SENDS = 6
 
 _PROTOCOL_TYPES = {"COMMAND_ACK", "MISSION_REQUEST", "MISSION_REQUEST_INT", "MISSION_ACK",
                    "MISSION_ITEM_REACHED", "STATUSTEXT"}
@@ -182,7 +182,7 @@ class VehicleLink:
         #: a threading.Event that, once set, ends any wait with WaitInterrupted (Ctrl-C)
         self.interrupt = None
         self.min_wall_s = 1.0       # a lost link is silent for at least this long (wall s)
-        self.min_wait_wall_s = 0.3  # shortest wait for an answer / between re-sends (wall s)
+        self.min_wait_wall_s = 0.15  # shortest wait for an answer / between re-sends (wall s)
         self._rate_ref: tuple[float, float] | None = None
 
     # ---- low level ------------------------------------------------------
@@ -531,7 +531,7 @@ class VehicleLink:
         for m in [m for m in self.protocol if m.get_type() == "COMMAND_ACK" and m.command == cmd]:
             self.protocol.remove(m)
 
-    def set_mode(self, mode: str, timeout_s: float = 5.0) -> None:
+    def set_mode(self, mode: str, timeout_s: float = 8.0) -> None:
         """Switch flight mode; MAV_CMD_DO_SET_MODE re-sent until HEARTBEAT.custom_mode shows it."""
         if mode not in COPTER_MODES:
             raise MissionError(f"unknown flight mode {mode}")
