@@ -51,7 +51,13 @@ def _load(name: str) -> cv2.aruco.Dictionary:
     path = Path(name)
     if not path.is_file():
         raise InputError(f"dictionary file not found: {path}")
-    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    try:
+        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    except (cv2.error, SystemError):  # empty, binary or not YAML/XML/JSON at all
+        raise InputError(f"{path}: not an OpenCV dictionary file (an empty or unreadable file; needs nmarkers, "
+                         "markersize, marker_0...)") from None
+    if not fs.isOpened():
+        raise InputError(f"{path}: not an OpenCV dictionary file (OpenCV cannot open it)")
     try:
         node = fs.root()
         n_markers = int(node.getNode("nmarkers").real())

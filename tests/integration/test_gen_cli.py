@@ -201,3 +201,14 @@ def test_board_page_help_is_about_boards(run_cli):
         r = run_cli("gen", cmd, "--help")
         text = " ".join(r.out.replace("│", " ").split())
         assert r.code == 0 and "The board is placed on it" in text and "Markers are tiled" not in text
+
+
+@pytest.mark.parametrize("content", [b"", b"\x89PNG\r\n\x1a\n\x00\x00binary", b"%YAML:1.0\n---\nnmarkers: [\n"])
+def test_empty_binary_or_broken_dictionary_file_is_one_line(here, run_cli, content):
+    """cv2.FileStorage raised SystemError (a traceback) on these."""
+    (here / "dict.yml").write_bytes(content)
+    r = run_cli("gen", "marker", "-d", "dict.yml", "--id", "1", "--size-mm", "20", "-o", "m.svg")
+    assert r.code == 2
+    assert r.err_lines == ["error: dict.yml: not an OpenCV dictionary file (an empty or unreadable file; needs "
+                           "nmarkers, markersize, marker_0...)"]
+    assert sorted(p.name for p in here.iterdir()) == ["dict.yml"]
