@@ -44,15 +44,28 @@ def canonical_name(name: str) -> str:
     )
 
 
-@lru_cache(maxsize=64)
 def _load(name: str) -> cv2.aruco.Dictionary:
     if name in DICTIONARY_NAMES:
-        return cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, name))
+        return _predefined(name)
     path = Path(name)
     if not path.is_file():
         raise InputError(f"dictionary file not found: {path}")
+    st = path.stat()
+    # keyed by the resolved path and its modification: another file of the same name (another
+    # folder, or edited) is read again
+    return _load_file(str(path.resolve()), st.st_mtime_ns, st.st_size, name)
+
+
+@lru_cache(maxsize=64)
+def _predefined(name: str) -> cv2.aruco.Dictionary:
+    return cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, name))
+
+
+@lru_cache(maxsize=64)
+def _load_file(resolved: str, _mtime_ns: int, _size: int, shown: str) -> cv2.aruco.Dictionary:
+    path = Path(shown)
     try:
-        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+        fs = cv2.FileStorage(resolved, cv2.FILE_STORAGE_READ)
     except (cv2.error, SystemError):  # empty, binary or not YAML/XML/JSON at all
         raise InputError(f"{path}: not an OpenCV dictionary file (an empty or unreadable file; needs nmarkers, "
                          "markersize, marker_0...)") from None

@@ -204,8 +204,14 @@ def test_board_page_help_is_about_boards(run_cli):
 
 
 @pytest.mark.parametrize("content", [b"", b"\x89PNG\r\n\x1a\n\x00\x00binary", b"%YAML:1.0\n---\nnmarkers: [\n"])
-def test_empty_binary_or_broken_dictionary_file_is_one_line(here, run_cli, content):
-    """cv2.FileStorage raised SystemError (a traceback) on these."""
+def test_empty_binary_or_broken_dictionary_file_is_one_line(here, run_cli, data_dir, content):
+    """cv2.FileStorage raised SystemError (a traceback) on these. The same name is read again when the file
+    changes (the cache was keyed by the name alone: an earlier good dict.yml in another folder was used)."""
+    shutil.copy(data_dir / "config" / "tutorial_dict.yml", here / "dict.yml")
+    assert run_cli("gen", "marker", "-d", "dict.yml", "--id", "1", "--size-mm", "20", "-o", "ok.svg").code == 0
+    for p in here.iterdir():
+        if p.name != "dict.yml":
+            p.unlink()
     (here / "dict.yml").write_bytes(content)
     r = run_cli("gen", "marker", "-d", "dict.yml", "--id", "1", "--size-mm", "20", "-o", "m.svg")
     assert r.code == 2
