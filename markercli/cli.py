@@ -22,7 +22,19 @@ from markercli import __version__
 from markercli.config import Project, load_project
 from markercli.errors import ConfigError, InputError, MarkercliError
 
+class _WorkflowOrder(typer.core.TyperGroup):
+    """--help lists the commands in the order of the workflow (and the README), not the order of
+    registration, which put the `gen` and `calibrate` groups last."""
+
+    ORDER = ("init", "gen", "calibrate", "detect", "geolocate", "sim", "fly")
+
+    def list_commands(self, ctx) -> list[str]:
+        names = super().list_commands(ctx)
+        return sorted(names, key=lambda n: self.ORDER.index(n) if n in self.ORDER else len(self.ORDER))
+
+
 app = typer.Typer(
+    cls=_WorkflowOrder,
     name="markercli",
     help="Find a printed fiducial marker with a drone's camera and fly to it.",
     no_args_is_help=True,

@@ -162,3 +162,11 @@ def test_starter_markers_and_world_agree_on_the_marker_size(here, run_cli):
     for wm in world.markers:
         if markers.is_wanted(wm.id):
             assert markers.size_of(wm.id) == pytest.approx(wm.size_m), wm.id
+
+
+def test_help_lists_the_commands_in_workflow_order(run_cli):
+    r = run_cli("--help")
+    assert r.code == 0
+    listed = [ln.split()[1] for ln in r.out.splitlines() if ln.startswith("│ ") and len(ln.split()) > 2]
+    listed = [n for n in listed if n in ("init", "gen", "calibrate", "detect", "geolocate", "sim", "fly")]
+    assert listed == ["init", "gen", "calibrate", "detect", "geolocate", "sim", "fly"], r.out
