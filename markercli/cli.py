@@ -737,9 +737,21 @@ def sim_command(
         err.print(f"sim t={t.time_s:7.1f} s  x{es.achieved_speedup:4.1f}  {t.mode:9s} "
                   f"{'ARMED' if t.armed else 'disarmed'}  alt {-t.p_ned_m[2]:5.1f} m")
 
+    import signal
+    import threading
+
+    def _terminate(signum, _frame):  # `kill`, docker stop, systemd: stop like Ctrl-C, with the summary
+        raise KeyboardInterrupt
+
+    old_term = signal.signal(signal.SIGTERM, _terminate) if threading.current_thread() is threading.main_thread() \
+        else None
     err.print(f"markercli sim: {connection} (Ctrl-C to stop)")
-    es = serve(world_cfg, vehicle_cfg, connection, speedup, packet_loss, not no_camera, record,
-               duration_s, status)
+    try:
+        es = serve(world_cfg, vehicle_cfg, connection, speedup, packet_loss, not no_camera, record,
+                   duration_s, status)
+    finally:
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
     t = es.truth()
     out.print(f"sim stopped at t={t.time_s:.1f} s; achieved speedup {es.achieved_speedup:.1f}; "
               f"{es.sim.frames_rendered} frames")

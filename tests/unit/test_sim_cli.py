@@ -112,3 +112,28 @@ def test_record_saves_frames_csv_and_camera_yaml(tmp_path):
     bad = tmp_path / "file.txt"
     bad.write_text("x")
     assert main(["sim", "--world", str(w), "--duration-s", "0.2", "--record", str(bad)]) == 2
+
+
+def test_sigterm_stops_like_ctrl_c_with_the_summary(tmp_path):
+    """`kill` (docker stop, systemd) used to end it without the summary line."""
+    import signal
+
+    w = tmp_path / "world.yaml"
+    w.write_text("seed: 1\n")
+    proc = subprocess.Popen([str(EXE), "sim", "--world", str(w), "--no-camera", "--out", f"udpout:127.0.0.1:{free_port()}"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 30
+        line = ""
+        while "Ctrl-C to stop" not in line and time.monotonic() < deadline:  # running, handler installed
+            line = proc.stderr.readline()
+        assert "Ctrl-C to stop" in line
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err
+    assert out.startswith("sim stopped at t=")
