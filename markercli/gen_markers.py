@@ -135,6 +135,17 @@ def check_positive(value: float, what: str) -> float:
     return float(value)
 
 
+#: PDF viewers and printers handle pages up to 200 in (14400 pt, the PDF 1.7 implementation limit)
+MAX_PDF_PAGE_MM = 200 * 25.4
+
+
+def check_pdf_page(width_mm: float, height_mm: float) -> None:
+    """InputError if a PDF page would be larger than PDF allows (reportlab overflows far beyond)."""
+    if max(width_mm, height_mm) > MAX_PDF_PAGE_MM:
+        raise InputError(f"a {width_mm:.6g} x {height_mm:.6g} mm page is larger than PDF allows "
+                         f"({MAX_PDF_PAGE_MM:.0f} mm, 200 in): make it smaller, or write .svg")
+
+
 def check_suffix(path: str | os.PathLike) -> str:
     """The output format ('.pdf', '.svg', '.png') from a file name, or InputError."""
     suffix = Path(path).suffix.lower()
@@ -532,6 +543,8 @@ def write_pdf(pages: list[Page], path: str | os.PathLike, title: str = "markercl
     there are no hairline seams between neighbouring modules."""
     from reportlab.pdfgen import canvas
 
+    for pg in pages:
+        check_pdf_page(pg.width_mm, pg.height_mm)
     k = 72.0 / 25.4                      # mm -> pt
     c = canvas.Canvas(str(path), pagesize=(pages[0].width_mm * k, pages[0].height_mm * k), invariant=1)
     c.setTitle(title)

@@ -103,6 +103,8 @@ def test_custom_dictionary_file_is_named_relative_to_the_yaml(here, run_cli, dat
     (["marker", "--id", "1", "--size-mm", "50", "-o", "m.jpg"], ["unknown output format"]),
     (["marker", "--id", "1", "--size-mm", "50", "-o", "m.png", "--dpi", "-3"], ["--dpi"]),
     (["marker", "--id", "1", "--size-mm", "0.01", "-o", "m.png"], ["0.015 px", "--dpi 20321"]),
+    (["marker", "--id", "1", "--size-mm", "1e308", "-o", "m.pdf"], ["larger than PDF allows", ".svg"]),
+    (["chessboard", "--square-mm", "1000", "-o", "b.pdf"], ["12000 x 9008 mm page is larger than PDF allows"]),
     (["chessboard", "--square-mm", "0"], ["--square-mm"]),
     (["chessboard", "--cols", "1"], ["--cols"]),
     (["chessboard", "--square-mm", "40", "--page", "letter"], ["letter"]),
