@@ -51,6 +51,7 @@ CUT_OFFSET_MM = 1.0          # cut marks start this far from a cell's corner
 CUT_LENGTH_MM = 3.0
 CUT_WIDTH_MM = 0.2
 MAX_PIXELS = 200_000_000     # refuse absurd PNG sizes (--dpi typos)
+MAX_BOARD_SQUARES = 100      # per side of a chessboard (inner corners) or ChArUco board (squares)
 
 
 # ---------------------------------------------------------------------------
@@ -435,6 +436,8 @@ def chessboard_page(cols: int, rows: int, square_mm: float, page: str | None = N
     for v, name in ((cols, "--cols"), (rows, "--rows")):
         if int(v) != v or v < 2:
             raise InputError(f"{name} must be a whole number of inner corners, at least 2, got {v}")
+        if v > MAX_BOARD_SQUARES:  # a 3000 x 3000 board took minutes, and no detector finds such a board
+            raise InputError(f"{name} {v} is more than a calibration board can use: at most {MAX_BOARD_SQUARES}")
     page = check_page(page)
     nx, ny = int(cols) + 1, int(rows) + 1
     rects = [Rect(i * square_mm, j * square_mm, square_mm, square_mm)
@@ -453,6 +456,8 @@ def charuco_board(squares_x: int, squares_y: int, square_mm: float, marker_mm: f
     for v, name in ((squares_x, "--squares-x"), (squares_y, "--squares-y")):
         if int(v) != v or v < 2:
             raise InputError(f"{name} must be a whole number of squares, at least 2, got {v}")
+        if v > MAX_BOARD_SQUARES:
+            raise InputError(f"{name} {v} is more than a calibration board can use: at most {MAX_BOARD_SQUARES}")
     if marker_mm >= square_mm:
         raise InputError(f"--marker-mm ({marker_mm:g}) must be smaller than --square-mm ({square_mm:g})")
     need = (int(squares_x) * int(squares_y)) // 2

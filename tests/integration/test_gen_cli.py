@@ -107,6 +107,8 @@ def test_custom_dictionary_file_is_named_relative_to_the_yaml(here, run_cli, dat
     (["chessboard", "--square-mm", "1000", "-o", "b.pdf"], ["12000 x 9008 mm page is larger than PDF allows"]),
     (["chessboard", "--square-mm", "0"], ["--square-mm"]),
     (["chessboard", "--cols", "1"], ["--cols"]),
+    (["chessboard", "--cols", "3000", "--rows", "3000", "--square-mm", "1"], ["--cols 3000", "at most 100"]),
+    (["charuco", "--squares-x", "7", "--squares-y", "101"], ["--squares-y 101", "at most 100"]),
     (["chessboard", "--square-mm", "40", "--page", "letter"], ["letter"]),
     (["charuco", "--square-mm", "30", "--marker-mm", "30"], ["smaller"]),
     (["charuco", "--squares-x", "11", "--squares-y", "11", "-d", "DICT_4X4_50"], ["needs 60 markers"]),
