@@ -793,7 +793,10 @@ def calibrate(
         obj, img = found
         views.append(View(item.source, obj, img, item.path, item.frame, detector.edge_width(item.gray, img)))
     if n_frames == 0:
-        lines = ["no readable images in the inputs"] + [f"  {r.source}: {r.reason}" for r in rejected[:10]]
+        unreadable = all(r.reason.startswith("skipped") for r in rejected)
+        head = "no readable images in the inputs" if unreadable else \
+            f"no usable images in the inputs: all {len(rejected)} were rejected"
+        lines = [head] + [f"  {r.source}: {r.reason}" for r in rejected[:10]]
         raise InputError("\n".join(lines))
     if len(sizes) > 1:
         main_size = max(sizes, key=lambda k: len(sizes[k]))

@@ -318,3 +318,12 @@ def test_unwritable_outputs_are_refused_before_the_work(run_cli, tmp_path, monke
         assert r.err_lines[-1] == f"error: cannot write {blocked}: afile is a file, not a folder"
         assert "views used" not in r.out and not (tmp_path / "c.yaml").exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]
+
+
+def test_all_images_too_blurred_is_not_called_unreadable(run_cli, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    r = run_cli("calibrate", str(DATA / "left0[1-3].jpg"), *CHESS_ARGS, "--min-sharpness", "1e12")
+    assert r.code == 2 and not (tmp_path / "camera.yaml").exists()
+    errors = [ln for ln in r.err_lines if ln.startswith("error:")]
+    assert errors[0] == "error: no usable images in the inputs: all 3 were rejected"
+    assert "too blurred (sharpness" in errors[1]
