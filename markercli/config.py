@@ -647,12 +647,12 @@ class WorldConfig(Strict):
     distractors: list[Distractor] = []
     wind: WindSpec = WindSpec()
     gps_noise_m: float = Field(0.0, ge=0, le=20)
-    seed: int = 0
+    seed: int = Field(0, ge=0)
     ground_texture: Literal["grass", "checker", "plain"] = "grass"
     renderer: Literal["fast", "tiny"] = "fast"
     camera_hfov_deg: float = Field(60.0, gt=1, lt=179)
-    camera_width: int = Field(640, gt=0)
-    camera_height: int = Field(480, gt=0)
+    camera_width: int = Field(640, gt=0, le=8192)   # rendered every frame: 8K is plenty
+    camera_height: int = Field(480, gt=0, le=8192)
     camera_rate_hz: float = Field(10.0, gt=0, le=120)
     camera_distortion: list[float] = [0.0, 0.0, 0.0, 0.0, 0.0]
     sim: SimSpec = SimSpec()

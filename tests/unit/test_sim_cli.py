@@ -38,6 +38,17 @@ def test_bad_options_exit_2(tmp_path, capsys):
     assert main(["sim", "--world", str(tmp_path / "missing.yaml")]) == 2
 
 
+def test_world_values_that_crashed_are_one_line_per_field(tmp_path, capsys):
+    """A 100000 x 100000 camera (MemoryError) and a negative seed (numpy ValueError) were tracebacks."""
+    w = tmp_path / "world.yaml"
+    w.write_text("seed: -1\ncamera_width: 100000\ncamera_height: 100000\n")
+    assert main(["sim", "--world", str(w), "--duration-s", "0.5"]) == 2
+    assert [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("error")] == [
+        f"error: {w}: seed: Input should be greater than or equal to 0",
+        f"error: {w}: camera_width: Input should be less than or equal to 8192",
+        f"error: {w}: camera_height: Input should be less than or equal to 8192"]
+
+
 def test_bad_address_or_port_in_use_is_one_line_exit_2(tmp_path, capsys):
     w = tmp_path / "world.yaml"
     w.write_text("seed: 1\n")
