@@ -816,14 +816,6 @@ def fly(
         raise typer.Exit(1)
 
 
-def _free_udp_port() -> int:
-    import socket
-
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _fly_run(project, sitl, mission_p, world_p, camera_p, markers_p, vehicle_p, camera_source, log_dir,
              speedup, land, packet_loss, flymod):
     import signal
@@ -901,26 +893,24 @@ def _fly_run(project, sitl, mission_p, world_p, camera_p, markers_p, vehicle_p, 
             cam_model = given_cam
         cam = given_cam or cam_model
         cam.check_image_size(cam_model.width, cam_model.height, "the simulator's camera")
-        if embedded:
-            from sim.runner import EmbeddedSim
+        if not embedded and source == "sim":
+            from sim.camera import SimCamera
 
-            port = _free_udp_port()
-            link_conn = f"udpin:127.0.0.1:{port}"
-            sim = EmbeddedSim(wcfg, vcfg, connection=f"udpout:127.0.0.1:{port}", speedup=scale,
-                              packet_loss=packet_loss, camera=True)
-        else:
-            link_conn = sitl
-            if source == "sim":
-                from sim.camera import SimCamera
-
-                simcam = SimCamera(wcfg, vcfg)
+            simcam = SimCamera(wcfg, vcfg)
         det = MarkerDetector(mk, cam, vcfg)
         if source not in ("embedded", "sim"):
             # opened (and its frame size checked) before anything is written or bound
             frames_src = flymod.VideoFrames(source, cam, lambda: link.now() if link is not None else 0.0)
         log = FlightLog(folder)
-        link = VehicleLink(link_conn, tlog_path=log.tlog_part, time_scale=scale,
+        # embedded: listen on a port the OS picks (no race for a "free" port), then point the sim at it
+        link = VehicleLink("udpin:127.0.0.1:0" if embedded else sitl, tlog_path=log.tlog_part, time_scale=scale,
                            link_timeout_s=mcfg.link_timeout_s, log=lambda s: None)
+        if embedded:
+            from sim.runner import EmbeddedSim
+
+            port = link.conn.port.getsockname()[1]
+            sim = EmbeddedSim(wcfg, vcfg, connection=f"udpout:127.0.0.1:{port}", speedup=scale,
+                              packet_loss=packet_loss, camera=True)
         truth = truth_markers = None
         if embedded:
             frames_src = flymod.CallbackFrames(sim.latest_frame, cam)
