@@ -93,8 +93,8 @@ def run_one(seed: int, speedup: float, folder: Path) -> dict:
     wp.write_text(yaml.safe_dump(w))
     log = folder / f"flight_{seed}"
     t0 = time.monotonic()
-    buf = io.StringIO()
-    with redirect_stdout(buf), redirect_stderr(io.StringIO()):
+    buf, ebuf = io.StringIO(), io.StringIO()
+    with redirect_stdout(buf), redirect_stderr(ebuf):
         rc = main(["fly", "--world", str(wp), "--log-dir", str(log), "--speedup", str(speedup)])
     wall = time.monotonic() - t0
     row = {"seed": seed, "rc": rc, "wall_s": wall, "marker": w["markers"][0], "wind": w["wind"],
@@ -107,7 +107,7 @@ def run_one(seed: int, speedup: float, folder: Path) -> dict:
                    horizontal_error_m=tr.get("horizontal_error_m"), yaw_error_deg=tr.get("yaw_error_deg"),
                    estimate_error_m=tr.get("estimate_error_m"), final_state=s["final_state"])
     else:
-        row.update(success=False, reason=buf.getvalue().strip()[-300:])
+        row.update(success=False, reason=(buf.getvalue() + ebuf.getvalue()).strip()[-300:])
     return row
 
 
