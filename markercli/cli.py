@@ -108,6 +108,10 @@ def _default_map(group, project: Project) -> dict:
     return dmap
 
 
+#: set by main() when the arguments ask for --help
+_help_requested = False
+
+
 def _version(value: bool) -> None:
     if value:
         out.print(f"markercli {__version__}")
@@ -131,9 +135,15 @@ def _root(
     Config files are looked up as flag > markercli.yaml entry > ./camera.yaml,
     ./markers.yaml, ./target.yaml, ./vehicle.yaml, ./mission.yaml, ./world.yaml.
     """
-    project = load_project(config)
+    try:
+        project = load_project(config)
+        default_map = _default_map(ctx.command, project)
+    except ConfigError:
+        if not _help_requested:
+            raise
+        project, default_map = Project(root=Path.cwd()), {}  # --help works even with a broken markercli.yaml
     ctx.obj = project
-    ctx.default_map = _default_map(ctx.command, project)
+    ctx.default_map = default_map
 
 
 # ---------------------------------------------------------------------------
@@ -968,10 +978,12 @@ def main(argv: list[str] | None = None) -> int:
     from typer._click.exceptions import ClickException, NoArgsIsHelpError
     from typer.exceptions import Abort
 
+    global _help_requested
+    args = list(argv if argv is not None else sys.argv[1:])
+    _help_requested = any(a in ("-h", "--help") for a in (args[:args.index("--")] if "--" in args else args))
     command = typer.main.get_command(app)
     try:
-        rv = command.main(args=argv if argv is not None else sys.argv[1:], prog_name="markercli",
-                          standalone_mode=False)
+        rv = command.main(args=args, prog_name="markercli", standalone_mode=False)
         return rv if isinstance(rv, int) else 0
     except NoArgsIsHelpError as exc:  # the help has been printed already
         return exc.exit_code

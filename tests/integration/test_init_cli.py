@@ -170,3 +170,13 @@ def test_help_lists_the_commands_in_workflow_order(run_cli):
     listed = [ln.split()[1] for ln in r.out.splitlines() if ln.startswith("│ ") and len(ln.split()) > 2]
     listed = [n for n in listed if n in ("init", "gen", "calibrate", "detect", "geolocate", "sim", "fly")]
     assert listed == ["init", "gen", "calibrate", "detect", "geolocate", "sim", "fly"], r.out
+
+
+def test_help_works_even_with_a_broken_project_file(here, run_cli):
+    """The project file is read before any subcommand: a typo in it made every `--help` fail too."""
+    (here / "markercli.yaml").write_text("camrea: cams/gopro.yaml\n")
+    for args in (["detect", "--help"], ["calibrate", "run", "-h"], ["--help"]):
+        r = run_cli(*args)
+        assert r.code == 0 and "Usage: markercli" in r.out, (args, r.err)
+    r = run_cli("detect", "x.jpg")
+    assert r.code == 2 and r.err_lines == [f"error: {here / 'markercli.yaml'}: camrea: unknown key (check the spelling)"]
