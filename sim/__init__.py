@@ -9,28 +9,29 @@
 - :mod:`sim.camera`, :mod:`sim.world`: the rendered camera and its scene.
 """
 
-import contextlib as _contextlib
 import os as _os
 import sys as _sys
 
 
 def _import_pybullet_quietly() -> None:
-    """Import pybullet once with stderr silenced: its C module prints a
-    "pybullet build time" line on import, noise in every command's output."""
+    """Import pybullet with stderr pointed at /dev/null: its C module prints a
+    "pybullet build time" banner to stderr on import, noise in every
+    command's output. Runs once, when `sim` is imported."""
     if "pybullet" in _sys.modules:
         return
     try:
         fd = _sys.stderr.fileno()
     except (AttributeError, OSError, ValueError):  # stderr replaced (pytest capture, IDEs)
-        import pybullet  # noqa: F401
         return
     _sys.stderr.flush()
     saved = _os.dup(fd)
     try:
         with open(_os.devnull, "w") as devnull:
             _os.dup2(devnull.fileno(), fd)
-            with _contextlib.suppress(ImportError):
+            try:
                 import pybullet  # noqa: F401
+            except ImportError:  # reported where pybullet is used
+                pass
     finally:
         _os.dup2(saved, fd)
         _os.close(saved)
