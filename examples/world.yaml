@@ -16,15 +16,16 @@ home:
 # as wide as the printed sheet (marker + white border). 0 = on the ground.
 # Relative to the search square (corners at +/-4 m N/E of home; markercli's
 # square plan flies WP1 (4, 4), WP2 (-4, 4), WP3 (-4, -4), WP4 (4, -4), WP5 = WP1):
-# marker 7 is 1.5 m outside the north edge (N = +4), 1.5 m west of the
-# north-east corner. From 4 m the camera sees about 4.6 m x 3.5 m of ground
-# (60 deg x 47 deg), so it comes into view at the square's north-east corner.
+# marker 7 lies 1 m outside the east edge (E = +4), 1 m north of WP2, as in the
+# thesis's Fig. 5.1, where the drone finds it as it reaches waypoint 2. From
+# 4 m the camera sees about 4.6 m x 3.5 m of ground (60 deg x 47 deg), so the
+# marker comes into view on the leg from WP1 to WP2.
 markers:
   - id: 7
     dictionary: DICT_6X6_250
     size_m: 0.4
-    north_m: 5.5
-    east_m: 2.5
+    north_m: -3.0
+    east_m: 5.0
     yaw_deg: 30.0
     on_box_m: 0.2
 

@@ -115,7 +115,7 @@ def test_world_markers():
     mk = markers_from_world(w)
     assert mk.dictionary == "DICT_6X6_250" and mk.size_of(7) == pytest.approx(0.4) and mk.is_wanted(7)
     tm = truth_markers_of(w)
-    assert tm[0].marker_id == 7 and tm[0].north_m == pytest.approx(5.5)
+    assert tm[0].marker_id == 7 and tm[0].north_m == pytest.approx(-3.0)
 
 
 def test_flight_log_outputs(tmp_path):
