@@ -957,7 +957,10 @@ def _fly_run(project, sitl, mission_p, world_p, camera_p, markers_p, vehicle_p, 
         if link is not None:
             link.close()
         if log is not None:
-            log.close()
+            if link is None:  # the link never opened: no flight, leave no empty log behind
+                log.discard()
+            else:
+                log.close()
         if sim is not None:
             sim.stop()
         if simcam is not None:

@@ -87,6 +87,8 @@ class FlightLog:
             raise InputError(f"{self.dir}: --log-dir is a file, expected a folder")
         if (self.dir / "summary.json").exists():
             raise InputError(f"{self.dir}: already holds a flight (summary.json); choose another --log-dir")
+        # folders this log creates (the log folder and missing parents), removed again by discard()
+        self._made_dirs = [d for d in (self.dir, *self.dir.parents) if not d.exists()]
         try:
             self.dir.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
@@ -114,6 +116,22 @@ class FlightLog:
             s.close()
         if self.tlog_part.exists():
             os.replace(self.tlog_part, self.tlog_path)
+
+    def discard(self) -> None:
+        """Remove what this log wrote (a flight that never started: the link did
+        not open), and its folder if this log made it and it is now empty."""
+        if self.closed:
+            return
+        self.closed = True
+        for s in (self.telemetry, self.detections, self.events):
+            s.f.close()
+            s.part.unlink(missing_ok=True)
+        self.tlog_part.unlink(missing_ok=True)
+        for d in self._made_dirs:  # innermost first
+            try:
+                d.rmdir()
+            except OSError:  # not empty: something else is in it
+                break
 
     def write_summary(self, summary: dict) -> Path:
         return atomic_write_text(self.summary_path, json.dumps(_clean(summary), indent=2) + "\n")

@@ -32,7 +32,7 @@ from typing import Any, Callable
 
 from pymavlink import mavutil
 
-from markercli.errors import LinkError, MissionError
+from markercli.errors import InputError, LinkError, MissionError
 
 mavlink = mavutil.mavlink
 
@@ -158,7 +158,8 @@ class VehicleLink:
                                                    source_component=mavlink.MAV_COMP_ID_MISSIONPLANNER,
                                                    autoreconnect=True)
         except Exception as exc:  # pymavlink raises bare OSError/serial errors/ValueError
-            raise LinkError(f"cannot open MAVLink connection '{connection}': {exc}") from exc
+            # a connection string that does not parse, or a port or device that cannot be opened
+            raise InputError(f"cannot open MAVLink connection '{connection}': {exc}") from exc
         self._tlog = None
         if tlog_path is not None:
             # our own writer: pymavlink's logfile option is skipped by its UDP reader

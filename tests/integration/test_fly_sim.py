@@ -491,3 +491,11 @@ def test_wind_and_gps_noise(tmp_path):
     assert s["truth"]["horizontal_error_m"] <= 0.2 and abs(s["truth"]["yaw_error_deg"]) <= 4.0, s["truth"]
     # the GPS error shows: the estimate (in the vehicle's GPS frame) is off, the camera still centres it
     assert s["truth"]["estimate_error_m"] > 0.05
+
+
+def test_bad_connection_string_is_bad_input_and_leaves_no_log(tmp_path, monkeypatch):
+    from markercli.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["fly", "--sitl", "udpout:nonsense"]) == 2
+    assert not (tmp_path / "flights").exists()
