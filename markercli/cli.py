@@ -832,7 +832,7 @@ def _fly_run(project, sitl, mission_p, world_p, camera_p, markers_p, vehicle_p, 
     import threading
 
     from markercli.config import (MissionConfig, VehicleConfig, WorldConfig, load_camera, load_markers,
-                                  load_mission, load_vehicle, load_world, parse_model, read_yaml)
+                                  load_mission, load_vehicle, load_world, parse_model)
     from markercli.detect import MarkerDetector
     from markercli.flight_log import FlightLog, default_log_dir
     from markercli.mavlink_link import VehicleLink

@@ -40,7 +40,7 @@ from typing import Any, Callable, Protocol
 import numpy as np
 
 from markercli import frames, geodesy
-from markercli.config import Camera, MarkersConfig, MissionConfig, VehicleConfig
+from markercli.config import Camera, MarkersConfig, MissionConfig
 from markercli.errors import InputError, LinkError, MarkercliError, MissionError
 from markercli.flight_log import FlightLog
 from markercli.geolocate import geolocate_offset
@@ -739,7 +739,7 @@ class FlyMission:
             if not self.align():
                 continue
             if self.land:
-                self.transition("LAND", f"landing on the marker with LANDING_TARGET")
+                self.transition("LAND", "landing on the marker with LANDING_TARGET")
                 return self.do_land()
             self.transition("DESCEND", f"descending to {self.m.final_altitude_m:g} m")
             if not self.approach_visual(self.m.final_altitude_m, "DESCEND"):
@@ -860,9 +860,8 @@ class FlyMission:
                     and abs(alt_cmd - last_target[2]) < 0.05 and self.now() - t_cmd < RESEND_S:
                 continue
             n, e = self.ne_of(tel)
-            c, s_ = math.cos(tel.yaw_rad), math.sin(tel.yaw_rad)
             dn, de = mn - n, me - e
-            fwd, right = c * dn + s_ * de, -s_ * dn + c * de
+            fwd, right, _ = frames.level_from_ned([dn, de, 0.0], tel.yaw_rad)
             h = math.hypot(fwd, right)
             if h > self.m.max_step_m:
                 fwd, right = fwd * self.m.max_step_m / h, right * self.m.max_step_m / h

@@ -279,6 +279,13 @@ def attitude_from_R_ned_body(R_ned_body: ArrayLike) -> tuple[float, float, float
     return roll, pitch, yaw
 
 
+def level_from_ned(v_ned: ArrayLike, yaw_rad: float) -> NDArray[np.float64]:
+    """Vector(s) (..., 3) from NED into the heading-aligned level frame
+    (x forward-horizontal, y right-horizontal, z down) of a vehicle whose
+    heading is `yaw_rad` (clockwise from north)."""
+    return np.asarray(v_ned, dtype=float) @ rot_z(yaw_rad)
+
+
 def R_level_body_from_attitude(roll_rad: float, pitch_rad: float) -> Mat3:
     """Maps body (FRD) vectors into the heading-aligned level frame.
 

@@ -32,6 +32,7 @@ from typing import Any, Callable
 
 from pymavlink import mavutil
 
+from markercli import frames
 from markercli.errors import InputError, LinkError, MissionError
 
 mavlink = mavutil.mavlink
@@ -435,7 +436,7 @@ class VehicleLink:
 
         a0, a1, fa = a
         g0, g1, fg = g
-        dyaw = math.atan2(math.sin(a1.yaw - a0.yaw), math.cos(a1.yaw - a0.yaw))
+        dyaw = frames.wrap_pi(a1.yaw - a0.yaw)
         return Telemetry(
             time_s=time_s, lat_deg=lerp(g0.lat, g1.lat, fg) * 1e-7, lon_deg=lerp(g0.lon, g1.lon, fg) * 1e-7,
             alt_amsl_m=lerp(g0.alt, g1.alt, fg) / 1000.0, rel_alt_m=lerp(g0.relative_alt, g1.relative_alt, fg) / 1000.0,

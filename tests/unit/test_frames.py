@@ -426,3 +426,12 @@ def test_rvec_matches_scipy():
         else:
             assert np.allclose(a, b, atol=1e-12, rtol=1e-9)
         assert F.R_from_rvec(a) == pytest.approx(R, abs=1e-9)
+
+
+@given(st.floats(-math.pi, math.pi), st.floats(-50, 50), st.floats(-50, 50))
+@settings(derandomize=True, max_examples=100)
+def test_level_from_ned_matches_body_offset_of_a_level_vehicle(yaw, north, east):
+    # for a level vehicle the level frame is the body frame: R_level_ned = R_body_ned
+    v = F.level_from_ned([north, east, 1.5], yaw)
+    expected = F.R_ned_body_from_attitude(0.0, 0.0, yaw).T @ np.array([north, east, 1.5])
+    np.testing.assert_allclose(v, expected, atol=1e-9)
