@@ -51,18 +51,30 @@ def write_image(path: str | Path, image: np.ndarray) -> Path:
     return p
 
 
-def annotation_path(out: str | Path, source: str, index: int, single: bool, video: bool) -> Path:
+def annotation_path(out: str | Path, source: str, index: int, single: bool, video: bool,
+                    taken: dict[Path, str] | None = None) -> Path:
     """Where the annotated image of frame `index` of `source` goes: `out` itself
     when it names an image file and the run has a single still image, else a
     file in the folder `out`: `<stem>.png` for a still, `<stem>_<index>.png`
-    (6 digits) for a frame of a video, camera or stream."""
+    (6 digits) for a frame of a video, camera or stream.
+
+    `taken` (path -> source it was given to) keeps two inputs with the same
+    stem (photos/a.jpg, flight/a.png) from overwriting each other's output:
+    the later one gets `<stem>_2.png`, `<stem>_3.png`, ..."""
     o = Path(out)
     if single and not video and o.suffix.lower() in _IMAGE_OUT:
         return o
     stem = Path(source).stem if Path(source).name else "input"
     if source.isdigit() or "://" in source:
         stem = "camera" + "".join(ch if ch.isalnum() else "_" for ch in source)
-    return o / (f"{stem}_{index:06d}.png" if video else f"{stem}.png")
+    path = o / (f"{stem}_{index:06d}.png" if video else f"{stem}.png")
+    if taken is not None:
+        n = 2
+        while taken.get(path, source) != source:
+            path = o / (f"{stem}_{n}_{index:06d}.png" if video else f"{stem}_{n}.png")
+            n += 1
+        taken[path] = source
+    return path
 
 
 #: suffixes that make `--annotate OUT` one image file (for a single still) rather than a folder

@@ -239,12 +239,15 @@ def gen_charuco_cmd(
     page: Annotated[Optional[str], typer.Option("--page", help=_GEN_BOARD_PAGE_HELP)] = None,
     dpi: Annotated[float, typer.Option("--dpi", help=_GEN_DPI_HELP)] = 300.0,
     label: Annotated[bool, typer.Option("--label/--no-label", help=_GEN_LABEL_HELP)] = True,
+    legacy: Annotated[bool, typer.Option("--legacy/--no-legacy", help="The pre-OpenCV-4.6 layout (as OpenCV < 4.6 "
+                                         "and calib.io print it; differs only for an even --squares-y); the YAML "
+                                         "says legacy_pattern: true.")] = False,
 ) -> None:
     """A ChArUco board laid out exactly as cv2.aruco.CharucoBoard (markers from id 0)."""
     from markercli import gen_markers
 
     result = gen_markers.gen_charuco(squares_x, squares_y, square_mm, marker_mm, dictionary, output,
-                                     page=page, dpi=dpi, label=label)
+                                     page=page, dpi=dpi, label=label, legacy=legacy)
     out.print(gen_markers.describe(result), markup=False)
 
 
@@ -437,9 +440,10 @@ def calibrate_run(
         s.add_row(name, f"{val:.6f}", f"{sd:.6f}")
     s.add_row("views used / rejected", f"{len(sol.views)} / {len(run.rejected)}", "")
     out.print(s)
-    if run.legacy_charuco:
+    if run.legacy_charuco and not getattr(tgt, "legacy_pattern", False):
         err.print("note: the ChArUco board uses the pre-OpenCV-4.6 layout (even number of rows, as made by "
-                  "OpenCV < 4.6 or calib.io); detected with setLegacyPattern(True)")
+                  "OpenCV < 4.6 or calib.io); detected with setLegacyPattern(True); put legacy_pattern: true "
+                  "in the target file to say so")
     for w in run.coverage.warnings:
         err.print(f"[yellow]warning:[/] {w}", markup=True)
     if report is not None:
@@ -569,6 +573,7 @@ def detect(
         err.print("note: no camera calibration (--camera): ids and corners only; pose needs a calibration")
     n_frames = n_dets = 0
     last_source = None
+    annotated: dict = {}  # output path -> input it was written for
     for frame in source:
         if frame.source != last_source:
             det.reset_tracking()
@@ -579,7 +584,8 @@ def detect(
         n_frames += 1
         n_dets += len(dets)
         if annotate is not None:
-            write_image(annotation_path(annotate, frame.source, frame.index, single, frame.t_s is not None),
+            write_image(annotation_path(annotate, frame.source, frame.index, single, frame.t_s is not None,
+                                        annotated),
                         draw_detections(frame.image, dets, cam))
         if json_out:
             out.print(_json.dumps({"source": frame.source, "frame": frame.index, "t_s": frame.t_s,
@@ -755,10 +761,10 @@ def sim_command(
 
     old_term = signal.signal(signal.SIGTERM, _terminate) if threading.current_thread() is threading.main_thread() \
         else None
-    err.print(f"markercli sim: {connection} (Ctrl-C to stop)")
     try:
         es = serve(world_cfg, vehicle_cfg, connection, speedup, packet_loss, not no_camera, record,
-                   duration_s, status)
+                   duration_s, status,
+                   on_start=lambda: err.print(f"markercli sim: {connection} (Ctrl-C to stop)", markup=False))
     finally:
         if old_term is not None:
             signal.signal(signal.SIGTERM, old_term)

@@ -326,9 +326,12 @@ class EmbeddedSim:
 
 def serve(world: WorldConfig, vehicle: VehicleConfig | None, connection: str, speedup: float = 1.0,
           packet_loss: float = 0.0, camera: bool = True, record_dir: Path | None = None,
-          duration_s: float | None = None, status=None, status_every_s: float = 5.0) -> EmbeddedSim:
+          duration_s: float | None = None, status=None, status_every_s: float = 5.0,
+          on_start=None) -> EmbeddedSim:
     """Run the simulator until `duration_s` of sim time (None: until Ctrl-C).
 
+    `on_start()` is called once the endpoint is open and the simulation runs
+    (so a bad address is reported before any "running" message).
     `status(sim)` is called every `status_every_s` wall seconds. Returns the
     stopped EmbeddedSim (for its figures). KeyboardInterrupt stops it cleanly.
     """
@@ -336,6 +339,8 @@ def serve(world: WorldConfig, vehicle: VehicleConfig | None, connection: str, sp
     es.stop_at_s = duration_s
     try:
         es.start()
+        if on_start is not None:
+            on_start()
         last = time.monotonic()
         while es.running:
             time.sleep(0.02)

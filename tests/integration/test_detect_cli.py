@@ -333,3 +333,19 @@ def test_infinite_or_nan_numbers_in_config_files_are_refused(capsys, tmp_path):
                                                              f"error: {mk}: sizes_m[3]: Input should be a finite number"]
     code, out, err = run(capsys, "detect", PHOTO, "--markers", MK_SINGLE, "--vehicle", veh)
     assert code == 2 and err.strip().splitlines() == [f"error: {veh}: mount.pitch_deg: Input should be a finite number"]
+
+
+def test_annotate_inputs_with_the_same_name_do_not_overwrite(capsys, tmp_path):
+    (tmp_path / "photos").mkdir()
+    (tmp_path / "flight").mkdir()
+    shutil.copy(PHOTO, tmp_path / "photos" / "a.jpg")
+    img = cv2.imread(str(PHOTO))
+    cv2.imwrite(str(tmp_path / "flight" / "a.png"), cv2.flip(img, 1))  # another picture, the same stem
+    out_dir = tmp_path / "annotated"
+    code, out, err = run(capsys, "detect", tmp_path / "photos" / "a.jpg", tmp_path / "flight" / "a.png",
+                         "--markers", MK_SINGLE, "--annotate", out_dir)
+    assert code == 0, err
+    names = sorted(p.name for p in out_dir.iterdir())
+    assert names == ["a.png", "a_2.png"]
+    first, second = (cv2.imread(str(out_dir / n)) for n in names)
+    assert np.count_nonzero(first != second) > 1000  # two different pictures, neither overwritten

@@ -148,3 +148,12 @@ def test_sigterm_stops_like_ctrl_c_with_the_summary(tmp_path):
             proc.wait()
     assert proc.returncode == 0, err
     assert out.startswith("sim stopped at t=")
+
+
+def test_bad_address_prints_no_running_message(tmp_path, capsys):
+    w = tmp_path / "world.yaml"
+    w.write_text("seed: 1\n")
+    assert main(["sim", "--world", str(w), "--duration-s", "0.5", "--no-camera",
+                 "--listen", "udpin:192.0.2.1:14550"]) == 2
+    err = capsys.readouterr().err
+    assert "Ctrl-C to stop" not in err and err.strip().splitlines()[-1].startswith("error:")
