@@ -372,6 +372,9 @@ class CharucoBoardSpec(Strict):
     square_size_m: PositiveFloat
     marker_size_m: PositiveFloat
     first_id: int = Field(0, ge=0)
+    #: True: the pre-OpenCV-4.6 layout of boards with an even number of rows (OpenCV < 4.6,
+    #: calib.io prints; ``CharucoBoard.setLegacyPattern(True)``). No effect for an odd number.
+    legacy_pattern: bool = False
 
     @model_validator(mode="after")
     def _fits(self) -> CharucoBoardSpec:
@@ -446,6 +449,10 @@ class CharucoTarget(Strict):
     square_size_m: PositiveFloat
     marker_size_m: PositiveFloat
     dictionary: str = "DICT_5X5_100"
+    #: True: the pre-OpenCV-4.6 layout of boards with an even number of rows (OpenCV < 4.6,
+    #: calib.io prints; ``CharucoBoard.setLegacyPattern(True)``). False: OpenCV >= 4.6's layout,
+    #: and calibrate still tries the legacy one when markers show but no corners do.
+    legacy_pattern: bool = False
 
     _check_dictionary = field_validator("dictionary")(lambda cls, v: _dictionary_name(v))
 
@@ -469,7 +476,12 @@ Target = ChessboardTarget | CharucoTarget
 
 
 def load_target(path: str | Path) -> Target:
-    return load_model(TargetFile, path, "target").target
+    data = read_yaml(path, "target")
+    if isinstance(data, dict) and "target" not in data and "kind" in data:
+        # the pattern's keys at the top level: the usual slip, say how to fix it
+        raise ConfigError(f"{path}: the pattern's keys ({', '.join(map(str, data))}) must sit under 'target:' "
+                          "(see examples/target.yaml)")
+    return parse_model(TargetFile, data, str(path)).target
 
 
 # ---------------------------------------------------------------------------

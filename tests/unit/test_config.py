@@ -221,7 +221,8 @@ def test_bad_camera_one_line_per_problem(tmp_path):
     (config.load_target, "target: {kind: chessboard, cols: 9, rows: 6}\n", "target.chessboard.square_size_m", ["missing"]),
     (config.load_target, "target: {kind: charuco, squares_x: 5, squares_y: 7, square_size_m: 0.02, marker_size_m: 0.03}\n",
      "target.charuco", ["smaller than square_size_m"]),
-    (config.load_target, "kind: chessboard\n", "target", ["missing"]),
+    (config.load_target, "kind: chessboard\n", "the pattern's keys", ["under 'target:'"]),
+    (config.load_target, "cols: 9\n", "target", ["missing"]),
     (config.load_vehicle, "mount: {pitch_deg: -90}\nR_body_cam: [[1,0,0],[0,1,0],[0,0,1]]\n", "(top level)", ["not both"]),
     (config.load_vehicle, "R_body_cam: [[1,0,0],[0,1,0],[0,0,2]]\n", "(top level)", ["rotation"]),
     (config.load_vehicle, "mount: {pitch: -90}\n", "mount.pitch", ["unknown key"]),
@@ -328,3 +329,12 @@ def test_project_file_unknown_key(tmp_path):
     assert any("camrea: unknown key" in line for line in lines)
     assert any("defaults.gen marker" in line for line in lines)
     assert all(line.startswith(str(tmp_path / "markercli.yaml")) for line in lines)
+
+
+def test_target_keys_at_top_level_get_a_hint(tmp_path):
+    p = tmp_path / "target.yaml"
+    p.write_text("kind: chessboard\ncols: 9\nrows: 6\nsquare_size_m: 0.025\n")
+    with pytest.raises(ConfigError) as exc:
+        config.load_target(p)
+    assert exc.value.problems == [f"{p}: the pattern's keys (kind, cols, rows, square_size_m) must sit under "
+                                  "'target:' (see examples/target.yaml)"]
