@@ -321,7 +321,8 @@ def describe_target(target: Target) -> str:
     if isinstance(target, ChessboardTarget):
         return f"chessboard {target.cols}x{target.rows} inner corners, square {target.square_size_m * 1000:g} mm"
     return (f"ChArUco {target.squares_x}x{target.squares_y} squares, square {target.square_size_m * 1000:g} mm, "
-            f"marker {target.marker_size_m * 1000:g} mm, {target.dictionary}")
+            f"marker {target.marker_size_m * 1000:g} mm, {target.dictionary}"
+            f"{', legacy pattern' if target.legacy_pattern else ''}")
 
 
 def chessboard_object_points(cols: int, rows: int, square_m: float) -> np.ndarray:
@@ -332,10 +333,12 @@ def chessboard_object_points(cols: int, rows: int, square_m: float) -> np.ndarra
 
 
 def charuco_board(target: CharucoTarget) -> cv2.aruco.CharucoBoard:
-    """The cv2.aruco.CharucoBoard of a target (OpenCV >= 4.6 layout)."""
+    """The cv2.aruco.CharucoBoard of a target (OpenCV >= 4.6 layout unless target.legacy_pattern)."""
     d = dictionaries.get_dictionary(target.dictionary)
-    return cv2.aruco.CharucoBoard((target.squares_x, target.squares_y), target.square_size_m,
-                                  target.marker_size_m, d)
+    board = cv2.aruco.CharucoBoard((target.squares_x, target.squares_y), target.square_size_m,
+                                   target.marker_size_m, d)
+    board.setLegacyPattern(bool(target.legacy_pattern))
+    return board
 
 
 def _subpix_half_window(corners: np.ndarray, cols: int, rows: int) -> int:
@@ -369,7 +372,8 @@ class Detector:
             self.board = charuco_board(target)
             self.charuco = cv2.aruco.CharucoDetector(self.board)
         self.markers_seen = 0  # ChArUco: views with markers but too few corners (for the hint)
-        self.legacy = False  # ChArUco: switched to the pre-OpenCV-4.6 layout (found by trying it)
+        # ChArUco: the pre-OpenCV-4.6 layout, as the target says or found by trying it
+        self.legacy = isinstance(target, CharucoTarget) and target.legacy_pattern
 
     def detect(self, gray: np.ndarray) -> tuple[np.ndarray, np.ndarray] | str:
         """(object_points (N,3) float32, image_points (N,2) float32), or why not."""
@@ -424,8 +428,7 @@ class Detector:
         if n == 0 and n_markers >= 4 and not self.legacy and self.target.squares_y % 2 == 0:
             # Boards with an even number of rows made by OpenCV < 4.6 (or calib.io) put the
             # markers in the other squares: OpenCV then finds markers but no corners, silently.
-            legacy = charuco_board(self.target)
-            legacy.setLegacyPattern(True)
+            legacy = charuco_board(self.target.model_copy(update={"legacy_pattern": True}))
             legacy_detector = cv2.aruco.CharucoDetector(legacy)
             cc2, ci2, _mc2, _mi2 = legacy_detector.detectBoard(gray)
             if ci2 is not None and len(ci2) > 0:
@@ -683,7 +686,8 @@ class CalibrationRun:
         return CalibrationInfo(
             rms_px=round(sol.rms_px, 5),
             date=_dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat(),
-            target=self.target.model_dump(),
+            # a layout found by trying it is recorded as if the target had said it
+            target={**self.target.model_dump(), **({"legacy_pattern": True} if self.legacy_charuco else {})},
             model=ROS_MODEL_NAMES[sol.model],
             views_used=[v.source for v in sol.views],
             views_rejected=[RejectedView(source=r.source, reason=r.reason) for r in self.rejected],

@@ -181,6 +181,7 @@ def _board_of(spec: GridBoardSpec | CharucoBoardSpec, dictionary: cv2.aruco.Dict
         ids = np.arange(spec.first_id, spec.first_id + n, dtype=np.int32)
         board = cv2.aruco.CharucoBoard((spec.squares_x, spec.squares_y), spec.square_size_m, spec.marker_size_m,
                                        dictionary, ids)
+        board.setLegacyPattern(bool(spec.legacy_pattern))
         w, h = spec.squares_x * spec.square_size_m, spec.squares_y * spec.square_size_m
         charuco = cv2.aruco.CharucoDetector(board)
     if ids[-1] >= n_dict:

@@ -723,17 +723,20 @@ def gen_chessboard(cols: int, rows: int, square_mm: float, output: str | os.Path
 
 def gen_charuco(squares_x: int, squares_y: int, square_mm: float, marker_mm: float, dictionary: str,
                 output: str | os.PathLike, page: str | None = None, dpi: float = 300.0,
-                label: bool = True) -> GenResult:
-    """Write a ChArUco board and a target YAML beside it."""
+                label: bool = True, legacy: bool = False) -> GenResult:
+    """Write a ChArUco board and a target YAML beside it. `legacy`: the pre-OpenCV-4.6
+    layout (differs for an even number of rows), written as ``legacy_pattern: true``."""
     output = Path(output)
     check_suffix(output)
     dpi = check_positive(dpi, "--dpi")
     dictionary = dictionaries.canonical_name(dictionary)
-    pg = charuco_page(squares_x, squares_y, square_mm, marker_mm, dictionary, page, label)
+    pg = charuco_page(squares_x, squares_y, square_mm, marker_mm, dictionary, page, label, legacy)
     yaml_file = yaml_path_for(output)
     data = {"target": {"kind": "charuco", "squares_x": int(squares_x), "squares_y": int(squares_y),
                        "square_size_m": float(square_mm) / 1000.0, "marker_size_m": float(marker_mm) / 1000.0,
                        "dictionary": _dictionary_for_yaml(dictionary, yaml_file)}}
+    if legacy:
+        data["target"]["legacy_pattern"] = True
     text = config.dump_yaml(data, (
         f"target.yaml for {output.name}, written by `markercli gen charuco`.\n"
         "Measure a printed square and marker and correct the sizes if the printer\n"

@@ -327,3 +327,38 @@ def test_all_images_too_blurred_is_not_called_unreadable(run_cli, tmp_path, monk
     errors = [ln for ln in r.err_lines if ln.startswith("error:")]
     assert errors[0] == "error: no usable images in the inputs: all 3 were rejected"
     assert "too blurred (sharpness" in errors[1]
+
+
+def test_gen_charuco_legacy_board_calibrates_from_its_target_yaml(run_cli, tmp_path, monkeypatch):
+    """`gen charuco --legacy` (even rows, pre-OpenCV-4.6 layout) + its YAML (legacy_pattern: true):
+    calibrate uses the legacy layout directly (no auto-detect note) and records it."""
+    from PIL import Image
+
+    monkeypatch.chdir(tmp_path)
+    r = run_cli("gen", "charuco", "--squares-x", "7", "--squares-y", "6", "--square-mm", "30", "--marker-mm", "22",
+                "-d", "DICT_5X5_100", "--legacy", "-o", "board.png", "--dpi", "150")
+    assert r.code == 0, r.err
+    dpi = Image.open("board.png").info["dpi"][0]
+    page = cv2.imread("board.png")
+    size_m = (page.shape[1] / dpi * 0.0254, page.shape[0] / dpi * 0.0254)
+    shots = tmp_path / "shots"
+    shots.mkdir()
+    for i, img in enumerate(calib_synth.plane_views(page, size_m, 10, seed=6, depth_m=(0.3, 0.5))):
+        cv2.imwrite(str(shots / f"view{i:02d}.png"), img)
+    r = run_cli("calibrate", "shots", "--target", "board.yaml", "-o", "cam.yaml")
+    assert r.code == 0, r.err
+    assert "legacy pattern" in r.err and "detected with setLegacyPattern" not in r.err
+    cam = load_camera("cam.yaml")
+    true = calib_synth.true_camera()
+    assert cam.fx == pytest.approx(true.fx, rel=0.01) and cam.fy == pytest.approx(true.fy, rel=0.01)
+    assert abs(cam.cx - true.cx) < 3 and abs(cam.cy - true.cy) < 3
+    assert cam.calibration.target["legacy_pattern"] is True
+    assert len(cam.calibration.views_used) >= 8
+    # the same shots with a target that does not say it: found by trying, with the note, recorded
+    t = yaml.safe_load(Path("board.yaml").read_text())
+    del t["target"]["legacy_pattern"]
+    Path("plain.yaml").write_text(yaml.safe_dump(t))
+    r = run_cli("calibrate", "shots", "--target", "plain.yaml", "-o", "cam2.yaml")
+    assert r.code == 0, r.err
+    assert "detected with setLegacyPattern" in r.err
+    assert load_camera("cam2.yaml").calibration.target["legacy_pattern"] is True

@@ -222,3 +222,26 @@ def test_empty_binary_or_broken_dictionary_file_is_one_line(here, run_cli, data_
     assert r.err_lines == ["error: dict.yml: not an OpenCV dictionary file (an empty or unreadable file; needs "
                            "nmarkers, markersize, marker_0...)"]
     assert sorted(p.name for p in here.iterdir()) == ["dict.yml"]
+
+
+def test_gen_charuco_legacy_flag(here, run_cli):
+    """`gen charuco --legacy`: the pre-OpenCV-4.6 layout of an even-row board, and the YAML says so."""
+    r = run_cli("gen", "charuco", "--squares-x", "5", "--squares-y", "4", "--square-mm", "40", "--marker-mm", "30",
+                "-d", "DICT_4X4_50", "--legacy", "-o", "old.png", "--dpi", "15")
+    assert r.code == 0, r.err
+    t = config.load_target(here / "old.yaml")
+    assert (t.squares_x, t.squares_y, t.dictionary, t.legacy_pattern) == (5, 4, "DICT_4X4_50", True)
+    img = cv2.imread(str(here / "old.png"), cv2.IMREAD_GRAYSCALE)
+
+    def corners(legacy: bool) -> int:
+        board = cv2.aruco.CharucoBoard((5, 4), 0.04, 0.03, dictionaries.get_dictionary("DICT_4X4_50"))
+        board.setLegacyPattern(legacy)
+        _, ch_ids, _, _ = cv2.aruco.CharucoDetector(board).detectBoard(img)
+        return 0 if ch_ids is None else len(ch_ids)
+
+    assert corners(True) == 12 and corners(False) < 12  # 4 x 3 inner corners
+    r = run_cli("gen", "charuco", "--squares-x", "5", "--squares-y", "4", "--square-mm", "40", "--marker-mm", "30",
+                "-d", "DICT_4X4_50", "--no-legacy", "-o", "new.png", "--dpi", "15")
+    assert r.code == 0, r.err
+    assert config.load_target(here / "new.yaml").legacy_pattern is False
+    assert not np.array_equal(cv2.imread(str(here / "new.png"), cv2.IMREAD_GRAYSCALE), img)

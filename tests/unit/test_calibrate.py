@@ -303,3 +303,28 @@ def test_legacy_charuco_layout_is_detected_by_trying_it():
     det = cal.Detector(tgt)
     obj, pts = det.detect(img)
     assert det.legacy and len(obj) == 12  # 4 x 3 inner corners
+
+
+def test_explicit_legacy_target_is_used_directly_and_not_overridden():
+    """legacy_pattern: true builds the legacy board up front; a default-layout view of the
+    same board is then NOT rescued by switching back (the target's word stands)."""
+    from markercli import gen_markers as gm
+    from markercli.config import CharucoTarget
+
+    tgt = CharucoTarget(kind="charuco", squares_x=5, squares_y=4, square_size_m=0.04, marker_size_m=0.03,
+                        dictionary="DICT_5X5_100", legacy_pattern=True)
+    det = cal.Detector(tgt)
+    assert det.legacy and det.board.getLegacyPattern()
+    assert "legacy pattern" in cal.describe_target(tgt)
+
+    def view(legacy: bool) -> np.ndarray:
+        pg = gm.charuco_page(5, 4, 40.0, 30.0, "DICT_5X5_100", label=False, legacy=legacy)
+        page = gm.raster(pg, 2 * 25.4)  # 2 px per mm
+        return calib_synth.plane_views(page, (pg.width_mm / 1000, pg.height_mm / 1000), 1, seed=2,
+                                       depth_m=(0.3, 0.35), max_tilt_deg=15)[0]
+
+    obj, _ = det.detect(view(legacy=True))
+    assert len(obj) == 12  # 4 x 3 inner corners
+    why = det.detect(view(legacy=False))
+    assert isinstance(why, str) and "too few ChArUco corners" in why
+    assert det.legacy and det.board.getLegacyPattern()

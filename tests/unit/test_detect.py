@@ -233,3 +233,30 @@ def test_yaw_to_align_matches_frames_helper_with_attitude():
         assert d.yaw_to_align_deg == pytest.approx(math.degrees(frames.yaw_to_align_rad(R_body_marker, roll, pitch)), abs=1e-9)
         true_yaw = math.degrees(frames.wrap_pi(frames.heading_rad_of(R_ned_marker[:, 0]) - yaw))
         assert d.yaw_to_align_deg == pytest.approx(true_yaw, abs=0.1)
+
+
+def test_legacy_charuco_board_is_pooled_from_markers_yaml(tmp_path):
+    """A `boards:` ChArUco entry with legacy_pattern: true (even rows, pre-OpenCV-4.6 layout)
+    pools its markers into one board pose; read as the default layout the same view does not fit."""
+    import calib_synth
+
+    from markercli import gen_markers as gm
+
+    pg = gm.charuco_page(6, 4, 40.0, 30.0, "DICT_5X5_100", label=False, legacy=True)
+    page = gm.raster(pg, 2 * 25.4)  # 2 px per mm
+    img = calib_synth.plane_views(page, (pg.width_mm / 1000, pg.height_mm / 1000), 1, seed=3,
+                                  depth_m=(0.4, 0.45), max_tilt_deg=20)[0]
+    cam = calib_synth.true_camera()
+    (tmp_path / "markers.yaml").write_text(
+        "dictionary: DICT_5X5_100\nsize_m: 0.03\nboards:\n  - kind: charuco\n    name: old_board\n"
+        "    squares_x: 6\n    squares_y: 4\n    square_size_m: 0.04\n    marker_size_m: 0.03\n"
+        "    legacy_pattern: true\n")
+    mk = load_markers(tmp_path / "markers.yaml")
+    assert mk.boards[0].legacy_pattern is True
+    dets = MarkerDetector(mk, cam).detect(img)
+    assert len(dets) == 1 and dets[0].board == "old_board" and dets[0].marker_ids == list(range(12))
+    assert dets[0].reprojection_error_px < 1.0
+    assert 0.35 < dets[0].distance_m < 0.5
+    wrong = mk.model_copy(update={"boards": [mk.boards[0].model_copy(update={"legacy_pattern": False})]})
+    (bad,) = MarkerDetector(wrong, cam).detect(img)
+    assert bad.board == "old_board" and bad.reprojection_error_px > 5.0  # markers put in the wrong squares

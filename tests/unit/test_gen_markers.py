@@ -483,3 +483,28 @@ def test_custom_dictionary_file(data_dir):
     assert detect_ids(gm.raster(pg, 50), path) == [12]
     with pytest.raises(InputError, match="valid ids are 0 to 34"):
         gm.marker_pages(path, [35], 80.0)
+
+
+def test_gen_charuco_legacy_png_decodes_only_as_legacy_and_says_so_in_its_yaml(tmp_path):
+    """An even-row board drawn with --legacy: every corner with setLegacyPattern(True), not
+    with OpenCV >= 4.6's default layout; the YAML says legacy_pattern: true and loads back."""
+    from markercli import config
+
+    res = gm.gen_charuco(6, 4, 40.0, 30.0, "DICT_5X5_100", tmp_path / "old.png", dpi=0.4 * 25.4, legacy=True)
+    img = cv2.imread(str(res.output), cv2.IMREAD_GRAYSCALE)
+    legacy = gm.charuco_board(6, 4, 40.0, 30.0, "DICT_5X5_100", legacy=True)
+    _, ch_ids, _, marker_ids = cv2.aruco.CharucoDetector(legacy).detectBoard(img)
+    assert sorted(marker_ids.ravel()) == list(range(12))
+    assert ch_ids is not None and sorted(ch_ids.ravel()) == list(range(15))  # 5 x 3 inner corners
+    _, ch_new, _, m_new = cv2.aruco.CharucoDetector(gm.charuco_board(6, 4, 40.0, 30.0, "DICT_5X5_100")).detectBoard(img)
+    assert m_new is not None and len(m_new) == 12                           # the markers are there ...
+    assert ch_new is None or len(ch_new) < 15                               # ... the corners are not
+    t = config.load_target(res.yaml)
+    assert (t.squares_x, t.squares_y, t.legacy_pattern) == (6, 4, True)
+    assert "legacy_pattern: true" in res.yaml.read_text()
+    again = tmp_path / "again.yaml"
+    again.write_text(config.dump_yaml({"target": t.model_dump()}, "round trip"))
+    assert config.load_target(again) == t
+    # the default layout writes no legacy_pattern key and loads as False
+    res = gm.gen_charuco(6, 4, 40.0, 30.0, "DICT_5X5_100", tmp_path / "new.png", dpi=0.4 * 25.4)
+    assert "legacy_pattern" not in res.yaml.read_text() and not config.load_target(res.yaml).legacy_pattern
