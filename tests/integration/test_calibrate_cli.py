@@ -231,21 +231,28 @@ def test_project_defaults_for_calibrate_run(run_cli, tmp_path, monkeypatch):
     assert load_camera(tmp_path / "from_defaults.yaml").calibration.target["cols"] == 9
 
 
-def test_gen_charuco_board_rendered_partially_calibrates(run_cli, tmp_path, monkeypatch):
-    """End to end: `gen charuco` PNG + its target YAML, seen by a known camera, partly out of view."""
+def _gen_charuco_shots(run_cli, tmp_path, monkeypatch, squares_y: str, n_views: int, *gen_args, **view_kwargs):
+    """`gen charuco` a 7 x `squares_y` board PNG (+ board.yaml) in tmp_path and
+    write `n_views` rendered views of it, seen by calib_synth's camera, to shots/."""
     from PIL import Image
 
     monkeypatch.chdir(tmp_path)
-    r = run_cli("gen", "charuco", "--squares-x", "7", "--squares-y", "5", "--square-mm", "30", "--marker-mm", "22",
-                "-d", "DICT_5X5_100", "-o", "board.png", "--dpi", "150")
+    r = run_cli("gen", "charuco", "--squares-x", "7", "--squares-y", squares_y, "--square-mm", "30", "--marker-mm",
+                "22", "-d", "DICT_5X5_100", *gen_args, "-o", "board.png", "--dpi", "150")
     assert r.code == 0, r.err
     dpi = Image.open("board.png").info["dpi"][0]
     page = cv2.imread("board.png")
     size_m = (page.shape[1] / dpi * 0.0254, page.shape[0] / dpi * 0.0254)
     shots = tmp_path / "shots"
     shots.mkdir()
-    for i, img in enumerate(calib_synth.plane_views(page, size_m, 15, seed=6)):
+    for i, img in enumerate(calib_synth.plane_views(page, size_m, n_views, seed=6, **view_kwargs)):
         cv2.imwrite(str(shots / f"view{i:02d}.png"), img)
+    return shots
+
+
+def test_gen_charuco_board_rendered_partially_calibrates(run_cli, tmp_path, monkeypatch):
+    """End to end: `gen charuco` PNG + its target YAML, seen by a known camera, partly out of view."""
+    shots = _gen_charuco_shots(run_cli, tmp_path, monkeypatch, "5", 15)
     r = run_cli("calibrate", "shots", "--target", "board.yaml", "-o", "cam.yaml")
     assert r.code == 0, r.err
     cam = load_camera("cam.yaml")
@@ -332,19 +339,7 @@ def test_all_images_too_blurred_is_not_called_unreadable(run_cli, tmp_path, monk
 def test_gen_charuco_legacy_board_calibrates_from_its_target_yaml(run_cli, tmp_path, monkeypatch):
     """`gen charuco --legacy` (even rows, pre-OpenCV-4.6 layout) + its YAML (legacy_pattern: true):
     calibrate uses the legacy layout directly (no auto-detect note) and records it."""
-    from PIL import Image
-
-    monkeypatch.chdir(tmp_path)
-    r = run_cli("gen", "charuco", "--squares-x", "7", "--squares-y", "6", "--square-mm", "30", "--marker-mm", "22",
-                "-d", "DICT_5X5_100", "--legacy", "-o", "board.png", "--dpi", "150")
-    assert r.code == 0, r.err
-    dpi = Image.open("board.png").info["dpi"][0]
-    page = cv2.imread("board.png")
-    size_m = (page.shape[1] / dpi * 0.0254, page.shape[0] / dpi * 0.0254)
-    shots = tmp_path / "shots"
-    shots.mkdir()
-    for i, img in enumerate(calib_synth.plane_views(page, size_m, 10, seed=6, depth_m=(0.3, 0.5))):
-        cv2.imwrite(str(shots / f"view{i:02d}.png"), img)
+    _gen_charuco_shots(run_cli, tmp_path, monkeypatch, "6", 10, "--legacy", depth_m=(0.3, 0.5))
     r = run_cli("calibrate", "shots", "--target", "board.yaml", "-o", "cam.yaml")
     assert r.code == 0, r.err
     assert "legacy pattern" in r.err and "detected with setLegacyPattern" not in r.err
