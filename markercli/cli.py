@@ -977,6 +977,69 @@ def _fly_run(project, sitl, mission_p, world_p, camera_p, markers_p, vehicle_p, 
 
 
 # ---------------------------------------------------------------------------
+# sweep  (issue 14)
+# ---------------------------------------------------------------------------
+@app.command("sweep")
+def sweep_command(
+    ctx: typer.Context,
+    study: Annotated[Path, typer.Argument(help="study.yaml: the base scenario, the parameters to vary, runs, seed.",
+                                          dir_okay=False)],
+    out_dir: Annotated[Optional[Path], typer.Option("--out", help="Output folder (default: ./sweeps/<study name>). "
+                                                    "Re-running into it skips the runs already done.",
+                                                    file_okay=False)] = None,
+    workers: Annotated[Optional[int], typer.Option("--workers", min=1,
+                                                   help="Local worker processes (default: the number of cores); "
+                                                        "with --ray auto: the CPUs of a runtime it starts.")] = None,
+    ray: Annotated[Optional[str], typer.Option("--ray", metavar="auto|ADDRESS",
+                                               help="Run on Ray: 'auto' joins or starts a local runtime "
+                                                    "(127.0.0.1 only), ADDRESS joins a cluster "
+                                                    "(pip install 'markercli[ray]').")] = None,
+) -> None:
+    """Fly a Monte Carlo study: many seeded lockstep simulator missions; tables and pictures in --out."""
+    from markercli.sweep import load_study, run_study
+    from sim.lockstep import run_one  # the per-run mission: the CLI wires the simulator in
+
+    project = project_of(ctx)
+    st = load_study(study)
+    folder = Path(out_dir) if out_dir is not None else project.root / "sweeps" / study.stem
+    n = workers if workers is not None else (os.cpu_count() or 1)
+    where = f"Ray ({ray})" if ray else f"{n} local worker{'s' if n > 1 else ''}"
+    err.print(f"sweep {study}: {len(st.runs)} runs on {where}, results in {folder}", markup=False)
+    res = run_study(st, folder, run_one, workers=n if (ray is None or workers is not None) else None,
+                    ray=ray, console=err)
+    _print_sweep(res, folder)
+    if res.status == "interrupted":
+        err.print(f"interrupted: {len(res.rows)} of {len(st.runs)} runs are done and saved; "
+                  "run the same command again to fly the rest", markup=False)
+        raise typer.Exit(130)
+
+
+def _print_sweep(res, folder: Path) -> None:
+    from rich.table import Table
+
+    s = res.summary
+    t = Table(title=f"sweep: {s['runs']} of {s['planned_runs']} runs ({res.skipped} from before)")
+    t.add_column("metric")
+    t.add_column("value", justify="right")
+    rate = f"{s['successes']}/{s['runs']}" + (f" ({100 * s['success_rate']:.0f} %)" if s["runs"] else "")
+    t.add_row("success", rate)
+    if s["crashed"]:
+        t.add_row("crashed runs", str(s["crashed"]))
+    for key, unit in (("horizontal_error_m", "m"), ("abs_yaw_error_deg", "deg"), ("mission_time_s", "s")):
+        p = s.get(key)
+        if p:
+            t.add_row(f"{key} p50 / p90 / max", f"{p['p50']:.3f} / {p['p90']:.3f} / {p['max']:.3f} {unit}")
+    for state, count in sorted(s["failures_by_final_state"].items()):
+        t.add_row(f"ended in {state}", str(count))
+    out.print(t)
+    out.print(f"results: {folder / 'results.csv'}, {folder / 'results.parquet'}, {folder / 'summary.json'}, "
+              f"pictures: {', '.join(p.name for p in res.outputs if p.suffix == '.png')}", markup=False)
+
+
+# <<sweep>>
+
+
+# ---------------------------------------------------------------------------
 # entry point
 # ---------------------------------------------------------------------------
 

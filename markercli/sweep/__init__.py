@@ -1,0 +1,96 @@
+"""``markercli sweep``: Monte Carlo studies of a mission (many seeded lockstep simulator runs).
+
+The core side: the study file (:mod:`.study`), running the tasks locally or on
+Ray (:mod:`.execute`), the output folder and tables (:mod:`.results`) and the
+pictures (:mod:`.plots`). It never imports the simulator: the per-run
+function (``sim.lockstep.run_one``) is handed in by the CLI.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from rich.console import Console
+from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
+                           TimeRemainingColumn)
+
+from markercli.sweep.execute import RunFn, run_local, run_ray
+from markercli.sweep.plots import picture_names, write_pictures
+from markercli.sweep.results import JOURNAL, TABLES, OutputDir, columns, summary_of, write_csv, write_parquet
+from markercli.sweep.study import RunSpec, Study, load_study
+
+__all__ = ["SweepResult", "load_study", "run_study"]
+
+
+@dataclass
+class SweepResult:
+    """status: "done" | "interrupted"; ran: runs flown now; skipped: finished before (resume)."""
+
+    status: str
+    ran: int
+    skipped: int
+    rows: list[dict]
+    summary: dict
+    outputs: list[Path]
+
+
+def _row(spec: RunSpec, outcome: dict) -> dict:
+    return {"run": spec.run, "seed": spec.seed, **spec.params, **outcome, "key": spec.key}
+
+
+def _progress(console: Console | None) -> Progress:
+    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                    TextColumn("ETA"), TimeRemainingColumn(), console=console, transient=False,
+                    disable=console is None)
+
+
+def run_study(study: Study, out_dir: str | Path, run_fn: RunFn, *, workers: int = 1, ray: str | None = None,
+              console: Console | None = None) -> SweepResult:
+    """Run every run of `study` not already in `out_dir`, then write the tables and pictures there.
+
+    run_fn(task) -> outcome dict (importable by name: it crosses process
+    boundaries). ray: None (local processes), "auto" or a cluster address.
+    Ctrl-C: stops the workers, writes what finished, returns status "interrupted".
+    """
+    out = OutputDir(out_dir)
+    out.claim([JOURNAL, *TABLES, *picture_names(study.varied)])
+    done = out.finished()
+    rows = {s.key: done[s.key] for s in study.runs if s.key in done}
+    todo = [s for s in study.runs if s.key not in rows]
+    with _progress(console) as prog:
+        bar = prog.add_task("sweep", total=len(study.runs), completed=len(rows))
+
+        def on_row(index: int, outcome: dict) -> None:
+            row = _row(todo[index], outcome)
+            out.append(row)
+            rows[row["key"]] = row
+            ok = "ok" if row.get("success") else ("crashed" if row.get("error") else "failed")
+            prog.update(bar, advance=1, description=f"sweep: run {row['run']} {ok}")
+
+        tasks = [(i, s.task) for i, s in enumerate(todo)]
+        status = "done"
+        if tasks:
+            if ray is not None:
+                status = run_ray(run_fn, tasks, ray, on_row, num_cpus=workers)
+            else:
+                status = run_local(run_fn, tasks, workers, on_row)
+    ordered = sorted(rows.values(), key=lambda r: r["run"])
+    summary = summary_of(ordered, len(study.runs), study.varied, study.source,
+                         complete=len(ordered) == len(study.runs))
+    outputs = write_outputs(out, ordered, study.varied, summary)
+    return SweepResult(status, len(ordered) - (len(study.runs) - len(todo)), len(study.runs) - len(todo),
+                       ordered, summary, outputs)
+
+
+def write_outputs(out: OutputDir, rows: list[dict], varied: list[str], summary: dict) -> list[Path]:
+    """results.csv, results.parquet, summary.json and the pictures, each written atomically."""
+    import json
+
+    from markercli.fileio import atomic_write_text
+
+    cols = columns(varied, rows)
+    write_csv(out.path("results.csv"), rows, cols)
+    write_parquet(out.path("results.parquet"), rows, cols)
+    atomic_write_text(out.path("summary.json"), json.dumps(summary, indent=2) + "\n")
+    return [out.path(n) for n in TABLES] + write_pictures(rows, varied, out.dir)

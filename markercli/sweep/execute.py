@@ -1,0 +1,177 @@
+"""Running a study's tasks: local worker processes, or Ray. One run per task, results as they finish.
+
+Both executors call ``run_fn(task) -> dict`` (a function importable by name,
+e.g. ``sim.lockstep.run_one``) through :func:`call_safely`, so an exception
+inside a run becomes that run's failed row (``error`` = the reason) and the
+study goes on. A worker process that dies (segfault, killed) fails only the
+run it held; the pool starts a new worker. ``on_row(index, row)`` is called
+in the calling process as each run finishes; KeyboardInterrupt stops every
+worker at once and returns "interrupted" (finished rows were already handed
+to on_row).
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import signal
+import traceback
+from collections import deque
+from collections.abc import Callable, Sequence
+from multiprocessing.connection import wait
+
+from markercli.errors import InputError
+
+RunFn = Callable[[dict], dict]
+OnRow = Callable[[int, dict], None]
+
+
+def call_safely(run_fn: RunFn, task: dict) -> dict:
+    """run_fn(task), or a failed row naming the exception (and where it was raised)."""
+    try:
+        return run_fn(task)
+    except Exception as exc:  # noqa: BLE001 - any failure of one run is that run's result
+        where = traceback.extract_tb(exc.__traceback__)[-1]
+        return failed_row(f"{type(exc).__name__}: {exc} ({where.filename.rsplit('/', 1)[-1]}:{where.lineno})")
+
+
+def failed_row(reason: str) -> dict:
+    """The row of a run that crashed instead of flying to an outcome."""
+    return {"success": False, "final_state": "ERROR", "reason": reason, "error": reason}
+
+
+# ---------------------------------------------------------------------------
+# local processes
+# ---------------------------------------------------------------------------
+
+
+def _worker(conn, run_fn: RunFn) -> None:
+    """A pool process: (index, task) in, (index, row) out, until None. Ctrl-C is the parent's job."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    while True:
+        msg = conn.recv()
+        if msg is None:
+            return
+        index, task = msg
+        conn.send((index, call_safely(run_fn, task)))
+
+
+class _Slot:
+    """One worker process and the run it is busy with (None: idle)."""
+
+    def __init__(self, ctx, run_fn: RunFn):
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=_worker, args=(child, run_fn), daemon=True, name="markercli-sweep")
+        self.proc.start()
+        child.close()
+        self.busy: int | None = None
+
+    def stop(self, force: bool) -> None:
+        if not force and self.proc.is_alive():
+            try:
+                self.conn.send(None)
+            except OSError:
+                pass
+            self.proc.join(timeout=5.0)
+        if self.proc.is_alive():
+            self.proc.kill()
+            self.proc.join(timeout=5.0)
+        self.conn.close()
+
+
+def run_local(run_fn: RunFn, tasks: Sequence[tuple[int, dict]], workers: int, on_row: OnRow) -> str:
+    """Run (index, task) pairs on `workers` spawned processes; "done" or "interrupted"."""
+    if workers < 1:
+        raise InputError(f"--workers must be at least 1, got {workers}")
+    ctx = mp.get_context("spawn")  # no fork of a parent with threads (rich's progress bar)
+    todo = deque(tasks)
+    slots = [_Slot(ctx, run_fn) for _ in range(min(workers, len(todo)))]
+    force = True
+    try:
+        while todo or any(s.busy is not None for s in slots):
+            for s in slots:
+                if s.busy is None and todo:
+                    s.busy, task = todo.popleft()
+                    s.conn.send((s.busy, task))
+            busy = [s for s in slots if s.busy is not None]
+            ready = wait([s.conn for s in busy] + [s.proc.sentinel for s in busy], timeout=1.0)
+            for i, s in enumerate(slots):
+                if s.busy is None or (s.conn not in ready and s.proc.sentinel not in ready):
+                    continue
+                if s.conn.poll():
+                    index, row = s.conn.recv()
+                    s.busy = None
+                    on_row(index, row)
+                elif not s.proc.is_alive():
+                    index, s.busy = s.busy, None
+                    code = s.proc.exitcode
+                    s.stop(force=True)
+                    slots[i] = _Slot(ctx, run_fn)
+                    on_row(index, failed_row(f"the worker process died (exit code {code})"))
+        force = False
+        return "done"
+    except KeyboardInterrupt:
+        return "interrupted"
+    finally:
+        for s in slots:
+            s.stop(force)
+
+
+# ---------------------------------------------------------------------------
+# Ray
+# ---------------------------------------------------------------------------
+
+
+def _ray():
+    try:
+        import ray
+    except ImportError:
+        raise InputError("--ray needs Ray: pip install 'markercli[ray]'") from None
+    return ray
+
+
+def connect_ray(address: str, num_cpus: int | None = None) -> bool:
+    """Join the Ray runtime at `address`, or with "auto" join a running local one or start one
+    on 127.0.0.1 only. Returns True if this call started or joined it (and should shut it down)."""
+    ray = _ray()
+    if ray.is_initialized():
+        return False
+    opts = dict(include_dashboard=False, log_to_driver=False, logging_level="ERROR",
+                configure_logging=True)
+    try:
+        if address == "auto":
+            try:
+                ray.init(address="auto", **opts)
+            except ConnectionError:  # no runtime running here: start one, loopback only
+                ray.init(num_cpus=num_cpus, _node_ip_address="127.0.0.1", **opts)
+        else:
+            ray.init(address=address, **opts)
+    except Exception as exc:  # noqa: BLE001 - Ray raises many kinds for a bad or absent cluster
+        raise InputError(f"cannot reach a Ray runtime at '{address}': {exc}".splitlines()[0]) from None
+    return True
+
+
+def run_ray(run_fn: RunFn, tasks: Sequence[tuple[int, dict]], address: str, on_row: OnRow,
+            num_cpus: int | None = None) -> str:
+    """Run the tasks as Ray tasks (one CPU each); "done" or "interrupted"."""
+    ray = _ray()
+    owned = connect_ray(address, num_cpus)
+    remote = ray.remote(num_cpus=1, max_retries=0)(call_safely)
+    pending = {remote.remote(run_fn, task): index for index, task in tasks}
+    try:
+        while pending:
+            done, _ = ray.wait(list(pending), num_returns=min(len(pending), 8), timeout=1.0)
+            for ref in done:
+                index = pending.pop(ref)
+                try:
+                    row = ray.get(ref)
+                except Exception as exc:  # noqa: BLE001 - a crashed Ray worker fails its run only
+                    row = failed_row(f"Ray: {type(exc).__name__}: {str(exc).splitlines()[0]}")
+                on_row(index, row)
+        return "done"
+    except KeyboardInterrupt:
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        return "interrupted"
+    finally:
+        if owned:
+            ray.shutdown()

@@ -1,0 +1,164 @@
+"""A study's output folder: the run journal (resume), results.csv / .parquet, summary.json.
+
+DIR/runs.jsonl is appended (and flushed to disk) as each run finishes: it is
+what Ctrl-C or a crash leaves behind, and what a re-run reads to skip the
+runs already done (rows keyed by the run's parameters, seed and base
+scenario; rows that crashed with an ``error`` are tried again). Every other
+file is written whole, atomically, from the journal. DIR/.markercli-sweep.json
+lists the files sweep made; a file of the same name that sweep did not make
+is never overwritten (InputError before anything runs).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+from markercli.errors import InputError
+from markercli.fileio import atomic_path, atomic_write_text, check_writable
+
+JOURNAL = "runs.jsonl"
+MANIFEST = ".markercli-sweep.json"
+TABLES = ("results.csv", "results.parquet", "summary.json")
+#: row columns before the varied parameters, and after them
+HEAD = ("run", "seed")
+TAIL = ("success", "final_state", "horizontal_error_m", "yaw_error_deg", "estimate_error_m", "mission_time_s",
+        "sim_time_s", "frames", "marker_north_m", "marker_east_m", "reason", "error", "wall_s", "key")
+
+
+class OutputDir:
+    """The study's folder. `made` = the names sweep wrote here (from the manifest)."""
+
+    def __init__(self, folder: str | Path):
+        self.dir = Path(folder)
+        check_writable(self.dir, folder=True)
+        m = self.dir / MANIFEST
+        try:
+            self.made = set(json.loads(m.read_text())["made"]) if m.exists() else set()
+        except (ValueError, KeyError, TypeError, OSError):
+            raise InputError(f"{m}: not a markercli sweep manifest (broken JSON): move it away") from None
+
+    def claim(self, names) -> None:
+        """InputError if one of `names` exists here and sweep did not make it; then record them as ours."""
+        theirs = [n for n in names if (self.dir / n).exists() and n not in self.made]
+        if theirs:
+            raise InputError(f"{self.dir / theirs[0]} exists and markercli sweep did not write it: "
+                             f"choose another --out folder or move it")
+        new = set(names) - self.made
+        if new:
+            self.made |= new
+            atomic_write_text(self.dir / MANIFEST, json.dumps({"made": sorted(self.made)}, indent=1) + "\n")
+
+    def path(self, name: str) -> Path:
+        return self.dir / name
+
+    # ---- the journal -------------------------------------------------------
+
+    def finished(self) -> dict[str, dict]:
+        """key -> row of the runs in the journal that did not crash (the newest row of a key wins)."""
+        p = self.path(JOURNAL)
+        rows: dict[str, dict] = {}
+        if not p.exists():
+            return rows
+        for line in p.read_text(encoding="utf-8").splitlines():
+            try:
+                row = json.loads(line)
+            except ValueError:
+                continue  # a line cut short by a crash
+            if isinstance(row, dict) and "key" in row:
+                rows[row["key"]] = row
+        return {k: r for k, r in rows.items() if not r.get("error")}
+
+    def append(self, row: dict) -> None:
+        """Add one finished run to the journal, on disk before this returns."""
+        with open(self.path(JOURNAL), "a", encoding="utf-8") as f:
+            f.write(json.dumps(_clean(row)) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+
+
+def _clean(v):
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {k: _clean(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_clean(x) for x in v]
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
+
+
+def columns(varied: list[str], rows: list[dict]) -> list[str]:
+    """Column order: run, seed, the varied parameters, the outcome, anything else."""
+    cols = list(HEAD) + list(varied) + list(TAIL)
+    extra = sorted({k for r in rows for k in r} - set(cols))
+    return cols + extra
+
+
+def _cell(v) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, (list, dict)):
+        return json.dumps(v)
+    return str(v)
+
+
+def write_csv(path: Path, rows: list[dict], cols: list[str]) -> None:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(cols)
+    for r in rows:
+        w.writerow([_cell(r.get(c)) for c in cols])
+    atomic_write_text(path, buf.getvalue())
+
+
+def write_parquet(path: Path, rows: list[dict], cols: list[str]) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    data = {}
+    for c in cols:
+        vals = [r.get(c) for r in rows]
+        if any(isinstance(v, (list, dict)) for v in vals):
+            vals = [None if v is None else json.dumps(v) for v in vals]
+        elif any(isinstance(v, str) for v in vals) and not all(isinstance(v, str) or v is None for v in vals):
+            vals = [None if v is None else str(v) for v in vals]
+        data[c] = vals
+    table = pa.table(data)
+    with atomic_path(path) as tmp:
+        pq.write_table(table, tmp)
+
+
+def _pct(xs: list[float]) -> dict | None:
+    if not xs:
+        return None
+    a = np.asarray(xs, dtype=float)
+    return {"p50": float(np.percentile(a, 50)), "p90": float(np.percentile(a, 90)),
+            "p95": float(np.percentile(a, 95)), "max": float(a.max())}
+
+
+def summary_of(rows: list[dict], planned: int, varied: list[str], source: str, complete: bool) -> dict:
+    """summary.json: runs, successes, error percentiles (successful runs), failures by final state."""
+    ok = [r for r in rows if r.get("success")]
+    errs = [r for r in rows if r.get("error")]
+    states: dict[str, int] = {}
+    for r in rows:
+        if not r.get("success"):
+            states[r.get("final_state") or "?"] = states.get(r.get("final_state") or "?", 0) + 1
+    def vals(key, f=float):
+        return [f(r[key]) for r in ok if r.get(key) is not None]
+    return {
+        "study": source, "planned_runs": planned, "runs": len(rows), "complete": complete,
+        "successes": len(ok), "success_rate": len(ok) / len(rows) if rows else None,
+        "crashed": len(errs), "failures_by_final_state": states, "varied": varied,
+        "horizontal_error_m": _pct(vals("horizontal_error_m")),
+        "abs_yaw_error_deg": _pct(vals("yaw_error_deg", lambda v: abs(float(v)))),
+        "mission_time_s": _pct(vals("mission_time_s")),
+    }
