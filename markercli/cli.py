@@ -1004,9 +1004,14 @@ def sweep_command(
     folder = Path(out_dir) if out_dir is not None else project.root / "sweeps" / study.stem
     n = workers if workers is not None else (os.cpu_count() or 1)
     where = f"Ray ({ray})" if ray else f"{n} local worker{'s' if n > 1 else ''}"
-    err.print(f"sweep {study}: {len(st.runs)} runs on {where}, results in {folder}", markup=False)
+
+    def announce(to_fly: int, before: int) -> None:
+        again = f" ({before} done before)" if before else ""
+        err.print(f"sweep {study}: {len(st.runs)} runs{again}, {to_fly} to fly on {where}; results in {folder}",
+                  markup=False)
+
     res = run_study(st, folder, run_one, workers=n if (ray is None or workers is not None) else None,
-                    ray=ray, console=err)
+                    ray=ray, console=err, announce=announce)
     _print_sweep(res, folder)
     if res.status == "interrupted":
         err.print(f"interrupted: {len(res.rows)} of {len(st.runs)} runs are done and saved; "

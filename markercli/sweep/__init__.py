@@ -46,18 +46,21 @@ def _progress(console: Console | None) -> Progress:
 
 
 def run_study(study: Study, out_dir: str | Path, run_fn: RunFn, *, workers: int = 1, ray: str | None = None,
-              console: Console | None = None) -> SweepResult:
+              console: Console | None = None, announce=None) -> SweepResult:
     """Run every run of `study` not already in `out_dir`, then write the tables and pictures there.
 
     run_fn(task) -> outcome dict (importable by name: it crosses process
     boundaries). ray: None (local processes), "auto" or a cluster address.
     Ctrl-C: stops the workers, writes what finished, returns status "interrupted".
+    announce(to_fly, done_before): called once the folder is checked, before any run.
     """
     out = OutputDir(out_dir)
     out.claim([JOURNAL, *TABLES, *picture_names(study.varied)])
     done = out.finished()
     rows = {s.key: done[s.key] for s in study.runs if s.key in done}
     todo = [s for s in study.runs if s.key not in rows]
+    if announce is not None:
+        announce(len(todo), len(rows))
     with _progress(console) as prog:
         bar = prog.add_task("sweep", total=len(study.runs), completed=len(rows))
 

@@ -13,7 +13,9 @@ to on_row).
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import signal
+import sys
 import traceback
 from collections import deque
 from collections.abc import Callable, Sequence
@@ -78,6 +80,14 @@ class _Slot:
         self.conn.close()
 
 
+def _reply(slot: _Slot) -> tuple[int, dict] | None:
+    """The (index, row) the slot's worker sent, or None (nothing yet, or it died: EOF)."""
+    try:
+        return slot.conn.recv() if slot.conn.poll() else None
+    except (EOFError, OSError):
+        return None
+
+
 def run_local(run_fn: RunFn, tasks: Sequence[tuple[int, dict]], workers: int, on_row: OnRow) -> str:
     """Run (index, task) pairs on `workers` spawned processes; "done" or "interrupted"."""
     if workers < 1:
@@ -97,12 +107,13 @@ def run_local(run_fn: RunFn, tasks: Sequence[tuple[int, dict]], workers: int, on
             for i, s in enumerate(slots):
                 if s.busy is None or (s.conn not in ready and s.proc.sentinel not in ready):
                     continue
-                if s.conn.poll():
-                    index, row = s.conn.recv()
+                reply = _reply(s)
+                if reply is not None:
                     s.busy = None
-                    on_row(index, row)
-                elif not s.proc.is_alive():
+                    on_row(*reply)
+                elif not s.proc.is_alive() or s.proc.sentinel in ready:
                     index, s.busy = s.busy, None
+                    s.proc.join(timeout=5.0)
                     code = s.proc.exitcode
                     s.stop(force=True)
                     slots[i] = _Slot(ctx, run_fn)
@@ -121,7 +132,14 @@ def run_local(run_fn: RunFn, tasks: Sequence[tuple[int, dict]], workers: int, on
 # ---------------------------------------------------------------------------
 
 
-def _ray():
+#: Ray's own switch for a single-machine runtime: its node address is then 127.0.0.1 and its
+#: servers listen on loopback only (read when ray is imported, and by the processes it starts)
+LOCAL_ONLY_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
+
+
+def _ray(local_only: bool = False):
+    if local_only and "ray" not in sys.modules:
+        os.environ.setdefault(LOCAL_ONLY_ENV, "0")
     try:
         import ray
     except ImportError:
@@ -132,7 +150,7 @@ def _ray():
 def connect_ray(address: str, num_cpus: int | None = None) -> bool:
     """Join the Ray runtime at `address`, or with "auto" join a running local one or start one
     on 127.0.0.1 only. Returns True if this call started or joined it (and should shut it down)."""
-    ray = _ray()
+    ray = _ray(local_only=address == "auto")
     if ray.is_initialized():
         return False
     opts = dict(include_dashboard=False, log_to_driver=False, logging_level="ERROR",
@@ -153,7 +171,7 @@ def connect_ray(address: str, num_cpus: int | None = None) -> bool:
 def run_ray(run_fn: RunFn, tasks: Sequence[tuple[int, dict]], address: str, on_row: OnRow,
             num_cpus: int | None = None) -> str:
     """Run the tasks as Ray tasks (one CPU each); "done" or "interrupted"."""
-    ray = _ray()
+    ray = _ray(local_only=address == "auto")
     owned = connect_ray(address, num_cpus)
     remote = ray.remote(num_cpus=1, max_retries=0)(call_safely)
     pending = {remote.remote(run_fn, task): index for index, task in tasks}

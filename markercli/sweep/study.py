@@ -37,7 +37,7 @@ import numpy as np
 import yaml
 from pydantic import Field, ValidationError, model_validator
 
-from markercli.config import (CameraFile, MissionConfig, Strict, VehicleConfig, WorldConfig, camera_file_of,
+from markercli.config import (MissionConfig, Strict, VehicleConfig, WorldConfig, camera_file_of,
                               load_camera, parse_model, read_yaml, validation_problems)
 from markercli.errors import ConfigError
 from markercli.project_init import example_text

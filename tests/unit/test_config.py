@@ -22,6 +22,7 @@ LOADERS = {
     "world": config.load_world,
     "mission": getattr(config, "load_mission", None),
     "markercli": lambda p: config.load_project(p),
+    "study": lambda p: __import__("markercli.sweep", fromlist=["load_study"]).load_study(p),
 }
 
 EXAMPLES = sorted((Path(__file__).resolve().parents[2] / "examples").glob("*.yaml"))

@@ -1,0 +1,187 @@
+"""markercli sweep end to end: real lockstep simulator missions over loopback MAVLink.
+
+The same 8-run study gives identical rows with 1 and 2 local worker processes
+and on a local Ray runtime; an interrupted study resumes without repeating
+its finished runs; bad studies and foreign files in --out get one line, exit 2.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+#: a short study: the marker near the first leg of the search square, a fast simulator start,
+#: a quick search, a 320 x 240 camera (a quarter of the rendering); 4 random draws x 2 grid values = 8 runs
+FAST_STUDY = """\
+runs: {runs}
+seed: 11
+world:
+  sim: {{boot_s: 2.0, ekf_ready_s: 4.0}}
+  camera_width: 320
+  camera_height: 240
+  markers:
+    - {{id: 7, dictionary: DICT_6X6_250, size_m: 0.4, north_m: 2.5, east_m: 2.0, yaw_deg: 30.0}}
+mission:
+  speed_mps: 5.0
+vary:
+  marker.north_m: {{uniform: [2.0, 3.0]}}
+  marker.yaw_deg: {{uniform: [0.0, 60.0]}}
+  wind.speed_mps: {{grid: [0.0, 2.0]}}
+"""
+#: the only entry of a row that is not reproducible
+NOT_REPRODUCIBLE = ("wall_s",)
+
+
+def study_file(folder: Path, runs: int = 4) -> Path:
+    p = folder / "study.yaml"
+    p.write_text(FAST_STUDY.format(runs=runs))
+    return p
+
+
+def rows_of(folder: Path) -> list[dict]:
+    import pyarrow.parquet as pq
+
+    rows = pq.read_table(folder / "results.parquet").to_pylist()
+    return [{k: v for k, v in r.items() if k not in NOT_REPRODUCIBLE} for r in rows]
+
+
+def journal(folder: Path) -> list[dict]:
+    return [json.loads(line) for line in (folder / "runs.jsonl").read_text().splitlines() if line.strip()]
+
+
+@pytest.fixture(scope="module")
+def serial(tmp_path_factory):
+    """The reference: the study with one worker process."""
+    from markercli.cli import main
+
+    d = tmp_path_factory.mktemp("sweep")
+    assert main(["sweep", str(study_file(d)), "--out", str(d / "w1"), "--workers", "1"]) == 0
+    return d
+
+
+def test_one_worker_writes_every_output(serial):
+    out = serial / "w1"
+    rows = rows_of(out)
+    assert [r["run"] for r in rows] == list(range(8))
+    for col in ("run", "seed", "marker.north_m", "marker.yaw_deg", "wind.speed_mps", "success", "final_state",
+                "horizontal_error_m", "yaw_error_deg", "mission_time_s"):
+        assert col in rows[0]
+    # the grid multiplies the draws: runs 2k and 2k+1 share draw k's seed and values
+    for k in range(4):
+        a, b = rows[2 * k], rows[2 * k + 1]
+        assert a["seed"] == b["seed"] and a["marker.north_m"] == b["marker.north_m"]
+        assert (a["wind.speed_mps"], b["wind.speed_mps"]) == (0.0, 2.0)
+    assert len({r["seed"] for r in rows}) == 4
+    assert all(2.0 <= r["marker.north_m"] <= 3.0 and r["marker_north_m"] == r["marker.north_m"] for r in rows)
+    ok = [r for r in rows if r["success"]]
+    assert len(ok) >= 6, [r["reason"] for r in rows]  # an easy scenario: the approach works
+    assert all(r["final_state"] == "DONE" and r["horizontal_error_m"] < 0.2 for r in ok)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["runs"] == s["planned_runs"] == 8 and s["successes"] == len(ok) and s["complete"]
+    assert s["horizontal_error_m"]["p50"] <= s["horizontal_error_m"]["p90"]
+    csv_lines = (out / "results.csv").read_text().splitlines()
+    assert len(csv_lines) == 9 and csv_lines[0].startswith("run,seed,marker.north_m,marker.yaw_deg,wind.speed_mps")
+    for name in ("vs_marker.north_m.png", "vs_marker.yaw_deg.png", "vs_wind.speed_mps.png", "error_cdf.png",
+                 "marker_map.png"):
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+
+
+def test_two_workers_give_identical_rows(serial, run_cli):
+    r = run_cli("sweep", serial / "study.yaml", "--out", serial / "w2", "--workers", "2")
+    assert r.code == 0, r.err
+    assert rows_of(serial / "w2") == rows_of(serial / "w1")
+
+
+@pytest.fixture
+def local_ray(monkeypatch):
+    """A Ray runtime on this machine, loopback only (Ray's single-machine switch)."""
+    monkeypatch.setenv("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="ERROR")
+    try:
+        assert ray.util.get_node_ip_address() == "127.0.0.1"
+        yield ray
+    finally:
+        ray.shutdown()
+
+
+def test_ray_gives_identical_rows(serial, run_cli, local_ray):
+    r = run_cli("sweep", serial / "study.yaml", "--out", serial / "ray", "--ray", "auto")
+    assert r.code == 0, r.err
+    assert local_ray.is_initialized()  # joined the test's runtime, left it running
+    assert rows_of(serial / "ray") == rows_of(serial / "w1")
+
+
+def test_interrupted_study_resumes_without_repeating_runs(serial, tmp_path, run_cli):
+    """The first 2 draws of the serial study (its runs 0-3, the same keys): Ctrl-C after 1 run."""
+    out = tmp_path / "out"
+    study = study_file(tmp_path, runs=2)
+    cmd = [sys.executable, "-m", "markercli.cli", "sweep", str(study), "--out", str(out), "--workers", "1"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 300
+        while not ((out / "runs.jsonl").exists() and len(journal(out)) >= 1):
+            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+            time.sleep(0.1)
+        proc.send_signal(signal.SIGINT)  # Ctrl-C
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err
+    assert "run the same command again" in err
+    first = (out / "runs.jsonl").read_text()
+    done = journal(out)
+    assert 1 <= len(done) < 4
+    assert len((out / "results.csv").read_text().splitlines()) == len(done) + 1  # what finished is kept
+    r = run_cli("sweep", study, "--out", out, "--workers", "2")
+    assert r.code == 0, r.err
+    assert f"({len(done)} from before)" in r.out and f"{4 - len(done)} to fly" in r.err
+    again = journal(out)
+    assert (out / "runs.jsonl").read_text().startswith(first)
+    assert len(again) == 4 and len({j["key"] for j in again}) == 4  # nothing flown twice
+    assert rows_of(out) == rows_of(serial / "w1")[:4]
+    r = run_cli("sweep", study, "--out", out)  # all done: nothing to fly
+    assert r.code == 0 and "(4 from before)" in r.out and len(journal(out)) == 4
+
+
+def test_a_file_the_user_owns_is_never_overwritten(tmp_path, run_cli):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "results.csv").write_text("mine\n")
+    r = run_cli("sweep", study_file(tmp_path), "--out", out)
+    assert r.code == 2
+    assert r.err_lines == [f"error: {out / 'results.csv'} exists and markercli sweep did not write it: "
+                           "choose another --out folder or move it"]
+    assert (out / "results.csv").read_text() == "mine\n"
+    assert sorted(p.name for p in out.iterdir()) == ["results.csv"]
+
+
+def test_bad_study_files_get_one_line_per_problem(tmp_path, run_cli):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("runs: 0\nvary:\n  marker.nort_m: {uniform: [1, 0]}\n  gps_noise_m: {grid: [1], choice: [2]}\n")
+    r = run_cli("sweep", bad, "--out", tmp_path / "o")
+    assert r.code == 2
+    assert r.err_lines == [f"error: {bad}: runs: Input should be greater than or equal to 1",
+                           f"error: {bad}: vary.marker.nort_m: uniform: [low, high] needs low < high",
+                           f"error: {bad}: vary.gps_noise_m: give exactly one of grid, uniform, normal, choice "
+                           "(got grid, choice)"]
+    assert not (tmp_path / "o").exists()
+    bad.write_text("vary:\n  marker.nort_m: {uniform: [0, 1]}\n  mission.speed: {grid: [1]}\n")
+    r = run_cli("sweep", bad, "--out", tmp_path / "o")
+    assert r.code == 2
+    assert r.err_lines[0].startswith(f"error: {bad}: vary.marker.nort_m: no field 'nort_m' in markers.0 (fields: id,")
+    assert r.err_lines[1].startswith(f"error: {bad}: vary.mission.speed: no field 'speed' in mission (fields: ")
+    bad.write_text("runs: 3\nvary:\n  gps_noise_m: {normal: [0.0, 1.0]}\n")
+    r = run_cli("sweep", bad, "--out", tmp_path / "o")
+    assert r.code == 2 and "gps_noise_m: Input should be greater than or equal to 0" in r.err_lines[0]
+    assert r.err_lines[0].startswith(f"error: {bad}: run ")
+    r = run_cli("sweep", tmp_path / "missing.yaml")
+    assert r.code == 2 and r.err_lines == [f"error: {tmp_path / 'missing.yaml'}: study file not found"]
