@@ -8,7 +8,6 @@ its finished runs; bad studies and foreign files in --out get one line, exit 2.
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys

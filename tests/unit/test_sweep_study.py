@@ -159,3 +159,16 @@ def test_the_journal_skips_torn_lines_and_retries_crashed_runs(tmp_path):
     (tmp_path / "o" / "summary.json").write_text("{}")
     with pytest.raises(InputError, match="summary.json exists and markercli sweep did not write it"):
         OutputDir(tmp_path / "o").claim(["runs.jsonl", "summary.json"])
+
+
+def test_a_camera_calibration_is_shipped_to_the_workers_as_plain_data(tmp_path, examples_dir):
+    from markercli.config import CameraFile, camera_from_file, load_camera
+
+    st = load_study(write(tmp_path, f"camera: {examples_dir / 'camera.yaml'}\nruns: 2\n"))
+    json.dumps(st.runs[0].task)  # plain data: what a process pool or a Ray cluster ships
+    cam = camera_from_file(CameraFile.model_validate(st.runs[1].task["camera"]))
+    ref = load_camera(examples_dir / "camera.yaml")
+    assert (cam.width, cam.height) == (ref.width, ref.height)
+    assert (cam.K == ref.K).all() and (cam.dist == ref.dist).all()
+    with pytest.raises(ConfigError, match="missing.yaml: camera file not found"):
+        load_study(write(tmp_path, "camera: missing.yaml\n", "s2.yaml"))
