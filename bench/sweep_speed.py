@@ -34,7 +34,7 @@ os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # Ray on loopba
 
 import markercli.mavlink_link  # noqa: E402,F401  (MAVLink 2 before pymavlink loads)
 from markercli.sweep import load_study, run_study  # noqa: E402
-from sim.lockstep import run_one  # noqa: E402
+from markercli.cli_sweep import run_one  # noqa: E402
 
 FAST_START = "world: {sim: {boot_s: 2.0, ekf_ready_s: 4.0}}\n"
 NOT_REPRODUCIBLE = ("wall_s",)
@@ -95,16 +95,18 @@ def main_(argv=None) -> int:
            "machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
                        "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime())}}
     t = Table(title=f"markercli sweep speed ({serial['runs']} runs per mode)")
-    for c in ("mode", "runs", "wall s", "runs/min", "x serial", "median s/run", "successes"):
+    for c in ("mode", "runs", "wall s", "runs/min", "x serial", "median s/run", "CPU s/run", "successes"):
         t.add_column(c, justify="left" if c == "mode" else "right")
     md = ["# sweep_speed", "", f"`bench/sweep_speed.py`: {res['study']}, each mode into a fresh folder. "
           f"{res['machine']['date_utc']} UTC, {os.cpu_count()} CPUs shared with other jobs (1-minute load average "
           f"{load_before:.1f} before, {os.getloadavg()[0]:.1f} after): noisy.", "",
-          "| mode | runs | wall s | runs/min | x serial | median wall s per run | successes |",
-          "|---|---:|---:|---:|---:|---:|---:|"]
+          "| mode | runs | wall s | runs/min | x serial | median wall s per run | CPU s per run | successes |",
+          "|---|---:|---:|---:|---:|---:|---:|---:|"]
     for name, m in modes.items():
         cells = [name, str(m["runs"]), f"{m['wall_s']:.1f}", f"{m['runs_per_min']:.1f}",
-                 f"{m['ratio_to_serial']:.2f}", f"{m['run_wall_s_median']:.1f}", f"{m['successes']}/{m['runs']}"]
+                 f"{m['ratio_to_serial']:.2f}", f"{m['run_wall_s_median']:.1f}",
+                 f"{m['cpu_s_children'] / m['runs']:.1f}" if "Ray" not in name else "-",
+                 f"{m['successes']}/{m['runs']}"]
         t.add_row(*cells)
         md.append("| " + " | ".join(cells) + " |")
     con.print(t)
@@ -112,7 +114,9 @@ def main_(argv=None) -> int:
     con.print(f"rows across modes: {verdict}; Ray runtime start: "
               f"{'-' if ray_start is None else f'{ray_start:.1f} s'}")
     md += ["", f"Rows (seeds, outcomes, errors, times) across the modes: **{verdict}** (wall time per run excluded).",
-           f"Ray runtime start-up (not in its wall time): {'-' if ray_start is None else f'{ray_start:.1f} s'}.", ""]
+           f"Ray runtime start-up (not in its wall time): {'-' if ray_start is None else f'{ray_start:.1f} s'}.",
+           "CPU s per run: the worker processes' CPU time (Ray's workers are not our children: not measured); "
+           "runs/min on an idle machine is about 60 x cores / CPU s per run.", ""]
     out = ROOT / "bench" / "results"
     out.mkdir(parents=True, exist_ok=True)
     (out / "sweep_speed.json").write_text(json.dumps(res, indent=2) + "\n")

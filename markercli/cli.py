@@ -997,7 +997,7 @@ def sweep_command(
 ) -> None:
     """Fly a Monte Carlo study: many seeded lockstep simulator missions; tables and pictures in --out."""
     from markercli.sweep import load_study, run_study
-    from sim.lockstep import run_one  # the per-run mission: the CLI wires the simulator in
+    from markercli.cli_sweep import run_one  # the per-run mission: the CLI side wires the simulator in
 
     project = project_of(ctx)
     st = load_study(study)
