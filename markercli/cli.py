@@ -993,7 +993,7 @@ def sweep_command(
     ray: Annotated[Optional[str], typer.Option("--ray", metavar="auto|ADDRESS",
                                                help="Run on Ray: 'auto' joins or starts a local runtime "
                                                     "(127.0.0.1 only), ADDRESS joins a cluster "
-                                                    "(pip install 'markercli[ray]').")] = None,
+                                                    "(the optional extra: pip install 'markercli\\[ray]').")] = None,
 ) -> None:
     """Fly a Monte Carlo study: many seeded lockstep simulator missions; tables and pictures in --out."""
     from markercli.sweep import load_study, run_study

@@ -15,7 +15,7 @@ from rich.console import Console
 from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
                            TimeRemainingColumn)
 
-from markercli.sweep.execute import RunFn, run_local, run_ray
+from markercli.sweep.execute import RunFn, connect_ray, run_local, run_ray
 from markercli.sweep.plots import picture_names, write_pictures
 from markercli.sweep.results import JOURNAL, TABLES, OutputDir, columns, summary_of, write_csv, write_parquet
 from markercli.sweep.study import RunSpec, Study, load_study
@@ -61,8 +61,27 @@ def run_study(study: Study, out_dir: str | Path, run_fn: RunFn, *, workers: int 
     todo = [s for s in study.runs if s.key not in rows]
     if announce is not None:
         announce(len(todo), len(rows))
+    owned = connect_ray(ray, workers) if ray is not None and todo else False  # before the bar: a bad address
+    try:
+        status = _fly(todo, run_fn, workers, ray, out, rows, len(study.runs), console)
+    finally:
+        if owned:
+            import ray as ray_mod
+
+            ray_mod.shutdown()
+    ordered = sorted(rows.values(), key=lambda r: r["run"])
+    summary = summary_of(ordered, len(study.runs), study.varied, study.source,
+                         complete=len(ordered) == len(study.runs))
+    outputs = write_outputs(out, ordered, study.varied, summary)
+    return SweepResult(status, len(ordered) - (len(study.runs) - len(todo)), len(study.runs) - len(todo),
+                       ordered, summary, outputs)
+
+
+def _fly(todo: list[RunSpec], run_fn: RunFn, workers: int | None, ray: str | None, out: OutputDir,
+         rows: dict, planned: int, console: Console | None) -> str:
+    """Fly the runs still to do, journal and collect each row as it lands; the executor's status."""
     with _progress(console) as prog:
-        bar = prog.add_task("sweep", total=len(study.runs), completed=len(rows))
+        bar = prog.add_task("sweep", total=planned, completed=len(rows))
 
         def on_row(index: int, outcome: dict) -> None:
             row = _row(todo[index], outcome)
@@ -77,13 +96,8 @@ def run_study(study: Study, out_dir: str | Path, run_fn: RunFn, *, workers: int 
             if ray is not None:
                 status = run_ray(run_fn, tasks, ray, on_row, num_cpus=workers)
             else:
-                status = run_local(run_fn, tasks, workers, on_row)
-    ordered = sorted(rows.values(), key=lambda r: r["run"])
-    summary = summary_of(ordered, len(study.runs), study.varied, study.source,
-                         complete=len(ordered) == len(study.runs))
-    outputs = write_outputs(out, ordered, study.varied, summary)
-    return SweepResult(status, len(ordered) - (len(study.runs) - len(todo)), len(study.runs) - len(todo),
-                       ordered, summary, outputs)
+                status = run_local(run_fn, tasks, workers or 1, on_row)
+    return status
 
 
 def write_outputs(out: OutputDir, rows: list[dict], varied: list[str], summary: dict) -> list[Path]:

@@ -153,6 +153,8 @@ def connect_ray(address: str, num_cpus: int | None = None) -> bool:
     ray = _ray(local_only=address == "auto")
     if ray.is_initialized():
         return False
+    if address != "auto":
+        _check_reachable(address)
     opts = dict(include_dashboard=False, log_to_driver=False, logging_level="ERROR",
                 configure_logging=True)
     try:
@@ -166,6 +168,21 @@ def connect_ray(address: str, num_cpus: int | None = None) -> bool:
     except Exception as exc:  # noqa: BLE001 - Ray raises many kinds for a bad or absent cluster
         raise InputError(f"cannot reach a Ray runtime at '{address}': {exc}".splitlines()[0]) from None
     return True
+
+
+def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
+    """InputError at once if nothing accepts TCP connections at a Ray address (HOST:PORT or
+    ray://HOST:PORT); ray.init itself retries for minutes."""
+    import socket
+
+    hostport = address.split("://", 1)[-1].rstrip("/")
+    host, _, port = hostport.rpartition(":")
+    if not host or not port.isdigit():
+        raise InputError(f"--ray {address}: expected auto, HOST:PORT (the head's GCS, 6379) or ray://HOST:10001")
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+    except OSError as exc:
+        raise InputError(f"--ray {address}: no Ray head answers there ({exc.strerror or exc})") from None
 
 
 def run_ray(run_fn: RunFn, tasks: Sequence[tuple[int, dict]], address: str, on_row: OnRow,

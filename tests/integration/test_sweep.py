@@ -184,3 +184,18 @@ def test_bad_study_files_get_one_line_per_problem(tmp_path, run_cli):
     assert r.err_lines[0].startswith(f"error: {bad}: run ")
     r = run_cli("sweep", tmp_path / "missing.yaml")
     assert r.code == 2 and r.err_lines == [f"error: {tmp_path / 'missing.yaml'}: study file not found"]
+
+
+def test_a_ray_address_where_nothing_listens_is_one_line(tmp_path, run_cli):
+    pytest.importorskip("ray")
+    import socket
+
+    with socket.socket() as s:  # a port nothing listens on: bound, never listening
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+        r = run_cli("sweep", study_file(tmp_path), "--out", tmp_path / "o", "--ray", f"127.0.0.1:{port}")
+    assert r.code == 2
+    assert r.err_lines[-1] == f"error: --ray 127.0.0.1:{port}: no Ray head answers there (Connection refused)"
+    assert not (tmp_path / "o" / "runs.jsonl").exists()
+    r = run_cli("sweep", study_file(tmp_path), "--out", tmp_path / "o", "--ray", "nowhere")
+    assert r.code == 2 and "expected auto, HOST:PORT" in r.err_lines[-1]
