@@ -3,7 +3,11 @@
 # without it, camera.yaml, markers.yaml, target.yaml, vehicle.yaml,
 # mission.yaml and world.yaml in the current folder are used. Command-line
 # flags override both. Paths are relative to this file.
-camera: camera.yaml
+# camera: your calibration; `markercli calibrate` writes ./camera.yaml, found
+# without this line. sim_camera.yaml (written by `markercli init`) is the
+# embedded simulator's camera: give it with --camera for frames the simulator
+# rendered (`markercli sim --record`), never for a real camera's photos.
+# camera: camera.yaml
 markers: markers.yaml
 target: target.yaml
 vehicle: vehicle.yaml

@@ -26,6 +26,7 @@ from __future__ import annotations
 import datetime as _dt
 import glob as _glob
 import math
+import os
 import re
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
@@ -38,8 +39,8 @@ import numpy as np
 from markercli import dictionaries
 from markercli.config import CalibrationInfo, Camera, CharucoTarget, ChessboardTarget, RejectedView, Target
 from markercli.errors import InputError, MarkercliError
-from markercli.fileio import atomic_path
-from markercli.sources import open_capture
+from markercli.sources import UnreadableImage, header_size, link_problem, open_capture
+from markercli.sources import read_image as _read_image
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".pgm", ".ppm", ".pbm", ".pnm",
                   ".jp2", ".sr", ".ras"}
@@ -127,14 +128,22 @@ def expand_inputs(inputs: Iterable[str | Path], exclude: Iterable[str | Path] = 
         text = str(item)
         p = Path(text).expanduser()
         if p.is_dir():
-            found = sorted(f for f in p.iterdir() if f.is_file() and not f.name.startswith("."))
+            # dangling or looping links are kept: read_frames lists them as skipped
+            found = sorted(f for f in p.iterdir() if (f.is_file() or link_problem(f)) and not f.name.startswith("."))
             if not found:
                 missing.append(f"{text}: folder has no files")
             paths.extend(found)
         elif p.exists():
+            if p.suffix.lower() in IMAGE_SUFFIXES:
+                try:
+                    header_size(p)  # a named image that claims too many pixels: refused
+                except UnreadableImage as exc:
+                    missing.append(str(exc))
             paths.append(p)
+        elif p.is_symlink():
+            missing.append(f"{text}: {link_problem(p)}")
         elif any(ch in text for ch in "*?["):
-            found = sorted(Path(f) for f in _glob.glob(str(p), recursive=True) if Path(f).is_file())
+            found = sorted(Path(f) for f in _glob.glob(str(p), recursive=True) if Path(f).is_file() or link_problem(f))
             if not found:
                 missing.append(f"{text}: pattern matches no files")
             paths.extend(found)
@@ -142,11 +151,11 @@ def expand_inputs(inputs: Iterable[str | Path], exclude: Iterable[str | Path] = 
             missing.append(f"{text}: no such file or folder")
     if missing:
         raise InputError("\n".join(missing))
-    skip = [Path(e).expanduser().resolve() for e in exclude]
+    skip = [Path(os.path.realpath(Path(e).expanduser())) for e in exclude]
     seen: set[Path] = set()
     unique = []
     for p in paths:
-        key = p.resolve()
+        key = Path(os.path.realpath(p))  # (Path.resolve raises on a symlink loop)
         if any(key == e or e in key.parents for e in skip):
             continue
         if key not in seen:
@@ -183,19 +192,12 @@ def _to_gray(img: np.ndarray) -> np.ndarray:
 
 
 def read_image(path: Path, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray | None:
-    """Decode an image file; None if it is not a readable image (no OpenCV warnings)."""
+    """Decode an image file; None if it is not a readable image (no OpenCV warnings).
+    :func:`markercli.sources.read_image` says why."""
     try:
-        data = np.fromfile(str(path), dtype=np.uint8)
-    except OSError:
+        return _read_image(path, flags)
+    except UnreadableImage:
         return None
-    if data.size == 0:
-        return None
-    img = cv2.imdecode(data, flags)
-    if img is None:
-        return None
-    if img.dtype != np.uint8:  # 16-bit PNG/TIFF: scale to 8 bits for detection
-        img = cv2.convertScaleAbs(img, alpha=255.0 / max(1.0, float(img.max())))
-    return img
 
 
 def read_video_frame(path: Path, frame: int) -> np.ndarray | None:
@@ -251,12 +253,15 @@ def read_frames(
     for path in paths:
         name = str(path)
         if not is_video(path):
-            img = read_image(path)
+            try:
+                img = _read_image(path, cv2.IMREAD_UNCHANGED)
+            except UnreadableImage as exc:
+                img, reason = None, exc.reason
             if on_frame:
                 on_frame(name)
             if img is None:
                 what = "not an image or video file" if path.suffix.lower() not in IMAGE_SUFFIXES else "unreadable image"
-                yield Rejection(name, f"skipped: {what}")
+                yield Rejection(name, f"skipped: {what if 'not a readable image' in reason else reason}")
                 continue
             gray = _to_gray(img)
             if min_sharpness > 0 and (s := sharpness(gray)) < min_sharpness:
@@ -849,21 +854,33 @@ def _safe_stem(source: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", f"{name}_{frame}" if frame else name)
 
 
-def write_undistort_previews(views: list[View], camera: Camera, folder: str | Path, count: int = 4) -> list[Path]:
+def preview_names(views: list[View], folder: str | Path, count: int = 4) -> list[tuple[View, Path]]:
+    """The views :func:`write_undistort_previews` shows (up to `count`, spread over the set) and their files."""
+    if not views or count <= 0:
+        return []
+    idx = sorted(set(np.linspace(0, len(views) - 1, min(count, len(views))).round().astype(int)))
+    return [(views[i], Path(folder) / f"{_safe_stem(views[i].source)}_undistorted.png") for i in idx]
+
+
+def write_undistort_previews(views: list[View], camera: Camera, folder: str | Path, count: int = 4,
+                             outputs=None) -> list[Path]:
     """Side-by-side original | undistorted PNGs of up to `count` views (spread over the set).
 
     The undistorted half uses the same K (same scale, straight lines straight);
     files are ``<stem>_undistorted.png`` in `folder`, each written atomically.
+    `outputs` (:class:`markercli.outputs.Outputs`): the run's output rule; every
+    file is checked against it before the first is written.
     """
+    from markercli.outputs import Outputs
+
+    outputs = outputs if outputs is not None else Outputs("calibrate")
     folder = Path(folder)
-    if folder.exists() and not folder.is_dir():
-        raise InputError(f"--undistort-preview: {folder} exists and is not a folder")
-    if not views or count <= 0:
-        return []
-    idx = sorted(set(np.linspace(0, len(views) - 1, min(count, len(views))).round().astype(int)))
+    outputs.check_folder(folder, "--undistort-preview")
+    planned = preview_names(views, folder, count)
+    for _, out in planned:
+        outputs.check(out, "--undistort-preview")
     written = []
-    for i in idx:
-        v = views[i]
+    for v, out in planned:
         img = load_view_image(v)
         if img is None:
             continue
@@ -874,8 +891,7 @@ def write_undistort_previews(views: list[View], camera: Camera, folder: str | Pa
         for text, x in (("original", 10), ("undistorted", img.shape[1] + 10)):
             cv2.putText(both, text, (x, 30), cv2.FONT_HERSHEY_SIMPLEX, 0.9, (0, 0, 0), 4, cv2.LINE_AA)
             cv2.putText(both, text, (x, 30), cv2.FONT_HERSHEY_SIMPLEX, 0.9, (0, 255, 255), 2, cv2.LINE_AA)
-        out = folder / f"{_safe_stem(v.source)}_undistorted.png"
-        with atomic_path(out) as tmp:
+        with outputs.writing(out, "--undistort-preview") as tmp:
             if not cv2.imwrite(str(tmp), both):
                 raise MarkercliError(f"could not write {out}")
         written.append(out)

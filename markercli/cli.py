@@ -22,6 +22,11 @@ from markercli import __version__
 from markercli.config import Project, load_project
 from markercli.errors import ConfigError, InputError, MarkercliError
 
+#: --force of every command that writes files (markercli never overwrites a file it did not make)
+_ForceOpt = Annotated[bool, typer.Option("--force", help="Replace output files that exist and were not made by "
+                                         "this command (never an input).")]
+
+
 class _WorkflowOrder(typer.core.TyperGroup):
     """--help lists the commands in the order of the workflow (and the README), not the order of
     registration, which put the `gen` and `calibrate` groups last."""
@@ -194,6 +199,7 @@ def gen_marker_cmd(
     page: Annotated[Optional[str], typer.Option("--page", help=_GEN_PAGE_HELP)] = None,
     dpi: Annotated[float, typer.Option("--dpi", help=_GEN_DPI_HELP)] = 300.0,
     label: Annotated[bool, typer.Option("--label/--no-label", help=_GEN_LABEL_HELP)] = True,
+    force: _ForceOpt = False,
 ) -> None:
     """An ArUco/AprilTag marker, or a sheet of them, with a white quiet zone of one module."""
     from markercli import gen_markers
@@ -205,7 +211,7 @@ def gen_marker_cmd(
     id_list = [marker_id] if marker_id is not None else gen_markers.parse_ids(ids)
     default_page = len(id_list) > 1 and page is None
     result = gen_markers.gen_marker(dictionary, id_list, size_mm, output, page="a4" if default_page else page,
-                                    dpi=dpi, label=label)
+                                    dpi=dpi, label=label, outputs=gen_markers.gen_outputs(force, (dictionary,)))
     out.print(gen_markers.describe(result), markup=False)
     if default_page:
         err.print("note: several ids, so they are tiled on A4 pages (--page letter for US letter)")
@@ -220,11 +226,13 @@ def gen_chessboard_cmd(
     page: Annotated[Optional[str], typer.Option("--page", help=_GEN_BOARD_PAGE_HELP)] = None,
     dpi: Annotated[float, typer.Option("--dpi", help=_GEN_DPI_HELP)] = 300.0,
     label: Annotated[bool, typer.Option("--label/--no-label", help=_GEN_LABEL_HELP)] = True,
+    force: _ForceOpt = False,
 ) -> None:
     """A chessboard calibration target (cols x rows INNER corners) with a one-square white border."""
     from markercli import gen_markers
 
-    result = gen_markers.gen_chessboard(cols, rows, square_mm, output, page=page, dpi=dpi, label=label)
+    result = gen_markers.gen_chessboard(cols, rows, square_mm, output, page=page, dpi=dpi, label=label,
+                                        outputs=gen_markers.gen_outputs(force))
     out.print(gen_markers.describe(result), markup=False)
 
 
@@ -242,12 +250,14 @@ def gen_charuco_cmd(
     legacy: Annotated[bool, typer.Option("--legacy/--no-legacy", help="The pre-OpenCV-4.6 layout (as OpenCV < 4.6 "
                                          "and calib.io print it; differs only for an even --squares-y); the YAML "
                                          "says legacy_pattern: true.")] = False,
+    force: _ForceOpt = False,
 ) -> None:
     """A ChArUco board laid out exactly as cv2.aruco.CharucoBoard (markers from id 0)."""
     from markercli import gen_markers
 
     result = gen_markers.gen_charuco(squares_x, squares_y, square_mm, marker_mm, dictionary, output,
-                                     page=page, dpi=dpi, label=label, legacy=legacy)
+                                     page=page, dpi=dpi, label=label, legacy=legacy,
+                                     outputs=gen_markers.gen_outputs(force, (dictionary,)))
     out.print(gen_markers.describe(result), markup=False)
 
 
@@ -373,6 +383,7 @@ def calibrate_run(
                                                               "views into DIR.", file_okay=False)] = None,
     preview_count: Annotated[int, typer.Option("--preview-count", min=1, help="How many undistorted previews.")] = 4,
     camera_name: Annotated[str, typer.Option("--camera-name", help="camera_name in the output file.")] = "camera",
+    force: _ForceOpt = False,
 ) -> None:
     """Calibrate a camera from views of a chessboard or ChArUco board; write camera.yaml.
 
@@ -393,13 +404,25 @@ def calibrate_run(
         raise InputError(f"--report {report}: use a .png, .pdf, .svg or .jpg file name")
     if model not in cal.MODELS:
         raise InputError(f"--model: expected one of {', '.join(cal.MODELS)}, got {model!r}")
-    paths = cal.expand_inputs(inputs, exclude=[p for p in (output, report, undistort_preview) if p is not None])
     from markercli.fileio import check_writable
+    from markercli.outputs import Outputs
 
-    check_writable(output)  # before the work, not after it: no camera.yaml with a failed report
+    guard = Outputs("calibrate", force=force)
+    # this command's own earlier outputs in an input folder (a re-run) are not inputs; anything else is
+    paths = guard.drop_own(cal.expand_inputs(inputs))
+    if not paths:
+        raise InputError("no input images or videos given (only this command's own earlier outputs)")
+    # files in folders that are not images or videos are listed as skipped, not read: not inputs
+    guard.add_inputs([*inputs, *(p for p in paths if p.suffix.lower() in cal.IMAGE_SUFFIXES | cal.VIDEO_SUFFIXES),
+                      target])
+    # before the work, not after it: no camera.yaml with a failed report, no photo overwritten
+    guard.check(output, "-o")
+    check_writable(output)
     if report is not None:
+        guard.check(report, "--report")
         check_writable(report)
     if undistort_preview is not None:
+        guard.check_folder(undistort_preview, "--undistort-preview")
         check_writable(undistort_preview, folder=True)
     opts = cal.CalibrateOptions(model=model, every=every, blur_ratio=blur_ratio, min_sharpness=min_sharpness,
                                 duplicate_level=duplicate_level, sb=sb, outlier_ratio=outlier_ratio,
@@ -415,8 +438,12 @@ def calibrate_run(
         run = cal.calibrate(paths, tgt, opts, on_frame=tick)
     sol = run.solution
     cam = run.calibrated_camera(camera_name)
-    save_camera(cam, output, f"Camera calibration by `markercli calibrate` on {cam.calibration.date}\n"
-                f"target: {cal.describe_target(tgt)}; {len(sol.views)} views, RMS {sol.rms_px:.3f} px")
+    if undistort_preview is not None:  # every output checked before the first is written
+        for _, f in cal.preview_names(sol.views, undistort_preview, preview_count):
+            guard.check(f, "--undistort-preview")
+    with guard.writing(output, "-o") as tmp:
+        save_camera(cam, tmp, f"Camera calibration by `markercli calibrate` on {cam.calibration.date}\n"
+                    f"target: {cal.describe_target(tgt)}; {len(sol.views)} views, RMS {sol.rms_px:.3f} px")
 
     if run.rejected:
         t = Table(title=f"{len(run.rejected)} inputs not used", title_justify="left", show_edge=False)
@@ -449,9 +476,11 @@ def calibrate_run(
     if report is not None:
         from markercli.calib_report import write_report
 
-        out.print(f"wrote report {write_report(run, report)}")
+        with guard.writing(report, "--report") as tmp:
+            write_report(run, tmp)
+        out.print(f"wrote report {report}")
     if undistort_preview is not None:
-        files = cal.write_undistort_previews(sol.views, cam, undistort_preview, preview_count)
+        files = cal.write_undistort_previews(sol.views, cam, undistort_preview, preview_count, outputs=guard)
         out.print(f"wrote {len(files)} undistorted previews in {undistort_preview}")
     out.print(f"wrote {output}")
 
@@ -463,6 +492,7 @@ def calibrate_rescale(
     output: Annotated[Path, typer.Option("--output", "-o", help="Camera file to write.", dir_okay=False)],
     allow_crop: Annotated[bool, typer.Option("--allow-crop", help="Allow an aspect-ratio change, assuming the new "
                                              "mode is a centred crop of the calibrated frame.")] = False,
+    force: _ForceOpt = False,
 ) -> None:
     """Rescale a calibration to another image size of the same camera (fx, fy, cx, cy scale; distortion stays)."""
     from markercli.calibrate import parse_size, rescale_camera
@@ -471,8 +501,13 @@ def calibrate_rescale(
     w, h = parse_size(size, "--size", "WxH in pixels such as 1280x960")
     cam = load_camera(camera)
     new = rescale_camera(cam, w, h, allow_crop=allow_crop)
-    save_camera(new, output, f"Rescaled by `markercli calibrate rescale` from {camera} "
-                f"({cam.width}x{cam.height} -> {w}x{h})")
+    from markercli.outputs import Outputs
+
+    guard = Outputs("calibrate rescale", force=force)
+    guard.add_inputs([camera])
+    with guard.writing(output, "-o") as tmp:
+        save_camera(new, tmp, f"Rescaled by `markercli calibrate rescale` from {camera} "
+                    f"({cam.width}x{cam.height} -> {w}x{h})")
     out.print(f"{cam.width}x{cam.height} -> {w}x{h}: fx {new.fx:.3f} fy {new.fy:.3f} cx {new.cx:.3f} cy {new.cy:.3f}")
     out.print(f"wrote {output}")
 
@@ -524,6 +559,34 @@ _DictOpt = Annotated[Optional[str], typer.Option("--dictionary", help="Override 
 _SizeOpt = Annotated[Optional[float], typer.Option("--size-m", help="Override every marker's side length, metres.")]
 
 
+def _config_inputs(ctx: typer.Context, *flags: Optional[Path]) -> list[Path]:
+    """The camera / markers / vehicle files a detect or geolocate run reads (outputs must not land on them)."""
+    project = project_of(ctx)
+    paths = [project.path_for(kind, flag) for kind, flag in zip(("camera", "markers", "vehicle"), flags)]
+    return [p for p in paths if p is not None]
+
+
+def _detect_outputs(command: str, force: bool, *input_lists):
+    from markercli.outputs import Outputs
+
+    guard = Outputs(command, force=force)
+    for paths in input_lists:
+        guard.add_inputs(paths)
+    return guard
+
+
+def _check_annotations(guard, annotate: Path, source, single: bool, annotation_path) -> None:
+    """Every still image's annotated file checked before anything is written (video frames as they come)."""
+    from markercli.annotate import IMAGE_OUT_SUFFIXES
+
+    if not single or annotate.suffix.lower() not in IMAGE_OUT_SUFFIXES:
+        guard.check_folder(annotate, "--annotate")
+    planned: dict = {}
+    for item in source.items:
+        if item.kind == "image":
+            guard.check(annotation_path(annotate, item.target, 0, single, False, planned), "--annotate")
+
+
 def _det_row(d) -> list[str]:
     def f(x, fmt):
         return "-" if x is None else format(x, fmt)
@@ -551,6 +614,7 @@ def detect(
     track: Annotated[bool, typer.Option("--track/--no-track", help="In videos, search near the last detections first.")] = True,
     subpix: Annotated[bool, typer.Option("--subpix/--no-subpix", help="Sub-pixel corner refinement.")] = True,
     pose_prior: Annotated[str, typer.Option("--pose-prior", help="flat: markers lie on the ground (pick the IPPE solution facing up); lowest_error: the better-fitting solution.")] = "flat",
+    force: _ForceOpt = False,
 ) -> None:
     """Detect markers; with a calibration, their pose in the camera and vehicle frames."""
     import json as _json
@@ -563,11 +627,16 @@ def detect(
 
     cam, mk, veh = _detect_setup(ctx, camera, markers, vehicle, dictionary, size_m, require_camera=False)
     source = open_inputs(inputs, max_frames=max_frames)
-    single = len(source.items) == 1
+    # an existing folder is a folder, whatever its name (--annotate a.png onto a folder a.png)
+    single = len(source.items) == 1 and not (annotate is not None and annotate.is_dir())
     if (annotate is not None and annotate.suffix.lower() in IMAGE_OUT_SUFFIXES and not annotate.is_dir()
             and not (single and source.items[0].kind == "image")):
         raise InputError(f"--annotate {annotate} names one image file, but the input has several images or a "
                          "video: give a folder for the annotated frames")
+    guard = _detect_outputs("detect", force, inputs, [it.target for it in source.items],
+                            _config_inputs(ctx, camera, markers, vehicle))
+    if annotate is not None:
+        _check_annotations(guard, annotate, source, single, annotation_path)
     det = MarkerDetector(mk, cam, veh, refine_subpix=subpix, tracking=track, pose_prior=pose_prior)
     if cam is None:
         err.print("note: no camera calibration (--camera): ids and corners only; pose needs a calibration")
@@ -584,9 +653,9 @@ def detect(
         n_frames += 1
         n_dets += len(dets)
         if annotate is not None:
-            write_image(annotation_path(annotate, frame.source, frame.index, single, frame.t_s is not None,
-                                        annotated),
-                        draw_detections(frame.image, dets, cam))
+            with guard.writing(annotation_path(annotate, frame.source, frame.index, single, frame.t_s is not None,
+                                               annotated), "--annotate") as tmp:
+                write_image(tmp, draw_detections(frame.image, dets, cam))
         if json_out:
             out.print(_json.dumps({"source": frame.source, "frame": frame.index, "t_s": frame.t_s,
                                    "width": frame.width, "height": frame.height,
@@ -636,6 +705,7 @@ def geolocate(
     size_m: _SizeOpt = None,
     json_out: Annotated[bool, typer.Option("--json", help="One JSON object on stdout.")] = False,
     geojson_out: Annotated[Optional[Path], typer.Option("--geojson", help="Write the markers (and the vehicle) as GeoJSON.", dir_okay=False)] = None,
+    force: _ForceOpt = False,
 ) -> None:
     """Latitude and longitude of each marker in an image taken from a known position and attitude."""
     import json as _json
@@ -645,7 +715,6 @@ def geolocate(
 
     from markercli.detect import MarkerDetector
     from markercli.errors import MarkercliError
-    from markercli.fileio import atomic_write_text
     from markercli.geodesy import check_lat_lon
     from markercli.geolocate import geojson, geolocate_offset
     from markercli.sources import open_inputs
@@ -663,6 +732,10 @@ def geolocate(
     if len(src.items) != 1 or Path(image).is_dir():
         raise InputError(f"{image}: geolocate takes one image (or a video, for its first frame), not a folder or "
                          "several files: the position and attitude belong to one view")
+    guard = _detect_outputs("geolocate", force, [image], [it.target for it in src.items],
+                            _config_inputs(ctx, camera, markers, vehicle))
+    if geojson_out is not None:
+        guard.check(geojson_out, "--geojson")  # before the work
     frame = next(iter(src), None)
     if frame is None:
         raise InputError(f"{image}: no readable image" + (f" ({src.bad[0][0]}: {src.bad[0][1]})" if src.bad else ""))
@@ -681,7 +754,7 @@ def geolocate(
     vehicle_info = {"lat": lat, "lon": lon, "alt_m": alt_m, "heading_deg": heading_deg,
                     "pitch_deg": pitch_deg, "roll_deg": roll_deg}
     if geojson_out is not None:
-        atomic_write_text(geojson_out, _json.dumps(geojson(fixes, vehicle_info), indent=1) + "\n")
+        guard.write_text(geojson_out, _json.dumps(geojson(fixes, vehicle_info), indent=1) + "\n", "--geojson")
     if json_out:
         out.print(_json.dumps({"source": frame.source, "vehicle": vehicle_info,
                                "markers": [{**p, **f.to_json()} for p, f in fixes]}), markup=False)

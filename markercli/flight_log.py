@@ -13,11 +13,19 @@
 
 Streamed files are written as ``NAME.part`` and renamed when the run ends,
 so a file with its final name is always complete.
+
+A folder in use is locked (``flock`` on the folder itself, held from opening to
+close, released by the OS if the process dies): a second run on the same
+--log-dir is refused at once, rather than given another folder, because the
+user named that folder and scripts will look for the logs there. A folder
+holding any of these files already (a finished or killed run, a user's file
+of the same name) is refused too: nothing in it is overwritten.
 """
 
 from __future__ import annotations
 
 import datetime as _dt
+import fcntl
 import json
 import math
 import os
@@ -78,6 +86,29 @@ class _Stream:
             os.replace(self.part, self.path)
 
 
+#: what a run writes into its folder (streamed files also as NAME.part)
+LOG_FILES = ("telemetry.jsonl", "detections.jsonl", "events.jsonl", "flight.tlog", "plan.waypoints",
+             "summary.json", "flight.png")
+
+
+def _lock_folder(folder: Path) -> int:
+    """Lock `folder` for this run (an flock on the folder, non-blocking) and check it holds no log files.
+    Returns the descriptor that holds the lock. InputError if another run holds it or files are there."""
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        raise InputError(f"{folder}: another markercli fly run is writing its logs there; give another "
+                         "--log-dir") from None
+    found = [n for name in LOG_FILES for n in (name, name + ".part") if os.path.lexists(folder / n)]
+    if found:
+        os.close(fd)
+        raise InputError(f"{folder}: already holds {found[0]} (of an earlier run, or yours); nothing is "
+                         "overwritten: give another --log-dir")
+    return fd
+
+
 class FlightLog:
     """Writes one run's outputs into `folder` (created; must be empty of a previous run's summary)."""
 
@@ -93,6 +124,7 @@ class FlightLog:
             self.dir.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise InputError(f"{self.dir}: cannot create the log folder ({exc.strerror})") from exc
+        self._lock_fd = _lock_folder(self.dir)
         self.telemetry = _Stream(self.dir / "telemetry.jsonl")
         self.detections = _Stream(self.dir / "detections.jsonl")
         self.events = _Stream(self.dir / "events.jsonl")
@@ -116,6 +148,12 @@ class FlightLog:
             s.close()
         if self.tlog_part.exists():
             os.replace(self.tlog_part, self.tlog_path)
+        self._unlock()
+
+    def _unlock(self) -> None:
+        if self._lock_fd is not None:
+            os.close(self._lock_fd)  # releases the flock
+            self._lock_fd = None
 
     def discard(self) -> None:
         """Remove what this log wrote (a flight that never started: the link did
@@ -127,6 +165,7 @@ class FlightLog:
             s.f.close()
             s.part.unlink(missing_ok=True)
         self.tlog_part.unlink(missing_ok=True)
+        self._unlock()
         for d in self._made_dirs:  # innermost first
             try:
                 d.rmdir()

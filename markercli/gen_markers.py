@@ -32,7 +32,7 @@ import numpy as np
 
 from markercli import config, dictionaries
 from markercli.errors import InputError
-from markercli.fileio import atomic_path
+from markercli.outputs import Outputs
 
 #: Paper sizes (width, height) in millimetres, portrait.
 PAGE_SIZES_MM: dict[str, tuple[float, float]] = {"a4": (210.0, 297.0), "letter": (215.9, 279.4)}
@@ -665,13 +665,27 @@ def yaml_path_for(output: str | os.PathLike) -> Path:
     return Path(output).with_suffix(".yaml")
 
 
-def _write_both(pages: list[Page], output: Path, yaml_text: str, load, dpi: float, title: str) -> GenResult:
+def gen_outputs(force: bool = False, inputs: tuple = ()) -> Outputs:
+    """The output rule of the gen commands: `force` replaces the user's files; `inputs` (a dictionary file)
+    are never written. An existing YAML is replaced only if gen wrote it for the same output (the record
+    :mod:`markercli.outputs` keeps says so and its bytes are unchanged): an edited size_m, a camera.yaml
+    or the markers.yaml of `markercli init` are kept."""
+    guard = Outputs("gen", force=force)
+    guard.add_inputs(inputs)
+    return guard
+
+
+def _write_both(pages: list[Page], output: Path, yaml_text: str, load, dpi: float, title: str,
+                outputs: Outputs | None = None) -> GenResult:
     check_format_holds(pages, output)
     yaml_file = yaml_path_for(output)
-    with atomic_path(yaml_file) as tmp_yaml:
+    guard = outputs if outputs is not None else gen_outputs()
+    guard.check(output, "-o")
+    guard.check(yaml_file, "", belongs_to=output.name)
+    with guard.writing(yaml_file, "", belongs_to=output.name) as tmp_yaml:
         tmp_yaml.write_text(yaml_text, encoding="utf-8")
         load(tmp_yaml)                      # what we write must load back
-        with atomic_path(output) as tmp_out:
+        with guard.writing(output, "-o") as tmp_out:
             write_pages(pages, tmp_out, dpi, title)
     return GenResult(output, yaml_file, pages)
 
@@ -684,7 +698,8 @@ def _dictionary_for_yaml(dictionary: str, yaml_file: Path) -> str:
 
 
 def gen_marker(dictionary: str, ids: list[int], size_mm: float, output: str | os.PathLike,
-               page: str | None = None, dpi: float = 300.0, label: bool = True) -> GenResult:
+               page: str | None = None, dpi: float = 300.0, label: bool = True,
+               outputs: Outputs | None = None) -> GenResult:
     """Write markers `ids` to `output` (.pdf/.svg/.png) and a markers YAML beside it.
 
     The YAML (markers schema: dictionary, size_m, target_ids = ids) is
@@ -702,11 +717,13 @@ def gen_marker(dictionary: str, ids: list[int], size_mm: float, output: str | os
         f"markers.yaml for {output.name}, written by `markercli gen marker`.\n"
         "size_m is the side of the black square as generated: measure the print\n"
         "and correct it if the printer scaled the page. Use with `detect --markers`."))
-    return _write_both(pages, output, text, config.load_markers, dpi, f"{dictionary} markers")
+    return _write_both(pages, output, text, config.load_markers, dpi, f"{dictionary} markers",
+                       outputs if outputs is not None else gen_outputs(inputs=(dictionary,)))
 
 
 def gen_chessboard(cols: int, rows: int, square_mm: float, output: str | os.PathLike,
-                   page: str | None = None, dpi: float = 300.0, label: bool = True) -> GenResult:
+                   page: str | None = None, dpi: float = 300.0, label: bool = True,
+                   outputs: Outputs | None = None) -> GenResult:
     """Write a chessboard (`cols` x `rows` inner corners) and a target YAML beside it."""
     output = Path(output)
     check_suffix(output)
@@ -718,12 +735,12 @@ def gen_chessboard(cols: int, rows: int, square_mm: float, output: str | os.Path
         f"target.yaml for {output.name}, written by `markercli gen chessboard`.\n"
         "cols x rows count INNER corners. Measure a printed square and correct\n"
         "square_size_m if the printer scaled the page. Use with `calibrate --target`."))
-    return _write_both([pg], output, text, config.load_target, dpi, f"chessboard {cols}x{rows}")
+    return _write_both([pg], output, text, config.load_target, dpi, f"chessboard {cols}x{rows}", outputs)
 
 
 def gen_charuco(squares_x: int, squares_y: int, square_mm: float, marker_mm: float, dictionary: str,
                 output: str | os.PathLike, page: str | None = None, dpi: float = 300.0,
-                label: bool = True, legacy: bool = False) -> GenResult:
+                label: bool = True, legacy: bool = False, outputs: Outputs | None = None) -> GenResult:
     """Write a ChArUco board and a target YAML beside it. `legacy`: the pre-OpenCV-4.6
     layout (differs for an even number of rows), written as ``legacy_pattern: true``."""
     output = Path(output)
@@ -741,7 +758,8 @@ def gen_charuco(squares_x: int, squares_y: int, square_mm: float, marker_mm: flo
         f"target.yaml for {output.name}, written by `markercli gen charuco`.\n"
         "Measure a printed square and marker and correct the sizes if the printer\n"
         "scaled the page. Use with `calibrate --target`."))
-    return _write_both([pg], output, text, config.load_target, dpi, f"ChArUco {squares_x}x{squares_y}")
+    return _write_both([pg], output, text, config.load_target, dpi, f"ChArUco {squares_x}x{squares_y}",
+                       outputs if outputs is not None else gen_outputs(inputs=(dictionary,)))
 
 
 def describe(result: GenResult) -> str:

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import os
 from importlib import resources
 from pathlib import Path
 
 from markercli.errors import InputError
-from markercli.fileio import atomic_write_text
+from markercli.outputs import Outputs
 
 
 def example_names() -> list[str]:
@@ -20,16 +21,21 @@ def example_text(name: str) -> str:
 
 
 def write_starter_files(folder: str | Path, force: bool = False) -> tuple[list[Path], list[Path]]:
-    """Copy every example file into `folder`. Returns (written, kept-existing)."""
+    """Copy every example file into `folder`. Returns (written, kept-existing).
+
+    An existing file is kept (markercli never overwrites a file it did not make), unless `force`.
+    The simulator's camera is written as ``sim_camera.yaml``: a ``camera.yaml`` would be taken for
+    the user's calibration by `detect` and `geolocate` (which look for ./camera.yaml)."""
     dest = Path(folder)
     if dest.exists() and not dest.is_dir():
         raise InputError(f"{dest} is a file, expected a folder")
+    guard = Outputs("init", force=force)
     written, skipped = [], []
     for name in example_names():
         target = dest / name
-        if target.exists() and not force:
+        if os.path.lexists(target) and not force:
             skipped.append(target)
             continue
-        atomic_write_text(target, example_text(name))
+        guard.write_text(target, example_text(name))
         written.append(target)
     return written, skipped

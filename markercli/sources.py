@@ -7,12 +7,21 @@ command line, or a glob that matches nothing, is an InputError) and gives a
 in a folder or through a glob that cannot be read are skipped and listed in
 ``FrameSource.bad`` (the run goes on); a file named explicitly that cannot be
 read is an InputError.
+
+:func:`read_image` is the one image reader of detect, calibrate and geolocate:
+it checks the size in the file's header (Pillow reads headers without
+decoding) before OpenCV decodes anything, so a "decompression bomb" (a small
+file whose header claims 100000 x 100000 pixels) is one clear line, not an
+OpenCV assertion or a machine out of memory.
 """
 
 from __future__ import annotations
 
+import errno
 import glob as _glob
 import os
+import re
+import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,6 +30,12 @@ import cv2
 import numpy as np
 
 from markercli.errors import InputError
+
+#: Most pixels an image may claim: Pillow's own DecompressionBombError threshold (2 x
+#: PIL.Image.MAX_IMAGE_PIXELS, 179 MP), well under OpenCV's CV_IO_MAX_IMAGE_PIXELS (2**30)
+MAX_IMAGE_PIXELS = 2 * 89_478_485
+#: OpenCV's CV_IO_MAX_IMAGE_WIDTH / HEIGHT (imgcodecs/src/loadsave.cpp): a wider header is an assertion
+MAX_IMAGE_SIDE = 1 << 20
 
 IMAGE_SUFFIXES = frozenset({".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".pgm", ".ppm", ".pbm",
                             ".jp2", ".exr", ".hdr", ".pfm", ".sr", ".ras", ".pnm", ".pxm"})
@@ -46,6 +61,82 @@ class Frame:
     @property
     def height(self) -> int:
         return int(self.image.shape[0])
+
+
+class UnreadableImage(InputError):
+    """An image file that cannot be decoded; ``reason`` says why (without the path)."""
+
+    def __init__(self, path: str, reason: str):
+        super().__init__(f"{path}: {reason}")
+        self.path, self.reason = path, reason
+
+
+def link_problem(path: str | os.PathLike) -> str | None:
+    """Why `path` (a name that exists as a directory entry) has nothing behind it, or None."""
+    try:
+        os.stat(path)
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            return "symbolic link loop"
+        if os.path.islink(path):
+            return f"broken symbolic link to {os.readlink(path)} (target missing)"
+        return f"cannot read ({exc.strerror})"
+    return None
+
+
+def _pixels_over(text: str) -> str:
+    m = re.search(r"\((\d+) pixels\)", text)
+    return f"{int(m.group(1)) / 1e6:.0f} MP" if m else "too many pixels"
+
+
+def header_size(path: str | os.PathLike) -> tuple[int, int] | None:
+    """(width, height) from the image file's header without decoding it (PNG, JPEG, TIFF, BMP, WebP and
+    the other formats Pillow identifies), or None if Pillow does not know the format.
+    UnreadableImage if the header claims more than MAX_IMAGE_PIXELS or a side over MAX_IMAGE_SIDE."""
+    from PIL import Image
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+        try:
+            with Image.open(path) as im:
+                w, h = im.size
+        except Image.DecompressionBombError as exc:
+            raise UnreadableImage(str(path), f"header claims {_pixels_over(str(exc))}, more than the "
+                                  f"{MAX_IMAGE_PIXELS / 1e6:.0f} MP that are safe to decode (a decompression "
+                                  "bomb or a damaged file)") from None
+        except Exception:  # noqa: BLE001 - not a format Pillow knows (or damaged): OpenCV decides
+            return None
+    if w * h > MAX_IMAGE_PIXELS or max(w, h) > MAX_IMAGE_SIDE:
+        raise UnreadableImage(str(path), f"header claims {w}x{h} pixels, more than is safe to decode "
+                              f"({MAX_IMAGE_PIXELS / 1e6:.0f} MP, {MAX_IMAGE_SIDE} px a side): a decompression "
+                              "bomb or a damaged file")
+    return w, h
+
+
+def read_image(path: str | os.PathLike, flags: int = cv2.IMREAD_COLOR) -> np.ndarray:
+    """Decode the image file `path` with OpenCV `flags`: (H, W, 3) BGR or (H, W) grey, 8 bits
+    (16-bit images are scaled down). The header size is checked first (:func:`header_size`).
+    UnreadableImage (an InputError) with a one-line reason if it cannot be read."""
+    name = str(path)
+    problem = link_problem(path)
+    if problem is not None:
+        raise UnreadableImage(name, problem)
+    if os.path.isdir(path):
+        raise UnreadableImage(name, "is a folder")
+    header_size(path)
+    try:
+        data = np.fromfile(name, dtype=np.uint8)
+    except OSError as exc:
+        raise UnreadableImage(name, f"cannot read ({exc.strerror})") from None
+    try:
+        image = cv2.imdecode(data, flags) if data.size else None
+    except cv2.error:
+        image = None
+    if image is None:
+        raise UnreadableImage(name, "not a readable image (empty, corrupt or unsupported format)")
+    if image.dtype != np.uint8:  # 16-bit PNG/TIFF: scale to 8 bits for detection
+        image = cv2.convertScaleAbs(image, alpha=255.0 / max(1.0, float(image.max())))
+    return image
 
 
 @dataclass
@@ -84,16 +175,11 @@ class FrameSource:
         self.bad.append((item.target, reason))
 
     def _image(self, item: _Item, quiet: bool = False) -> Frame | None:
-        path = Path(item.target)
         try:
-            data = np.fromfile(str(path), dtype=np.uint8)
-        except OSError as exc:
-            self._fail(item, f"cannot read ({exc.strerror})")
-            return None
-        image = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
-        if image is None:
-            if not quiet:
-                self._fail(item, "not a readable image (empty, corrupt or unsupported format)")
+            image = read_image(item.target, cv2.IMREAD_COLOR)
+        except UnreadableImage as exc:
+            if not quiet or "not a readable image" not in exc.reason:
+                self._fail(item, exc.reason)
             return None
         return Frame(image, item.target, 0, None)
 
@@ -167,20 +253,23 @@ def open_inputs(inputs: list[str], max_frames: int | None = None) -> FrameSource
         elif "://" in s:
             items.append(_Item("stream", s, True))
         elif Path(s).is_dir():
+            # dangling or looping symbolic links are kept, so that they are listed as skipped
             found = [p for p in sorted(Path(s).iterdir())
-                     if p.is_file() and not p.name.startswith(".") and _kind_of(p) != "unknown"]
+                     if (p.is_file() or link_problem(p)) and not p.name.startswith(".") and _kind_of(p) != "unknown"]
             if not found:
                 raise InputError(f"{s}: folder holds no images or videos")
             items.extend(_Item(_kind_of(p), str(p), False) for p in found)
         elif Path(s).is_file():
             items.append(_Item(_kind_of(Path(s)), s, True))
         elif _has_magic(s):
-            found = [Path(p) for p in sorted(_glob.glob(s, recursive=True)) if Path(p).is_file()]
+            found = [Path(p) for p in sorted(_glob.glob(s, recursive=True)) if Path(p).is_file() or link_problem(p)]
             if not found:
                 raise InputError(f"{s}: no files match this pattern")
             items.extend(_Item(_kind_of(p) if _kind_of(p) != "unknown" else "image", str(p), False) for p in found)
         elif Path(s).exists():
             raise InputError(f"{s}: not a regular file")
+        elif os.path.lexists(s):
+            raise InputError(f"{s}: {link_problem(s) or 'cannot read'}")
         else:
             raise InputError(f"{s}: no such file or folder")
     return FrameSource(items, max_frames=max_frames)

@@ -11,6 +11,7 @@ import pytest
 import yaml
 
 from markercli.config import load_camera
+from markercli.outputs import RECORD_NAME
 
 import calib_synth  # noqa: E402
 
@@ -55,7 +56,7 @@ def test_calibrate_folder_writes_camera_report_and_previews(run_cli, tmp_path, l
     previews = sorted((tmp_path / "prev").glob("*_undistorted.png"))
     assert len(previews) == 4
     assert cv2.imread(str(previews[0])).shape == (480, 1280, 3)
-    assert not list(tmp_path.glob(".*"))  # no temporary files left behind
+    assert [p.name for p in tmp_path.glob(".*")] == [RECORD_NAME]  # no temporary files left behind
 
 
 def test_explicit_run_subcommand_glob_and_rational_model(run_cli, tmp_path, monkeypatch):

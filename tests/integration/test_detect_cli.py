@@ -10,6 +10,8 @@ import cv2
 import numpy as np
 import pytest
 
+from markercli.outputs import RECORD_NAME
+
 from marker_scenes import SceneMarker, distorted_camera, flight_path, marker_planes, render_scene  # noqa: E402
 
 from markercli import geodesy  # noqa: E402
@@ -139,7 +141,7 @@ def test_annotate_single_image(capsys, tmp_path):
     assert img.shape == (480, 640, 3)
     src = cv2.imread(str(PHOTO))
     assert np.count_nonzero(np.any(img != src, axis=2)) > 500  # something was drawn
-    assert not [p for p in target.parent.iterdir() if p.name.startswith(".")]  # no temp files left
+    assert [p.name for p in target.parent.iterdir() if p.name.startswith(".")] == [RECORD_NAME]  # no temp files left
 
 
 def _write_video(path: Path, n: int, cam) -> list:
@@ -345,7 +347,7 @@ def test_annotate_inputs_with_the_same_name_do_not_overwrite(capsys, tmp_path):
     code, out, err = run(capsys, "detect", tmp_path / "photos" / "a.jpg", tmp_path / "flight" / "a.png",
                          "--markers", MK_SINGLE, "--annotate", out_dir)
     assert code == 0, err
-    names = sorted(p.name for p in out_dir.iterdir())
+    names = sorted(p.name for p in out_dir.iterdir() if p.name != RECORD_NAME)
     assert names == ["a.png", "a_2.png"]
     first, second = (cv2.imread(str(out_dir / n)) for n in names)
     assert np.count_nonzero(first != second) > 1000  # two different pictures, neither overwritten

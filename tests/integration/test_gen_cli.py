@@ -10,6 +10,7 @@ import pytest
 from PIL import Image
 
 from markercli import config, dictionaries
+from markercli.outputs import RECORD_NAME
 
 
 @pytest.fixture
@@ -39,7 +40,7 @@ def test_issue_commands(here, run_cli):
     t = config.load_target(here / "charuco.yaml")
     assert (t.kind, t.squares_x, t.squares_y, t.square_size_m, t.marker_size_m, t.dictionary) == (
         "charuco", 7, 5, 0.04, 0.03, "DICT_5X5_100")
-    names = sorted(p.name for p in here.iterdir())
+    names = sorted(p.name for p in here.iterdir() if p.name != RECORD_NAME)
     assert names == ["board.pdf", "board.yaml", "charuco.pdf", "charuco.yaml", "marker.pdf", "marker.yaml"]
 
 
@@ -131,7 +132,7 @@ def test_existing_output_survives_a_failed_run(here, run_cli):
     r = run_cli("gen", "marker", "--id", "1", "--size-mm", "500", "--page", "a4")
     assert r.code == 2
     assert ((here / "marker.pdf").read_bytes(), (here / "marker.yaml").read_text()) == before
-    assert sorted(p.name for p in here.iterdir()) == ["marker.pdf", "marker.yaml"]
+    assert sorted(p.name for p in here.iterdir() if p.name != RECORD_NAME) == ["marker.pdf", "marker.yaml"]
 
 
 def test_project_defaults_apply_to_gen(here, run_cli):

@@ -6,6 +6,7 @@ import pytest
 
 from markercli import __version__, config
 from markercli.project_init import example_names, example_text
+from markercli.outputs import RECORD_NAME
 
 
 @pytest.fixture
@@ -17,13 +18,15 @@ def here(tmp_path, monkeypatch):
 def test_init_writes_the_examples_and_they_load(here, run_cli, examples_dir):
     r = run_cli("init", "proj")
     assert r.code == 0, r.err
-    names = sorted(p.name for p in (here / "proj").iterdir())
+    names = sorted(p.name for p in (here / "proj").iterdir() if p.name != RECORD_NAME)
     assert names == example_names() == sorted(p.name for p in examples_dir.glob("*.yaml"))
     for name in names:
         assert (here / "proj" / name).read_text() == (examples_dir / name).read_text() == example_text(name)
         assert f"wrote proj/{name}" in r.out
     project = config.load_project(here / "proj" / "markercli.yaml")
-    assert config.load_camera(project.require("camera")).width == 640
+    # the simulator's camera is sim_camera.yaml, so that detect never takes it for a real camera's calibration
+    assert config.load_camera(here / "proj" / "sim_camera.yaml").width == 640
+    assert project.path_for("camera") is None
     assert config.load_markers(project.require("markers")).dictionary == "DICT_6X6_250"
 
 

@@ -16,6 +16,7 @@ from markercli.errors import ConfigError
 
 LOADERS = {
     "camera": config.load_camera,
+    "sim_camera": config.load_camera,
     "markers": config.load_markers,
     "target": config.load_target,
     "vehicle": config.load_vehicle,
@@ -37,7 +38,7 @@ def problems(exc_info) -> list[str]:
 
 
 def test_there_are_examples():
-    assert {p.stem for p in EXAMPLES} >= {"camera", "markers", "target", "vehicle", "world", "markercli"}
+    assert {p.stem for p in EXAMPLES} >= {"sim_camera", "markers", "target", "vehicle", "world", "markercli"}
 
 
 @pytest.mark.parametrize("path", EXAMPLES, ids=lambda p: p.name)
@@ -49,7 +50,7 @@ def test_every_example_loads(path):
 
 
 def test_example_values(examples_dir):
-    cam = config.load_camera(examples_dir / "camera.yaml")
+    cam = config.load_camera(examples_dir / "sim_camera.yaml")
     assert (cam.width, cam.height) == (640, 480)
     assert cam.fx == pytest.approx(320 / np.tan(np.radians(30)))
     ref = config.Camera.from_fov(640, 480, 60.0)
@@ -63,8 +64,9 @@ def test_example_values(examples_dir):
     np.testing.assert_allclose(v.R_body_cam_matrix(), frames.R_body_cam_down, atol=1e-12)
     project = config.load_project(examples_dir / "markercli.yaml")
     assert project.root == examples_dir.resolve()
-    for kind in ("camera", "markers", "target", "vehicle", "world"):
+    for kind in ("markers", "target", "vehicle", "world"):
         assert project.path_for(kind).exists()
+    assert project.path_for("camera") is None  # sim_camera.yaml is not taken for the user's camera
 
 
 def test_commented_alternatives_in_examples_are_valid(examples_dir):

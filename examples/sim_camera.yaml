@@ -1,9 +1,12 @@
-# camera.yaml: camera intrinsics in the ROS camera_info layout.
+# sim_camera.yaml: camera intrinsics in the ROS camera_info layout.
 # Files written by ROS camera_calibration load unchanged; OpenCV FileStorage
 # calibrations (camera_matrix / distortion_coefficients as !!opencv-matrix)
 # are read too. `markercli calibrate` writes this layout.
 #
-# This one is the embedded simulator's camera (the thesis's Gazebo camera):
+# This one is the embedded simulator's camera (the thesis's Gazebo camera), so
+# it is not called camera.yaml: detect and geolocate would take a ./camera.yaml
+# for your own camera's calibration. For your camera run `markercli calibrate`.
+# The simulator's camera:
 # 640 x 480 pixels, 60 degrees horizontal field of view, no distortion, so
 # fx = fy = 320 / tan(30 deg) = 554.256 px. Pixel origin: centre of the
 # top-left pixel (OpenCV), so the principal point is ((w-1)/2, (h-1)/2).
