@@ -569,7 +569,7 @@ def _config_inputs(ctx: typer.Context, *flags: Optional[Path]) -> list[Path]:
 def _detect_outputs(command: str, force: bool, *input_lists):
     from markercli.outputs import Outputs
 
-    guard = Outputs(command, force=force)
+    guard = Outputs(command, force=force, batch=command == "detect")  # detect: one file per video frame
     for paths in input_lists:
         guard.add_inputs(paths)
     return guard
@@ -635,6 +635,7 @@ def detect(
                          "video: give a folder for the annotated frames")
     guard = _detect_outputs("detect", force, inputs, [it.target for it in source.items],
                             _config_inputs(ctx, camera, markers, vehicle))
+    ctx.call_on_close(guard.flush)  # the record of annotated files, also after an error or Ctrl-C
     if annotate is not None:
         _check_annotations(guard, annotate, source, single, annotation_path)
     det = MarkerDetector(mk, cam, veh, refine_subpix=subpix, tracking=track, pose_prior=pose_prior)

@@ -92,22 +92,18 @@ def _locked(folder: Path, wait_s: float = 5.0) -> Iterator[None]:
         os.close(fd)  # releases the lock
 
 
-def _record(path: Path, command: str, belongs_to: str | None) -> None:
-    """Note in the folder's record that `command` wrote `path` (its bytes as they are now)."""
-    folder = _folder_of(path)
-    entry = {"command": command, "sha256": sha256_of(path)}
-    if belongs_to:
-        entry["belongs_to"] = belongs_to
+def _save_record(folder: Path, entries: dict[str, dict]) -> None:
+    """Add `entries` (name -> entry) to the record in `folder`."""
     try:
         with _locked(folder):
             files = read_record(folder)
-            files[path.name] = entry
+            files.update(entries)
             text = json.dumps({"about": "files written by markercli here (so that it replaces only its own "
                                "unchanged outputs); safe to delete", "files": files}, indent=1) + "\n"
             with atomic_path(folder / RECORD_NAME) as tmp:
                 tmp.write_text(text, encoding="utf-8")
     except (OSError, InputError):
-        pass  # no record: the file counts as the user's next time (refused, never lost)
+        pass  # no record: the files count as the user's next time (refused, never lost)
 
 
 @dataclass
@@ -121,6 +117,11 @@ class Outputs:
 
     command: str
     force: bool = False
+    #: record written files at most once a second and at :meth:`flush` (many frames of a video)
+    batch: bool = False
+    _pending: dict[str, dict[str, dict]] = field(default_factory=dict)
+    _read: dict[str, tuple[tuple, dict]] = field(default_factory=dict)  # folder -> (record's stat, files)
+    _flushed_at: float = 0.0
     _inputs: dict[tuple[int, int], str] = field(default_factory=dict)
     _input_dirs: dict[tuple[int, int], str] = field(default_factory=dict)
 
@@ -142,7 +143,7 @@ class Outputs:
     def made_here(self, path: str | os.PathLike, belongs_to: str | None = None) -> bool:
         """True if this command wrote `path` (for `belongs_to`) and it is unchanged since."""
         p = Path(path)
-        entry = read_record(_folder_of(p)).get(p.name)
+        entry = self._entry(p)
         if not entry or entry.get("command") != self.command or entry.get("belongs_to") != belongs_to:
             return False
         try:
@@ -164,7 +165,7 @@ class Outputs:
         if not os.path.lexists(p) or self.force or self.made_here(p, belongs_to):
             return
         for_ = f" for {belongs_to}" if belongs_to else ""
-        entry = read_record(_folder_of(p)).get(p.name)
+        entry = self._entry(p)
         if entry and entry.get("command") == self.command and entry.get("belongs_to") == belongs_to:
             why = f"was changed since `markercli {self.command}` wrote it"
         else:
@@ -190,7 +191,37 @@ class Outputs:
         with atomic_path(target) as tmp:
             yield tmp
             self.check(target, what, belongs_to)  # still true at the moment of the rename
-        _record(target, self.command, belongs_to)
+        self._note(target, belongs_to)
+
+    def _entry(self, p: Path) -> dict | None:
+        folder = os.path.abspath(_folder_of(p))
+        if p.name in self._pending.get(folder, {}):
+            return self._pending[folder][p.name]
+        try:
+            st = os.stat(Path(folder) / RECORD_NAME)
+            sig = (st.st_ino, st.st_size, st.st_mtime_ns)
+        except OSError:
+            return None
+        cached = self._read.get(folder)
+        if cached is None or cached[0] != sig:  # read each record once, not once per file (video frames)
+            cached = self._read[folder] = (sig, read_record(folder))
+        return cached[1].get(p.name)
+
+    def _note(self, target: Path, belongs_to: str | None) -> None:
+        """Remember that this command wrote `target` (its bytes as they are now)."""
+        entry = {"command": self.command, "sha256": sha256_of(target)}
+        if belongs_to:
+            entry["belongs_to"] = belongs_to
+        self._pending.setdefault(os.path.abspath(_folder_of(target)), {})[target.name] = entry
+        if not self.batch or time.monotonic() - self._flushed_at > 1.0:
+            self.flush()
+
+    def flush(self) -> None:
+        """Write what was noted into the folders' records."""
+        for folder, entries in self._pending.items():
+            _save_record(Path(folder), entries)
+        self._pending.clear()
+        self._flushed_at = time.monotonic()
 
     def write_text(self, path: str | os.PathLike, text: str, what: str = "", belongs_to: str | None = None) -> Path:
         with self.writing(path, what, belongs_to) as tmp:
