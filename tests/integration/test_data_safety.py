@@ -11,30 +11,19 @@ from __future__ import annotations
 import hashlib
 import os
 import shutil
-import struct
 import subprocess
 import sys
 import threading
-import zlib
 from pathlib import Path
 
 import pytest
+from bad_files import bomb_png
 
 from markercli.errors import InputError
 from markercli.flight_log import FlightLog
 from markercli.outputs import RECORD_NAME
 
 DATA = Path(__file__).resolve().parents[1] / "data"
-
-
-def bomb_png(width: int = 100_000, height: int = 100_000) -> bytes:
-    """A valid 70-byte PNG whose header claims width x height pixels (10 gigapixels by default)."""
-    def chunk(kind: bytes, data: bytes) -> bytes:
-        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
-
-    ihdr = struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0)
-    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(b"\0" * 16)) + \
-        chunk(b"IEND", b"")
 
 
 @pytest.fixture
@@ -142,8 +131,8 @@ GEOLOCATE_CASES = {
 GEN = ["gen", "marker", "--id", "7", "--size-mm", "30"]
 GEN_CASES = {
     "YAML beside the output is a real camera.yaml": (GEN + ["-o", "camera.pdf"],
-                                                     "camera.yaml: exists and was not made by `markercli gen` "
-                                                     "for camera.pdf"),
+                                                     ("camera.yaml: exists and was not made by `markercli gen` "
+                                                      "for camera.pdf")),
     "YAML beside the output is an edited markers.yaml": (GEN + ["-o", "markers.pdf"], "markers.yaml: exists"),
     "output = existing user file": (GEN + ["-o", "user.pdf"], "user.pdf: exists and was not made"),
     "YAML beside = the dictionary input": (["gen", "marker", "-d", "dict.yaml", "--id", "1", "--size-mm", "30",
