@@ -559,6 +559,18 @@ _DictOpt = Annotated[Optional[str], typer.Option("--dictionary", help="Override 
 _SizeOpt = Annotated[Optional[float], typer.Option("--size-m", help="Override every marker's side length, metres.")]
 
 
+#: camera_name of the simulator's camera files (examples/sim_camera.yaml, `markercli sim --record`)
+_SIM_CAMERA_NAMES = ("sim_down", "markercli_sim")
+
+
+def _note_sim_camera(ctx: typer.Context, flag: Optional[Path], cam) -> None:
+    """A camera file found on its own (not --camera) that is the simulator's: say so once, since real
+    photos need a calibration of the real camera (an older `markercli init` wrote it as camera.yaml)."""
+    if flag is None and cam is not None and cam.name in _SIM_CAMERA_NAMES and cam.calibration is None:
+        err.print(f"note: {project_of(ctx).path_for('camera')} is the simulator's camera (camera_name {cam.name}), "
+                  "not a calibration of a real one: for real photos run `markercli calibrate`", markup=False)
+
+
 def _config_inputs(ctx: typer.Context, *flags: Optional[Path]) -> list[Path]:
     """The camera / markers / vehicle files a detect or geolocate run reads (outputs must not land on them)."""
     project = project_of(ctx)
@@ -626,6 +638,7 @@ def detect(
     from markercli.sources import open_inputs
 
     cam, mk, veh = _detect_setup(ctx, camera, markers, vehicle, dictionary, size_m, require_camera=False)
+    _note_sim_camera(ctx, camera, cam)
     source = open_inputs(inputs, max_frames=max_frames)
     # an existing folder is a folder, whatever its name (--annotate a.png onto a folder a.png)
     single = len(source.items) == 1 and not (annotate is not None and annotate.is_dir())
@@ -729,6 +742,7 @@ def geolocate(
     if not -180.0 <= roll_deg <= 180.0:
         raise InputError(f"--roll-deg {roll_deg} is out of range: expected -180 to 180 degrees")
     cam, mk, veh = _detect_setup(ctx, camera, markers, vehicle, dictionary, size_m, require_camera=True)
+    _note_sim_camera(ctx, camera, cam)
     src = open_inputs([image], max_frames=1)
     if len(src.items) != 1 or Path(image).is_dir():
         raise InputError(f"{image}: geolocate takes one image (or a video, for its first frame), not a folder or "

@@ -301,3 +301,15 @@ def test_second_fly_on_a_log_folder_in_use_is_refused(fly_here, run_cli):
 
 def test_fly_log_folder_with_a_users_file_is_refused(fly_here, run_cli):
     assert_refused(run_cli, fly_here, ["fly", "--log-dir", "../logs"], "logs: already holds events.jsonl")
+
+
+def test_the_simulators_camera_is_never_taken_silently_for_a_real_one(tmp_path, monkeypatch, run_cli):
+    monkeypatch.chdir(tmp_path)
+    assert run_cli("init").code == 0
+    shutil.copy(DATA / "calibrate" / "left01.jpg", "photo.jpg")  # 640x480, the simulator's size too
+    r = run_cli("detect", "photo.jpg")
+    assert r.code == 0 and "sim_camera" not in r.err and "no camera calibration" in r.err  # not picked up
+    shutil.copy("sim_camera.yaml", "camera.yaml")  # as an older `markercli init` wrote it
+    r = run_cli("detect", "photo.jpg")
+    assert r.code == 0
+    assert "camera.yaml is the simulator's camera (camera_name sim_down)" in r.err
