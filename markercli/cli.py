@@ -417,12 +417,14 @@ def calibrate_run(
                       target])
     # before the work, not after it: no camera.yaml with a failed report, no photo overwritten
     guard.check(output, "-o")
-    check_writable(output)
     if report is not None:
         guard.check(report, "--report")
-        check_writable(report)
     if undistort_preview is not None:
         guard.check_folder(undistort_preview, "--undistort-preview")
+    check_writable(output)
+    if report is not None:
+        check_writable(report)
+    if undistort_preview is not None:
         check_writable(undistort_preview, folder=True)
     opts = cal.CalibrateOptions(model=model, every=every, blur_ratio=blur_ratio, min_sharpness=min_sharpness,
                                 duplicate_level=duplicate_level, sb=sb, outlier_ratio=outlier_ratio,

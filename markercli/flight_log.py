@@ -101,6 +101,8 @@ def _lock_folder(folder: Path) -> int:
         os.close(fd)
         raise InputError(f"{folder}: another markercli fly run is writing its logs there; give another "
                          "--log-dir") from None
+    except OSError:  # a file system without locks (some network mounts): go on unlocked
+        pass
     found = [n for name in LOG_FILES for n in (name, name + ".part") if os.path.lexists(folder / n)]
     if found:
         os.close(fd)
