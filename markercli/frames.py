@@ -30,7 +30,6 @@ import math
 import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial.transform import Rotation
 
 Mat3 = NDArray[np.float64]
 Vec3 = NDArray[np.float64]
@@ -158,8 +157,13 @@ def rvec_from_R(R: ArrayLike) -> Vec3:
 
 def R_from_quat_wxyz(q_wxyz: ArrayLike) -> Mat3:
     """Rotation matrix from a quaternion [w, x, y, z] (normalised here)."""
-    w, x, y, z = np.asarray(q_wxyz, dtype=float)
-    return Rotation.from_quat([x, y, z, w]).as_matrix()
+    q = np.asarray(q_wxyz, dtype=float)
+    w, x, y, z = (q / np.linalg.norm(q)).tolist()
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
 
 
 def quat_xyzw_from_wxyz(q_wxyz: ArrayLike) -> NDArray[np.float64]:
