@@ -9,7 +9,8 @@
 - ``plan.waypoints``: the search plan (QGC WPL 110).
 - ``events.jsonl``: every state transition with its reason.
 - ``summary.json``: result, reason, state timestamps, final offset, true errors.
-- ``flight.png``: plan, waypoints, path, detections, estimated and true marker (thesis Fig. 5.1).
+- ``flight.png``: map (plan, path, detections, estimated and true marker; thesis Fig. 5.1) and
+  height over time with the states; the title gives the outcome and why it ended.
 
 Streamed files are written as ``NAME.part`` and renamed when the run ends,
 so a file with its final name is always complete.
@@ -27,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from markercli.errors import InputError
-from markercli.fileio import atomic_path, atomic_write_text
+from markercli.fileio import atomic_write_text
 
 
 def default_log_dir(base: str | Path = "flights") -> Path:
@@ -138,50 +139,8 @@ class FlightLog:
 
     def plot(self, plan_ne: np.ndarray, estimate_ne: tuple[float, float] | None,
              truth_ne: list[tuple[float, float]] | None = None, title: str = "") -> Path:
-        """flight.png: the plan (black line, red WP labels), home, actual path (yellow dots),
-        detections (blue), the marker's estimated (purple triangle) and true (green star)
-        position. Axes: east (x) and north (y), metres from home."""
-        import matplotlib
+        """flight.png from this run's rows: map and altitude over time (see markercli.flight_plot)."""
+        from markercli.flight_plot import plot_flight
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        fig, ax = plt.subplots(figsize=(9.5, 7), dpi=110, layout="constrained")
-        try:
-            if len(plan_ne):
-                ax.plot(plan_ne[:, 1], plan_ne[:, 0], "-", color="black", lw=1.5, label="planned mission")
-                labels: dict[tuple[float, float], list[str]] = {}
-                for i, (n, e) in enumerate(plan_ne, start=1):
-                    labels.setdefault((round(n, 2), round(e, 2)), []).append(f"WP{i}")
-                for (n, e), names in labels.items():  # one label per place ("WP1/WP5" closes the square)
-                    ax.plot(e, n, "o", color="red", ms=5)
-                    ax.annotate("/".join(names), (e, n), textcoords="offset points", xytext=(6, 6), color="red",
-                                fontsize=9)
-            tel = [r for r in self.telemetry.rows if r.get("north_m") is not None]
-            if tel:
-                ax.plot([r["east_m"] for r in tel], [r["north_m"] for r in tel], ".", color="gold", ms=3,
-                        label="actual path (telemetry)")
-            true = [r for r in tel if r.get("true_north_m") is not None]
-            if true:
-                ax.plot([r["true_east_m"] for r in true], [r["true_north_m"] for r in true], "-", color="orange",
-                        lw=0.8, alpha=0.8, label="true path (simulator)")
-            dets = [r for r in self.detections.rows if r.get("marker_north_m") is not None]
-            if dets:
-                ax.plot([r["marker_east_m"] for r in dets], [r["marker_north_m"] for r in dets], "x", color="tab:blue",
-                        ms=4, alpha=0.6, label="marker geolocations")
-            ax.plot(0, 0, "s", color="white", mec="black", ms=12, label="home")
-            if estimate_ne is not None:
-                ax.plot(estimate_ne[1], estimate_ne[0], "^", color="purple", ms=12, label="marker (estimated)")
-            for k, (n, e) in enumerate(truth_ne or []):
-                ax.plot(e, n, "*", color="green", ms=14, mec="black", label="marker (true)" if k == 0 else None)
-            ax.set_xlabel("east of home (m)")
-            ax.set_ylabel("north of home (m)")
-            ax.set_aspect("equal", adjustable="datalim")
-            ax.grid(True, alpha=0.3)
-            ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8, borderaxespad=0)
-            ax.set_title(title or "markercli fly")
-            with atomic_path(self.png_path) as tmp:
-                fig.savefig(tmp, format="png")
-        finally:
-            plt.close(fig)
-        return self.png_path
+        return plot_flight(self.png_path, plan_ne, self.telemetry.rows, self.detections.rows, self.events.rows,
+                           estimate_ne, truth_ne, outcome=title or "markercli fly")
