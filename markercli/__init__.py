@@ -1,8 +1,5 @@
 """markercli: find a printed fiducial marker with a drone's camera and fly to it."""
 
-from importlib.metadata import PackageNotFoundError, version
-
-try:
-    __version__ = version("markercli")
-except PackageNotFoundError:  # running from a source tree that is not installed
-    __version__ = "0.0.0+unknown"
+#: the one place the version is written (pyproject.toml reads it: [tool.setuptools.dynamic]);
+#: a literal, because importlib.metadata costs ~70 ms of every CLI start
+__version__ = "0.2.0"

@@ -167,7 +167,8 @@ def test_starter_markers_and_world_agree_on_the_marker_size(here, run_cli):
 def test_help_lists_the_commands_in_workflow_order(run_cli):
     r = run_cli("--help")
     assert r.code == 0
-    listed = [ln.split()[1] for ln in r.out.splitlines() if ln.startswith("│ ") and len(ln.split()) > 2]
+    section = r.out.split("Commands:", 1)[1]
+    listed = [ln.split()[0] for ln in section.splitlines() if ln.strip()]
     listed = [n for n in listed if n in ("init", "gen", "calibrate", "detect", "geolocate", "sim", "fly")]
     assert listed == ["init", "gen", "calibrate", "detect", "geolocate", "sim", "fly"], r.out
 

@@ -1,0 +1,106 @@
+"""`markercli detect`: markers in images, videos and streams; with a calibration, their pose."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from markercli.cli.app import app, err, out
+from markercli.cli.options import CameraOpt, DictOpt, MarkersOpt, SizeOpt, VehicleOpt, detect_setup
+from markercli.errors import InputError
+
+
+def _det_row(d) -> list[str]:
+    def f(x, fmt):
+        return "-" if x is None else format(x, fmt)
+
+    off = d.marker_offset_frd_m
+    name = d.board if d.board else str(d.id)
+    return [name, f(d.distance_m, ".3f"),
+            "-" if off is None else f"{off[0]:+.3f} {off[1]:+.3f} {off[2]:+.3f}",
+            f(d.bearing_deg, "+.1f"), f(d.yaw_to_align_deg, "+.1f"),
+            f(d.reprojection_error_px, ".2f"), f(d.ambiguity, ".2f")]
+
+
+@app.command()
+def detect(
+    ctx: typer.Context,
+    inputs: Annotated[list[str], typer.Argument(help="Images, folders, globs, videos, a camera index (0) or a stream URL.")],
+    camera: CameraOpt = None,
+    markers: MarkersOpt = None,
+    vehicle: VehicleOpt = None,
+    dictionary: DictOpt = None,
+    size_m: SizeOpt = None,
+    json_out: Annotated[bool, typer.Option("--json", help="JSON Lines on stdout, one object per frame.")] = False,
+    annotate: Annotated[Optional[Path], typer.Option("--annotate", help="Write annotated images: a file for one image, else a folder.")] = None,
+    max_frames: Annotated[Optional[int], typer.Option("--max-frames", help="Read at most this many frames per video/camera/stream.", min=1)] = None,
+    track: Annotated[bool, typer.Option("--track/--no-track", help="In videos, search near the last detections first.")] = True,
+    subpix: Annotated[bool, typer.Option("--subpix/--no-subpix", help="Sub-pixel corner refinement.")] = True,
+    pose_prior: Annotated[str, typer.Option("--pose-prior", help="flat: markers lie on the ground (pick the IPPE solution facing up); lowest_error: the better-fitting solution.")] = "flat",
+) -> None:
+    """Detect markers; with a calibration, their pose in the camera and vehicle frames."""
+    import json as _json
+
+    from rich.table import Table
+
+    from markercli.annotate import IMAGE_OUT_SUFFIXES, annotation_path, draw_detections, write_image
+    from markercli.detect import MarkerDetector
+    from markercli.sources import open_inputs
+
+    cam, mk, veh = detect_setup(ctx, camera, markers, vehicle, dictionary, size_m, require_camera=False)
+    source = open_inputs(inputs, max_frames=max_frames)
+    single = len(source.items) == 1
+    if (annotate is not None and annotate.suffix.lower() in IMAGE_OUT_SUFFIXES and not annotate.is_dir()
+            and not (single and source.items[0].kind == "image")):
+        raise InputError(f"--annotate {annotate} names one image file, but the input has several images or a "
+                         "video: give a folder for the annotated frames")
+    det = MarkerDetector(mk, cam, veh, refine_subpix=subpix, tracking=track, pose_prior=pose_prior)
+    if cam is None:
+        err.print("note: no camera calibration (--camera): ids and corners only; pose needs a calibration")
+    n_frames = n_dets = 0
+    last_source = None
+    annotated: dict = {}  # output path -> input it was written for
+    for frame in source:
+        if frame.source != last_source:
+            det.reset_tracking()
+            last_source = frame.source
+        if cam is not None:
+            cam.check_image_size(frame.width, frame.height, what=f"{frame.source}")
+        dets = det.detect(frame.image)
+        n_frames += 1
+        n_dets += len(dets)
+        if annotate is not None:
+            write_image(annotation_path(annotate, frame.source, frame.index, single, frame.t_s is not None,
+                                        annotated),
+                        draw_detections(frame.image, dets, cam))
+        if json_out:
+            out.print(_json.dumps({"source": frame.source, "frame": frame.index, "t_s": frame.t_s,
+                                   "width": frame.width, "height": frame.height,
+                                   "detections": [d.to_json() for d in dets]}), markup=False)
+            continue
+        where = frame.source + (f" #{frame.index}" if frame.t_s is not None else "")
+        if not dets:
+            out.print(f"{where}: no markers", markup=False)
+            continue
+        if cam is None:
+            out.print(f"{where}: {len(dets)} marker(s)", markup=False)
+            for d in dets:
+                corners = " ".join(f"({u:.1f},{v:.1f})" for u, v in d.corners_px)
+                out.print(f"  id {d.id}: {corners}", markup=False)
+            continue
+        table = Table(title=f"{where}: {len(dets)} marker(s)", title_justify="left")
+        for col in ("id", "dist m", "offset F R D m", "bearing", "yaw align", "err px", "ambig"):
+            table.add_column(col, justify="right")
+        for d in dets:
+            table.add_row(*_det_row(d))
+        out.print(table)
+    if source.bad:
+        err.print(f"skipped {len(source.bad)} unreadable file(s):", markup=False)
+        for path, reason in source.bad:
+            err.print(f"  {path}: {reason}", markup=False)
+    if n_frames == 0:
+        raise InputError("no readable images or video frames in the input")
+    if not json_out:
+        err.print(f"{n_frames} frame(s), {n_dets} detection(s)")

@@ -1,0 +1,91 @@
+"""`markercli geolocate`: the latitude and longitude of each marker in one image taken from a known pose."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from markercli.cli.app import app, err, out
+from markercli.cli.options import DictOpt, MarkersOpt, SizeOpt, VehicleOpt, detect_setup
+from markercli.errors import InputError
+
+
+@app.command()
+def geolocate(
+    ctx: typer.Context,
+    image: Annotated[str, typer.Argument(help="The image (or the first frame of a video).")],
+    lat: Annotated[float, typer.Option("--lat", help="Vehicle latitude, degrees (WGS84).")],
+    lon: Annotated[float, typer.Option("--lon", help="Vehicle longitude, degrees (WGS84).")],
+    alt_m: Annotated[float, typer.Option("--alt-m", help="Vehicle altitude, metres (AMSL or relative: the marker's alt uses the same datum).")],
+    heading_deg: Annotated[float, typer.Option("--heading-deg", help="Vehicle heading (yaw), degrees clockwise from true north.")],
+    pitch_deg: Annotated[float, typer.Option("--pitch-deg", help="Vehicle pitch, degrees, nose up positive.")] = 0.0,
+    roll_deg: Annotated[float, typer.Option("--roll-deg", help="Vehicle roll, degrees, right wing down positive.")] = 0.0,
+    camera: Annotated[Optional[Path], typer.Option("--camera", help="Camera calibration (camera.yaml); required "
+                                                   "(default: the project's camera file).", dir_okay=False)] = None,
+    markers: MarkersOpt = None,
+    vehicle: VehicleOpt = None,
+    dictionary: DictOpt = None,
+    size_m: SizeOpt = None,
+    json_out: Annotated[bool, typer.Option("--json", help="One JSON object on stdout.")] = False,
+    geojson_out: Annotated[Optional[Path], typer.Option("--geojson", help="Write the markers (and the vehicle) as GeoJSON.", dir_okay=False)] = None,
+) -> None:
+    """Latitude and longitude of each marker in an image taken from a known position and attitude."""
+    import json as _json
+    import math
+
+    from rich.table import Table
+
+    from markercli.detect import MarkerDetector
+    from markercli.errors import MarkercliError
+    from markercli.fileio import atomic_write_text
+    from markercli.geodesy import check_lat_lon
+    from markercli.geolocate import geojson, geolocate_offset
+    from markercli.sources import open_inputs
+
+    check_lat_lon(lat, lon)
+    for name, v in (("--alt-m", alt_m), ("--heading-deg", heading_deg), ("--pitch-deg", pitch_deg), ("--roll-deg", roll_deg)):
+        if not math.isfinite(v):
+            raise InputError(f"{name} must be a finite number, got {v}")
+    if not -90.0 <= pitch_deg <= 90.0:
+        raise InputError(f"--pitch-deg {pitch_deg} is out of range: expected -90 to 90 degrees")
+    if not -180.0 <= roll_deg <= 180.0:
+        raise InputError(f"--roll-deg {roll_deg} is out of range: expected -180 to 180 degrees")
+    cam, mk, veh = detect_setup(ctx, camera, markers, vehicle, dictionary, size_m, require_camera=True)
+    src = open_inputs([image], max_frames=1)
+    if len(src.items) != 1 or Path(image).is_dir():
+        raise InputError(f"{image}: geolocate takes one image (or a video, for its first frame), not a folder or "
+                         "several files: the position and attitude belong to one view")
+    frame = next(iter(src), None)
+    if frame is None:
+        raise InputError(f"{image}: no readable image" + (f" ({src.bad[0][0]}: {src.bad[0][1]})" if src.bad else ""))
+    cam.check_image_size(frame.width, frame.height, what=frame.source)
+    roll, pitch, yaw = math.radians(roll_deg), math.radians(pitch_deg), math.radians(heading_deg)
+    dets = MarkerDetector(mk, cam, veh).detect(frame.image, attitude_rad=(roll, pitch))
+    if not dets:
+        raise MarkercliError(f"{frame.source}: no markers found")
+    fixes = []
+    for d in dets:
+        fix = geolocate_offset(d.marker_offset_frd_m, lat, lon, roll, pitch, yaw, alt_m=alt_m)
+        props = {"id": d.id, "dictionary": d.dictionary, "distance_m": round(float(d.distance_m), 4)}
+        if d.board:
+            props["board"] = d.board
+        fixes.append((props, fix))
+    vehicle_info = {"lat": lat, "lon": lon, "alt_m": alt_m, "heading_deg": heading_deg,
+                    "pitch_deg": pitch_deg, "roll_deg": roll_deg}
+    if geojson_out is not None:
+        atomic_write_text(geojson_out, _json.dumps(geojson(fixes, vehicle_info), indent=1) + "\n")
+    if json_out:
+        out.print(_json.dumps({"source": frame.source, "vehicle": vehicle_info,
+                               "markers": [{**p, **f.to_json()} for p, f in fixes]}), markup=False)
+    else:
+        table = Table(title=f"{frame.source}: {len(fixes)} marker(s)", title_justify="left")
+        for col in ("id", "lat", "lon", "alt m", "north m", "east m", "ground m", "bearing"):
+            table.add_column(col, justify="right", overflow="fold")  # never cut digits in a narrow terminal
+        for p, f in fixes:
+            table.add_row(p.get("board") or str(p["id"]), f"{f.lat_deg:.8f}", f"{f.lon_deg:.8f}", f"{f.alt_m:.2f}",
+                          f"{f.north_m:+.3f}", f"{f.east_m:+.3f}", f"{f.ground_distance_m:.3f}", f"{f.bearing_deg:.1f}")
+        out.print(table)
+    if geojson_out is not None:
+        err.print(f"wrote {geojson_out}")

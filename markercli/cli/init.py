@@ -1,0 +1,28 @@
+"""`markercli init`: a commented starter project in a folder."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from markercli.cli.app import app, err, out
+
+
+
+@app.command()
+def init(
+    folder: Annotated[Path, typer.Argument(help="Folder to write the starter files into.")] = Path("."),
+    force: Annotated[bool, typer.Option("--force", help="Overwrite files that already exist.")] = False,
+) -> None:
+    """Write a commented starter markercli.yaml and example config files."""
+    from markercli.project_init import write_starter_files
+
+    written, skipped = write_starter_files(folder, force=force)
+    for p in written:
+        out.print(f"wrote {p}")
+    for p in skipped:
+        err.print(f"kept existing {p} (use --force to overwrite)")
+
+

@@ -1,0 +1,52 @@
+"""Options and file lookup shared by `detect` and `geolocate`: camera, markers, vehicle."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from markercli.cli.app import err, project_of
+from markercli.errors import InputError
+
+
+def detect_setup(ctx: typer.Context, camera: Optional[Path], markers: Optional[Path], vehicle: Optional[Path],
+                  dictionary: Optional[str], size_m: Optional[float], require_camera: bool):
+    """Load camera / markers / vehicle through project discovery for detect and geolocate."""
+    from markercli import dictionaries
+    from markercli.config import MarkersConfig, load_camera, load_markers, load_vehicle
+
+    project = project_of(ctx)
+
+    def existing(kind: str, flag: Optional[Path]) -> Optional[Path]:
+        # a missing file says where its name came from (the flag or markercli.yaml)
+        return project.require(kind, flag) if project.path_for(kind, flag) is not None else None
+
+    cam_path = project.require("camera", camera) if require_camera else existing("camera", camera)
+    cam = load_camera(cam_path) if cam_path is not None else None
+    mk_path = existing("markers", markers)
+    if mk_path is not None:
+        mk = load_markers(mk_path)
+    else:
+        mk = MarkersConfig()
+        if dictionary is None or size_m is None:
+            err.print(f"note: no markers.yaml: using {dictionary or mk.dictionary}"
+                      f"{'' if cam is None else f', marker size {size_m or mk.size_m} m'} (give --markers FILE)")
+    if dictionary is not None:
+        dictionaries.get_dictionary(dictionary)  # unknown name or file -> one clear line
+        mk = mk.model_copy(update={"dictionary": dictionaries.canonical_name(dictionary)})
+    if size_m is not None:
+        if not size_m > 0:
+            raise InputError(f"--size-m must be positive, got {size_m}")
+        mk = mk.model_copy(update={"size_m": size_m, "sizes_m": {}})
+    veh_path = existing("vehicle", vehicle)
+    veh = load_vehicle(veh_path) if veh_path is not None else None
+    return cam, mk, veh
+
+
+CameraOpt = Annotated[Optional[Path], typer.Option("--camera", help="Camera calibration (camera.yaml). Without it: ids and corners only.", dir_okay=False)]
+MarkersOpt = Annotated[Optional[Path], typer.Option("--markers", help="markers.yaml: dictionary, sizes, boards.", dir_okay=False)]
+VehicleOpt = Annotated[Optional[Path], typer.Option("--vehicle", help="vehicle.yaml: camera mount (default: down-looking, image top to the nose).", dir_okay=False)]
+DictOpt = Annotated[Optional[str], typer.Option("--dictionary", help="Override the markers.yaml dictionary (name or .yml file).")]
+SizeOpt = Annotated[Optional[float], typer.Option("--size-m", help="Override every marker's side length, metres.")]

@@ -1,0 +1,82 @@
+"""`markercli sim`: the embedded quadcopter as a MAVLink vehicle."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from markercli.cli.app import app, err, out, project_of
+from markercli.errors import ConfigError, InputError
+
+@app.command("sim")
+def sim_command(
+    ctx: typer.Context,
+    world: Annotated[Optional[Path], typer.Option("--world", help="World file (home, markers, wind, sim: ...). "
+                                                  "Default: the project's or ./world.yaml.", dir_okay=False)] = None,
+    vehicle: Annotated[Optional[Path], typer.Option("--vehicle", help="Vehicle file (camera mount).",
+                                                    dir_okay=False)] = None,
+    out_: Annotated[Optional[str], typer.Option("--out", help="Send MAVLink to a ground station listening "
+                                                "there, like SITL+MAVProxy (default udpout:127.0.0.1:14550).")] = None,
+    listen: Annotated[Optional[str], typer.Option("--listen", help="Wait for a ground station on this "
+                                                  "address instead, e.g. udpin:127.0.0.1:14560.")] = None,
+    speedup: Annotated[float, typer.Option("--speedup", help="Sim time per wall time, like SITL's --speedup.")] = 1.0,
+    packet_loss: Annotated[float, typer.Option("--packet-loss", help="Drop this fraction of datagrams both "
+                                               "ways (seeded), to test clients.")] = 0.0,
+    record: Annotated[Optional[Path], typer.Option("--record", help="Save every camera frame (PNG), "
+                                                   "frames.csv and camera.yaml into this folder.",
+                                                   file_okay=False)] = None,
+    duration_s: Annotated[Optional[float], typer.Option("--duration-s", help="Stop after this many sim "
+                                                        "seconds (default: run until Ctrl-C).")] = None,
+    no_camera: Annotated[bool, typer.Option("--no-camera", help="Do not render camera frames.")] = False,
+) -> None:
+    """Run the embedded quadcopter simulator: a MAVLink vehicle like ArduCopter SITL."""
+    from markercli.config import load_vehicle, load_world
+    from sim.runner import serve
+
+    project = project_of(ctx)
+    if out_ is not None and listen is not None:
+        raise InputError("give either --out or --listen, not both")
+    if listen is not None and not listen.startswith("udpin:"):
+        raise InputError(f"--listen {listen}: expected udpin:HOST:PORT")
+    if out_ is not None and not out_.startswith("udpout:"):
+        raise InputError(f"--out {out_}: expected udpout:HOST:PORT")
+    if not speedup > 0:
+        raise InputError(f"--speedup must be positive, got {speedup}")
+    if not 0.0 <= packet_loss < 1.0:
+        raise InputError(f"--packet-loss must be in [0, 1), got {packet_loss}")
+    if duration_s is not None and not duration_s > 0:
+        raise InputError(f"--duration-s must be positive, got {duration_s}")
+    world_cfg = load_world(project.require("world", world, "world"))
+    vpath = project.path_for("vehicle", vehicle)
+    if vehicle is not None and not vehicle.exists():
+        raise ConfigError(f"{vehicle}: vehicle file not found (from --vehicle)")
+    vehicle_cfg = load_vehicle(vpath) if vpath is not None else None
+    connection = listen or out_ or "udpout:127.0.0.1:14550"
+
+    def status(es) -> None:
+        t = es.truth()
+        err.print(f"sim t={t.time_s:7.1f} s  x{es.achieved_speedup:4.1f}  {t.mode:9s} "
+                  f"{'ARMED' if t.armed else 'disarmed'}  alt {-t.p_ned_m[2]:5.1f} m")
+
+    import signal
+    import threading
+
+    def _terminate(signum, _frame):  # `kill`, docker stop, systemd: stop like Ctrl-C, with the summary
+        raise KeyboardInterrupt
+
+    old_term = signal.signal(signal.SIGTERM, _terminate) if threading.current_thread() is threading.main_thread() \
+        else None
+    try:
+        es = serve(world_cfg, vehicle_cfg, connection, speedup, packet_loss, not no_camera, record,
+                   duration_s, status,
+                   on_start=lambda: err.print(f"markercli sim: {connection} (Ctrl-C to stop)", markup=False))
+    finally:
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
+    t = es.truth()
+    out.print(f"sim stopped at t={t.time_s:.1f} s; achieved speedup {es.achieved_speedup:.1f}; "
+              f"{es.sim.frames_rendered} frames")
+
+
