@@ -627,6 +627,22 @@ def coverage(image_points: list[np.ndarray], image_size: tuple[int, int], grid: 
     return Coverage(area, cells, cell_fraction, gaps, warnings)
 
 
+#: largest std dev of fx or fy, as a fraction of them, that passes without a warning
+MAX_FOCAL_STD_FRACTION = 0.01
+
+
+def precision_warnings(solution: Solution) -> list[str]:
+    """A warning when the focal lengths are poorly pinned (std dev over 1 % of fx or fy): too few
+    views, or views too alike (all face-on, all at one distance)."""
+    fx, fy = solution.camera.fx, solution.camera.fy
+    worst = max(solution.std_intrinsics[0] / fx, solution.std_intrinsics[1] / fy)
+    if not worst > MAX_FOCAL_STD_FRACTION:
+        return []
+    return [f"fx/fy are uncertain: std dev {worst:.1%} of the focal length (should be under "
+            f"{MAX_FOCAL_STD_FRACTION:.0%}) from {len(solution.views)} view{'s' if len(solution.views) != 1 else ''}; "
+            "add views with the board tilted 30-45 degrees toward each side and at several distances"]
+
+
 def distortion_field(camera: Camera, step_px: int = 40) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Lens distortion on a pixel grid: where an ideal pinhole pixel is moved to.
 
@@ -695,6 +711,11 @@ class CalibrationRun:
             std_fx_fy_cx_cy_px=[float(f"{x:.6g}") for x in sol.std_intrinsics],
             std_distortion=[float(f"{x:.6g}") for x in sol.std_distortion],
         )
+
+    @property
+    def warnings(self) -> list[str]:
+        """Coverage warnings, then precision warnings (see :func:`precision_warnings`)."""
+        return [*self.coverage.warnings, *precision_warnings(self.solution)]
 
     def calibrated_camera(self, name: str = "camera") -> Camera:
         c = self.solution.camera
@@ -815,7 +836,7 @@ def calibrate(
     rejected += blurred
     if len(views) < opt.min_views:
         why = (f"; the other {len(rejected)}: {_reason_summary(rejected)}" if rejected
-               else f": add views (every one of the {n_frames} images was used)")
+               else ": add views (" + ("the one image was used" if n_frames == 1 else f"all {n_frames} images were used") + ")")
         lines = [f"only {len(views)} usable views of the {describe_target(target)} (need at least {opt.min_views})"
                  + why]
         lines += [f"  {r.source}: {r.reason}" for r in rejected[:20]]

@@ -10,6 +10,17 @@ import typer
 from markercli.cli.app import app, err, out, project_of
 from markercli.errors import InputError
 
+def _refuse_misspelt_subcommand(word: str, names: list[str]) -> None:
+    """`calibrate rescal ...` is a typo of a subcommand, not an input file called 'rescal'."""
+    import difflib
+
+    if Path(word).exists() or any(c in word for c in "*?[/.\\") or word.startswith("-"):
+        return
+    close = difflib.get_close_matches(word, names, n=1, cutoff=0.7)
+    if close:
+        raise InputError(f"calibrate: no such command or input '{word}'; did you mean 'calibrate {close[0]}'?")
+
+
 class _CalibrateGroup(typer.core.TyperGroup):
     """`calibrate INPUT...` runs `calibrate run INPUT...`; `calibrate rescale` is a subcommand.
 
@@ -22,6 +33,7 @@ class _CalibrateGroup(typer.core.TyperGroup):
 
     def parse_args(self, ctx, args):
         if args and args[0] not in self.commands and args[0] not in ("-h", "--help"):
+            _refuse_misspelt_subcommand(args[0], list(self.commands))
             args = [self.default_command, *args]
         # project defaults given as `calibrate: {every: 5}` belong to `calibrate run`
         dmap = ctx.default_map
@@ -172,7 +184,7 @@ def calibrate_run(
                 f"target: {cal.describe_target(tgt)}; {len(sol.views)} views, RMS {sol.rms_px:.3f} px")
 
     if run.rejected:
-        t = Table(title=f"{len(run.rejected)} inputs not used", title_justify="left", show_edge=False)
+        t = Table(title=f"{len(run.rejected)} input{'s' if len(run.rejected) != 1 else ''} not used", title_justify="left", show_edge=False)
         t.add_column("input", overflow="fold")
         t.add_column("reason", overflow="fold")
         for r in run.rejected[:40]:
@@ -197,7 +209,7 @@ def calibrate_run(
         err.print("note: the ChArUco board uses the pre-OpenCV-4.6 layout (even number of rows, as made by "
                   "OpenCV < 4.6 or calib.io); detected with setLegacyPattern(True); put legacy_pattern: true "
                   "in the target file to say so")
-    for w in run.coverage.warnings:
+    for w in run.warnings:
         err.print(f"[yellow]warning:[/] {w}", markup=True)
     if report is not None:
         from markercli.calib_report import write_report

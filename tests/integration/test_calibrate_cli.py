@@ -42,6 +42,7 @@ def test_calibrate_folder_writes_camera_report_and_previews(run_cli, tmp_path, l
     assert info.rms_px <= 0.5 and info.model == "plumb_bob"
     assert len(info.views_used) == 13 and len(info.per_view_rms_px) == 13
     assert len(info.std_fx_fy_cx_cy_px) == 4 and len(info.std_distortion) == 5
+    assert info.std_fx_fy_cx_cy_px[0] / cam.fx < 0.01 and "fx/fy are uncertain" not in r.err
     assert info.target == {"kind": "chessboard", "cols": 9, "rows": 6, "square_size_m": 0.025}
     skipped = {Path(v.source).name: v.reason for v in info.views_rejected}
     assert skipped == {"README.txt": "skipped: not an image or video file", "corrupt.jpg": "skipped: unreadable image"}
@@ -79,6 +80,11 @@ def test_target_from_project_discovery_and_charuco(run_cli, tmp_path, monkeypatc
     for a, b in ((cam.fx, ref.fx), (cam.fy, ref.fy), (cam.cx, ref.cx), (cam.cy, ref.cy)):
         assert a == pytest.approx(b, rel=0.02)
     assert cam.calibration.target["kind"] == "charuco"
+    # four views pin fx only to ~3 % (OpenCV's tutorial says so too): the user is told, once
+    std_fx = cam.calibration.std_fx_fy_cx_cy_px[0] / cam.fx
+    assert std_fx > 0.01
+    warned = [ln for ln in r.err.splitlines() if "fx/fy are uncertain" in ln]
+    assert len(warned) == 1 and f"{std_fx:.1%}" in warned[0], r.err
 
 
 def test_inline_charuco_flags(run_cli, tmp_path, monkeypatch):
@@ -357,3 +363,14 @@ def test_gen_charuco_legacy_board_calibrates_from_its_target_yaml(run_cli, tmp_p
     assert r.code == 0, r.err
     assert "detected with setLegacyPattern" in r.err
     assert load_camera("cam2.yaml").calibration.target["legacy_pattern"] is True
+
+
+def test_misspelt_subcommand_is_named(run_cli, tmp_path, monkeypatch):
+    """`calibrate rescal` used to be read as an input called 'rescal' and answered 'No such option: --size'."""
+    monkeypatch.chdir(tmp_path)
+    r = run_cli("calibrate", "rescal", "cam.yaml", "--size", "640x480", "-o", "x.yaml")
+    assert r.code == 2
+    assert r.err_lines == ["error: calibrate: no such command or input 'rescal'; did you mean 'calibrate rescale'?"]
+    (tmp_path / "rescal").mkdir()  # a real folder of that name is an input, as before
+    r = run_cli("calibrate", "rescal", "--chessboard", "9x6", "--square-mm", "25")
+    assert "did you mean" not in r.err
