@@ -50,3 +50,20 @@ MarkersOpt = Annotated[Optional[Path], typer.Option("--markers", help="markers.y
 VehicleOpt = Annotated[Optional[Path], typer.Option("--vehicle", help="vehicle.yaml: camera mount (default: down-looking, image top to the nose).", dir_okay=False)]
 DictOpt = Annotated[Optional[str], typer.Option("--dictionary", help="Override the markers.yaml dictionary (name or .yml file).")]
 SizeOpt = Annotated[Optional[float], typer.Option("--size-m", help="Override every marker's side length, metres.")]
+
+
+def world_of(project, flag: Optional[Path]):
+    """The simulator's world: --world, else the project's or ./world.yaml, else the shipped thesis scenario.
+
+    Returns (markercli.config.WorldConfig, a short description of where it came from)."""
+    from markercli.config import WorldConfig, load_world, parse_model
+    from markercli.project_init import example_text
+
+    path = project.path_for("world", flag)
+    if path is not None:
+        return load_world(project.require("world", flag)), str(path)
+    import yaml
+
+    text = example_text("world.yaml")
+    return parse_model(WorldConfig, yaml.safe_load(text), "shipped examples/world.yaml"), \
+        "the shipped thesis scenario (examples/world.yaml; --world FILE for another)"

@@ -14,7 +14,7 @@ from markercli.errors import ConfigError, InputError
 def sim_command(
     ctx: typer.Context,
     world: Annotated[Optional[Path], typer.Option("--world", help="World file (home, markers, wind, sim: ...). "
-                                                  "Default: the project's or ./world.yaml.", dir_okay=False)] = None,
+                                                  "Default: the project's or ./world.yaml, else the shipped thesis scenario.", dir_okay=False)] = None,
     vehicle: Annotated[Optional[Path], typer.Option("--vehicle", help="Vehicle file (camera mount).",
                                                     dir_okay=False)] = None,
     out_: Annotated[Optional[str], typer.Option("--out", help="Send MAVLink to a ground station listening "
@@ -32,7 +32,8 @@ def sim_command(
     no_camera: Annotated[bool, typer.Option("--no-camera", help="Do not render camera frames.")] = False,
 ) -> None:
     """Run the embedded quadcopter simulator: a MAVLink vehicle like ArduCopter SITL."""
-    from markercli.config import load_vehicle, load_world
+    from markercli.cli.options import world_of
+    from markercli.config import load_vehicle
     from sim.runner import serve
 
     project = project_of(ctx)
@@ -48,7 +49,7 @@ def sim_command(
         raise InputError(f"--packet-loss must be in [0, 1), got {packet_loss}")
     if duration_s is not None and not duration_s > 0:
         raise InputError(f"--duration-s must be positive, got {duration_s}")
-    world_cfg = load_world(project.require("world", world, "world"))
+    world_cfg, world_from = world_of(project, world)
     vpath = project.path_for("vehicle", vehicle)
     if vehicle is not None and not vehicle.exists():
         raise ConfigError(f"{vehicle}: vehicle file not found (from --vehicle)")
@@ -71,7 +72,8 @@ def sim_command(
     try:
         es = serve(world_cfg, vehicle_cfg, connection, speedup, packet_loss, not no_camera, record,
                    duration_s, status,
-                   on_start=lambda: err.print(f"markercli sim: {connection} (Ctrl-C to stop)", markup=False))
+                   on_start=lambda: err.print(f"markercli sim: {connection}, world: {world_from} (Ctrl-C to stop)",
+                                           markup=False))
     finally:
         if old_term is not None:
             signal.signal(signal.SIGTERM, old_term)

@@ -157,3 +157,13 @@ def test_bad_address_prints_no_running_message(tmp_path, capsys):
                  "--listen", "udpin:192.0.2.1:14550"]) == 2
     err = capsys.readouterr().err
     assert "Ctrl-C to stop" not in err and err.strip().splitlines()[-1].startswith("error:")
+
+
+def test_bare_sim_flies_the_shipped_world_and_says_so(tmp_path, monkeypatch):
+    """`markercli sim` in an empty folder does what `markercli fly` does: the thesis scenario."""
+    monkeypatch.chdir(tmp_path)
+    proc = subprocess.run([str(EXE), "sim", "--out", f"udpout:127.0.0.1:{free_port()}", "--speedup", "10",
+                           "--duration-s", "2", "--no-camera"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert "world: the shipped thesis scenario" in proc.stderr
+    assert "sim stopped at t=2" in proc.stdout
