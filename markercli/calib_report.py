@@ -32,20 +32,10 @@ def _short(source: str) -> str:
     return name + ("#" + source.split("#")[1].replace("frame", "") if "#" in source else "")
 
 
-def write_report(run: CalibrationRun, path: str | Path, dpi: int = 110) -> Path:
-    """Draw the report of a calibration run into a PNG at `path` (atomically)."""
-    sol, cam = run.solution, run.solution.camera
+def _coverage_panel(ax, run: CalibrationRun) -> list[np.ndarray]:
+    """Every used corner, each view's outline and the grid of corner counts; returns the outlines (N_i, 2)."""
+    sol = run.solution
     w, h = run.image_size
-    notes = [f"warning: {t}" for t in run.coverage.warnings]
-    fig = plt.figure(figsize=(15, 5.6 + 0.25 * len(notes)), constrained_layout=True)
-    gs = fig.add_gridspec(2, 3, width_ratios=[1.0, 1.15, 1.0], height_ratios=[1.0, 0.02 + 0.05 * len(notes)])
-    note_ax = fig.add_subplot(gs[1, :])
-    note_ax.axis("off")
-    note_ax.text(0.0, 1.0, "\n".join(notes) if notes else "coverage: corners reach every image edge",
-                 va="top", ha="left", fontsize=9, color="C3" if notes else "C2", transform=note_ax.transAxes)
-
-    # 1. coverage
-    ax = fig.add_subplot(gs[0, 0])
     cells = run.coverage.cells
     gy, gx = cells.shape
     ax.imshow(cells > 0, extent=(0, w, h, 0), cmap="Greens", vmin=0, vmax=3, alpha=0.6, interpolation="nearest")
@@ -71,9 +61,12 @@ def write_report(run: CalibrationRun, path: str | Path, dpi: int = 110) -> Path:
                  color="C3" if cov.warnings else "black")
     ax.set_xlabel("u [px]")
     ax.set_ylabel("v [px]")
+    return hulls
 
-    # 2. per-view errors
-    ax = fig.add_subplot(gs[0, 1])
+
+def _error_panel(ax, run: CalibrationRun) -> None:
+    """Per-view reprojection RMS as bars: used views, and the outliers that were dropped."""
+    sol = run.solution
     labels = [_short(v.source) for v in sol.views]
     errs = list(sol.per_view_rms_px)
     colours = ["C0"] * len(errs)
@@ -97,8 +90,12 @@ def write_report(run: CalibrationRun, path: str | Path, dpi: int = 110) -> Path:
     if errs and max(errs) > 8 * max(med, 1e-9):
         ax.set_yscale("log")
 
-    # 3. distortion field
-    ax = fig.add_subplot(gs[0, 2])
+
+def _distortion_panel(fig, ax, run: CalibrationRun, hulls: list[np.ndarray]) -> None:
+    """Arrows from a pixel's ideal pinhole position to where the lens puts it, over its magnitude;
+    red dashes around the area the views covered (outside it the model is extrapolated)."""
+    cam = run.solution.camera
+    w, h = run.image_size
     step = max(8, int(max(w, h) / 24))
     u, v, du, dv = distortion_field(cam, step)
     mag = np.hypot(du, dv)
@@ -106,7 +103,6 @@ def write_report(run: CalibrationRun, path: str | Path, dpi: int = 110) -> Path:
     gain = 0.9 * step / max(float(mag.max()), 1e-9)  # longest arrow = 0.9 grid steps
     ax.quiver(u, v, du, dv, color="white", angles="xy", scale_units="xy", scale=1.0 / gain, width=0.004)
     ax.plot([cam.cx], [cam.cy], "r+", ms=12, mew=2)
-    # where the calibration saw corners; outside it the model is extrapolated
     mask = np.zeros((h, w), np.uint8)
     for hull in hulls:
         cv2.fillConvexPoly(mask, np.round(hull).astype(np.int32), 1)
@@ -120,10 +116,26 @@ def write_report(run: CalibrationRun, path: str | Path, dpi: int = 110) -> Path:
     ax.set_title(f"distortion field: max {mag.max():.1f} px, arrows x{gain:.2g}\n"
                  f"red dashes: area the views covered\n[{d}]", fontsize=9)
 
+
+def write_report(run: CalibrationRun, path: str | Path, dpi: int = 110) -> Path:
+    """Draw the report of a calibration run into a PNG at `path` (atomically)."""
+    sol, cam = run.solution, run.solution.camera
+    notes = [f"warning: {t}" for t in run.warnings]
+    fig = plt.figure(figsize=(15, 5.6 + 0.25 * len(notes)), constrained_layout=True)
+    gs = fig.add_gridspec(2, 3, width_ratios=[1.0, 1.15, 1.0], height_ratios=[1.0, 0.02 + 0.05 * len(notes)])
+    note_ax = fig.add_subplot(gs[1, :])
+    note_ax.axis("off")
+    note_ax.text(0.0, 1.0, "\n".join(notes) if notes else "coverage: corners reach every image edge",
+                 va="top", ha="left", fontsize=9, color="C3" if notes else "C2", transform=note_ax.transAxes)
+    hulls = _coverage_panel(fig.add_subplot(gs[0, 0]), run)
+    _error_panel(fig.add_subplot(gs[0, 1]), run)
+    _distortion_panel(fig, fig.add_subplot(gs[0, 2]), run, hulls)
     fig.suptitle(f"{run.image_size[0]}x{run.image_size[1]}  fx {cam.fx:.1f}  fy {cam.fy:.1f}  "
                  f"cx {cam.cx:.1f}  cy {cam.cy:.1f}  RMS {sol.rms_px:.3f} px  ({sol.model})")
     out = Path(path)
-    with atomic_path(out) as tmp:
-        fig.savefig(tmp, dpi=dpi)
-    plt.close(fig)
+    try:
+        with atomic_path(out) as tmp:
+            fig.savefig(tmp, dpi=dpi)
+    finally:
+        plt.close(fig)
     return out
