@@ -170,7 +170,7 @@ def calibrate_run(
         raise InputError("no input images or videos given (only this command's own earlier outputs)")
     # files in folders that are not images or videos are listed as skipped, not read: not inputs
     guard.add_inputs([*inputs, *(p for p in paths if p.suffix.lower() in cal.IMAGE_SUFFIXES | cal.VIDEO_SUFFIXES),
-                      target])
+                      target, project_of(ctx).source])
     # every output checked before the work (no camera.yaml with a failed report, no photo overwritten),
     # and before any folder is made
     guard.check(output, "-o")

@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from markercli.cli.app import app, err, out
+from markercli.cli.app import app, err, out, project_of
 from markercli.cli.options import ForceOpt
 from markercli.errors import InputError
 
@@ -28,6 +28,7 @@ _GEN_LABEL_HELP = "Print a label (what it is, its size) outside the white border
 
 @gen_app.command("marker")
 def gen_marker_cmd(
+    ctx: typer.Context,
     size_mm: Annotated[float, typer.Option("--size-mm", help="Side of the black square in mm (OpenCV's marker length).")],
     dictionary: Annotated[str, typer.Option("--dictionary", "-d", help="OpenCV dictionary (DICT_4X4_50 ... DICT_APRILTAG_36h11) or a dictionary .yml file.")] = "DICT_6X6_250",
     marker_id: Annotated[Optional[int], typer.Option("--id", help="Id of the one marker to make.")] = None,
@@ -48,7 +49,8 @@ def gen_marker_cmd(
     id_list = [marker_id] if marker_id is not None else gen_markers.parse_ids(ids)
     default_page = len(id_list) > 1 and page is None
     result = gen_markers.gen_marker(dictionary, id_list, size_mm, output, page="a4" if default_page else page,
-                                    dpi=dpi, label=label, outputs=gen_markers.gen_outputs(force, (dictionary,)))
+                                    dpi=dpi, label=label,
+                                    outputs=gen_markers.gen_outputs(force, (dictionary, project_of(ctx).source)))
     out.print(gen_markers.describe(result), markup=False)
     if default_page:
         err.print("note: several ids, so they are tiled on A4 pages (--page letter for US letter)")
@@ -56,6 +58,7 @@ def gen_marker_cmd(
 
 @gen_app.command("chessboard")
 def gen_chessboard_cmd(
+    ctx: typer.Context,
     cols: Annotated[int, typer.Option("--cols", help="Inner corners per row (squares across minus 1), as OpenCV counts.")] = 9,
     rows: Annotated[int, typer.Option("--rows", help="Inner corners per column (squares down minus 1).")] = 6,
     square_mm: Annotated[float, typer.Option("--square-mm", help="Side of one square in mm.")] = 25.0,
@@ -69,12 +72,13 @@ def gen_chessboard_cmd(
     from markercli import gen_markers
 
     result = gen_markers.gen_chessboard(cols, rows, square_mm, output, page=page, dpi=dpi, label=label,
-                                        outputs=gen_markers.gen_outputs(force))
+                                        outputs=gen_markers.gen_outputs(force, (project_of(ctx).source,)))
     out.print(gen_markers.describe(result), markup=False)
 
 
 @gen_app.command("charuco")
 def gen_charuco_cmd(
+    ctx: typer.Context,
     squares_x: Annotated[int, typer.Option("--squares-x", help="Squares across (not corners).")] = 7,
     squares_y: Annotated[int, typer.Option("--squares-y", help="Squares down (not corners).")] = 5,
     square_mm: Annotated[float, typer.Option("--square-mm", help="Side of one square in mm.")] = 40.0,
@@ -94,7 +98,7 @@ def gen_charuco_cmd(
 
     result = gen_markers.gen_charuco(squares_x, squares_y, square_mm, marker_mm, dictionary, output,
                                      page=page, dpi=dpi, label=label, legacy=legacy,
-                                     outputs=gen_markers.gen_outputs(force, (dictionary,)))
+                                     outputs=gen_markers.gen_outputs(force, (dictionary, project_of(ctx).source)))
     out.print(gen_markers.describe(result), markup=False)
 
 

@@ -65,7 +65,7 @@ def config_inputs(ctx: typer.Context, *flags: Optional[Path]) -> list[Path]:
     """The camera / markers / vehicle files a detect or geolocate run reads (outputs must not land on them)."""
     project = project_of(ctx)
     paths = [project.path_for(kind, flag) for kind, flag in zip(("camera", "markers", "vehicle"), flags)]
-    return [p for p in paths if p is not None]
+    return [p for p in (*paths, project.source) if p is not None]  # markercli.yaml is read too
 
 
 def run_outputs(command: str, force: bool, *input_lists):

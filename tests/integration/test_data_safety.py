@@ -165,6 +165,13 @@ def test_gen_refuses(ws, run_cli, case):
 # ---------------------------------------------------------------------------
 
 
+def test_the_project_file_is_an_input_of_every_command(ws, run_cli):
+    Path("markercli.yaml").write_text("# the project\nmarkers: mk.yaml\n")
+    assert_refused(run_cli, ws, GEN + ["-o", "markercli.pdf", "--force"], "markercli.yaml: is an input of this run")
+    assert_refused(run_cli, ws, ["geolocate", "k.jpg", *GEO, "--geojson", "markercli.yaml", "--force"],
+                   "is an input of this run")
+
+
 def test_gen_replaces_only_its_own_unchanged_yaml(ws, run_cli):
     assert run_cli(*GEN, "-o", "m.pdf").code == 0
     assert run_cli(*GEN, "-o", "m.pdf").code == 0  # its own, unchanged: a re-run replaces it
