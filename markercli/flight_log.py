@@ -16,11 +16,13 @@ Streamed files are written as ``NAME.part`` and renamed when the run ends,
 so a file with its final name is always complete.
 
 A folder in use is locked (``flock`` on the folder itself, held from opening to
-close, released by the OS if the process dies): a second run on the same
---log-dir is refused at once, rather than given another folder, because the
-user named that folder and scripts will look for the logs there. A folder
-holding any of these files already (a finished or killed run, a user's file
-of the same name) is refused too: nothing in it is overwritten.
+:meth:`FlightLog.close`, released by the OS if the process dies): a second run
+on the same --log-dir is refused at once, rather than given another folder,
+because the user named that folder and scripts will look for the logs there.
+A folder holding any of these files already (a finished or killed run, a user's
+file of the same name) is refused too, so nothing in it is overwritten; that
+also keeps a second run out after close, while flight.png and summary.json are
+still being written.
 """
 
 from __future__ import annotations
