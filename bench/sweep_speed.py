@@ -34,7 +34,7 @@ os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # Ray on loopba
 
 import markercli.mavlink_link  # noqa: E402,F401  (MAVLink 2 before pymavlink loads)
 from markercli.sweep import load_study, run_study  # noqa: E402
-from markercli.cli_sweep import run_one  # noqa: E402
+from markercli.cli.sweep import run_one  # noqa: E402
 
 FAST_START = "world: {sim: {boot_s: 2.0, ekf_ready_s: 4.0}}\n"
 NOT_REPRODUCIBLE = ("wall_s",)

@@ -9,15 +9,26 @@
 - ``plan.waypoints``: the search plan (QGC WPL 110).
 - ``events.jsonl``: every state transition with its reason.
 - ``summary.json``: result, reason, state timestamps, final offset, true errors.
-- ``flight.png``: plan, waypoints, path, detections, estimated and true marker (thesis Fig. 5.1).
+- ``flight.png``: map (plan, path, detections, estimated and true marker; thesis Fig. 5.1) and
+  height over time with the states; the title gives the outcome and why it ended.
 
 Streamed files are written as ``NAME.part`` and renamed when the run ends,
 so a file with its final name is always complete.
+
+A folder in use is locked (``flock`` on the folder itself, held from opening to
+:meth:`FlightLog.close`, released by the OS if the process dies): a second run
+on the same --log-dir is refused at once, rather than given another folder,
+because the user named that folder and scripts will look for the logs there.
+A folder holding any of these files already (a finished or killed run, a user's
+file of the same name) is refused too, so nothing in it is overwritten; that
+also keeps a second run out after close, while flight.png and summary.json are
+still being written.
 """
 
 from __future__ import annotations
 
 import datetime as _dt
+import fcntl
 import json
 import math
 import os
@@ -27,7 +38,7 @@ from typing import Any
 import numpy as np
 
 from markercli.errors import InputError
-from markercli.fileio import atomic_path, atomic_write_text
+from markercli.fileio import atomic_write_text
 
 
 def default_log_dir(base: str | Path = "flights") -> Path:
@@ -78,6 +89,31 @@ class _Stream:
             os.replace(self.part, self.path)
 
 
+#: what a run writes into its folder (streamed files also as NAME.part)
+LOG_FILES = ("telemetry.jsonl", "detections.jsonl", "events.jsonl", "flight.tlog", "plan.waypoints",
+             "summary.json", "flight.png")
+
+
+def _lock_folder(folder: Path) -> int:
+    """Lock `folder` for this run (an flock on the folder, non-blocking) and check it holds no log files.
+    Returns the descriptor that holds the lock. InputError if another run holds it or files are there."""
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        raise InputError(f"{folder}: another markercli fly run is writing its logs there; give another "
+                         "--log-dir") from None
+    except OSError:  # a file system without locks (some network mounts): go on unlocked
+        pass
+    found = [n for name in LOG_FILES for n in (name, name + ".part") if os.path.lexists(folder / n)]
+    if found:
+        os.close(fd)
+        raise InputError(f"{folder}: already holds {found[0]} (of an earlier run, or yours); nothing is "
+                         "overwritten: give another --log-dir")
+    return fd
+
+
 class FlightLog:
     """Writes one run's outputs into `folder` (created; must be empty of a previous run's summary)."""
 
@@ -93,6 +129,7 @@ class FlightLog:
             self.dir.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise InputError(f"{self.dir}: cannot create the log folder ({exc.strerror})") from exc
+        self._lock_fd = _lock_folder(self.dir)
         self.telemetry = _Stream(self.dir / "telemetry.jsonl")
         self.detections = _Stream(self.dir / "detections.jsonl")
         self.events = _Stream(self.dir / "events.jsonl")
@@ -116,6 +153,12 @@ class FlightLog:
             s.close()
         if self.tlog_part.exists():
             os.replace(self.tlog_part, self.tlog_path)
+        self._unlock()
+
+    def _unlock(self) -> None:
+        if self._lock_fd is not None:
+            os.close(self._lock_fd)  # releases the flock
+            self._lock_fd = None
 
     def discard(self) -> None:
         """Remove what this log wrote (a flight that never started: the link did
@@ -127,6 +170,7 @@ class FlightLog:
             s.f.close()
             s.part.unlink(missing_ok=True)
         self.tlog_part.unlink(missing_ok=True)
+        self._unlock()
         for d in self._made_dirs:  # innermost first
             try:
                 d.rmdir()
@@ -138,50 +182,8 @@ class FlightLog:
 
     def plot(self, plan_ne: np.ndarray, estimate_ne: tuple[float, float] | None,
              truth_ne: list[tuple[float, float]] | None = None, title: str = "") -> Path:
-        """flight.png: the plan (black line, red WP labels), home, actual path (yellow dots),
-        detections (blue), the marker's estimated (purple triangle) and true (green star)
-        position. Axes: east (x) and north (y), metres from home."""
-        import matplotlib
+        """flight.png from this run's rows: map and altitude over time (see markercli.flight_plot)."""
+        from markercli.flight_plot import plot_flight
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        fig, ax = plt.subplots(figsize=(9.5, 7), dpi=110, layout="constrained")
-        try:
-            if len(plan_ne):
-                ax.plot(plan_ne[:, 1], plan_ne[:, 0], "-", color="black", lw=1.5, label="planned mission")
-                labels: dict[tuple[float, float], list[str]] = {}
-                for i, (n, e) in enumerate(plan_ne, start=1):
-                    labels.setdefault((round(n, 2), round(e, 2)), []).append(f"WP{i}")
-                for (n, e), names in labels.items():  # one label per place ("WP1/WP5" closes the square)
-                    ax.plot(e, n, "o", color="red", ms=5)
-                    ax.annotate("/".join(names), (e, n), textcoords="offset points", xytext=(6, 6), color="red",
-                                fontsize=9)
-            tel = [r for r in self.telemetry.rows if r.get("north_m") is not None]
-            if tel:
-                ax.plot([r["east_m"] for r in tel], [r["north_m"] for r in tel], ".", color="gold", ms=3,
-                        label="actual path (telemetry)")
-            true = [r for r in tel if r.get("true_north_m") is not None]
-            if true:
-                ax.plot([r["true_east_m"] for r in true], [r["true_north_m"] for r in true], "-", color="orange",
-                        lw=0.8, alpha=0.8, label="true path (simulator)")
-            dets = [r for r in self.detections.rows if r.get("marker_north_m") is not None]
-            if dets:
-                ax.plot([r["marker_east_m"] for r in dets], [r["marker_north_m"] for r in dets], "x", color="tab:blue",
-                        ms=4, alpha=0.6, label="marker geolocations")
-            ax.plot(0, 0, "s", color="white", mec="black", ms=12, label="home")
-            if estimate_ne is not None:
-                ax.plot(estimate_ne[1], estimate_ne[0], "^", color="purple", ms=12, label="marker (estimated)")
-            for k, (n, e) in enumerate(truth_ne or []):
-                ax.plot(e, n, "*", color="green", ms=14, mec="black", label="marker (true)" if k == 0 else None)
-            ax.set_xlabel("east of home (m)")
-            ax.set_ylabel("north of home (m)")
-            ax.set_aspect("equal", adjustable="datalim")
-            ax.grid(True, alpha=0.3)
-            ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8, borderaxespad=0)
-            ax.set_title(title or "markercli fly")
-            with atomic_path(self.png_path) as tmp:
-                fig.savefig(tmp, format="png")
-        finally:
-            plt.close(fig)
-        return self.png_path
+        return plot_flight(self.png_path, plan_ne, self.telemetry.rows, self.detections.rows, self.events.rows,
+                           estimate_ne, truth_ne, outcome=title or "markercli fly")

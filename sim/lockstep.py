@@ -11,7 +11,7 @@ buffer when the step returns (loopback UDP delivers at once), so the same
 seed gives the same flight, bit for bit, on any machine load.
 
 :func:`lockstep_vehicle` opens both ends; ``markercli sweep`` flies fly's
-mission over them (markercli/cli_sweep.py: the simulator never imports the
+mission over them (markercli/cli/sweep.py: the simulator never imports the
 mission controller).
 """
 

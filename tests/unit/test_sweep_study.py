@@ -164,10 +164,10 @@ def test_the_journal_skips_torn_lines_and_retries_crashed_runs(tmp_path):
 def test_a_camera_calibration_is_shipped_to_the_workers_as_plain_data(tmp_path, examples_dir):
     from markercli.config import CameraFile, camera_from_file, load_camera
 
-    st = load_study(write(tmp_path, f"camera: {examples_dir / 'camera.yaml'}\nruns: 2\n"))
+    st = load_study(write(tmp_path, f"camera: {examples_dir / 'sim_camera.yaml'}\nruns: 2\n"))
     json.dumps(st.runs[0].task)  # plain data: what a process pool or a Ray cluster ships
     cam = camera_from_file(CameraFile.model_validate(st.runs[1].task["camera"]))
-    ref = load_camera(examples_dir / "camera.yaml")
+    ref = load_camera(examples_dir / "sim_camera.yaml")
     assert (cam.width, cam.height) == (ref.width, ref.height)
     assert (cam.K == ref.K).all() and (cam.dist == ref.dist).all()
     with pytest.raises(ConfigError, match="missing.yaml: camera file not found"):
