@@ -31,6 +31,8 @@ def sweep_command(
                                                help="Run on Ray: 'auto' joins or starts a local runtime "
                                                     "(127.0.0.1 only), ADDRESS joins a cluster "
                                                     "(the optional extra: pip install 'markercli[ray]').")] = None,
+    force: Annotated[bool, typer.Option("--force", help="Replace tables and pictures in --out that sweep did "
+                                                        "not write, or that were edited since.")] = False,
 ) -> None:
     """Fly a Monte Carlo study: many seeded lockstep simulator missions; tables and pictures in --out."""
     from markercli.sweep import load_study, run_study
@@ -47,7 +49,7 @@ def sweep_command(
                   markup=False)
 
     res = run_study(st, folder, run_one, workers=n if (ray is None or workers is not None) else None,
-                    ray=ray, console=err.console, announce=announce)
+                    ray=ray, console=err.console, announce=announce, force=force)
     _print_sweep(res, folder)
     if res.status == "interrupted":
         err.print(f"interrupted: {len(res.rows)} of {len(st.runs)} runs are done and saved; "

@@ -8,6 +8,7 @@ function (``sim.lockstep.run_one``) is handed in by the CLI.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -46,15 +47,16 @@ def _progress(console: Console | None) -> Progress:
 
 
 def run_study(study: Study, out_dir: str | Path, run_fn: RunFn, *, workers: int = 1, ray: str | None = None,
-              console: Console | None = None, announce=None) -> SweepResult:
+              console: Console | None = None, announce=None, force: bool = False) -> SweepResult:
     """Run every run of `study` not already in `out_dir`, then write the tables and pictures there.
 
     run_fn(task) -> outcome dict (importable by name: it crosses process
     boundaries). ray: None (local processes), "auto" or a cluster address.
     Ctrl-C: stops the workers, writes what finished, returns status "interrupted".
     announce(to_fly, done_before): called once the folder is checked, before any run.
+    force: replace tables and pictures in `out_dir` that sweep did not write (or that were edited).
     """
-    out = OutputDir(out_dir)
+    out = OutputDir(out_dir, force=force)
     out.claim([JOURNAL, *TABLES, *picture_names(study.varied)])
     done = out.finished()
     rows = {s.key: done[s.key] for s in study.runs if s.key in done}
@@ -102,12 +104,9 @@ def _fly(todo: list[RunSpec], run_fn: RunFn, workers: int | None, ray: str | Non
 
 def write_outputs(out: OutputDir, rows: list[dict], varied: list[str], summary: dict) -> list[Path]:
     """results.csv, results.parquet, summary.json and the pictures, each written atomically."""
-    import json
-
-    from markercli.fileio import atomic_write_text
-
     cols = columns(varied, rows)
-    write_csv(out.path("results.csv"), rows, cols)
-    write_parquet(out.path("results.parquet"), rows, cols)
-    atomic_write_text(out.path("summary.json"), json.dumps(summary, indent=2) + "\n")
-    return [out.path(n) for n in TABLES] + write_pictures(rows, varied, out.dir)
+    write_csv(out, "results.csv", rows, cols)
+    write_parquet(out, "results.parquet", rows, cols)
+    with out.writing("summary.json") as tmp:
+        tmp.write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    return [out.path(n) for n in TABLES] + write_pictures(rows, varied, out)

@@ -14,8 +14,6 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from markercli.fileio import atomic_path
-
 MAX_LEVELS = 8
 COLOURS = {"success": "tab:green", "failed": "tab:red", "crashed": "tab:gray"}
 
@@ -24,9 +22,11 @@ def picture_names(varied: list[str]) -> list[str]:
     return [f"vs_{p}.png" for p in varied] + ["error_cdf.png", "marker_map.png"]
 
 
-def _save(fig: Figure, path: Path) -> None:
-    with atomic_path(path) as tmp:
+def _save(fig: Figure, out, name: str) -> Path:
+    """Write the figure as `name` through `out` (a results.OutputDir: the output rule, atomic)."""
+    with out.writing(name) as tmp:
         fig.savefig(tmp, dpi=110)
+    return out.path(name)
 
 
 def _groups(values: list) -> tuple[list[str], list[np.ndarray]]:
@@ -47,7 +47,7 @@ def _numeric(values: list) -> bool:
     return all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
 
 
-def plot_vs(rows: list[dict], path_name: str, out: Path) -> None:
+def plot_vs(rows: list[dict], path_name: str) -> Figure:
     labels, masks = _groups([r.get(path_name) for r in rows])
     ok = np.array([bool(r.get("success")) for r in rows])
     err = np.array([r["horizontal_error_m"] if r.get("success") and r.get("horizontal_error_m") is not None
@@ -71,10 +71,10 @@ def plot_vs(rows: list[dict], path_name: str, out: Path) -> None:
     a2.legend()
     a2.grid(alpha=0.3)
     fig.tight_layout()
-    _save(fig, out)
+    return fig
 
 
-def plot_cdf(rows: list[dict], out: Path) -> None:
+def plot_cdf(rows: list[dict]) -> Figure:
     fig = Figure(figsize=(9, 3.8))
     axes = fig.subplots(1, 2)
     for ax, key, unit, f in ((axes[0], "horizontal_error_m", "horizontal error (m)", float),
@@ -89,10 +89,10 @@ def plot_cdf(rows: list[dict], out: Path) -> None:
     ok = sum(1 for r in rows if r.get("success"))
     fig.suptitle(f"error CDF ({ok} of {len(rows)} runs succeeded)")
     fig.tight_layout()
-    _save(fig, out)
+    return fig
 
 
-def plot_map(rows: list[dict], out: Path) -> None:
+def plot_map(rows: list[dict]) -> Figure:
     fig = Figure(figsize=(6, 6))
     ax = fig.subplots()
     for name, colour in COLOURS.items():
@@ -108,7 +108,7 @@ def plot_map(rows: list[dict], out: Path) -> None:
     ax.legend(fontsize=8)
     ax.set_title("marker positions by outcome")
     fig.tight_layout()
-    _save(fig, out)
+    return fig
 
 
 def _outcome(r: dict) -> str:
@@ -117,12 +117,11 @@ def _outcome(r: dict) -> str:
     return "success" if r.get("success") else "failed"
 
 
-def write_pictures(rows: list[dict], varied: list[str], folder: Path) -> list[Path]:
-    """Every picture of the study into `folder`; returns their paths (none without rows)."""
+def write_pictures(rows: list[dict], varied: list[str], out) -> list[Path]:
+    """Every picture of the study through `out` (a results.OutputDir); their paths (none without rows)."""
     if not rows:
         return []
-    for p in varied:
-        plot_vs(rows, p, folder / f"vs_{p}.png")
-    plot_cdf(rows, folder / "error_cdf.png")
-    plot_map(rows, folder / "marker_map.png")
-    return [folder / n for n in picture_names(varied)]
+    paths = [_save(plot_vs(rows, p), out, f"vs_{p}.png") for p in varied]
+    paths.append(_save(plot_cdf(rows), out, "error_cdf.png"))
+    paths.append(_save(plot_map(rows), out, "marker_map.png"))
+    return paths

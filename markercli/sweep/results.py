@@ -5,8 +5,10 @@ what Ctrl-C or a crash leaves behind, and what a re-run reads to skip the
 runs already done (rows keyed by the run's parameters, seed and base
 scenario; rows that crashed with an ``error`` are tried again). Every other
 file is written whole, atomically, from the journal. DIR/.markercli-sweep.json
-lists the files sweep made; a file of the same name that sweep did not make
-is never overwritten (InputError before anything runs).
+names the journal as sweep's. The tables and pictures follow the project's
+output rule (markercli.outputs: a file is replaced only if `markercli sweep`
+wrote it and it is unchanged since, or with --force); every file is checked
+before anything runs (InputError, exit 2).
 """
 
 from __future__ import annotations
@@ -21,7 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from markercli.errors import InputError
-from markercli.fileio import atomic_path, atomic_write_text, check_writable
+from markercli.fileio import atomic_write_text, check_writable
+from markercli.outputs import Outputs
 
 JOURNAL = "runs.jsonl"
 MANIFEST = ".markercli-sweep.json"
@@ -33,10 +36,12 @@ TAIL = ("success", "final_state", "horizontal_error_m", "yaw_error_deg", "estima
 
 
 class OutputDir:
-    """The study's folder. `made` = the names sweep wrote here (from the manifest)."""
+    """The study's folder. `force`: replace files sweep did not write (the tables and pictures only)."""
 
-    def __init__(self, folder: str | Path):
+    def __init__(self, folder: str | Path, force: bool = False):
         self.dir = Path(folder)
+        self.outputs = Outputs("sweep", force=force)
+        self.outputs.check_folder(self.dir, "--out")
         check_writable(self.dir, folder=True)
         m = self.dir / MANIFEST
         try:
@@ -45,15 +50,21 @@ class OutputDir:
             raise InputError(f"{m}: not a markercli sweep manifest (broken JSON): move it away") from None
 
     def claim(self, names) -> None:
-        """InputError if one of `names` exists here and sweep did not make it; then record them as ours."""
-        theirs = [n for n in names if (self.dir / n).exists() and n not in self.made]
-        if theirs:
-            raise InputError(f"{self.dir / theirs[0]} exists and markercli sweep did not write it: "
+        """InputError if one of `names` may not be written here: the journal unless sweep made it
+        (its manifest), any other file by the output rule. Then record the journal as sweep's."""
+        if JOURNAL in names and (self.dir / JOURNAL).exists() and JOURNAL not in self.made:
+            raise InputError(f"{self.dir / JOURNAL} exists and markercli sweep did not write it: "
                              f"choose another --out folder or move it")
-        new = set(names) - self.made
-        if new:
-            self.made |= new
+        for n in names:
+            if n != JOURNAL:
+                self.outputs.check(self.dir / n)
+        if JOURNAL in names and JOURNAL not in self.made:
+            self.made.add(JOURNAL)
             atomic_write_text(self.dir / MANIFEST, json.dumps({"made": sorted(self.made)}, indent=1) + "\n")
+
+    def writing(self, name: str):
+        """Context manager: a temporary path to write `name` to; renamed into place and recorded."""
+        return self.outputs.writing(self.dir / name)
 
     def path(self, name: str) -> Path:
         return self.dir / name
@@ -110,16 +121,17 @@ def _cell(v) -> str:
     return str(v)
 
 
-def write_csv(path: Path, rows: list[dict], cols: list[str]) -> None:
+def write_csv(out: OutputDir, name: str, rows: list[dict], cols: list[str]) -> None:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(cols)
     for r in rows:
         w.writerow([_cell(r.get(c)) for c in cols])
-    atomic_write_text(path, buf.getvalue())
+    with out.writing(name) as tmp:
+        tmp.write_text(buf.getvalue(), encoding="utf-8")
 
 
-def write_parquet(path: Path, rows: list[dict], cols: list[str]) -> None:
+def write_parquet(out: OutputDir, name: str, rows: list[dict], cols: list[str]) -> None:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -132,7 +144,7 @@ def write_parquet(path: Path, rows: list[dict], cols: list[str]) -> None:
             vals = [None if v is None else str(v) for v in vals]
         data[c] = vals
     table = pa.table(data)
-    with atomic_path(path) as tmp:
+    with out.writing(name) as tmp:
         pq.write_table(table, tmp)
 
 

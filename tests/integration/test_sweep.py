@@ -149,6 +149,12 @@ def test_interrupted_study_resumes_without_repeating_runs(serial, tmp_path, run_
     assert rows_of(out) == rows_of(serial / "w1")[:4]
     r = run_cli("sweep", study, "--out", out)  # all done: nothing to fly
     assert r.code == 0 and "(4 from before)" in r.out and len(journal(out)) == 4
+    (out / "summary.json").write_text("{}")  # the user's edit: kept, unless --force
+    r = run_cli("sweep", study, "--out", out)
+    assert r.code == 2 and "summary.json: was changed since `markercli sweep` wrote it" in r.err_lines[-1]
+    assert (out / "summary.json").read_text() == "{}"
+    assert run_cli("sweep", study, "--out", out, "--force").code == 0
+    assert json.loads((out / "summary.json").read_text())["runs"] == 4
 
 
 def test_a_file_the_user_owns_is_never_overwritten(tmp_path, run_cli):
@@ -157,10 +163,15 @@ def test_a_file_the_user_owns_is_never_overwritten(tmp_path, run_cli):
     (out / "results.csv").write_text("mine\n")
     r = run_cli("sweep", study_file(tmp_path), "--out", out)
     assert r.code == 2
-    assert r.err_lines == [f"error: {out / 'results.csv'} exists and markercli sweep did not write it: "
-                           "choose another --out folder or move it"]
+    assert r.err_lines == [f"error: {out / 'results.csv'}: exists and was not made by `markercli sweep`; "
+                           "not overwritten (use --force to replace it, or another name)"]
     assert (out / "results.csv").read_text() == "mine\n"
     assert sorted(p.name for p in out.iterdir()) == ["results.csv"]
+    (out / "results.csv").unlink()
+    (out / "runs.jsonl").write_text("{}\n")
+    r = run_cli("sweep", study_file(tmp_path), "--out", out, "--force")  # --force never covers a journal
+    assert r.code == 2 and "runs.jsonl exists and markercli sweep did not write it" in r.err_lines[-1]
+    assert (out / "runs.jsonl").read_text() == "{}\n"
 
 
 def test_bad_study_files_get_one_line_per_problem(tmp_path, run_cli):

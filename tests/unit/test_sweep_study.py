@@ -157,8 +157,9 @@ def test_the_journal_skips_torn_lines_and_retries_crashed_runs(tmp_path):
     assert set(out.finished()) == {"a"}
     assert json.loads((tmp_path / "o" / ".markercli-sweep.json").read_text()) == {"made": ["runs.jsonl"]}
     (tmp_path / "o" / "summary.json").write_text("{}")
-    with pytest.raises(InputError, match="summary.json exists and markercli sweep did not write it"):
+    with pytest.raises(InputError, match="summary.json: exists and was not made by `markercli sweep`"):
         OutputDir(tmp_path / "o").claim(["runs.jsonl", "summary.json"])
+    OutputDir(tmp_path / "o", force=True).claim(["runs.jsonl", "summary.json"])
 
 
 def test_a_camera_calibration_is_shipped_to_the_workers_as_plain_data(tmp_path, examples_dir):
