@@ -71,7 +71,10 @@ def run_study(study: Study, out_dir: str | Path, run_fn: RunFn, *, workers: int 
             import ray as ray_mod
 
             ray_mod.shutdown()
-    ordered = sorted(rows.values(), key=lambda r: r["run"])
+    # the tables come from the journal: a row is in them exactly when it is on disk (even if
+    # Ctrl-C came between the journal and the bookkeeping here)
+    journal = out.journal_rows()
+    ordered = [journal[s.key] for s in study.runs if s.key in journal]
     summary = summary_of(ordered, len(study.runs), study.varied, study.source,
                          complete=len(ordered) == len(study.runs))
     outputs = write_outputs(out, ordered, study.varied, summary)

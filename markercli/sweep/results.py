@@ -73,6 +73,10 @@ class OutputDir:
 
     def finished(self) -> dict[str, dict]:
         """key -> row of the runs in the journal that did not crash (the newest row of a key wins)."""
+        return {k: r for k, r in self.journal_rows().items() if not r.get("error")}
+
+    def journal_rows(self) -> dict[str, dict]:
+        """key -> the newest row of each run in the journal, crashed ones included."""
         p = self.path(JOURNAL)
         rows: dict[str, dict] = {}
         if not p.exists():
@@ -84,7 +88,7 @@ class OutputDir:
                 continue  # a line cut short by a crash
             if isinstance(row, dict) and "key" in row:
                 rows[row["key"]] = row
-        return {k: r for k, r in rows.items() if not r.get("error")}
+        return rows
 
     def append(self, row: dict) -> None:
         """Add one finished run to the journal, on disk before this returns."""
