@@ -92,8 +92,13 @@ class OutputDir:
 
     def append(self, row: dict) -> None:
         """Add one finished run to the journal, on disk before this returns."""
-        with open(self.path(JOURNAL), "a", encoding="utf-8") as f:
-            f.write(json.dumps(_clean(row)) + "\n")
+        with open(self.path(JOURNAL), "a+b") as f:
+            torn = False
+            if f.tell() > 0:
+                f.seek(-1, os.SEEK_END)
+                torn = f.read(1) != b"\n"
+            # a line cut short by a crash stays alone on its line (skipped), not glued to this row
+            f.write((b"\n" if torn else b"") + json.dumps(_clean(row)).encode("utf-8") + b"\n")
             f.flush()
             os.fsync(f.fileno())
 

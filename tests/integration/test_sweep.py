@@ -52,7 +52,14 @@ def rows_of(folder: Path) -> list[dict]:
 
 
 def journal(folder: Path) -> list[dict]:
-    return [json.loads(line) for line in (folder / "runs.jsonl").read_text().splitlines() if line.strip()]
+    """The journal's rows (a line torn by the Ctrl-C, if any, is skipped, as sweep skips it)."""
+    rows = []
+    for line in (folder / "runs.jsonl").read_text().splitlines():
+        try:
+            rows.append(json.loads(line))
+        except ValueError:
+            pass
+    return rows
 
 
 @pytest.fixture(scope="module")

@@ -155,6 +155,10 @@ def test_the_journal_skips_torn_lines_and_retries_crashed_runs(tmp_path):
     with open(out.path("runs.jsonl"), "a") as f:
         f.write('{"key": "c", "run": 2, "succ')  # cut short by a crash
     assert set(out.finished()) == {"a"}
+    out.append({"key": "d", "run": 3, "success": True})  # after the torn line, on a line of its own
+    assert set(out.finished()) == {"a", "d"} and set(out.journal_rows()) == {"a", "b", "d"}
+    lines = out.path("runs.jsonl").read_text().splitlines()
+    assert len(lines) == 4 and lines[2].startswith('{"key": "c"') and json.loads(lines[3])["key"] == "d"
     assert json.loads((tmp_path / "o" / ".markercli-sweep.json").read_text()) == {"made": ["runs.jsonl"]}
     (tmp_path / "o" / "summary.json").write_text("{}")
     with pytest.raises(InputError, match="summary.json: exists and was not made by `markercli sweep`"):
