@@ -286,6 +286,12 @@ def level_from_ned(v_ned: ArrayLike, yaw_rad: float) -> NDArray[np.float64]:
     return np.asarray(v_ned, dtype=float) @ rot_z(yaw_rad)
 
 
+def ned_from_level(v_level: ArrayLike, yaw_rad: float) -> NDArray[np.float64]:
+    """Inverse of :func:`level_from_ned`: heading-aligned level frame -> NED (ArduPilot's
+    rotate_body_frame_to_NE for MAV_FRAME_BODY_NED / BODY_OFFSET_NED targets)."""
+    return np.asarray(v_level, dtype=float) @ rot_z(yaw_rad).T
+
+
 def R_level_body_from_attitude(roll_rad: float, pitch_rad: float) -> Mat3:
     """Maps body (FRD) vectors into the heading-aligned level frame.
 

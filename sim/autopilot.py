@@ -1,27 +1,33 @@
 """ArduCopter-like flight modes, arming, missions and failsafes on top of the
 flight controller and the rigid-body dynamics.
 
-Modes (copter custom_mode numbers): STABILIZE 0, AUTO 3, GUIDED 4, LOITER 5,
-RTL 6, LAND 9. Behaviour follows ArduCopter where a MAVLink client can see it:
+Modes are :class:`~markercli.mavlink.protocol.CopterMode` (ArduCopter/mode.h numbers).
+Simulated: STABILIZE, ALT_HOLD, AUTO, GUIDED, LOITER, RTL, LAND, POSHOLD, BRAKE; any other
+mode change FAILs (ArduCopter FAILs a mode it does not have). Behaviour follows ArduCopter
+where a MAVLink client can see it (docs/sim.md has the conformance table):
 
-- start-up: before ``boot_s`` mode changes are ignored and arming fails
-  (no GPS fix, no home); after it arming is accepted in STABILIZE, GUIDED and
-  LOITER; take-off FAILs until the EKF uses GPS (``ekf_ready_s``);
-- GUIDED: take-off, position / velocity targets (velocity targets time out
-  after 3 s like GUID_TIMEOUT), CONDITION_YAW;
-- AUTO: mission item 0 is home; NAV_WAYPOINT (hold time, lat/lon/alt 0 =
-  current), NAV_TAKEOFF, NAV_LOITER_TIME, NAV_LOITER_UNLIM,
-  NAV_RETURN_TO_LAUNCH, NAV_LAND, CONDITION_YAW, DO_CHANGE_SPEED; at the end
-  of the mission the vehicle holds position in AUTO (or disarms if landed);
-- RTL: climb to RTL_ALT (or keep a higher altitude), fly home, loiter, land;
-- LAND: descend at WPNAV_SPEED_DN down to LAND_ALT_LOW then LAND_SPEED, over
-  the precision-landing target when LANDING_TARGET messages arrive
+- start-up: before ``boot_s`` mode changes are ignored and arming fails (no GPS fix, no
+  home); after it arming is accepted in STABILIZE, ALT_HOLD, GUIDED, LOITER, POSHOLD; modes
+  that need a position FAIL while armed until the EKF uses GPS (``ekf_ready_s``), and so
+  does take-off;
+- take-off: the motors spool up (MOT_SPOOL_TIME) before the climb, which is limited by
+  WPNAV_SPEED_UP, WPNAV_ACCEL_Z and PSC_JERK_Z; horizontal moves by WPNAV_SPEED,
+  WPNAV_ACCEL and WPNAV_JERK (S-curves), see :class:`sim.control.Reference`;
+- GUIDED: take-off, position / velocity targets (velocity targets time out after 3 s like
+  GUID_TIMEOUT), CONDITION_YAW; with no target it holds position;
+- LOITER, POSHOLD, ALT_HOLD: the height follows the pilot's throttle (RC3, from
+  RC_CHANNELS_OVERRIDE); with no RC the throttle is low, so the copter descends at
+  PILOT_SPEED_UP and lands. LOITER / POSHOLD hold position, ALT_HOLD stays level and drifts;
+- BRAKE: stops (the speed decays, brake_tau_s) and holds position and height;
+- AUTO: :mod:`sim.auto_mission`; RTL: climb to RTL_ALT (or keep a higher altitude), fly
+  home, loiter RTL_LOIT_TIME, land; LAND: descend at WPNAV_SPEED_DN down to LAND_ALT_LOW then
+  LAND_SPEED, over the precision-landing target when LANDING_TARGET messages arrive
   (PLND_TYPE=1 style); landing detection then disarms;
-- auto-disarm DISARM_DELAY after arming if the vehicle never took off;
-- GCS failsafe (FS_GCS_ENABLE=1): RTL when ground-station heartbeats stop.
+- auto-disarm DISARM_DELAY after arming if the vehicle never took off (or after landing in
+  a pilot mode); GCS failsafe (FS_GCS_ENABLE=1): RTL when ground-station heartbeats stop.
 
-Positions are local NED metres relative to the world's home (the EKF
-origin); heights "above home" are relative to the home the vehicle set.
+Positions are local NED metres relative to the world's home (the EKF origin); heights
+"above home" are relative to the home the vehicle set.
 """
 
 from __future__ import annotations
@@ -29,53 +35,63 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field
+from enum import Enum, auto
 
 import numpy as np
-from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from markercli import frames, geodesy
 from markercli.config import WorldConfig
+from markercli.mavlink.protocol import (FORCE_MAGIC, PILOT_THROTTLE_MODES, CopterMode, MissionItem,
+                                        mavlink)
+from sim.auto_mission import AutoMission, check_mission_item
 from sim.control import FlightController
+from sim.copter_params import CopterParams
 from sim.dynamics import QuadDynamics
+from sim.rc import RcInput, pilot_climb_rate_mps, throttle_control
 
-MODES: dict[str, int] = {"STABILIZE": 0, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9}
-MODE_NAMES: dict[int, str] = {v: k for k, v in MODES.items()}
-ARMABLE_MODES = {"STABILIZE", "GUIDED", "LOITER"}
-#: ArduPilot's magic number in COMPONENT_ARM_DISARM param2 that forces (dis)arming
-FORCE_MAGIC = 21196.0
+SIMULATED_MODES = frozenset({CopterMode.STABILIZE, CopterMode.ALT_HOLD, CopterMode.AUTO, CopterMode.GUIDED,
+                             CopterMode.LOITER, CopterMode.RTL, CopterMode.LAND, CopterMode.POSHOLD,
+                             CopterMode.BRAKE})
+#: Mode::allows_arming is false for AUTO, RTL, LAND, BRAKE (ArduCopter/mode.h)
+ARMABLE_MODES = frozenset({CopterMode.STABILIZE, CopterMode.ALT_HOLD, CopterMode.GUIDED, CopterMode.LOITER,
+                           CopterMode.POSHOLD})
+#: Mode::requires_GPS (ArduCopter/mode.h): refused while armed without a position (Copter::set_mode)
+REQUIRES_POSITION = frozenset({CopterMode.AUTO, CopterMode.GUIDED, CopterMode.LOITER, CopterMode.RTL,
+                               CopterMode.POSHOLD, CopterMode.BRAKE})
+#: Mode::has_user_takeoff: NAV_TAKEOFF accepted in these (ArduCopter/mode.h, mode_guided.cpp ...)
+USER_TAKEOFF_MODES = frozenset({CopterMode.GUIDED, CopterMode.LOITER, CopterMode.ALT_HOLD, CopterMode.POSHOLD})
+GUIDED_LIKE = frozenset({CopterMode.AUTO, CopterMode.GUIDED, CopterMode.LOITER, CopterMode.RTL,
+                         CopterMode.POSHOLD, CopterMode.BRAKE})
+#: kept for callers that index by name
+MODES: dict[str, int] = {m.name: int(m) for m in SIMULATED_MODES}
+MODE_NAMES: dict[int, str] = {int(m): m.name for m in SIMULATED_MODES}
 GUIDED_VEL_TIMEOUT_S = 3.0
 PRECLAND_TIMEOUT_S = 1.0
 WPNAV_YAW_DIST_MIN_M = 2.0
-
-R = mavlink  # MAV_RESULT_* etc.
-NAV_COMMANDS = {
-    mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_CMD_NAV_LOITER_TIME,
-    mavlink.MAV_CMD_NAV_LOITER_UNLIM, mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, mavlink.MAV_CMD_NAV_LAND,
-}
-DO_COMMANDS = {mavlink.MAV_CMD_CONDITION_YAW, mavlink.MAV_CMD_DO_CHANGE_SPEED}
-GLOBAL_FRAMES = {
-    mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT,
-    mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
-}
-ABSOLUTE_ALT_FRAMES = {mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT}
+IDLE_THRUST_FRACTION = 0.08   # MOT_SPIN_ARM-like: spinning when armed on the ground
 
 
-@dataclass
-class MissionItem:
-    """One mission item as MISSION_ITEM_INT carries it (x, y: degE7 for global frames)."""
+class YawMode(Enum):
+    HOLD = auto()     # keep the heading target
+    FIXED = auto()    # turn by `remaining` (CONDITION_YAW)
+    LOOK = auto()     # face a bearing (WP_YAW_BEHAVIOR 1, 2)
+    COURSE = auto()   # face along the course flown (WP_YAW_BEHAVIOR 3)
+    RATE = auto()     # turn at a rate (SET_POSITION_TARGET yaw_rate)
 
-    seq: int
-    frame: int
-    command: int
-    param1: float = 0.0
-    param2: float = 0.0
-    param3: float = 0.0
-    param4: float = 0.0
-    x: int = 0
-    y: int = 0
-    z: float = 0.0
-    autocontinue: int = 1
+
+class GuidedKind(Enum):
+    POSITION = auto()
+    VELOCITY = auto()
+    VELOCITY_STOPPED = auto()
+    TAKEOFF = auto()
+
+
+class RtlState(Enum):
+    STARTING = auto()
+    CLIMB = auto()
+    RETURN = auto()
+    LOITER = auto()
+    LAND = auto()
 
 
 @dataclass
@@ -83,12 +99,32 @@ class YawState:
     """Heading target (rad, clockwise from north) and how it moves."""
 
     target: float = 0.0
-    mode: str = "hold"          # hold | fixed | look | rate
-    remaining: float = 0.0      # fixed: what is left to turn (signed, rad)
+    mode: YawMode = YawMode.HOLD
+    remaining: float = 0.0      # FIXED: what is left to turn (signed, rad)
     rate: float = math.radians(60.0)
-    rate_cmd: float = 0.0       # rate mode: rad/s
+    rate_cmd: float = 0.0       # RATE: rad/s
     rate_until: float = 0.0
-    look: float = 0.0           # look mode: the bearing to face (rad)
+    look: float = 0.0           # LOOK: the bearing to face (rad)
+
+
+@dataclass
+class GuidedState:
+    kind: GuidedKind = GuidedKind.POSITION
+    until: float = 0.0          # VELOCITY: when the target lapses
+
+
+@dataclass
+class TakeoffState:
+    """A take-off in progress: spool-up until `climb_at`, then the climb to `alt_m` above home."""
+
+    alt_m: float
+    climb_at: float
+
+
+@dataclass
+class PrecLandTarget:
+    xy: np.ndarray
+    t: float
 
 
 @dataclass
@@ -101,45 +137,66 @@ class Events:
     mission_current_changed: bool = False
 
 
-def check_mission_item(item: MissionItem) -> int:
-    """MAV_MISSION_RESULT for an uploaded item (MAV_MISSION_ACCEPTED if it is usable)."""
-    if item.command not in NAV_COMMANDS and item.command not in DO_COMMANDS:
-        return mavlink.MAV_MISSION_UNSUPPORTED
-    if item.command in NAV_COMMANDS and item.seq > 0:
-        if item.frame not in GLOBAL_FRAMES and item.command != mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
-            return mavlink.MAV_MISSION_UNSUPPORTED_FRAME
-        lat, lon = item.x / 1e7, item.y / 1e7
-        if not (-90.0 <= lat <= 90.0):
-            return mavlink.MAV_MISSION_INVALID_PARAM5_X
-        if not (-180.0 <= lon <= 180.0):
-            return mavlink.MAV_MISSION_INVALID_PARAM6_Y
-        if not math.isfinite(item.z) or (item.frame not in ABSOLUTE_ALT_FRAMES and item.z < 0) or abs(item.z) > 10000:
-            return mavlink.MAV_MISSION_INVALID_PARAM7
-        if not (math.isfinite(item.param1) and item.param1 >= 0):
-            return mavlink.MAV_MISSION_INVALID_PARAM1
-    if item.command == mavlink.MAV_CMD_CONDITION_YAW and not (0.0 <= item.param1 <= 360.0):
-        return mavlink.MAV_MISSION_INVALID_PARAM1
-    return mavlink.MAV_MISSION_ACCEPTED
+class ReturnToLaunch:
+    """ModeRTL's states (ArduCopter/mode_rtl.cpp): climb to RTL_ALT, return, loiter, land."""
+
+    def __init__(self, ap: Autopilot):
+        self.ap = ap
+        self.state: RtlState | None = None
+        self.alt_m = 0.0
+        self.until = 0.0
+
+    def start(self) -> None:
+        self.state = RtlState.STARTING
+
+    def stop(self) -> None:
+        self.state = None
+
+    def run(self, p: np.ndarray) -> None:
+        ap, ref, home = self.ap, self.ap.fc.ref, self.ap.home_ned
+        if self.state is None or ap.landed:
+            return
+        if self.state == RtlState.STARTING:
+            self.alt_m = max(ap.spec.rtl_alt_m, ap.height_above_home_m())
+            ref.set_destination(np.array([ref.p[0], ref.p[1], home[2] - self.alt_m]))
+            self.state = RtlState.CLIMB
+        elif self.state == RtlState.CLIMB and ref.reached(0.1):
+            ref.set_destination(np.array([home[0], home[1], home[2] - self.alt_m]))
+            d = home[:2] - p[:2]
+            if math.hypot(*d) >= WPNAV_YAW_DIST_MIN_M and ap.spec.wp_yaw_behavior in (1, 3):
+                ap.look_at(math.atan2(d[1], d[0]))
+            self.state = RtlState.RETURN
+        elif self.state == RtlState.RETURN and ref.reached(0.1):
+            self.state, self.until = RtlState.LOITER, ap.time_s + ap.spec.rtl_loiter_s
+        elif self.state == RtlState.LOITER and ap.time_s >= self.until:
+            self.state = RtlState.LAND
+            ap.land_xy = home[:2].copy()
+        elif self.state == RtlState.LAND:
+            ap.land_step(home[:2])
 
 
 class Autopilot:
     """The vehicle's brain: modes, commands, mission, estimates, failsafes.
 
-    Call :meth:`physics_step` once per physics step; it runs the outer loops
-    every `outer_every` steps. Commands return MAV_RESULT values.
+    Call :meth:`physics_step` once per physics step; it runs the outer loops every
+    `outer_every` steps. Commands return MAV_RESULT values. (Over 300 lines: every public
+    method is one thing a MAVLink command or message asks of the vehicle; AUTO and RTL
+    live in their own classes.)
     """
 
     def __init__(self, world: WorldConfig, dyn: QuadDynamics, rng: np.random.Generator):
         self.world = world
         self.spec = world.sim
+        self.params = CopterParams()
         self.dyn = dyn
         self.rng = rng
-        self.fc = FlightController(self.spec)
+        self.fc = FlightController(self.spec, self.params)
         self.outer_every = max(1, round(self.spec.physics_hz / 80.0))
         self.outer_dt = self.outer_every * dyn.dt
         self.steps = 0
         self.events = Events()
-        self.mode = "STABILIZE"
+        self.rc = RcInput()
+        self.mode = CopterMode.STABILIZE
         self.armed = False
         self.landed = True
         self.auto_armed = False
@@ -155,20 +212,17 @@ class Autopilot:
         # GPS error (first-order Gauss-Markov, horizontal), the EKF follows GPS
         self.gps_err = np.zeros(3)
         self._gps_tau_s = 30.0
-        self.mission: list[MissionItem] = []
-        self.mission_current = 0
-        self._nav: dict | None = None       # the running nav command's state
-        self._mission_done = False
-        self._guided: dict = {"kind": "pos"}
-        self._rtl: dict | None = None
-        self._land: dict | None = None
-        self._precland: dict | None = None
+        self.auto = AutoMission(self)
+        self.rtl = ReturnToLaunch(self)
+        self.guided = GuidedState()
+        self.takeoff_state: TakeoffState | None = None
+        self.land_xy: np.ndarray | None = None     # LAND (or RTL's final phase) is descending over this
+        self.precland: PrecLandTarget | None = None
         self._last_gcs_hb: float | None = None
         self.failsafe_gcs = False
         self._booted_msg = False
         self._ekf_msg = False
-        s = dyn.state
-        self.fc.ref.reset(s.p_ned_m)
+        self.fc.ref.reset(dyn.state.p_ned_m)
         self.fc.level(self.yaw.target, 0.0)
 
     # ------------------------------------------------------------------ time / status
@@ -186,7 +240,24 @@ class Autopilot:
 
     @property
     def custom_mode(self) -> int:
-        return MODES[self.mode]
+        return int(self.mode)
+
+    @property
+    def mission(self) -> list[MissionItem]:
+        return self.auto.items
+
+    @property
+    def mission_current(self) -> int:
+        return self.auto.current
+
+    @property
+    def mission_done(self) -> bool:
+        return self.auto.done
+
+    @property
+    def taking_off(self) -> bool:
+        """Spooling up for a take-off (still on the ground)."""
+        return self.takeoff_state is not None and self.time_s < self.takeoff_state.climb_at
 
     def text(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
         self.events.statustext.append((severity, text[:50]))
@@ -217,61 +288,106 @@ class Autopilot:
         h = self.world.home
         return geodesy.ned_from_geodetic(lat_deg, lon_deg, h.alt_m, h.lat_deg, h.lon_deg, h.alt_m)
 
-    def _set_home_here(self) -> None:
+    def local_target(self, lat_deg: float, lon_deg: float, alt_m: float, frame: int) -> np.ndarray | None:
+        """Local NED of a global target in a MAV_FRAME (None for a frame it cannot take)."""
+        from markercli.mavlink.protocol import ABSOLUTE_ALT_FRAMES, RELATIVE_ALT_FRAMES, TERRAIN_ALT_FRAMES
+        loc = self.local_of(lat_deg, lon_deg)
+        if frame in ABSOLUTE_ALT_FRAMES:
+            down = -(alt_m - self.world.home.alt_m)
+        elif frame in RELATIVE_ALT_FRAMES:
+            down = self.home_ned[2] - alt_m
+        elif frame in TERRAIN_ALT_FRAMES:
+            down = -alt_m          # the simulated ground is flat at the world's home altitude
+        else:
+            return None
+        return np.array([loc[0], loc[1], down])
+
+    # ------------------------------------------------------------------ home
+    def set_home_here(self) -> None:
+        """Home = the current position (arming on the ground; DO_SET_HOME param1 = 1)."""
         p = self.est_p_ned.copy()
         self.home_ned = p
         self.home_lat_deg, self.home_lon_deg, self.home_alt_m = self.geodetic(p)
         self.home_set = True
         self.events.home_changed = True
 
-    # ------------------------------------------------------------------ commands
+    def set_home(self, lat_deg: float, lon_deg: float, alt_amsl_m: float) -> None:
+        self.home_lat_deg, self.home_lon_deg, self.home_alt_m = lat_deg, lon_deg, float(alt_amsl_m)
+        self.home_ned = self.local_of(lat_deg, lon_deg)
+        self.home_ned[2] = -(self.home_alt_m - self.world.home.alt_m)
+        self.home_set = True
+        self.events.home_changed = True
+
+    def home_item(self) -> MissionItem:
+        return MissionItem(mavlink.MAV_CMD_NAV_WAYPOINT, self.home_lat_deg, self.home_lon_deg, float(self.home_alt_m),
+                           frame=mavlink.MAV_FRAME_GLOBAL, seq=0)
+
+    # ------------------------------------------------------------------ modes
     def gcs_heartbeat(self) -> None:
         self._last_gcs_hb = self.time_s
 
-    def set_mode(self, name: str) -> int:
-        """MAV_RESULT of a mode change (the endpoint ignores requests during start-up)."""
-        if name not in MODES:
-            return R.MAV_RESULT_UNSUPPORTED
-        if name == self.mode:
-            return R.MAV_RESULT_ACCEPTED
-        if name == "AUTO":
+    def set_mode(self, mode: str | int | CopterMode) -> int:
+        """MAV_RESULT of a mode change (the endpoint ignores requests during start-up).
+
+        Copter::set_mode (ArduCopter/mode.cpp): an unknown or unavailable mode, a mode
+        needing a position while armed without one, or a mode whose init refuses -> FAILED."""
+        try:
+            new = CopterMode.of(mode)
+        except ValueError:
+            return mavlink.MAV_RESULT_FAILED
+        if new == self.mode:
+            return mavlink.MAV_RESULT_ACCEPTED
+        if new not in SIMULATED_MODES:
+            self.text(f"Mode change to {new.name} failed: not simulated", mavlink.MAV_SEVERITY_WARNING)
+            return mavlink.MAV_RESULT_FAILED
+        if self.armed and new in REQUIRES_POSITION and not self.ekf_ready:
+            self.text(f"Mode change to {new.name} failed: requires position", mavlink.MAV_SEVERITY_WARNING)
+            return mavlink.MAV_RESULT_FAILED
+        if new == CopterMode.AUTO:
             if len(self.mission) <= 1:
                 self.text("Auto: mission empty", mavlink.MAV_SEVERITY_WARNING)
-                return R.MAV_RESULT_FAILED
+                return mavlink.MAV_RESULT_FAILED
             if self.armed and self.landed and self.mission[1].command != mavlink.MAV_CMD_NAV_TAKEOFF:
                 self.text("Auto: Missing Takeoff Cmd", mavlink.MAV_SEVERITY_CRITICAL)
-                return R.MAV_RESULT_FAILED
-        self._enter(name)
-        return R.MAV_RESULT_ACCEPTED
+                return mavlink.MAV_RESULT_FAILED
+        self._enter(new)
+        return mavlink.MAV_RESULT_ACCEPTED
 
-    def _enter(self, name: str) -> None:
-        self.mode = name
-        self.text(f"Mode {name}")
+    def _enter(self, mode: CopterMode) -> None:
+        self.mode = mode
+        self.text(f"Mode {mode.name}")
         p, v = self.est_p_ned, self.est_v_ned
-        self._rtl = self._land = None
+        self.rtl.stop()
+        self.land_xy = None
+        self.takeoff_state = None       # a take-off belongs to the mode that started it
         self.fc.ref.speed_xy = self.spec.wpnav_speed_mps
-        if name in ("GUIDED", "LOITER", "AUTO", "RTL", "LAND"):
+        if mode in GUIDED_LIKE or mode in (CopterMode.LAND, CopterMode.ALT_HOLD):
             self.fc.ref.reset(p, v)
-            self.fc.ref.set_destination(self._stopping_point(p, v))
-            self.yaw.mode, self.yaw.target = "hold", self.yaw_rad
-        if name == "GUIDED":
-            self._guided = {"kind": "pos"}
-        elif name == "AUTO":
+            if mode == CopterMode.BRAKE:
+                self.fc.ref.set_velocity(np.array([v[0], v[1], 0.0]))
+            else:
+                self.fc.ref.set_destination(self.stopping_point(p, v))
+            self.yaw.mode, self.yaw.target = YawMode.HOLD, self.yaw_rad
+        if mode == CopterMode.GUIDED:
+            self.guided = GuidedState()
+        elif mode == CopterMode.AUTO:
             self.auto_armed = not self.landed
-            self._mission_done = False
-            if self.mission_current < 1 or self.mission_current >= len(self.mission):
-                self.mission_current = 1
-                self.events.mission_current_changed = True
-            self._nav = None
-        elif name == "RTL":
-            self._rtl = {"state": "climb"}
-        elif name == "LAND":
-            self._land = {"xy": p[:2].copy()}
+            self.auto.enter()
+        elif mode == CopterMode.RTL:
+            self.rtl.start()
+        elif mode == CopterMode.LAND:
+            self.land_xy = p[:2].copy()
 
-    def _stopping_point(self, p: np.ndarray, v: np.ndarray) -> np.ndarray:
+    def stopping_point(self, p: np.ndarray, v: np.ndarray) -> np.ndarray:
         a = self.spec.wpnav_accel_mps2
         return p + v * np.abs(v) / (2.0 * a)
 
+    def hold_here(self) -> None:
+        """Hold where the reference can stop (ModeGuided::init on a bad target, end of a mission)."""
+        self.fc.ref.set_destination(self.stopping_point(self.fc.ref.p, self.fc.ref.v))
+        self.guided = GuidedState()
+
+    # ------------------------------------------------------------------ arming
     def arming_problem(self) -> str | None:
         if not self.booted:
             return "PreArm: GPS: waiting for 3D fix"
@@ -283,67 +399,83 @@ class Autopilot:
 
     def arm(self, force: bool = False) -> int:
         if self.armed:
-            return R.MAV_RESULT_ACCEPTED
+            return mavlink.MAV_RESULT_ACCEPTED
         problem = None if force else self.arming_problem()
         if problem:
             self.text(problem, mavlink.MAV_SEVERITY_CRITICAL)
-            return R.MAV_RESULT_FAILED
+            return mavlink.MAV_RESULT_FAILED
         self.armed = True
         self._armed_at = self.time_s
         self._took_off = False
         if self.landed:
-            self._set_home_here()
+            self.set_home_here()
         self.fc.pos.reset()
         self.fc.ref.reset(self.est_p_ned)
-        self.yaw.mode, self.yaw.target = "hold", self.yaw_rad
+        self.yaw.mode, self.yaw.target = YawMode.HOLD, self.yaw_rad
         self.text("Arming motors")
-        return R.MAV_RESULT_ACCEPTED
+        return mavlink.MAV_RESULT_ACCEPTED
 
     def disarm(self, force: bool = False, reason: str = "") -> int:
         if not self.armed:
-            return R.MAV_RESULT_ACCEPTED
+            return mavlink.MAV_RESULT_ACCEPTED
         if not force and not self.landed:
             self.text("Disarm: not landed (force with 21196)", mavlink.MAV_SEVERITY_CRITICAL)
-            return R.MAV_RESULT_FAILED
+            return mavlink.MAV_RESULT_FAILED
         self.armed = False
         self.auto_armed = False
+        self.takeoff_state = None
         self.text("Disarming motors" + (f": {reason}" if reason else ""))
-        return R.MAV_RESULT_ACCEPTED
+        return mavlink.MAV_RESULT_ACCEPTED
 
+    # ------------------------------------------------------------------ take-off
     def takeoff(self, alt_m: float) -> int:
-        """GUIDED take-off to alt_m above home (MAV_CMD_NAV_TAKEOFF param7)."""
+        """MAV_CMD_NAV_TAKEOFF to alt_m above home (param7): Mode::do_user_takeoff
+        (ArduCopter/takeoff.cpp) FAILs when disarmed, already flying, in a mode without user
+        take-off, or for a height not above the current one; GUIDED also needs a position."""
         if not math.isfinite(alt_m) or alt_m <= 0 or alt_m > 1000:
-            return R.MAV_RESULT_DENIED
-        if not self.armed or self.mode != "GUIDED":
-            return R.MAV_RESULT_DENIED
+            return mavlink.MAV_RESULT_FAILED
+        if not self.armed or self.mode not in USER_TAKEOFF_MODES:
+            return mavlink.MAV_RESULT_FAILED
         if not self.ekf_ready:
             self.text("Takeoff: EKF not using GPS yet", mavlink.MAV_SEVERITY_WARNING)
-            return R.MAV_RESULT_FAILED
+            return mavlink.MAV_RESULT_FAILED
         if not self.landed:
-            return R.MAV_RESULT_FAILED     # ArduCopter: already flying
-        self._start_takeoff(alt_m)
-        self._guided = {"kind": "takeoff", "alt": alt_m}
-        return R.MAV_RESULT_ACCEPTED
+            return mavlink.MAV_RESULT_FAILED     # already flying
+        self.start_takeoff(alt_m)
+        if self.mode == CopterMode.GUIDED:
+            self.guided = GuidedState(GuidedKind.TAKEOFF)
+        return mavlink.MAV_RESULT_ACCEPTED
 
-    def _start_takeoff(self, alt_m: float) -> None:
-        p = self.est_p_ned
+    def start_takeoff(self, alt_m: float) -> None:
+        """Spool up (MOT_SPOOL_TIME) and raise the throttle to hover (at 1 / TKOFF_SLEW_TIME per
+        second, Mode::auto_takeoff_run in ArduCopter/takeoff.cpp), then climb to alt_m above home."""
+        k = self.params
+        delay = k.mot_spool_time_s + hover_fraction(self.dyn) * k.tkoff_slew_time_s
+        self.takeoff_state = TakeoffState(alt_m, self.time_s + delay)
         self.fc.pos.reset()
-        self.fc.ref.reset(p)
-        self.fc.ref.set_destination(np.array([p[0], p[1], self.home_ned[2] - alt_m]))
-        self.landed = False
+        self.fc.ref.reset(self.est_p_ned)
         self._took_off = True
         self._landed_timer = 0.0
 
+    def _lift_off(self) -> None:
+        t = self.takeoff_state
+        p = self.est_p_ned
+        self.landed = False
+        self.fc.pos.reset()
+        self.fc.ref.reset(p)
+        self.fc.ref.set_destination(np.array([p[0], p[1], self.home_ned[2] - t.alt_m]))
+
+    # ------------------------------------------------------------------ yaw
     def condition_yaw(self, angle_deg: float, rate_deg_s: float, direction: float, relative: float) -> int:
         """MAV_CMD_CONDITION_YAW like ArduCopter's auto_yaw.set_fixed_yaw."""
         if not (math.isfinite(angle_deg) and 0.0 <= angle_deg <= 360.0) or relative not in (0.0, 1.0):
-            return R.MAV_RESULT_FAILED
+            return mavlink.MAV_RESULT_FAILED
         if not math.isfinite(rate_deg_s) or rate_deg_s < 0 or not math.isfinite(direction):
-            return R.MAV_RESULT_FAILED
-        self._fixed_yaw(math.radians(angle_deg), math.radians(rate_deg_s), int(np.sign(direction)), bool(relative))
-        return R.MAV_RESULT_ACCEPTED
+            return mavlink.MAV_RESULT_FAILED
+        self.fixed_yaw(math.radians(angle_deg), math.radians(rate_deg_s), int(np.sign(direction)), bool(relative))
+        return mavlink.MAV_RESULT_ACCEPTED
 
-    def _fixed_yaw(self, angle_rad: float, rate_rad_s: float, direction: int, relative: bool) -> None:
+    def fixed_yaw(self, angle_rad: float, rate_rad_s: float, direction: int, relative: bool) -> None:
         if relative:
             offset = angle_rad * (-1.0 if direction < 0 else 1.0)
         else:
@@ -352,93 +484,106 @@ class Autopilot:
                 offset -= 2 * math.pi
             elif direction > 0 and offset < 0:
                 offset += 2 * math.pi
-        self.yaw.mode = "fixed"
+        self.yaw.mode = YawMode.FIXED
         self.yaw.remaining = offset
         self.yaw.rate = rate_rad_s if rate_rad_s > 0 else math.radians(self.spec.yaw_rate_deg_s)
 
+    def look_at(self, bearing_rad: float) -> None:
+        """WP_YAW_BEHAVIOR: 1/2 face the next waypoint, 3 face along the course flown."""
+        self.yaw.mode = YawMode.COURSE if self.spec.wp_yaw_behavior == 3 else YawMode.LOOK
+        self.yaw.look = bearing_rad
+        self.yaw.rate = math.radians(self.spec.yaw_rate_deg_s)
+
+    # ------------------------------------------------------------------ GUIDED targets
     def guided_target(self, p_ned: np.ndarray | None, v_ned: np.ndarray | None,
                       yaw_rad: float | None = None, yaw_rate: float | None = None,
                       yaw_relative: bool = False) -> bool:
         """A SET_POSITION_TARGET_* in GUIDED (already in local NED). False if ignored."""
-        if self.mode != "GUIDED":
+        if self.mode != CopterMode.GUIDED:
             return False
         if p_ned is not None and (not np.all(np.isfinite(p_ned)) or p_ned[2] > self.home_ned[2] + 0.01):
             self.text("Guided: target below home ignored", mavlink.MAV_SEVERITY_WARNING)
-            self._guided_stop()
+            self.hold_here()
             return False
         if p_ned is not None:       # also replaces a running take-off, as in ArduCopter
+            if self.landed and not self.taking_off:
+                return False         # ModeGuided: position targets need the vehicle flying
             self.fc.ref.set_destination(p_ned)
-            self._guided = {"kind": "pos"}
+            self.guided = GuidedState()
             d = p_ned[:2] - self.est_p_ned[:2]
             if yaw_rad is None and yaw_rate is None and self.spec.wp_yaw_behavior in (1, 2, 3) and \
                     math.hypot(*d) >= WPNAV_YAW_DIST_MIN_M:
-                self._look_at(math.atan2(d[1], d[0]))
+                self.look_at(math.atan2(d[1], d[0]))
         elif v_ned is not None:
             if not np.all(np.isfinite(v_ned)):
-                self._guided_stop()
+                self.hold_here()
                 return False
             self.fc.ref.set_velocity(v_ned)
-            self._guided = {"kind": "vel", "until": self.time_s + GUIDED_VEL_TIMEOUT_S}
-        if yaw_rad is not None and not math.isfinite(yaw_rad):
-            yaw_rad = None
-        if yaw_rate is not None and not math.isfinite(yaw_rate):
-            yaw_rate = None
-        if yaw_rad is not None:
-            target = self.yaw_rad + yaw_rad if yaw_relative else yaw_rad
-            self._fixed_yaw(frames.wrap_pi(target) % (2 * math.pi), 0.0, 0, False)
-        elif yaw_rate is not None:
-            lim = math.radians(self.spec.yaw_rate_deg_s)
-            self.yaw.mode, self.yaw.rate_cmd = "rate", min(max(yaw_rate, -lim), lim)
-            self.yaw.rate_until = self.time_s + GUIDED_VEL_TIMEOUT_S
+            self.guided = GuidedState(GuidedKind.VELOCITY, self.time_s + GUIDED_VEL_TIMEOUT_S)
+        self._target_yaw(yaw_rad, yaw_rate, yaw_relative)
         return True
 
-    def _guided_stop(self) -> None:
-        """Hold where the reference can stop (ArduCopter's guided init on a bad target)."""
-        self.fc.ref.set_destination(self._stopping_point(self.fc.ref.p, self.fc.ref.v))
-        self._guided = {"kind": "pos"}
+    def _target_yaw(self, yaw_rad: float | None, yaw_rate: float | None, relative: bool) -> None:
+        if yaw_rad is not None and math.isfinite(yaw_rad):
+            target = self.yaw_rad + yaw_rad if relative else yaw_rad
+            self.fixed_yaw(frames.wrap_pi(target) % (2 * math.pi), 0.0, 0, False)
+        elif yaw_rate is not None and math.isfinite(yaw_rate):
+            lim = math.radians(self.spec.yaw_rate_deg_s)
+            self.yaw.mode, self.yaw.rate_cmd = YawMode.RATE, min(max(yaw_rate, -lim), lim)
+            self.yaw.rate_until = self.time_s + GUIDED_VEL_TIMEOUT_S
 
+    def reject_guided_target(self) -> None:
+        """A malformed or unsupported SET_POSITION_TARGET in GUIDED: stop and hold (ModeGuided::init)."""
+        if self.mode == CopterMode.GUIDED:
+            self.hold_here()
+
+    def set_speed_xy(self, speed_mps: float) -> None:
+        """DO_CHANGE_SPEED / WPNAV_SPEED: the horizontal speed limit from now on."""
+        self.fc.ref.speed_xy = float(speed_mps)
+
+    # ------------------------------------------------------------------ mission
     def mission_start(self) -> int:
-        if self.mode != "AUTO":
-            return R.MAV_RESULT_FAILED
-        if self.landed and not self.ekf_ready:
-            return R.MAV_RESULT_FAILED
+        """MAV_CMD_MISSION_START after its params were checked: GCS_MAVLINK_Copter::
+        handle_MAV_CMD_MISSION_START sets AUTO (FAILED if refused), sets auto_armed and
+        starts or resumes the mission (a finished one starts again at item 1)."""
+        result = self.set_mode(CopterMode.AUTO)
+        if result != mavlink.MAV_RESULT_ACCEPTED:
+            return mavlink.MAV_RESULT_FAILED
         self.auto_armed = True
-        if self._mission_done:
-            self._mission_done = False
-            self.mission_current = 1
-            self.events.mission_current_changed = True
-            self._nav = None
-        return R.MAV_RESULT_ACCEPTED
+        self.auto.restart_if_complete()
+        return mavlink.MAV_RESULT_ACCEPTED
 
     def set_mission_current(self, seq: int) -> bool:
         if not 0 <= seq < max(len(self.mission), 1):
             return False
-        self.mission_current = max(seq, 1) if len(self.mission) > 1 else seq
-        self.events.mission_current_changed = True
-        self._nav = None
-        self._mission_done = False
+        self.auto.set_current(max(seq, 1) if len(self.mission) > 1 else seq)
         return True
 
     def set_mission(self, items: list[MissionItem]) -> None:
-        self.mission = items
-        if self.mission_current >= len(items):
-            self.mission_current = 0 if len(items) <= 1 else 1
-            self.events.mission_current_changed = True
-        self._nav = None
+        self.auto.items = items
+        if self.auto.current >= len(items):
+            self.auto.set_current(0 if len(items) <= 1 else 1)
+        self.auto.nav = None
 
-    def home_item(self) -> MissionItem:
-        return MissionItem(0, mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_CMD_NAV_WAYPOINT,
-                           x=int(round(self.home_lat_deg * 1e7)), y=int(round(self.home_lon_deg * 1e7)),
-                           z=float(self.home_alt_m))
+    # ------------------------------------------------------------------ RC, precision landing
+    def rc_override(self, sysid: int, values: list[int]) -> None:
+        self.rc.override(sysid, values, self.time_s)
+
+    def pilot_climb_rate_mps(self) -> float:
+        """The climb rate (m/s, + up) the throttle stick asks for (no RC: throttle 0 = full descent)."""
+        k = self.params
+        thr = throttle_control(self.rc.pwm(3, self.time_s), k.rc3_min_us, k.rc3_max_us)
+        return pilot_climb_rate_mps(thr, k.pilot_speed_up_mps, k.pilot_speed_dn_mps, k.thr_dz)
 
     def landing_target(self, los_body_frd: np.ndarray, distance_m: float) -> None:
         """A LANDING_TARGET: line of sight (3,) body FRD (any length) and distance (0 = unknown)."""
-        s = self.dyn.state
+        if not self.spec.precland_enabled:
+            return
         los = np.asarray(los_body_frd, dtype=float)
         n = float(np.linalg.norm(los))
         if not np.all(np.isfinite(los)) or n < 1e-9 or not math.isfinite(distance_m):
             return
-        los_ned = s.R_ned_body @ (los / n)
+        los_ned = self.dyn.state.R_ned_body @ (los / n)
         if distance_m > 0:
             rel = los_ned * distance_m
         else:
@@ -448,12 +593,13 @@ class Autopilot:
         target = self.est_p_ned + rel
         if not np.all(np.isfinite(target)):
             return
-        if self._precland is None or self.time_s - self._precland["t"] > PRECLAND_TIMEOUT_S:
+        pl = self.precland
+        if pl is None or self.time_s - pl.t > PRECLAND_TIMEOUT_S:
             self.text("PrecLand: Target Found")
-            self._precland = {"xy": target[:2].copy(), "t": self.time_s}
+            self.precland = PrecLandTarget(target[:2].copy(), self.time_s)
         else:
-            self._precland["xy"] += 0.5 * (target[:2] - self._precland["xy"])
-            self._precland["t"] = self.time_s
+            pl.xy += 0.5 * (target[:2] - pl.xy)
+            pl.t = self.time_s
 
     # ------------------------------------------------------------------ stepping
     def physics_step(self) -> None:
@@ -462,43 +608,52 @@ class Autopilot:
             self._outer(self.outer_dt)
         self.steps += 1
         s = self.dyn.state
+        idle = IDLE_THRUST_FRACTION * self.spec.quad.max_thrust_per_motor_n
         if not self.armed:
             motors = np.zeros(4)
-        elif self.landed and not self._took_off_now():
-            motors = np.full(4, 0.08 * self.spec.quad.max_thrust_per_motor_n)  # spin when armed
+        elif self.landed:
+            motors = np.full(4, idle + (self.dyn.hover_thrust_n() / 4 - idle) * self._spool_fraction())
         else:
             thrust, torque = self.fc.body_command(s.R_ned_body, s.w_body_rps)
             motors = self.dyn.mix(thrust, torque)
         self.dyn.step(motors)
 
-    def _took_off_now(self) -> bool:
-        return not self.landed
+    def _spool_fraction(self) -> float:
+        """0 at ground idle .. 1 at hover thrust, during a take-off's spool-up and throttle ramp."""
+        t = self.takeoff_state
+        if t is None:
+            return 0.0
+        ramp = self.params.mot_spool_time_s + hover_fraction(self.dyn) * self.params.tkoff_slew_time_s
+        return min(max(1.0 - (t.climb_at - self.time_s) / max(ramp, 1e-6), 0.0), 0.95)
 
     def _outer(self, dt: float) -> None:
         self._update_gps(dt)
         if not self._booted_msg and self.booted:
             self._booted_msg = True
-            self._set_home_here()
+            self.set_home_here()
             self.text("GPS 1: detected as u-blox, 3D fix")
             self.text("EKF3 IMU0 initialised")
         if not self._ekf_msg and self.ekf_ready:
             self._ekf_msg = True
             self.text("EKF3 IMU0 is using GPS")
         p, v = self.est_p_ned, self.est_v_ned
-        if self.armed:
-            self._failsafes()
-            self._run_mode(dt, p, v)
-            self._update_yaw(dt)
-            if self.mode == "STABILIZE":
-                self.fc.level(self.yaw.target, 0.0)
-            else:
-                self.fc.update_position(dt, p, v, self.yaw.target, self._yaw_rate_ff())
-            self._land_detector(dt)
-            self._auto_disarm()
-        else:
+        if not self.armed:
             self.fc.ref.reset(p)
             self.yaw.target = self.yaw_rad
-            self.yaw.mode = "hold"
+            self.yaw.mode = YawMode.HOLD
+            return
+        self._failsafes()
+        if self.takeoff_state is not None and self.landed and not self.taking_off:
+            self._lift_off()
+        self._run_mode(dt, p, v)
+        self._update_yaw(dt)
+        if self.mode == CopterMode.STABILIZE:
+            self.fc.level(self.yaw.target, 0.0)
+        else:
+            self.fc.update_position(dt, p, v, self.yaw.target, self._yaw_rate_ff(),
+                                    hold_xy=self.mode != CopterMode.ALT_HOLD)
+        self._land_detector(dt)
+        self._auto_disarm()
 
     def _update_gps(self, dt: float) -> None:
         sigma = self.world.gps_noise_m
@@ -508,17 +663,11 @@ class Autopilot:
         w = sigma * math.sqrt(1 - phi * phi) * self.rng.standard_normal(2)
         self.gps_err[:2] = phi * self.gps_err[:2] + w
 
-    def _look_at(self, bearing_rad: float) -> None:
-        """WP_YAW_BEHAVIOR: 1/2 face the next waypoint, 3 face along the course flown."""
-        self.yaw.mode = "course" if self.spec.wp_yaw_behavior == 3 else "look"
-        self.yaw.look = bearing_rad
-        self.yaw.rate = math.radians(self.spec.yaw_rate_deg_s)
-
     def _yaw_rate_ff(self) -> float:
         y = self.yaw
-        if y.mode == "fixed" and abs(y.remaining) > 1e-3:
+        if y.mode == YawMode.FIXED and abs(y.remaining) > 1e-3:
             return math.copysign(y.rate, y.remaining)
-        if y.mode == "rate":
+        if y.mode == YawMode.RATE:
             return y.rate_cmd
         return 0.0
 
@@ -527,24 +676,22 @@ class Autopilot:
         if self.landed:
             y.target = self.yaw_rad
             return
-        if y.mode == "fixed" and y.remaining != 0.0:
-            step = min(abs(y.remaining), y.rate * dt)
-            step = math.copysign(step, y.remaining)
+        if y.mode == YawMode.FIXED and y.remaining != 0.0:
+            step = math.copysign(min(abs(y.remaining), y.rate * dt), y.remaining)
             y.target = frames.wrap_pi(y.target + step)
             y.remaining -= step
             if abs(y.remaining) < 1e-9:
                 y.remaining = 0.0
-        elif y.mode in ("look", "course"):
+        elif y.mode in (YawMode.LOOK, YawMode.COURSE):
             # turn toward the leg's bearing (or the course, when moving) at the yaw slew rate
             v = self.fc.ref.v
-            if y.mode == "course" and math.hypot(v[0], v[1]) > 1.0:
+            if y.mode == YawMode.COURSE and math.hypot(v[0], v[1]) > 1.0:
                 y.look = math.atan2(v[1], v[0])
             err = frames.wrap_pi(y.look - y.target)
-            step = min(abs(err), y.rate * dt)
-            y.target = frames.wrap_pi(y.target + math.copysign(step, err))
-        elif y.mode == "rate":
+            y.target = frames.wrap_pi(y.target + math.copysign(min(abs(err), y.rate * dt), err))
+        elif y.mode == YawMode.RATE:
             if self.time_s > y.rate_until:
-                y.mode = "hold"
+                y.mode = YawMode.HOLD
             else:
                 y.target = frames.wrap_pi(y.target + y.rate_cmd * dt)
 
@@ -555,222 +702,122 @@ class Autopilot:
                 self.text("GCS Failsafe", mavlink.MAV_SEVERITY_CRITICAL)
                 if self.landed:
                     self.disarm(force=True, reason="GCS failsafe")
-                elif self.mode not in ("RTL", "LAND"):
-                    self._enter("RTL")
+                elif self.mode not in (CopterMode.RTL, CopterMode.LAND):
+                    self._enter(CopterMode.RTL)
         elif self.failsafe_gcs and self._last_gcs_hb is not None and \
                 self.time_s - self._last_gcs_hb < self.spec.fs_gcs_timeout_s:
             self.failsafe_gcs = False
             self.text("GCS Failsafe Cleared")
 
     def _land_detector(self, dt: float) -> None:
+        """Copter::update_land_detector (ArduCopter/land_detector.cpp): descending, on the
+        ground and still for LAND_DETECTOR_TRIGGER_SEC."""
         if self.landed:
             return
         s = self.dyn.state
-        descending = self._commanding_descent()
-        if descending and self.dyn.on_ground() and float(np.linalg.norm(s.v_ned_mps)) < 0.3:
+        if self._commanding_descent() and self.dyn.on_ground() and float(np.linalg.norm(s.v_ned_mps)) < 0.3:
             self._landed_timer += dt
-            if self._landed_timer >= 1.0:
+            if self._landed_timer >= self.params.land_detector_trigger_s:
                 self.landed = True
-                self.text("Land complete" if self.mode in ("LAND", "RTL", "AUTO") else "Landed")
+                self.takeoff_state = None
+                landing_mode = self.mode in (CopterMode.LAND, CopterMode.RTL, CopterMode.AUTO)
+                self.text("Land complete" if landing_mode else "Landed")
         else:
             self._landed_timer = 0.0
 
     def _commanding_descent(self) -> bool:
-        if self.mode == "STABILIZE":
+        if self.mode == CopterMode.STABILIZE:
             return True
         r = self.fc.ref
-        return r.dest is None and r.vel_target[2] > 0 or (r.dest is not None and r.dest[2] >= -0.05) \
-            or self._land is not None
+        if r.vz_cmd is not None:
+            return r.vz_cmd > 0
+        return (r.dest is None and r.vel_target[2] > 0) or (r.dest is not None and r.dest[2] >= -0.05) \
+            or self.land_xy is not None
 
     def _auto_disarm(self) -> None:
-        if not self.armed or not self.landed:
+        if not self.armed or not self.landed or self.taking_off:
             return
-        if self.mode == "LAND":          # LAND disarms as soon as it is on the ground
+        if self.mode == CopterMode.LAND:          # LAND disarms as soon as it is on the ground
             self.disarm(force=True, reason="landed")
             return
         if self._took_off:
-            if self.mode in ("LAND", "RTL") or (self.mode == "AUTO" and self._nav is not None and
-                                                 self._nav.get("landing")):
-                if self.mode == "AUTO":
-                    self.events.reached.append(self._nav["item"].seq)
-                    self._nav = None
-                    self._mission_done = True
+            if self.mode == CopterMode.RTL or (self.mode == CopterMode.AUTO and self.auto.landing):
+                if self.mode == CopterMode.AUTO:
+                    self.auto.finish_landing()
                 self.disarm(force=True, reason="landed")
             else:
-                # landed in GUIDED/LOITER/STABILIZE: DISARM_DELAY counts from the touch-down
+                # landed in GUIDED/LOITER/ALT_HOLD/...: DISARM_DELAY counts from the touch-down
                 self._took_off = False
                 self._armed_at = self.time_s
         elif self.time_s - self._armed_at > self.spec.disarm_delay_s:
             self.disarm(force=True, reason="auto-disarm (DISARM_DELAY)")
 
-    # ------------------------------------------------------------------ modes
+    # ------------------------------------------------------------------ per-mode run
     def _run_mode(self, dt: float, p: np.ndarray, v: np.ndarray) -> None:
         m = self.mode
-        if m == "GUIDED":
-            g = self._guided
-            if g.get("kind") == "vel" and self.time_s > g["until"]:
+        if m == CopterMode.GUIDED:
+            g = self.guided
+            if g.kind == GuidedKind.VELOCITY and self.time_s > g.until:
                 self.fc.ref.set_velocity(np.zeros(3))
-                g["kind"] = "vel_stopped"
-        elif m == "AUTO":
-            self._run_auto(p)
-        elif m == "RTL":
-            self._run_rtl(p)
-        elif m == "LAND":
-            self._run_land(p)
-        elif m == "LOITER":
-            pass
+                g.kind = GuidedKind.VELOCITY_STOPPED
+        elif m == CopterMode.AUTO:
+            self.auto.run(p)
+        elif m == CopterMode.RTL:
+            self.rtl.run(p)
+        elif m == CopterMode.LAND:
+            if not self.landed:
+                self.land_step(self.land_xy)
+        elif m == CopterMode.BRAKE:
+            self._run_brake(dt)
+        elif m in PILOT_THROTTLE_MODES:
+            self._run_pilot_throttle()
 
-    def _land_step(self, p: np.ndarray, xy: np.ndarray) -> None:
-        """Descend over xy (or the precision-landing target) at the landing speeds."""
+    def _run_brake(self, dt: float) -> None:
+        """ModeBrake::run (ArduCopter/mode_brake.cpp): zero desired velocity, height held."""
+        ref = self.fc.ref
+        if self.landed or ref.dest is not None:
+            return
+        v = ref.v * math.exp(-dt / self.params.brake_tau_s)
+        v[2] = 0.0
+        if float(np.linalg.norm(v)) < 0.02:
+            ref.set_destination(ref.p.copy())
+        else:
+            ref.set_velocity(v)
+
+    def _run_pilot_throttle(self) -> None:
+        """LOITER / POSHOLD / ALT_HOLD: the height follows the throttle stick
+        (ModeLoiter::run, ModePosHold::run, ModeAltHold::run with
+        get_pilot_desired_climb_rate); horizontally LOITER and POSHOLD hold position."""
+        if self.takeoff_state is not None and not self.landed:
+            t = self.takeoff_state    # a NAV_TAKEOFF in a pilot mode (takeoff.start): climb first
+            if self.fc.ref.reached(0.1) or self.height_above_home_m() >= t.alt_m - 0.05:
+                self.takeoff_state = None
+            return
+        if self.taking_off:
+            return
+        climb = self.pilot_climb_rate_mps()
+        if self.landed:
+            if climb > 0:
+                self.start_takeoff(self.height_above_home_m() + 1.0)
+            return
+        self.fc.ref.set_climb(-climb)
+
+    def land_step(self, xy: np.ndarray) -> None:
+        """Descend over xy (or the precision-landing target) at the landing speeds
+        (ModeLand, land_run_vertical_control: WPNAV_SPEED_DN above LAND_ALT_LOW, LAND_SPEED below)."""
         if self.landed:
             return
-        if self.spec.precland_enabled and self._precland is not None and \
-                self.time_s - self._precland["t"] <= PRECLAND_TIMEOUT_S:
-            xy = self._precland["xy"]
+        self.land_xy = xy
+        pl = self.precland
+        if self.spec.precland_enabled and pl is not None and self.time_s - pl.t <= PRECLAND_TIMEOUT_S:
+            xy = pl.xy
         height = self.height_above_home_m()
         vz = self.spec.wpnav_speed_dn_mps if height > self.spec.land_alt_low_m else self.spec.land_speed_mps
-        err = xy - self.fc.ref.p[:2]
-        kp = 1.0
-        vxy = err * kp
+        vxy = xy - self.fc.ref.p[:2]
         n = float(np.linalg.norm(vxy))
         if n > self.spec.wpnav_speed_mps:
             vxy *= self.spec.wpnav_speed_mps / n
         self.fc.ref.set_velocity(np.array([vxy[0], vxy[1], vz]))
-
-    def _run_land(self, p: np.ndarray) -> None:
-        if self.landed:
-            return
-        self._land_step(p, self._land["xy"])
-
-    def _run_rtl(self, p: np.ndarray) -> None:
-        r = self._rtl
-        if r is None:
-            return
-        ref = self.fc.ref
-        if self.landed:
-            return
-        home = self.home_ned
-        if r["state"] == "climb":
-            alt = max(self.spec.rtl_alt_m, self.height_above_home_m())
-            r["alt"] = alt
-            ref.set_destination(np.array([ref.p[0], ref.p[1], home[2] - alt]))
-            r["state"] = "climbing"
-        elif r["state"] == "climbing" and ref.reached(0.1):
-            ref.set_destination(np.array([home[0], home[1], home[2] - r["alt"]]))
-            d = home[:2] - p[:2]
-            if math.hypot(*d) >= WPNAV_YAW_DIST_MIN_M and self.spec.wp_yaw_behavior in (1, 3):
-                self._look_at(math.atan2(d[1], d[0]))
-            r["state"] = "return"
-        elif r["state"] == "return" and ref.reached(0.1):
-            r["state"], r["until"] = "loiter", self.time_s + self.spec.rtl_loiter_s
-        elif r["state"] == "loiter" and self.time_s >= r["until"]:
-            r["state"] = "land"
-            self._land = {"xy": home[:2].copy()}
-        elif r["state"] == "land":
-            self._land_step(p, home[:2])
-
-    # ------------------------------------------------------------------ AUTO
-    def _item_target(self, item: MissionItem, p: np.ndarray) -> np.ndarray:
-        """Local NED of a mission item's location (0 lat/lon/alt = the current one)."""
-        if item.x == 0 and item.y == 0:
-            north, east = p[0], p[1]
-        else:
-            loc = self.local_of(item.x / 1e7, item.y / 1e7)
-            north, east = loc[0], loc[1]
-        if item.z == 0 and item.command != mavlink.MAV_CMD_NAV_TAKEOFF:
-            down = p[2]
-        elif item.frame in ABSOLUTE_ALT_FRAMES:
-            down = -(item.z - self.world.home.alt_m)
-        else:
-            down = self.home_ned[2] - item.z
-        return np.array([north, east, down])
-
-    def _run_auto(self, p: np.ndarray) -> None:
-        if self._mission_done or not self.auto_armed:
-            return
-        while self._nav is None:
-            if self.mission_current >= len(self.mission):
-                self._mission_done = True
-                self.text("Mission complete")
-                ref = self.fc.ref
-                if not self.landed:
-                    ref.set_destination(self._stopping_point(ref.p, ref.v))
-                return
-            item = self.mission[self.mission_current]
-            if item.command in DO_COMMANDS:
-                self._do_command(item)
-                self._advance()
-                continue
-            self._nav = self._start_nav(item, p)
-        self._continue_nav(p)
-
-    def _advance(self) -> None:
-        self.mission_current += 1
-        self.events.mission_current_changed = True
-        self._nav = None
-
-    def _do_command(self, item: MissionItem) -> None:
-        if item.command == mavlink.MAV_CMD_CONDITION_YAW:
-            rate = math.radians(item.param2) if math.isfinite(item.param2) and item.param2 > 0 else 0.0
-            direction = int(np.sign(item.param3)) if math.isfinite(item.param3) else 0
-            self._fixed_yaw(math.radians(item.param1), rate, direction, item.param4 == 1.0)
-        elif item.command == mavlink.MAV_CMD_DO_CHANGE_SPEED and item.param2 > 0:
-            self.fc.ref.speed_xy = min(float(item.param2), 20.0)
-
-    def _start_nav(self, item: MissionItem, p: np.ndarray) -> dict:
-        ref = self.fc.ref
-        c = item.command
-        if c == mavlink.MAV_CMD_NAV_TAKEOFF:
-            target = self._item_target(item, p)
-            target[:2] = p[:2]
-            if self.landed:
-                self._start_takeoff(max(self.home_ned[2] - target[2], 0.5))
-            ref.set_destination(np.array([ref.p[0], ref.p[1], min(target[2], ref.p[2])]))
-            return {"item": item, "kind": "goto"}
-        if c in (mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_CMD_NAV_LOITER_TIME, mavlink.MAV_CMD_NAV_LOITER_UNLIM):
-            target = self._item_target(item, p)
-            ref.set_destination(target)
-            d = target[:2] - ref.p[:2]
-            if self.spec.wp_yaw_behavior in (1, 2, 3) and math.hypot(*d) >= WPNAV_YAW_DIST_MIN_M:
-                self._look_at(math.atan2(d[1], d[0]))
-            return {"item": item, "kind": "goto"}
-        if c == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
-            self._rtl = {"state": "climb"}
-            return {"item": item, "kind": "rtl", "landing": True}
-        if c == mavlink.MAV_CMD_NAV_LAND:
-            target = self._item_target(item, p)
-            if item.x == 0 and item.y == 0:
-                target[:2] = ref.p[:2]
-            ref.set_destination(np.array([target[0], target[1], ref.p[2]]))
-            return {"item": item, "kind": "land_goto", "xy": target[:2].copy(), "landing": True}
-        return {"item": item, "kind": "goto"}
-
-    def _continue_nav(self, p: np.ndarray) -> None:
-        n = self._nav
-        item: MissionItem = n["item"]
-        ref = self.fc.ref
-        c = item.command
-        if n["kind"] == "goto":
-            if "hold_until" not in n:
-                dist = float(np.linalg.norm(p - ref.dest)) if ref.dest is not None else 0.0
-                if ref.reached(0.05) and dist < self.spec.wpnav_radius_m:
-                    self.events.reached.append(item.seq)
-                    if c == mavlink.MAV_CMD_NAV_TAKEOFF:
-                        self.text("Takeoff complete")
-                    hold = item.param1 if c in (mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_CMD_NAV_LOITER_TIME) else 0.0
-                    if c == mavlink.MAV_CMD_NAV_LOITER_UNLIM:
-                        hold = math.inf
-                    n["hold_until"] = self.time_s + hold
-            if "hold_until" in n and self.time_s >= n["hold_until"]:
-                self._advance()
-        elif n["kind"] == "rtl":
-            self._run_rtl(p)
-        elif n["kind"] == "land_goto":
-            if ref.reached(0.1):
-                n["kind"] = "landing"
-                self._land = {"xy": n["xy"]}
-        elif n["kind"] == "landing":
-            self._land_step(p, n["xy"])
 
 
 def hover_fraction(dyn: QuadDynamics) -> float:
@@ -778,4 +825,5 @@ def hover_fraction(dyn: QuadDynamics) -> float:
     return dyn.hover_thrust_n() / (4 * dyn.quad.max_thrust_per_motor_n)
 
 
-__all__ = ["Autopilot", "MissionItem", "MODES", "MODE_NAMES", "check_mission_item", "hover_fraction"]
+__all__ = ["Autopilot", "MissionItem", "MODES", "MODE_NAMES", "CopterMode", "check_mission_item", "hover_fraction",
+           "FORCE_MAGIC"]

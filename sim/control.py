@@ -21,6 +21,7 @@ import numpy as np
 
 from markercli import frames
 from markercli.config import QuadSpec, SimSpec
+from sim.copter_params import CopterParams
 from sim.dynamics import GRAVITY_MPS2
 
 
@@ -35,46 +36,69 @@ def _clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
 
 
 class Reference:
-    """The moving target point (WPNav-like). Units: NED m, m/s, m/s^2.
+    """The moving target point (AC_WPNav / AC_PosControl-like). Units: NED m, m/s, m/s^2.
 
     Either flies to a destination (`set_destination`) or follows a velocity
-    (`set_velocity`), always within the speed and acceleration limits.
+    (`set_velocity`), always within the speed, acceleration and jerk limits: horizontal
+    WPNAV_SPEED / WPNAV_ACCEL / WPNAV_JERK, vertical WPNAV_SPEED_UP / _DN / WPNAV_ACCEL_Z /
+    PSC_JERK_Z (ArduCopter's S-curves: acceleration ramps at the jerk limit, so short legs
+    and every start and stop take longer than a constant-acceleration profile).
+    `set_climb` (pilot throttle) keeps the horizontal destination and drives the height by
+    a climb rate with its own acceleration limit (PILOT_ACCEL_Z).
     """
 
-    def __init__(self, spec: SimSpec):
+    def __init__(self, spec: SimSpec, params: CopterParams | None = None):
         self.spec = spec
+        self.params = params or CopterParams()
         self.p = np.zeros(3)
         self.v = np.zeros(3)
         self.a = np.zeros(3)
         self.dest: np.ndarray | None = None
         self.vel_target = np.zeros(3)
+        self.vz_cmd: float | None = None     # pilot climb (NED, + down) in the throttle modes
         self.speed_xy = spec.wpnav_speed_mps
+
+    @property
+    def speed_up(self) -> float:
+        return self.spec.wpnav_speed_up_mps
+
+    @property
+    def speed_dn(self) -> float:
+        return self.spec.wpnav_speed_dn_mps
 
     def reset(self, p_ned: np.ndarray, v_ned: np.ndarray | None = None) -> None:
         self.p = np.array(p_ned, dtype=float)
         self.v = np.zeros(3) if v_ned is None else np.array(v_ned, dtype=float)
         self.a = np.zeros(3)
         self.dest = self.p.copy()
+        self.vz_cmd = None
 
     def set_destination(self, dest_ned: np.ndarray) -> None:
         self.dest = np.array(dest_ned, dtype=float)
+        self.vz_cmd = None
 
     def set_velocity(self, v_ned: np.ndarray) -> None:
         self.dest = None
+        self.vz_cmd = None
         self.vel_target = np.array(v_ned, dtype=float)
 
+    def set_climb(self, vz_ned_mps: float) -> None:
+        """Hold the horizontal destination (the current point if none) and climb at -vz."""
+        if self.dest is None:
+            self.dest = self.p.copy()
+        self.vz_cmd = float(vz_ned_mps)
+
     def _limits(self, u: np.ndarray) -> tuple[float, float]:
-        """Speed and acceleration along the unit direction u within the WPNAV limits."""
-        s = self.spec
-        smax, amax = math.inf, math.inf
+        """Speed and acceleration along the unit direction u within the limits."""
+        s, k = self.spec, self.params
+        smax = amax = math.inf
         nxy = math.hypot(u[0], u[1])
         if nxy > 1e-9:
-            smax = self.speed_xy / nxy
-            amax = s.wpnav_accel_mps2 / nxy
+            smax, amax = self.speed_xy / nxy, s.wpnav_accel_mps2 / nxy
         if abs(u[2]) > 1e-9:
-            vz = s.wpnav_speed_dn_mps if u[2] > 0 else s.wpnav_speed_up_mps
+            vz = self.speed_dn if u[2] > 0 else self.speed_up
             smax = min(smax, vz / abs(u[2]))
-            amax = min(amax, s.wpnav_accel_mps2 / abs(u[2]))
+            amax = min(amax, k.wpnav_accel_z_mps2 / abs(u[2]))
         return smax, amax
 
     def reached(self, tol_m: float = 0.05) -> bool:
@@ -82,31 +106,56 @@ class Reference:
         return self.dest is not None and float(np.linalg.norm(self.dest - self.p)) < tol_m and \
             float(np.linalg.norm(self.v)) < 0.05
 
-    def update(self, dt: float) -> None:
-        accel = self.spec.wpnav_accel_mps2
-        if self.dest is not None:
-            d_vec = self.dest - self.p
-            d = float(np.linalg.norm(d_vec))
-            if d < 1e-3 and float(np.linalg.norm(self.v)) < accel * dt:
-                self.p = self.dest.copy()
-                self.v[:] = 0.0
-                self.a[:] = 0.0
-                return
-            u = d_vec / max(d, 1e-9)
-            smax, amax = self._limits(u)
-            # stop at the destination: v = sqrt(2 a d), with a margin so the accel limit can follow
-            v_des = u * min(smax, math.sqrt(2.0 * 0.8 * amax * d), d / dt)
-        else:
+    def _desired_velocity(self, dt: float) -> np.ndarray | None:
+        """The velocity to steer toward; None when parked exactly on the destination."""
+        if self.dest is None:
             v_des = self.vel_target.copy()
             nxy = math.hypot(v_des[0], v_des[1])
             if nxy > self.speed_xy:
                 v_des[:2] *= self.speed_xy / nxy
-            v_des[2] = min(max(v_des[2], -self.spec.wpnav_speed_up_mps), self.spec.wpnav_speed_dn_mps)
-        dv = v_des - self.v
-        dv_lim = _clip_norm(dv, accel * dt if self.dest is None else max(accel, 1e-6) * dt * 1.5)
-        self.a = dv_lim / dt
-        self.v = self.v + dv_lim
+            v_des[2] = min(max(v_des[2], -self.speed_up), self.speed_dn)
+            return v_des
+        if self.vz_cmd is not None:
+            self.dest[2] = self.p[2]
+        d_vec = self.dest - self.p
+        d = float(np.linalg.norm(d_vec))
+        if d < 1e-3 and float(np.linalg.norm(self.v)) < 0.02 and float(np.linalg.norm(self.a)) < 0.05:
+            return None
+        u = d_vec / max(d, 1e-9)
+        smax, amax = self._limits(u)
+        # stop at the destination: v = sqrt(2 a d), with a margin so the accel limit can follow
+        v_des = u * min(smax, math.sqrt(2.0 * 0.8 * amax * d), d / dt)
+        if self.vz_cmd is not None:
+            v_des[2] = self.vz_cmd
+        return v_des
+
+    def update(self, dt: float) -> None:
+        v_des = self._desired_velocity(dt)
+        if v_des is None:
+            self.p, self.v, self.a = self.dest.copy(), np.zeros(3), np.zeros(3)
+            return
+        s, k = self.spec, self.params
+        az = k.pilot_accel_z_mps2 if self.vz_cmd is not None else k.wpnav_accel_z_mps2
+        self.a[:2] = _shape(v_des[:2] - self.v[:2], self.v[:2], self.a[:2], s.wpnav_accel_mps2,
+                            k.wpnav_jerk_mps3, dt)
+        self.a[2:] = _shape(v_des[2:] - self.v[2:], self.v[2:], self.a[2:], az, k.psc_jerk_z_mps3, dt)
+        self.v = self.v + self.a * dt
         self.p = self.p + self.v * dt
+
+
+def _shape(dv: np.ndarray, v: np.ndarray, a: np.ndarray, amax: float, jmax: float, dt: float) -> np.ndarray:
+    """Next acceleration toward a velocity change dv (one axis group).
+
+    Speeding up, the acceleration grows at most at the jerk limit (the S-curve starts of
+    AC_WPNav / AC_PosControl); braking and easing off are only acceleration-limited, so
+    the reference never overshoots its destination (a simplification of ArduPilot's
+    jerk-limited braking, which ends a little later)."""
+    target = _clip_norm(dv / dt, amax)
+    speeding = float(target @ v) >= 0 and float(target @ a) >= 0 and \
+        float(np.linalg.norm(target)) > float(np.linalg.norm(a))
+    if speeding:
+        return a + _clip_norm(target - a, jmax * dt)
+    return target
 
 
 class PositionController:
@@ -124,8 +173,9 @@ class PositionController:
         self.integ[:] = 0.0
 
     def update(self, dt: float, p_ned: np.ndarray, v_ned: np.ndarray, p_ref: np.ndarray,
-               v_ref: np.ndarray, a_ref: np.ndarray) -> np.ndarray:
-        """Acceleration command (3,) NED m/s^2."""
+               v_ref: np.ndarray, a_ref: np.ndarray, hold_xy: bool = True) -> np.ndarray:
+        """Acceleration command (3,) NED m/s^2. hold_xy False (ALT_HOLD without sticks):
+        no horizontal position or velocity control, the airframe stays level and drifts."""
         err = p_ref - p_ned
         # a leash, so a far target does not ask for more than the speed limit
         err[:2] = _clip_norm(err[:2], 2.0 * self.spec.wpnav_speed_mps)
@@ -138,6 +188,9 @@ class PositionController:
         a = a_ref + self.kp_vel * v_err + self.integ
         a[:2] = _clip_norm(a[:2], GRAVITY_MPS2 * math.tan(self.max_lean))
         a[2] = min(max(a[2], -8.0), 0.7 * GRAVITY_MPS2)
+        if not hold_xy:
+            a[:2] = 0.0
+            self.integ[:2] = 0.0
         return a
 
 
@@ -190,10 +243,10 @@ class AttitudeController:
 class FlightController:
     """Ties the loops together: reference -> position -> attitude -> motors."""
 
-    def __init__(self, spec: SimSpec):
+    def __init__(self, spec: SimSpec, params: CopterParams | None = None):
         self.spec = spec
         self.quad = spec.quad
-        self.ref = Reference(spec)
+        self.ref = Reference(spec, params)
         self.pos = PositionController(spec)
         self.att = AttitudeController(spec.quad)
         self.max_lean = math.radians(spec.angle_max_deg)
@@ -202,10 +255,15 @@ class FlightController:
         self.yaw_rate_ff = 0.0
 
     def update_position(self, dt: float, p_ned: np.ndarray, v_ned: np.ndarray, yaw_rad: float,
-                        yaw_rate_ff: float = 0.0) -> None:
-        """Outer loops (run at the position-controller rate): new R_des and force."""
+                        yaw_rate_ff: float = 0.0, hold_xy: bool = True) -> None:
+        """Outer loops (run at the position-controller rate): new R_des and force.
+        hold_xy False: horizontal reference follows the vehicle, airframe level (ALT_HOLD)."""
+        if not hold_xy:
+            self.ref.p[:2], self.ref.v[:2], self.ref.a[:2] = p_ned[:2], v_ned[:2], 0.0
+            if self.ref.dest is not None:
+                self.ref.dest[:2] = p_ned[:2]
         self.ref.update(dt)
-        a = self.pos.update(dt, p_ned, v_ned, self.ref.p, self.ref.v, self.ref.a)
+        a = self.pos.update(dt, p_ned, v_ned, self.ref.p, self.ref.v, self.ref.a, hold_xy)
         self.f_ned, self.R_des = thrust_vector_attitude(a, yaw_rad, self.quad.mass_kg, self.max_lean)
         self.yaw_rate_ff = yaw_rate_ff
 

@@ -25,7 +25,6 @@ Garbage bytes, bad CRCs and malformed messages are dropped. With
 
 from __future__ import annotations
 
-import errno
 import math
 import socket
 import struct
@@ -34,31 +33,30 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
-from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from markercli import frames
-from markercli.errors import InputError, LinkError
-from sim.autopilot import FORCE_MAGIC, MODE_NAMES, MODES, Autopilot, MissionItem, check_mission_item
+from markercli.errors import InputError
+from markercli.mavlink import protocol as proto
+from markercli.mavlink.connections import bind_error, parse_udp_connection, resolve_ipv4
+from markercli.mavlink.protocol import CopterMode, MissionItem, mavlink
+from sim.autopilot import Autopilot, check_mission_item
+from sim.copter_params import PARAM_RANGES, PARAM_TABLE
 
 M = mavlink
-_SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL | M.MAV_SYS_STATUS_SENSOR_3D_MAG
-            | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | M.MAV_SYS_STATUS_SENSOR_GPS
-            | M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
-            | M.MAV_SYS_STATUS_SENSOR_YAW_POSITION | M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
-            | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-            | M.MAV_SYS_STATUS_AHRS | M.MAV_SYS_STATUS_PREARM_CHECK)
 #: messages that can be streamed or requested, by id
 STREAMABLE = {
     M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_GPS_RAW_INT,
     M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
     M.MAVLINK_MSG_ID_VFR_HUD, M.MAVLINK_MSG_ID_HOME_POSITION, M.MAVLINK_MSG_ID_MISSION_CURRENT,
     M.MAVLINK_MSG_ID_EKF_STATUS_REPORT, M.MAVLINK_MSG_ID_SYSTEM_TIME, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+    M.MAVLINK_MSG_ID_RC_CHANNELS,
 }
 REQUEST_ONLY = {M.MAVLINK_MSG_ID_AUTOPILOT_VERSION}
 #: REQUEST_DATA_STREAM groups as ArduPilot maps them (subset)
 DATA_STREAMS = {
     M.MAV_DATA_STREAM_EXTENDED_STATUS: [M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_GPS_RAW_INT,
                                         M.MAVLINK_MSG_ID_MISSION_CURRENT],
+    M.MAV_DATA_STREAM_RC_CHANNELS: [M.MAVLINK_MSG_ID_RC_CHANNELS],
     M.MAV_DATA_STREAM_POSITION: [M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED],
     M.MAV_DATA_STREAM_EXTRA1: [M.MAVLINK_MSG_ID_ATTITUDE],
     M.MAV_DATA_STREAM_EXTRA2: [M.MAVLINK_MSG_ID_VFR_HUD],
@@ -71,18 +69,10 @@ MAX_MISSION_ITEMS = 700
 
 
 def parse_connection(connection: str) -> tuple[str, str, int]:
-    """("udpout" | "udpin", host, port) from 'udpout:127.0.0.1:14550' (udp: means udpin)."""
-    try:
-        kind, host, port_s = connection.split(":")
-        port = int(port_s)
-    except ValueError:
-        raise InputError(f"connection {connection!r}: expected udpout:HOST:PORT or udpin:HOST:PORT") from None
-    kind = {"udp": "udpin"}.get(kind, kind)
-    if kind not in ("udpout", "udpin"):
-        raise InputError(f"connection {connection!r}: only udpout: and udpin: are supported")
-    if not 0 < port < 65536:
-        raise InputError(f"connection {connection!r}: port must be 1 to 65535")
-    return kind, host, port
+    """("udpout" | "udpin", host, port) from 'udpout:127.0.0.1:14550' (udp: means udpin);
+    the one parser of markercli.mavlink.connections."""
+    spec = parse_udp_connection(connection)
+    return spec.kind, spec.host, spec.port
 
 
 class UdpLink:
@@ -91,13 +81,11 @@ class UdpLink:
     def __init__(self, connection: str, packet_loss: float = 0.0, seed: int = 0):
         if not 0.0 <= packet_loss < 1.0:
             raise InputError(f"packet loss must be in [0, 1), got {packet_loss}")
-        self.kind, host, port = parse_connection(connection)
+        spec = parse_udp_connection(connection)
+        self.kind, port = spec.kind, spec.port
         self.loss = packet_loss
         self.rng = np.random.default_rng([seed, 0x1055])
-        try:
-            host = socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)[0][4][0]
-        except (socket.gaierror, UnicodeError):
-            raise InputError(f"connection {connection!r}: {host!r} is not an IPv4 address or a known host name") from None
+        host = resolve_ipv4(spec, connection)
         # no SO_REUSEADDR: on Linux it would let two listeners share a UDP port without an error
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
@@ -110,12 +98,7 @@ class UdpLink:
                 self.peer = (host, port)
         except OSError as exc:
             self.sock.close()
-            if exc.errno == errno.EADDRINUSE:
-                raise InputError(f"{connection}: UDP port {port} is already in use on {host} (another simulator "
-                                 "or ground station?)") from None
-            if exc.errno == errno.EADDRNOTAVAIL:
-                raise InputError(f"{connection}: {host} is not an address of this machine") from None
-            raise LinkError(f"{connection}: cannot open the UDP socket ({exc.strerror})") from None
+            raise bind_error(exc, connection, host, port) from None
         self.sock.setblocking(False)
         self.sent = self.dropped_out = self.received = self.dropped_in = 0
 
@@ -182,6 +165,8 @@ PARAMS = [
     _Param("PLND_ENABLED", "precland_enabled", 1.0, M.MAV_PARAM_TYPE_INT8),
     _Param("ATC_SLEW_YAW", "yaw_rate_deg_s", 100.0),
 ]
+#: ArduCopter parameters beyond SimSpec (sim.copter_params.CopterParams), all REAL32 here
+COPTER_PARAMS = {name: (fieldname, scale) for name, (fieldname, scale) in PARAM_TABLE.items()}
 _FIXED_PARAMS = {"SYSID_THISMAV": (None, M.MAV_PARAM_TYPE_UINT8), "PLND_TYPE": (1.0, M.MAV_PARAM_TYPE_INT8),
                  "ARMING_CHECK": (1.0, M.MAV_PARAM_TYPE_INT32), "FRAME_CLASS": (1.0, M.MAV_PARAM_TYPE_INT8),
                  "FRAME_TYPE": (1.0, M.MAV_PARAM_TYPE_INT8)}
@@ -276,7 +261,8 @@ class MavlinkEndpoint:
         mav = self.mav
         if msgid == M.MAVLINK_MSG_ID_HEARTBEAT:
             base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
-            if ap.mode in ("AUTO", "GUIDED", "LOITER", "RTL"):
+            if ap.mode in (CopterMode.AUTO, CopterMode.GUIDED, CopterMode.LOITER, CopterMode.RTL,
+                           CopterMode.POSHOLD, CopterMode.BRAKE):
                 base |= M.MAV_MODE_FLAG_GUIDED_ENABLED
             if ap.armed:
                 base |= M.MAV_MODE_FLAG_SAFETY_ARMED
@@ -284,31 +270,26 @@ class MavlinkEndpoint:
                 M.MAV_STATE_STANDBY if ap.landed else M.MAV_STATE_ACTIVE)
             mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_ARDUPILOTMEGA, base, ap.custom_mode, state)
         elif msgid == M.MAVLINK_MSG_ID_SYS_STATUS:
-            health = _SENSORS & ~(M.MAV_SYS_STATUS_SENSOR_GPS | M.MAV_SYS_STATUS_AHRS | M.MAV_SYS_STATUS_PREARM_CHECK)
-            if ap.booted:
-                health |= M.MAV_SYS_STATUS_SENSOR_GPS
-            if ap.ekf_ready:
-                health |= M.MAV_SYS_STATUS_AHRS
-            if ap.arming_problem() is None or ap.armed:
-                health |= M.MAV_SYS_STATUS_PREARM_CHECK
-            mav.sys_status_send(_SENSORS, _SENSORS, health, 200, 12600, 1000 if ap.armed else 0, 95,
+            health = proto.sys_status_health(ap.booted, ap.ekf_ready, ap.arming_problem() is None or ap.armed)
+            sensors = proto.SYS_STATUS_SENSORS
+            mav.sys_status_send(sensors, sensors, health, 200, 12600, 1000 if ap.armed else 0, 95,
                                 0, 0, 0, 0, 0, 0)
         elif msgid == M.MAVLINK_MSG_ID_GPS_RAW_INT:
             fix = M.GPS_FIX_TYPE_3D_FIX if ap.booted else M.GPS_FIX_TYPE_NO_FIX
             lat, lon, alt = ap.geodetic(ap.est_p_ned)
             v = s.v_ned_mps
-            cog = int(round(math.degrees(math.atan2(v[1], v[0])) % 360 * 100)) if math.hypot(v[0], v[1]) > 0.2 else 0
-            mav.gps_raw_int_send(int(ap.time_s * 1e6), fix, int(round(lat * 1e7)) if ap.booted else 0,
-                                 int(round(lon * 1e7)) if ap.booted else 0, int(round(alt * 1000)) if ap.booted else 0,
-                                 121 if ap.booted else 9999, 200 if ap.booted else 9999,
-                                 int(math.hypot(v[0], v[1]) * 100), cog, 10 if ap.booted else 0)
+            cog = proto.rad_to_cdeg(math.atan2(v[1], v[0])) if math.hypot(v[0], v[1]) > 0.2 else 0
+            ok = ap.booted
+            mav.gps_raw_int_send(int(ap.time_s * 1e6), fix, proto.deg_to_e7(lat) if ok else 0,
+                                 proto.deg_to_e7(lon) if ok else 0, proto.m_to_mm(alt) if ok else 0,
+                                 121 if ok else 9999, 200 if ok else 9999,
+                                 proto.mps_to_cmps(math.hypot(v[0], v[1])), cog, 10 if ok else 0)
         elif msgid == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             lat, lon, alt = ap.geodetic(ap.est_p_ned)
             v = s.v_ned_mps
-            hdg = int(round(math.degrees(ap.yaw_rad) % 360 * 100)) % 36000
-            mav.global_position_int_send(tb, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
-                                         int(round(ap.height_above_home_m() * 1000)),
-                                         int(round(v[0] * 100)), int(round(v[1] * 100)), int(round(v[2] * 100)), hdg)
+            mav.global_position_int_send(tb, proto.deg_to_e7(lat), proto.deg_to_e7(lon), proto.m_to_mm(alt),
+                                         proto.m_to_mm(ap.height_above_home_m()), *(proto.mps_to_cmps(x) for x in v),
+                                         proto.rad_to_cdeg(ap.yaw_rad))
         elif msgid == M.MAVLINK_MSG_ID_ATTITUDE:
             roll, pitch, yaw = frames.attitude_from_R_ned_body(s.R_ned_body)
             w = s.w_body_rps
@@ -326,23 +307,21 @@ class MavlinkEndpoint:
             if not ap.home_set:
                 return True
             h = ap.home_ned
-            mav.home_position_send(int(round(ap.home_lat_deg * 1e7)), int(round(ap.home_lon_deg * 1e7)),
-                                   int(round(ap.home_alt_m * 1000)), h[0], h[1], h[2], [1.0, 0.0, 0.0, 0.0],
+            mav.home_position_send(proto.deg_to_e7(ap.home_lat_deg), proto.deg_to_e7(ap.home_lon_deg),
+                                   proto.m_to_mm(ap.home_alt_m), h[0], h[1], h[2], [1.0, 0.0, 0.0, 0.0],
                                    0.0, 0.0, 0.0, int(ap.time_s * 1e6))
         elif msgid == M.MAVLINK_MSG_ID_MISSION_CURRENT:
             total = max(len(ap.mission) - 1, 0)
             state = M.MISSION_STATE_NO_MISSION if total == 0 else (
-                M.MISSION_STATE_COMPLETE if ap._mission_done else (
-                    M.MISSION_STATE_ACTIVE if ap.mode == "AUTO" else M.MISSION_STATE_NOT_STARTED))
-            mav.mission_current_send(ap.mission_current, total, state, 1 if ap.mode == "AUTO" else 0)
+                M.MISSION_STATE_COMPLETE if ap.mission_done else (
+                    M.MISSION_STATE_ACTIVE if ap.mode == CopterMode.AUTO else M.MISSION_STATE_NOT_STARTED))
+            mav.mission_current_send(ap.mission_current, total, state, 1 if ap.mode == CopterMode.AUTO else 0)
         elif msgid == M.MAVLINK_MSG_ID_EKF_STATUS_REPORT:
             if ap.ekf_ready:
-                flags = (M.EKF_ATTITUDE | M.EKF_VELOCITY_HORIZ | M.EKF_VELOCITY_VERT | M.EKF_POS_HORIZ_REL
-                         | M.EKF_POS_HORIZ_ABS | M.EKF_POS_VERT_ABS | M.EKF_POS_VERT_AGL | M.EKF_PRED_POS_HORIZ_REL
-                         | M.EKF_PRED_POS_HORIZ_ABS)
+                flags = proto.EKF_NAV_FLAGS
                 var = 0.05
             else:
-                flags = M.EKF_ATTITUDE | M.EKF_VELOCITY_VERT | M.EKF_POS_VERT_ABS | M.EKF_CONST_POS_MODE
+                flags = proto.EKF_NO_GPS_FLAGS
                 if ap.booted:
                     flags |= M.EKF_PRED_POS_HORIZ_REL | M.EKF_PRED_POS_HORIZ_ABS
                 var = 0.8
@@ -352,6 +331,9 @@ class MavlinkEndpoint:
         elif msgid == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             landed = M.MAV_LANDED_STATE_ON_GROUND if ap.landed else M.MAV_LANDED_STATE_IN_AIR
             mav.extended_sys_state_send(M.MAV_VTOL_STATE_UNDEFINED, landed)
+        elif msgid == M.MAVLINK_MSG_ID_RC_CHANNELS:
+            count, values = ap.rc.channels(ap.time_s)
+            mav.rc_channels_send(tb, count, *values, 0)   # no receiver: rssi 0
         elif msgid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             caps = (M.MAV_PROTOCOL_CAPABILITY_MISSION_INT | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                     | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
@@ -380,26 +362,20 @@ class MavlinkEndpoint:
             return
         if not self._for_us(msg):
             return
-        if t == "COMMAND_LONG":
-            self._command(msg.command, [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6,
-                                        msg.param7], None)
-        elif t == "COMMAND_INT":
-            self._command(msg.command, [msg.param1, msg.param2, msg.param3, msg.param4, msg.x, msg.y, msg.z],
-                          msg.frame)
+        if t in ("COMMAND_LONG", "COMMAND_INT"):
+            self._command(proto.Command.from_message(msg))
         elif t == "SET_MODE":
-            if not ap.booted:
-                return  # start-up: ignored, the client re-sends until HEARTBEAT shows the mode
-            if not msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-                self._ack(M.MAVLINK_MSG_ID_SET_MODE, M.MAV_RESULT_UNSUPPORTED)
-                return
-            name = MODE_NAMES.get(msg.custom_mode)
-            self._ack(M.MAVLINK_MSG_ID_SET_MODE, ap.set_mode(name) if name else M.MAV_RESULT_UNSUPPORTED)
+            self._set_mode_message(msg)
         elif t == "SET_POSITION_TARGET_LOCAL_NED":
             self._set_position_target_local(msg)
         elif t == "SET_POSITION_TARGET_GLOBAL_INT":
             self._set_position_target_global(msg)
         elif t == "LANDING_TARGET":
-            self._landing_target(msg)
+            target = proto.decode_landing_target(msg)
+            if target is not None:
+                ap.landing_target(np.array(target.los_frd), target.distance_m)
+        elif t == "RC_CHANNELS_OVERRIDE":
+            ap.rc_override(msg.get_srcSystem(), [getattr(msg, f"chan{i}_raw", 0) for i in range(1, 19)])
         elif t in ("MISSION_COUNT", "MISSION_ITEM", "MISSION_ITEM_INT", "MISSION_REQUEST_LIST", "MISSION_REQUEST",
                    "MISSION_REQUEST_INT", "MISSION_CLEAR_ALL", "MISSION_SET_CURRENT", "MISSION_ACK"):
             self._mission(msg, t)
@@ -408,98 +384,108 @@ class MavlinkEndpoint:
         elif t in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
             self._param(msg, t)
 
-    # ------------------------------------------------------------------ commands
-    def _command(self, cmd: int, p: list, frame: int | None) -> None:
-        try:
-            self._command_inner(cmd, p, frame)
-        except (ValueError, OverflowError):   # NaN / inf where a number is needed: out of range
-            self._ack(cmd, M.MAV_RESULT_DENIED)
+    def _set_mode_message(self, msg) -> None:
+        """SET_MODE (GCS_MAVLINK::handle_set_mode -> _set_mode_common): needs the custom-mode flag."""
+        if not self.ap.booted:
+            return  # start-up: ignored, the client re-sends until HEARTBEAT shows the mode
+        if not msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            self._ack(M.MAVLINK_MSG_ID_SET_MODE, M.MAV_RESULT_DENIED)
+            return
+        self._ack(M.MAVLINK_MSG_ID_SET_MODE, self.ap.set_mode(msg.custom_mode))
 
-    def _command_inner(self, cmd: int, p: list, frame: int | None) -> None:
+    # ------------------------------------------------------------------ commands
+    def _command(self, c: proto.Command) -> None:
+        try:
+            result = self._command_result(c)
+        except (ValueError, OverflowError):   # NaN / inf where a number is needed: out of range
+            result = M.MAV_RESULT_DENIED
+        if result is not None:
+            self._ack(c.command, result)
+
+    def _command_result(self, c: proto.Command) -> int | None:
+        """The MAV_RESULT for one command (None: no answer, e.g. a mode change during start-up)."""
         ap = self.ap
-        is_int = frame is not None
+        cmd = c.command
         if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
-            force = abs(p[1] - FORCE_MAGIC) < 0.5
-            if p[0] == 1.0:
-                self._ack(cmd, ap.arm(force))
-            elif p[0] == 0.0:
-                self._ack(cmd, ap.disarm(force))
-            else:
-                self._ack(cmd, M.MAV_RESULT_DENIED)
-        elif cmd == M.MAV_CMD_NAV_TAKEOFF:
-            self._ack(cmd, ap.takeoff(float(p[6])))
-        elif cmd == M.MAV_CMD_DO_SET_MODE:
+            req = proto.parse_arm_disarm(c)
+            if req.arm is None:
+                return M.MAV_RESULT_DENIED
+            return ap.arm(req.force) if req.arm else ap.disarm(req.force)
+        if cmd == M.MAV_CMD_NAV_TAKEOFF:
+            if c.frame is not None and c.frame != M.MAV_FRAME_GLOBAL_RELATIVE_ALT:
+                return M.MAV_RESULT_DENIED     # handle_MAV_CMD_NAV_TAKEOFF: COMMAND_INT in another frame
+            return ap.takeoff(proto.parse_takeoff_alt_m(c))
+        if cmd == M.MAV_CMD_DO_SET_MODE:
             if not ap.booted:
-                return  # ignored during start-up, like SET_MODE
-            name = MODE_NAMES.get(int(p[1])) if int(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED else None
-            self._ack(cmd, ap.set_mode(name) if name else M.MAV_RESULT_UNSUPPORTED)
-        elif cmd == M.MAV_CMD_CONDITION_YAW:
-            self._ack(cmd, ap.condition_yaw(p[0], p[1], p[2], p[3]))
-        elif cmd == M.MAV_CMD_MISSION_START:
-            self._ack(cmd, ap.mission_start())
-        elif cmd == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
-            self._ack(cmd, ap.set_mode("RTL") if ap.booted else M.MAV_RESULT_TEMPORARILY_REJECTED)
-        elif cmd == M.MAV_CMD_NAV_LAND:
-            self._ack(cmd, ap.set_mode("LAND") if ap.booted else M.MAV_RESULT_TEMPORARILY_REJECTED)
-        elif cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
-            self._ack(cmd, self._set_interval(int(p[0]) if math.isfinite(p[0]) else -1, float(p[1])))
-        elif cmd == M.MAV_CMD_REQUEST_MESSAGE:
+                return None  # ignored during start-up, like SET_MODE
+            if not math.isfinite(c.params[0]) or not int(c.params[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                return M.MAV_RESULT_DENIED
+            mode = proto.parse_set_mode(c)
+            return ap.set_mode(mode) if mode is not None else M.MAV_RESULT_FAILED
+        if cmd == M.MAV_CMD_CONDITION_YAW:
+            return ap.condition_yaw(*c.params[:4])
+        if cmd == M.MAV_CMD_MISSION_START:
+            if not proto.mission_start_params_supported(c):
+                return M.MAV_RESULT_DENIED     # "first-item/last item not supported", before the mode
+            return ap.mission_start()
+        if cmd == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            return ap.set_mode(CopterMode.RTL) if ap.booted else M.MAV_RESULT_TEMPORARILY_REJECTED
+        if cmd == M.MAV_CMD_NAV_LAND:
+            return ap.set_mode(CopterMode.LAND) if ap.booted else M.MAV_RESULT_TEMPORARILY_REJECTED
+        return self._command_other(c)
+
+    def _command_other(self, c: proto.Command) -> int | None:
+        ap = self.ap
+        cmd, p = c.command, c.params
+        if cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
+            return self._set_interval(int(p[0]) if math.isfinite(p[0]) else -1, float(p[1]))
+        if cmd == M.MAV_CMD_REQUEST_MESSAGE:
             msgid = int(p[0])
             if msgid in STREAMABLE or msgid in REQUEST_ONLY:
                 self._ack(cmd, M.MAV_RESULT_ACCEPTED)
                 self._send_safely(msgid)
-            else:
-                self._ack(cmd, M.MAV_RESULT_FAILED)
-        elif cmd == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+                return None
+            return M.MAV_RESULT_FAILED
+        if cmd == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             self._ack(cmd, M.MAV_RESULT_ACCEPTED)
             self.send_message(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
-        elif cmd == M.MAV_CMD_DO_SET_MISSION_CURRENT:
-            self._ack(cmd, M.MAV_RESULT_ACCEPTED if ap.set_mission_current(int(p[0])) else M.MAV_RESULT_DENIED)
-        elif cmd == M.MAV_CMD_DO_CHANGE_SPEED:
+            return None
+        if cmd == M.MAV_CMD_DO_SET_MISSION_CURRENT:
+            return M.MAV_RESULT_ACCEPTED if ap.set_mission_current(int(p[0])) else M.MAV_RESULT_DENIED
+        if cmd == M.MAV_CMD_DO_CHANGE_SPEED:
             if not (math.isfinite(p[1]) and 0 < p[1] <= 20):
-                self._ack(cmd, M.MAV_RESULT_DENIED)
-            else:
-                ap.fc.ref.speed_xy = float(p[1])
-                self._ack(cmd, M.MAV_RESULT_ACCEPTED)
-        elif cmd == M.MAV_CMD_DO_REPOSITION:
-            self._ack(cmd, self._reposition(p, frame if is_int else M.MAV_FRAME_GLOBAL_RELATIVE_ALT, is_int))
-        elif cmd == M.MAV_CMD_DO_SET_HOME:
-            self._ack(cmd, self._set_home(p, is_int))
-        else:
-            self._ack(cmd, M.MAV_RESULT_UNSUPPORTED)
+                return M.MAV_RESULT_DENIED
+            ap.set_speed_xy(float(p[1]))
+            return M.MAV_RESULT_ACCEPTED
+        if cmd == M.MAV_CMD_DO_REPOSITION:
+            return self._reposition(proto.command_location(c), p[1])
+        if cmd == M.MAV_CMD_DO_SET_HOME:
+            return self._set_home(c)
+        return M.MAV_RESULT_UNSUPPORTED
 
-    def _latlon(self, p: list, is_int: bool) -> tuple[float, float]:
-        return (p[4] / 1e7, p[5] / 1e7) if is_int else (float(p[4]), float(p[5]))
-
-    def _reposition(self, p: list, frame: int, is_int: bool) -> int:
+    def _reposition(self, loc: proto.Location, flags: float) -> int:
         ap = self.ap
-        lat, lon = self._latlon(p, is_int)
-        alt = float(p[6])
-        if not (math.isfinite(lat) and math.isfinite(lon) and -90 <= lat <= 90 and -180 <= lon <= 180
-                and math.isfinite(alt)):
+        if not loc.valid_latlon() or not math.isfinite(loc.alt_m):
             return M.MAV_RESULT_DENIED
-        target = self._global_to_local(lat, lon, alt, frame)
+        target = ap.local_target(loc.lat_deg, loc.lon_deg, loc.alt_m, loc.frame)
         if target is None or target[2] > ap.home_ned[2]:
             return M.MAV_RESULT_DENIED
-        if ap.mode != "GUIDED":
-            if not int(p[1]) & M.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE or ap.set_mode("GUIDED") != M.MAV_RESULT_ACCEPTED:
+        if ap.mode != CopterMode.GUIDED:
+            if not int(flags) & M.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE or \
+                    ap.set_mode(CopterMode.GUIDED) != M.MAV_RESULT_ACCEPTED:
                 return M.MAV_RESULT_FAILED
         ap.guided_target(target, None)
         return M.MAV_RESULT_ACCEPTED
 
-    def _set_home(self, p: list, is_int: bool) -> int:
+    def _set_home(self, c: proto.Command) -> int:
         ap = self.ap
-        if p[0] == 1.0:
-            ap._set_home_here()
+        if c.params[0] == 1.0:
+            ap.set_home_here()
             return M.MAV_RESULT_ACCEPTED
-        lat, lon = self._latlon(p, is_int)
-        if not (-90 <= lat <= 90 and -180 <= lon <= 180) or not (math.isfinite(p[6]) and -500 <= p[6] <= 9000):
+        loc = proto.command_location(c, M.MAV_FRAME_GLOBAL)
+        if not loc.valid_latlon() or not (math.isfinite(loc.alt_m) and -500 <= loc.alt_m <= 9000):
             return M.MAV_RESULT_DENIED
-        ap.home_lat_deg, ap.home_lon_deg, ap.home_alt_m = lat, lon, float(p[6])
-        ap.home_ned = ap.local_of(lat, lon)
-        ap.home_ned[2] = -(ap.home_alt_m - ap.world.home.alt_m)
-        ap.home_set = True
-        ap.events.home_changed = True
+        ap.set_home(loc.lat_deg, loc.lon_deg, loc.alt_m)
         return M.MAV_RESULT_ACCEPTED
 
     def _set_interval(self, msgid: int, interval_us: float) -> int:
@@ -528,144 +514,86 @@ class MavlinkEndpoint:
 
     # ------------------------------------------------------------------ guided targets
     def _set_position_target_local(self, msg) -> None:
+        """GCS_MAVLINK_Copter::handle_message_set_position_target_local_ned: GUIDED only; a frame
+        it does not take, a bad number or an acceleration target with FORCE_SET stops the vehicle."""
         ap = self.ap
-        if ap.mode != "GUIDED":
+        if ap.mode != CopterMode.GUIDED:
             return
         f = msg.coordinate_frame
-        if f not in (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_OFFSET_NED, M.MAV_FRAME_BODY_NED,
-                     M.MAV_FRAME_BODY_OFFSET_NED):
-            ap._guided_stop()
+        use = proto.decode_type_mask(msg.type_mask)
+        if f not in proto.LOCAL_FRAMES or (use.force and use.acceleration):
+            ap.reject_guided_target()
             return
-        mask = msg.type_mask
-        pos_ignore = bool(mask & 0b111)
-        vel_ignore = bool(mask & 0b111000)
-        acc_ignore = bool(mask & 0b111000000)
-        force_set = bool(mask & M.POSITION_TARGET_TYPEMASK_FORCE_SET)
-        yaw_ignore = bool(mask & M.POSITION_TARGET_TYPEMASK_YAW_IGNORE)
-        rate_ignore = bool(mask & M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
-        if force_set and not acc_ignore:
-            ap._guided_stop()
-            return
-        body = f in (M.MAV_FRAME_BODY_NED, M.MAV_FRAME_BODY_OFFSET_NED)
-        Rz = frames.rot_z(ap.yaw_rad)   # rotate_body_frame_to_NE: heading only
+        body = f in proto.BODY_FRAMES
         pos = vel = None
-        if not pos_ignore:
+        if use.position:
             pos = np.array([msg.x, msg.y, msg.z], dtype=float)
             if not np.all(np.isfinite(pos)):
-                ap._guided_stop()
+                ap.reject_guided_target()
                 return
             if body:
-                pos = np.array([*(Rz[:2, :2] @ pos[:2]), pos[2]])
+                pos = frames.ned_from_level(pos, ap.yaw_rad)
             if f != M.MAV_FRAME_LOCAL_NED:
                 pos = pos + ap.est_p_ned
-        if not vel_ignore:
-            vel = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
-            if not np.all(np.isfinite(vel)) or np.any(np.abs(vel) > 1000):
-                ap._guided_stop()
+        if use.velocity:
+            vel = self._velocity(msg)
+            if vel is None:
                 return
             if body:
-                vel = np.array([*(Rz[:2, :2] @ vel[:2]), vel[2]])
-        yaw = None if yaw_ignore else float(msg.yaw)
-        rate = None if rate_ignore else float(msg.yaw_rate)
-        if pos is not None:
-            ap.guided_target(pos, None, yaw, rate, yaw_relative=body)
-        elif vel is not None:
-            ap.guided_target(None, vel, yaw, rate, yaw_relative=body)
-        else:
-            ap._guided_stop()   # acceleration-only targets are not simulated
+                vel = frames.ned_from_level(vel, ap.yaw_rad)
+        self._guided_target(use, pos, vel, msg, body)
 
-    def _global_to_local(self, lat: float, lon: float, alt: float, frame: int) -> np.ndarray | None:
-        ap = self.ap
-        loc = ap.local_of(lat, lon)
-        if frame in (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT):
-            down = -(alt - ap.world.home.alt_m)
-        elif frame in (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
-            down = ap.home_ned[2] - alt
-        elif frame in (M.MAV_FRAME_GLOBAL_TERRAIN_ALT, M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT):
-            down = -alt          # the simulated ground is flat at the world's home altitude
-        else:
+    def _velocity(self, msg) -> np.ndarray | None:
+        vel = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
+        if not np.all(np.isfinite(vel)) or np.any(np.abs(vel) > 1000):
+            self.ap.reject_guided_target()
             return None
-        return np.array([loc[0], loc[1], down])
+        return vel
+
+    def _guided_target(self, use: proto.TargetFields, pos, vel, msg, body: bool = False) -> None:
+        yaw = float(msg.yaw) if use.yaw else None
+        rate = float(msg.yaw_rate) if use.yaw_rate else None
+        if pos is not None:
+            self.ap.guided_target(pos, None, yaw, rate, yaw_relative=body)
+        elif vel is not None:
+            self.ap.guided_target(None, vel, yaw, rate, yaw_relative=body)
+        else:
+            self.ap.reject_guided_target()   # acceleration-only targets are not simulated
 
     def _set_position_target_global(self, msg) -> None:
+        """GCS_MAVLINK_Copter::handle_message_set_position_target_global_int (GUIDED only)."""
         ap = self.ap
-        if ap.mode != "GUIDED":
+        if ap.mode != CopterMode.GUIDED:
             return
-        mask = msg.type_mask
-        pos_ignore = bool(mask & 0b111)
-        vel_ignore = bool(mask & 0b111000)
-        acc_ignore = bool(mask & 0b111000000)
-        if mask & M.POSITION_TARGET_TYPEMASK_FORCE_SET and not acc_ignore:
-            ap._guided_stop()
+        use = proto.decode_type_mask(msg.type_mask)
+        if use.force and use.acceleration:
+            ap.reject_guided_target()
             return
         pos = vel = None
-        if not pos_ignore:
-            lat, lon = msg.lat_int / 1e7, msg.lon_int / 1e7
-            if not (-90 <= lat <= 90 and -180 <= lon <= 180):
-                ap._guided_stop()
-                return
-            pos = self._global_to_local(lat, lon, float(msg.alt), msg.coordinate_frame)
+        if use.position:
+            lat, lon = proto.e7_to_deg(msg.lat_int), proto.e7_to_deg(msg.lon_int)
+            pos = ap.local_target(lat, lon, float(msg.alt), msg.coordinate_frame) \
+                if (-90 <= lat <= 90 and -180 <= lon <= 180) else None
             if pos is None:
-                ap._guided_stop()
+                ap.reject_guided_target()
                 return
-        if not vel_ignore:
-            vel = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
-            if not np.all(np.isfinite(vel)) or np.any(np.abs(vel) > 1000):
-                ap._guided_stop()
+        if use.velocity:
+            vel = self._velocity(msg)
+            if vel is None:
                 return
-        yaw = None if mask & M.POSITION_TARGET_TYPEMASK_YAW_IGNORE else float(msg.yaw)
-        rate = None if mask & M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE else float(msg.yaw_rate)
-        if pos is not None:
-            ap.guided_target(pos, None, yaw, rate)
-        elif vel is not None:
-            ap.guided_target(None, vel, yaw, rate)
-        else:
-            ap._guided_stop()
-
-    def _landing_target(self, msg) -> None:
-        ap = self.ap
-        if not ap.spec.precland_enabled:
-            return
-        values = [msg.angle_x, msg.angle_y, msg.distance, msg.x, msg.y, msg.z]
-        if not all(math.isfinite(v) for v in values) or msg.distance < 0:
-            return     # a malformed measurement is dropped, like a target not seen
-        if not (abs(msg.angle_x) < math.pi / 2 and abs(msg.angle_y) < math.pi / 2):
-            return
-        if getattr(msg, "position_valid", 0) == 1:
-            if msg.frame != M.MAV_FRAME_BODY_FRD:
-                return
-            los = np.array([msg.x, msg.y, msg.z], dtype=float)
-            dist = float(msg.distance) if msg.distance > 0 else float(np.linalg.norm(los))
-        else:
-            los = np.array([-math.tan(msg.angle_y), math.tan(msg.angle_x), 1.0])
-            dist = float(msg.distance)
-        ap.landing_target(los, dist)
+        self._guided_target(use, pos, vel, msg)
 
     # ------------------------------------------------------------------ mission protocol
-    def _item_from(self, msg, t: str) -> MissionItem:
-        if t == "MISSION_ITEM":
-            bad = 2**31 - 1      # a NaN/inf/huge degree value becomes an out-of-range one (refused)
-            x = int(round(msg.x * 1e7)) if math.isfinite(msg.x) and abs(msg.x) < 1000 else bad
-            y = int(round(msg.y * 1e7)) if math.isfinite(msg.y) and abs(msg.y) < 1000 else bad
-        else:
-            x, y = int(msg.x), int(msg.y)
-        frame = msg.frame
-        # MISSION_ITEM (float) frames and their _INT twins mean the same here
-        return MissionItem(msg.seq, frame, msg.command, msg.param1, msg.param2, msg.param3, msg.param4, x, y,
-                           float(msg.z), msg.autocontinue)
-
     def _send_item(self, seq: int, as_int: bool) -> None:
         ap = self.ap
         item = ap.home_item() if seq == 0 else ap.mission[seq]
         current = 1 if seq == ap.mission_current else 0
         if as_int:
-            self.mav.mission_item_int_send(self.gcs_sysid, self.gcs_compid, seq, item.frame, item.command, current,
-                                           item.autocontinue, item.param1, item.param2, item.param3, item.param4,
-                                           item.x, item.y, item.z, M.MAV_MISSION_TYPE_MISSION)
+            proto.send_mission_item_int(self.mav, self.gcs_sysid, self.gcs_compid, item, current)
         else:
             self.mav.mission_item_send(self.gcs_sysid, self.gcs_compid, seq, item.frame, item.command, current,
                                        item.autocontinue, item.param1, item.param2, item.param3, item.param4,
-                                       item.x / 1e7, item.y / 1e7, item.z, M.MAV_MISSION_TYPE_MISSION)
+                                       item.lat_deg, item.lon_deg, item.alt_m, M.MAV_MISSION_TYPE_MISSION)
 
     def _mission_ack(self, result: int, mission_type: int = M.MAV_MISSION_TYPE_MISSION) -> None:
         self.mav.mission_ack_send(self.gcs_sysid, self.gcs_compid, result, mission_type)
@@ -703,7 +631,7 @@ class MavlinkEndpoint:
             if msg.seq != nxt:
                 self._request_item(nxt)
                 return
-            item = self._item_from(msg, t)
+            item = MissionItem.from_message(msg)
             result = check_mission_item(item)
             if result != M.MAV_MISSION_ACCEPTED:
                 self._upload = None
@@ -758,6 +686,8 @@ class MavlinkEndpoint:
         out = [(p.name, float(getattr(spec, p.field)) * p.scale, p.ptype) for p in PARAMS]
         for name, (value, ptype) in _FIXED_PARAMS.items():
             out.append((name, float(self.sysid if value is None else value), ptype))
+        for name, (fieldname, scale) in COPTER_PARAMS.items():
+            out.append((name, float(getattr(self.ap.params, fieldname)) * scale, M.MAV_PARAM_TYPE_REAL32))
         return sorted(out)
 
     def _send_param(self, index: int, plist: list) -> None:
@@ -781,6 +711,14 @@ class MavlinkEndpoint:
                 self._send_param(names.index(pid), plist)
             return
         # PARAM_SET: validated by the schema; a rejected value answers with the old one
+        if pid in COPTER_PARAMS and math.isfinite(msg.param_value):
+            fieldname, scale = COPTER_PARAMS[pid]
+            lo, hi = PARAM_RANGES[fieldname]
+            value = msg.param_value / scale
+            if lo <= value <= hi:
+                setattr(self.ap.params, fieldname, type(getattr(self.ap.params, fieldname))(value))
+            else:
+                self.ap.text(f"Param {pid}: value out of range", M.MAV_SEVERITY_WARNING)
         spec_param = next((p for p in PARAMS if p.name == pid), None)
         if spec_param is not None and math.isfinite(msg.param_value):
             field = type(self.ap.spec).model_fields[spec_param.field]
@@ -792,7 +730,7 @@ class MavlinkEndpoint:
             try:
                 setattr(self.ap.spec, spec_param.field, value)
                 if spec_param.field == "wpnav_speed_mps":
-                    self.ap.fc.ref.speed_xy = float(value)
+                    self.ap.set_speed_xy(float(value))
             except Exception:  # noqa: BLE001 - pydantic ValidationError: out of range
                 self.ap.text(f"Param {pid}: value out of range", M.MAV_SEVERITY_WARNING)
         plist = self._param_list()
@@ -801,4 +739,4 @@ class MavlinkEndpoint:
             self._send_param(names.index(pid), plist)
 
 
-__all__ = ["MavlinkEndpoint", "UdpLink", "parse_connection", "MODES"]
+__all__ = ["MavlinkEndpoint", "UdpLink", "parse_connection"]

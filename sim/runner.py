@@ -191,7 +191,7 @@ class Simulation:
     def _make_truth(self) -> VehicleTruth:
         s = self.dyn.state
         return VehicleTruth(self.time_s, s.p_ned_m.copy(), s.v_ned_mps.copy(), s.R_ned_body.copy(),
-                            self.ap.armed, self.ap.mode)
+                            self.ap.armed, self.ap.mode.name)
 
     def _render(self) -> None:
         s = self.dyn.state

@@ -9,6 +9,7 @@ import pytest
 
 from markercli import frames
 from markercli.config import WorldConfig
+from markercli.mavlink.protocol import CopterMode
 from sim.runner import Simulation
 
 FAST = {"boot_s": 0.5, "ekf_ready_s": 1.0, "rtl_alt_m": 5.0, "rtl_loiter_s": 0.5, "land_alt_low_m": 2.0}
@@ -133,9 +134,9 @@ def test_gcs_failsafe_rtl_when_heartbeats_stop():
         for _ in range(4):
             ap.gcs_heartbeat()
             sim.run_for(1.0)
-        assert ap.mode == "GUIDED"
+        assert ap.mode == CopterMode.GUIDED
         sim.run_for(2.5)
-        assert ap.failsafe_gcs and ap.mode == "RTL"
+        assert ap.failsafe_gcs and ap.mode == CopterMode.RTL
         assert sim.run_until(lambda s: not s.ap.armed, 40.0)
         assert np.linalg.norm(sim.truth().p_ned_m[:2]) < 0.3
     finally:
@@ -146,7 +147,7 @@ def test_auto_mission_with_takeoff_loiter_and_land():
     from pymavlink.dialects.v20 import ardupilotmega as m
 
     from markercli import geodesy
-    from sim.autopilot import MissionItem
+    from markercli.mavlink.protocol import MissionItem
 
     sim = make()
     try:
@@ -155,10 +156,9 @@ def test_auto_mission_with_takeoff_loiter_and_land():
         h = sim.world.home
         lat, lon = geodesy.offset_ned(h.lat_deg, h.lon_deg, 3.0, 3.0)
         items = [ap.home_item(),
-                 MissionItem(1, m.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, m.MAV_CMD_NAV_TAKEOFF, z=3.0),
-                 MissionItem(2, m.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, m.MAV_CMD_NAV_LOITER_TIME, param1=2.0,
-                             x=int(lat * 1e7), y=int(lon * 1e7), z=3.0),
-                 MissionItem(3, m.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, m.MAV_CMD_NAV_LAND)]
+                 MissionItem(m.MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 3.0, seq=1),
+                 MissionItem(m.MAV_CMD_NAV_LOITER_TIME, lat, lon, 3.0, param1=2.0, seq=2),
+                 MissionItem(m.MAV_CMD_NAV_LAND, 0.0, 0.0, 0.0, seq=3)]
         ap.set_mission(items)
         assert ap.arm() == 0
         assert ap.set_mode("AUTO") == 0              # starts with a take-off, so AUTO is allowed landed
@@ -166,7 +166,7 @@ def test_auto_mission_with_takeoff_loiter_and_land():
         assert sim.run_until(lambda s: not s.ap.armed, 40.0)
         assert list(ap.events.reached) == [1, 2, 3]
         assert np.linalg.norm(sim.truth().p_ned_m[:2] - [3.0, 3.0]) < 0.3
-        assert ap._mission_done
+        assert ap.mission_done
     finally:
         sim.close()
 
