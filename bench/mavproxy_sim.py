@@ -97,7 +97,7 @@ def fly(speedup: float, timeout_s: float = 60.0) -> dict:
         while time.monotonic() - t0 < timeout_s:
             t = es.truth()
             result["max_alt_m"] = round(max(result["max_alt_m"], float(-t.p_ned_m[2])), 2)
-            if es.sim.ap._mission_done and math.hypot(t.p_ned_m[0] - last_n, t.p_ned_m[1] - last_e) < 0.5:
+            if es.sim.ap.mission_done and math.hypot(t.p_ned_m[0] - last_n, t.p_ned_m[1] - last_e) < 0.5:
                 result["reached_last_wp"] = True
                 break
             time.sleep(0.1)

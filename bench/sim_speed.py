@@ -47,15 +47,15 @@ console = Console(width=150)
 def _mission_items(ap, altitude_m: float):
     from pymavlink.dialects.v20 import ardupilotmega as mav
 
+    from markercli.mavlink.protocol import MissionItem
     from markercli.missions import square_plan
-    from sim.autopilot import MissionItem
 
     wps = square_plan(ap.home_lat_deg, ap.home_lon_deg, altitude_m)
     items = [ap.home_item()]
     for w in wps:
-        items.append(MissionItem(len(items), mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mav.MAV_CMD_NAV_WAYPOINT,
-                                 x=int(round(w.lat_deg * 1e7)), y=int(round(w.lon_deg * 1e7)), z=altitude_m))
-    items.append(MissionItem(len(items), mav.MAV_FRAME_MISSION, mav.MAV_CMD_NAV_RETURN_TO_LAUNCH))
+        items.append(MissionItem(mav.MAV_CMD_NAV_WAYPOINT, w.lat_deg, w.lon_deg, altitude_m, seq=len(items)))
+    items.append(MissionItem(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, 0.0, 0.0, 0.0, frame=mav.MAV_FRAME_MISSION,
+                             seq=len(items)))
     return items
 
 
@@ -117,7 +117,7 @@ def fly_mission(world: WorldConfig, camera: bool, detect: bool = False, mavlink:
         phases["airborne_s"] = sim.time_s
         ap.set_mission(_mission_items(ap, 4.0))
         assert ap.set_mode("AUTO") == 0 and ap.mission_start() == 0, "AUTO refused"
-        if not run_until(lambda: ap.mode == "RTL" or ap._mission_done, max_sim_s):
+        if not run_until(lambda: ap.mode.name == "RTL" or ap.mission_done, max_sim_s):
             raise RuntimeError("the square was not flown")
         phases["square_done_s"] = sim.time_s
         if not run_until(lambda: not ap.armed, max_sim_s):

@@ -123,8 +123,11 @@ class Reference:
             return None
         u = d_vec / max(d, 1e-9)
         smax, amax = self._limits(u)
-        # stop at the destination: v = sqrt(2 a d), with a margin so the accel limit can follow
-        v_des = u * min(smax, math.sqrt(2.0 * 0.8 * amax * d), d / dt)
+        # stop at the destination: v = sqrt(2 a d), with a margin so the accel limit can follow;
+        # a vertical move ends like AC_PosControl's sqrt_controller with PSC_POSZ_P: linear
+        # (exponential approach, time constant 1 / P) within WPNAV_ACCEL_Z / P^2 of the target
+        kp = self.params.psc_posz_p if abs(u[2]) > 0.7 else math.inf
+        v_des = u * min(smax, sqrt_controller(d, kp, 0.8 * amax), d / dt)
         if self.vz_cmd is not None:
             v_des[2] = self.vz_cmd
         return v_des
@@ -141,6 +144,17 @@ class Reference:
         self.a[2:] = _shape(v_des[2:] - self.v[2:], self.v[2:], self.a[2:], az, k.psc_jerk_z_mps3, dt)
         self.v = self.v + self.a * dt
         self.p = self.p + self.v * dt
+
+
+def sqrt_controller(error: float, p: float, second_ord_lim: float) -> float:
+    """ArduPilot's sqrt_controller (libraries/AP_Math/control.cpp) for error >= 0: p * error
+    near zero, sqrt(2 a (error - a / 2p^2)) beyond a / p^2 (p = inf: the pure square root)."""
+    if math.isinf(p):
+        return math.sqrt(2.0 * second_ord_lim * error)
+    linear = second_ord_lim / (p * p)
+    if error > linear:
+        return math.sqrt(2.0 * second_ord_lim * (error - linear / 2.0))
+    return error * p
 
 
 def _shape(dv: np.ndarray, v: np.ndarray, a: np.ndarray, amax: float, jmax: float, dt: float) -> np.ndarray:

@@ -21,6 +21,8 @@ class CopterParams:
     wpnav_jerk_mps3: float = 1.0
     #: libraries/AC_AttitudeControl/AC_PosControl.cpp var_info: PSC_JERK_Z 5 m/s/s/s
     psc_jerk_z_mps3: float = 5.0
+    #: AC_PosControl.cpp var_info: PSC_POSZ_P 1.0 (vertical position gain; shapes the end of a climb)
+    psc_posz_p: float = 1.0
     #: libraries/AP_Motors/AP_MotorsMulticopter.cpp var_info: MOT_SPOOL_TIME 0.5 s
     mot_spool_time_s: float = 0.5
     #: ArduCopter/Parameters.cpp: PILOT_SPEED_UP 250 cm/s; PILOT_SPEED_DN 0 = use PILOT_SPEED_UP
@@ -51,6 +53,7 @@ PARAM_TABLE: dict[str, tuple[str, float]] = {
     "WPNAV_ACCEL_Z": ("wpnav_accel_z_mps2", 100.0),
     "WPNAV_JERK": ("wpnav_jerk_mps3", 1.0),
     "PSC_JERK_Z": ("psc_jerk_z_mps3", 1.0),
+    "PSC_POSZ_P": ("psc_posz_p", 1.0),
     "MOT_SPOOL_TIME": ("mot_spool_time_s", 1.0),
     "PILOT_SPEED_UP": ("pilot_speed_up_mps", 100.0),
     "PILOT_SPEED_DN": ("pilot_speed_dn_mps", 100.0),
@@ -62,7 +65,7 @@ PARAM_TABLE: dict[str, tuple[str, float]] = {
 }
 #: physical or accepted ranges for PARAM_SET (in field units)
 PARAM_RANGES: dict[str, tuple[float, float]] = {
-    "wpnav_accel_z_mps2": (0.5, 5.0), "wpnav_jerk_mps3": (1.0, 20.0), "psc_jerk_z_mps3": (5.0, 50.0),
+    "wpnav_accel_z_mps2": (0.5, 5.0), "wpnav_jerk_mps3": (1.0, 20.0), "psc_jerk_z_mps3": (5.0, 50.0), "psc_posz_p": (0.5, 5.0),
     "mot_spool_time_s": (0.05, 2.0), "pilot_speed_up_mps": (0.5, 10.0), "pilot_speed_dn_mps": (0.0, 10.0),
     "pilot_accel_z_mps2": (0.5, 5.0), "thr_dz": (0.0, 300.0), "rc3_min_us": (800, 1200),
     "rc3_max_us": (1800, 2200), "tkoff_slew_time_s": (0.25, 5.0),

@@ -99,9 +99,12 @@ def parse_connection(connection: str, baud: int | None = None) -> ConnectionSpec
         port = int(port_s)
     except ValueError:
         raise _unknown(connection, f"port {port_s!r} is not a number") from None
-    if not 0 < port < 65536:
-        raise InputError(f"connection {connection!r}: port must be 1 to 65535")
-    return ConnectionSpec(_NET_KINDS[kind], host=host, port=port)
+    kind = _NET_KINDS[kind]
+    listening = kind in ("udpin", "tcpin")
+    if not (0 if listening else 1) <= port < 65536:
+        raise InputError(f"connection {connection!r}: port must be 1 to 65535"
+                         + (" (0: one the system picks)" if listening else ""))
+    return ConnectionSpec(kind, host=host, port=port)
 
 
 def parse_udp_connection(connection: str) -> ConnectionSpec:
@@ -166,7 +169,7 @@ def open_connection(connection: str, *, baud: int | None = None, source_system: 
     spec = parse_connection(connection, baud)
     if spec.kind == "serial" and not os.path.exists(spec.device) and not spec.device.upper().startswith("COM"):
         raise InputError(f"connection {connection!r}: no serial device {spec.device}")
-    if spec.kind == "udpin":
+    if spec.kind == "udpin" and spec.port != 0:
         check_udp_port_free(spec, connection)
     try:
         conn = mavutil.mavlink_connection(spec.pymavlink_device, baud=spec.baud, source_system=source_system,

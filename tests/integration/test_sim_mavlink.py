@@ -19,107 +19,7 @@ from markercli import frames, geodesy
 from markercli.config import WorldConfig
 from sim.runner import EmbeddedSim, Simulation
 
-M = mavutil.mavlink
-FAST = {"boot_s": 1.0, "ekf_ready_s": 2.0, "rtl_alt_m": 6.0, "rtl_loiter_s": 1.0, "land_alt_low_m": 2.0}
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def world(**sim) -> WorldConfig:
-    return WorldConfig.model_validate({"seed": 3, "sim": {**FAST, **sim}})
-
-
-class Client:
-    """A plain pymavlink ground station listening where the simulator sends (udpin)."""
-
-    def __init__(self, port: int):
-        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255,
-                                               source_component=190)
-        self.last: dict[str, object] = {}
-        self.log: list = []
-
-    def pump(self) -> None:
-        while True:
-            m = self.conn.recv_match(blocking=False)
-            if m is None:
-                return
-            if m.get_type() == "BAD_DATA":
-                continue
-            self.last[m.get_type()] = m
-            self.log.append(m)
-
-    def of(self, kind: str) -> list:
-        return [m for m in self.log if m.get_type() == kind]
-
-    def close(self) -> None:
-        self.conn.close()
-
-
-class Lockstep:
-    """A Simulation plus a Client, stepped together."""
-
-    def __init__(self, w: WorldConfig, packet_loss: float = 0.0):
-        port = free_port()
-        self.client = Client(port)
-        self.sim = Simulation(w, connection=f"udpout:127.0.0.1:{port}", packet_loss=packet_loss, camera=False)
-        self.sim.run_for(0.1)
-        self.pump()
-
-    @property
-    def mav(self):
-        """The client's MAVLink sender (pymavlink switches it to MAVLink 2 on the first v2 message)."""
-        return self.client.conn.mav
-
-    def pump(self) -> None:
-        self.client.pump()
-
-    def until(self, pred, timeout_s: float) -> bool:
-        def check(_sim) -> bool:
-            self.pump()
-            return bool(pred())
-        return self.sim.run_until(check, timeout_s)
-
-    def command(self, cmd: int, *params: float, timeout_s: float = 2.0) -> int | None:
-        """COMMAND_LONG; the MAV_RESULT of its COMMAND_ACK (None if no ack came)."""
-        p = list(params) + [0.0] * (7 - len(params))
-        n0 = len(self.client.log)
-        self.mav.command_long_send(1, 1, cmd, 0, *p)
-        acks: list = []
-
-        def got() -> bool:
-            acks[:] = [m for m in self.client.log[n0:] if m.get_type() == "COMMAND_ACK" and m.command == cmd]
-            return bool(acks)
-        self.until(got, timeout_s)
-        return acks[0].result if acks else None
-
-    def set_mode(self, mode: str, timeout_s: float = 3.0) -> bool:
-        """Re-send SET_MODE until HEARTBEAT shows it, like a careful ground station."""
-        num = self.client.conn.mode_mapping()[mode] if self.client.conn.mode_mapping() else None
-        num = {"STABILIZE": 0, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9}[mode] if num is None else num
-        end = self.sim.time_s + timeout_s
-        while self.sim.time_s < end:
-            self.mav.set_mode_send(1, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, num)
-            if self.until(lambda: self.hb() is not None and self.hb().custom_mode == num, 1.2):
-                return True
-        return False
-
-    def hb(self):
-        return self.client.last.get("HEARTBEAT")
-
-    def armed(self) -> bool:
-        hb = self.hb()
-        return bool(hb and hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
-
-    def rel_alt(self) -> float:
-        return self.client.last["GLOBAL_POSITION_INT"].relative_alt / 1000.0
-
-    def close(self) -> None:
-        self.sim.close()
-        self.client.close()
+from sim_gcs import FAST, Client, Lockstep, M, free_port, square_mission, upload, world  # noqa: F401
 
 
 @pytest.fixture
@@ -127,40 +27,6 @@ def ls():
     run = Lockstep(world())
     yield run
     run.close()
-
-
-def square_mission(home_lat: float, home_lon: float, alt_m: float = 4.0) -> list[tuple[float, float, float]]:
-    """The thesis's mission (ch. 5.1): five waypoints on a square of side 8 m around home."""
-    corners = [(4, -4), (4, 4), (-4, 4), (-4, -4), (4, -4)]
-    return [(*geodesy.offset_ned(home_lat, home_lon, n, e), alt_m) for n, e in corners]
-
-
-def upload(run: Lockstep, items: list[tuple[float, float, float]], timeout_s: float = 10.0) -> int | None:
-    """Mission upload as a ground station does it (item 0 = home placeholder); the MISSION_ACK type."""
-    mav = run.mav
-    n0 = len(run.client.log)
-    mav.mission_count_send(1, 1, len(items) + 1, M.MAV_MISSION_TYPE_MISSION)
-    end = run.sim.time_s + timeout_s
-    done = None
-    served = n0
-    while run.sim.time_s < end and done is None:
-        run.sim.step(3)
-        run.pump()
-        for m in run.client.log[served:]:
-            if m.get_type() in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
-                seq = m.seq
-                if seq == 0:
-                    lat, lon, alt = run.sim.home.lat_deg, run.sim.home.lon_deg, 0.0
-                    cmd, frame = M.MAV_CMD_NAV_WAYPOINT, M.MAV_FRAME_GLOBAL
-                else:
-                    lat, lon, alt = items[seq - 1]
-                    cmd, frame = M.MAV_CMD_NAV_WAYPOINT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
-                mav.mission_item_int_send(1, 1, seq, frame, cmd, 0, 1, 0, 0, 0, 0, int(round(lat * 1e7)),
-                                          int(round(lon * 1e7)), alt, M.MAV_MISSION_TYPE_MISSION)
-            elif m.get_type() == "MISSION_ACK":
-                done = m.type
-        served = len(run.client.log)
-    return done
 
 
 def takeoff(run: Lockstep, alt_m: float = 4.0) -> None:
@@ -284,8 +150,9 @@ def test_denials_and_bad_input():
         run.sim.run_for(0.3)
         run.pump()
         assert not run.client.last["SYS_STATUS"].onboard_control_sensors_health & M.MAV_SYS_STATUS_SENSOR_GPS
-        # take-off while disarmed: DENIED; unknown command: UNSUPPORTED
-        assert run.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 4) == M.MAV_RESULT_DENIED
+        # take-off while disarmed: FAILED (Mode::do_user_takeoff returns false, ArduCopter/takeoff.cpp);
+        # unknown command: UNSUPPORTED
+        assert run.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 4) == M.MAV_RESULT_FAILED
         assert run.command(M.MAV_CMD_DO_DIGICAM_CONTROL) == M.MAV_RESULT_UNSUPPORTED
         assert run.until(lambda: run.sim.ap.booted, 3.0)
         run.sim.run_for(0.3)
@@ -293,18 +160,18 @@ def test_denials_and_bad_input():
         assert run.client.last["SYS_STATUS"].onboard_control_sensors_health & M.MAV_SYS_STATUS_SENSOR_GPS
         assert not run.client.last["SYS_STATUS"].onboard_control_sensors_health & M.MAV_SYS_STATUS_AHRS
         assert run.client.last["EKF_STATUS_REPORT"].flags & M.EKF_CONST_POS_MODE
-        # armed in STABILIZE: take-off DENIED (not GUIDED); in GUIDED before the EKF uses GPS: FAILED
-        assert run.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
-        assert run.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 4) == M.MAV_RESULT_DENIED
+        # GUIDED needs a position only once armed (Copter::set_mode ignores checks while disarmed);
+        # armed in GUIDED before the EKF uses GPS: take-off FAILED
         assert run.set_mode("GUIDED")
+        assert run.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
         assert run.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 4) == M.MAV_RESULT_FAILED
         assert run.until(lambda: run.sim.ap.ekf_ready, 3.0)
         run.sim.run_for(0.6)
         run.pump()
         assert run.client.last["EKF_STATUS_REPORT"].flags & M.EKF_POS_HORIZ_ABS
         assert run.client.last["SYS_STATUS"].onboard_control_sensors_health & M.MAV_SYS_STATUS_AHRS
-        # out of range: altitude -5 DENIED, latitude 200 DENIED, never obeyed
-        assert run.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, -5) == M.MAV_RESULT_DENIED
+        # out of range: altitude -5 FAILED ("can't takeoff downwards"), latitude 200 DENIED, never obeyed
+        assert run.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, -5) == M.MAV_RESULT_FAILED
         assert run.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 3) == M.MAV_RESULT_ACCEPTED
         assert run.until(lambda: -run.sim.truth().p_ned_m[2] > 2.9, 10.0)
         run.sim.run_for(2.0)
@@ -647,7 +514,7 @@ def test_fuzzed_messages_never_hurt_the_vehicle(ls, seed):
     assert run.sim.endpoint.bad_messages == 0 and not run.sim.endpoint.errors, list(run.sim.endpoint.errors)
     # whatever state it was left in, a client can still take control: GUIDED, go somewhere, land
     assert np.all(np.isfinite(run.sim.truth().p_ned_m))
-    assert run.armed() and run.sim.ap.mode == "GUIDED"
+    assert run.armed() and run.sim.ap.mode.name == "GUIDED"
     if run.sim.ap.landed:      # a fuzzed descent can put it on the ground: GUIDED then needs a take-off
         assert run.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 3.0) == M.MAV_RESULT_ACCEPTED
     run.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0b110111111000, 1.0, 1.0, -3.0,
