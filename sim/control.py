@@ -119,7 +119,8 @@ class Reference:
             self.dest[2] = self.p[2]
         d_vec = self.dest - self.p
         d = float(np.linalg.norm(d_vec))
-        if d < 1e-3 and float(np.linalg.norm(self.v)) < 0.02 and float(np.linalg.norm(self.a)) < 0.05:
+        climbing = self.vz_cmd is not None and abs(self.vz_cmd) > 1e-6
+        if d < 1e-3 and not climbing and float(np.linalg.norm(self.v)) < 0.02 and float(np.linalg.norm(self.a)) < 0.05:
             return None
         u = d_vec / max(d, 1e-9)
         smax, amax = self._limits(u)
