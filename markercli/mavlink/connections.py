@@ -72,6 +72,9 @@ def _parse_serial(connection: str, rest: str, baud: int | None) -> ConnectionSpe
         if s and head and tail.isdigit():
             device, sep_baud = head, tail
             break
+    if sep_baud is None and "," in rest:
+        device, _, bad = rest.rpartition(",")
+        _baud(connection, bad)   # raises: not a whole number
     if not device:
         raise _unknown(connection, "no serial device named")
     b = _baud(connection, sep_baud) if sep_baud is not None else (baud or DEFAULT_BAUD)
