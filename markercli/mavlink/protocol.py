@@ -421,11 +421,10 @@ def decode_landing_target(msg) -> LandingTarget | None:
     if not (abs(msg.angle_x) < math.pi / 2 and abs(msg.angle_y) < math.pi / 2):
         return None
     if getattr(msg, "position_valid", 0) == 1:
-        if msg.frame != _M.MAV_FRAME_BODY_FRD:
+        # AC_PrecLand_Companion::handle_msg: BODY_FRD only, and the distance must be positive
+        if msg.frame != _M.MAV_FRAME_BODY_FRD or not msg.distance > 0:
             return None
-        los = (float(msg.x), float(msg.y), float(msg.z))
-        dist = float(msg.distance) if msg.distance > 0 else math.sqrt(sum(v * v for v in los))
-        return LandingTarget(los, dist)
+        return LandingTarget((float(msg.x), float(msg.y), float(msg.z)), float(msg.distance))
     # camera x right / y down angles -> FRD: forward = -tan(angle_y), right = tan(angle_x), down = 1
     return LandingTarget((-math.tan(msg.angle_y), math.tan(msg.angle_x), 1.0), float(msg.distance))
 
