@@ -147,6 +147,21 @@ class CommandsMixin:
                                    ) from None
             raise
 
+    def hold(self, timeout_s: float = 15.0, still_mps: float = 0.3) -> None:
+        """Stop and hold without a pilot: BRAKE (ModeBrake: zero velocity, height held) until
+        slower than `still_mps`, then GUIDED, which holds at the stopping point (ModeGuided::init).
+        Neither needs RC, unlike LOITER / ALT_HOLD / POSHOLD (throttle low = descend)."""
+        self.set_mode(CopterMode.BRAKE, timeout_s)
+        self.wait_for(lambda: (t := self.telemetry()) is not None and
+                      max(t.ground_speed_mps, abs(t.v_ned_mps[2])) < still_mps,
+                      timeout_s, "the vehicle to stop in BRAKE")
+        self.set_mode(CopterMode.GUIDED, timeout_s)
+
+    def rc_channel_count(self) -> int | None:
+        """RC_CHANNELS.chancount (0: no receiver and no override), None before any RC_CHANNELS."""
+        rc = self.latest.get("RC_CHANNELS")
+        return int(rc.chancount) if rc is not None else None
+
     def condition_yaw_relative(self, delta_deg: float, rate_dps: float = 30.0) -> None:
         """MAV_CMD_CONDITION_YAW relative (param4 = 1): turn by |delta| clockwise (delta > 0)
         or counter-clockwise (delta < 0). Needs GUIDED on ArduPilot."""

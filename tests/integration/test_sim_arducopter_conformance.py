@@ -202,3 +202,35 @@ def test_takeoff_timing_is_arducopters_within_20_percent(run):
     t0 = run.sim.time_s
     assert run.until(lambda: run.rel_alt() >= 3.8, 20.0)
     assert 7.0 * 0.8 <= run.sim.time_s - t0 <= 7.0 * 1.2, run.sim.time_s - t0
+
+
+def test_vehicle_link_hold_brakes_then_holds_in_guided():
+    """VehicleLink.hold: BRAKE (ModeBrake::run) until still, then GUIDED (ModeGuided::init holds at
+    the stopping point): a stop that needs no RC, flown by the client against the threaded simulator."""
+    from markercli.mavlink_link import VehicleLink
+    from sim.runner import EmbeddedSim
+
+    link = VehicleLink("udpin:127.0.0.1:0", time_scale=4.0)
+    port = link.conn.port.getsockname()[1]
+    es = EmbeddedSim(world(), connection=f"udpout:127.0.0.1:{port}", speedup=4.0, camera=False)
+    es.start()
+    try:
+        link.connect(20)
+        link.wait_ready(20)
+        link.wait_for(link.ekf_ready, 20, "EKF", resend=link.request_streams)
+        link.set_mode("GUIDED")
+        link.arm()
+        link.takeoff(5.0)
+        link.wait_for(lambda: link.telemetry().rel_alt_m > 4.8, 20, "5 m")
+        lat, lon, _ = link.home()
+        far = geodesy.offset_ned(lat, lon, 40.0, 0.0)
+        link.goto_global(far[0], far[1], 5.0)
+        link.wait_for(lambda: link.telemetry().ground_speed_mps > 3.0, 20, "speed")
+        link.hold()
+        assert link.mode == "GUIDED"
+        link.sleep(5.0)
+        t = es.truth()
+        assert np.linalg.norm(t.v_ned_mps) < 0.1 and abs(-t.p_ned_m[2] - 5.0) < 0.3 and t.armed
+    finally:
+        link.close()
+        es.stop()

@@ -136,3 +136,14 @@ def test_position_targets_on_the_wire(pair):
     lt = got["LANDING_TARGET"]
     assert lt.frame == mavlink.MAV_FRAME_BODY_FRD and lt.distance == pytest.approx(3.0) and lt.position_valid == 1
     assert math.isclose(lt.angle_y, -0.2, rel_tol=1e-6)
+
+
+def test_rc_channel_count(pair):
+    link, v = pair
+    _hb(v, "GUIDED")
+    link.connect(timeout_s=5)
+    assert link.rc_channel_count() is None
+    v.mav.rc_channels_send(1000, 0, *([0] * 18), 0)
+    time.sleep(0.05)
+    link.poll()
+    assert link.rc_channel_count() == 0
