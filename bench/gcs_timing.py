@@ -3,9 +3,11 @@
 Script (vehicle time from the vehicle's own time_boot_ms, so the speed-up does not matter):
 
 1. GUIDED, arm, NAV_TAKEOFF to 4 m: seconds from the ACCEPTED to 3.8 m above home;
-2. a 4-waypoint mission (corners of an 8 m square around home at 4 m): seconds from the
-   MISSION_START (param1 = param2 = 0) to MISSION_ITEM_REACHED of the last waypoint;
-3. RTL: seconds from the mode change to disarmed on the ground.
+2. a 4-waypoint mission (corners of an 8 m square around home at 4 m): seconds from
+   MISSION_START (param1 = param2 = 0, sent in GUIDED hover) to MISSION_ITEM_REACHED of the last waypoint;
+3. RTL from a hover 5 m north of home at 4 m: seconds from the mode change to disarmed on the ground.
+
+The steps are those of the SITL helper's measurement (flight scenario), so the figures compare.
 
 ArduCopter reference figures (V4.7.0-dev SITL, copter.parm defaults, issue 9): take-off 7.0 s,
 mission 15.6 s, RTL 42.5 s.
@@ -31,6 +33,7 @@ sys.path.insert(0, str(ROOT))
 
 from markercli import geodesy  # noqa: E402
 from markercli.config import WorldConfig  # noqa: E402
+from markercli.mavlink import protocol as proto  # noqa: E402
 from markercli.mavlink.protocol import MissionItem, mavlink  # noqa: E402
 from markercli.mavlink_link import VehicleLink  # noqa: E402
 
@@ -55,10 +58,17 @@ def fly_script(link: VehicleLink) -> dict:
         la, lo = geodesy.offset_ned(lat, lon, n, e)
         items.append(MissionItem(mavlink.MAV_CMD_NAV_WAYPOINT, la, lo, 4.0))
     link.upload_mission(items, 20)
-    link.start_mission(1)
+    link.sleep(1.0)
     t0 = link.now()
+    link.command(proto.mission_start())      # from GUIDED hover: ArduCopter switches to AUTO itself
     link.wait_for(lambda: len(items) - 1 in link.reached_items(), 120, "the last waypoint")
     out["mission_s"] = link.now() - t0
+    link.set_mode("GUIDED")
+    la, lo = geodesy.offset_ned(lat, lon, 5.0, 0.0)
+    link.goto_global(la, lo, 4.0)
+    link.wait_for(lambda: (t := link.telemetry()) is not None and t.ground_speed_mps < 0.05 and
+                  geodesy.ned_from_geodetic(t.lat_deg, t.lon_deg, alt, lat, lon, alt)[0] > 4.7, 30, "5 m north")
+    link.sleep(2.0)
     link.set_mode("RTL")
     t0 = link.now()
     link.wait_for(lambda: not link.armed, 180, "landed and disarmed")
