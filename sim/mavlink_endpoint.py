@@ -26,21 +26,19 @@ Garbage bytes, bad CRCs and malformed messages are dropped. With
 from __future__ import annotations
 
 import math
-import socket
 import struct
-import time
 from collections import deque
-from dataclasses import dataclass
 
 import numpy as np
 
 from markercli import frames
-from markercli.errors import InputError
 from markercli.mavlink import protocol as proto
-from markercli.mavlink.connections import bind_error, parse_udp_connection, resolve_ipv4
-from markercli.mavlink.protocol import CopterMode, MissionItem, mavlink
-from sim.autopilot import Autopilot, check_mission_item
-from sim.copter_params import PARAM_RANGES, PARAM_TABLE
+from markercli.mavlink.protocol import CopterMode, mavlink
+from sim.autopilot import Autopilot
+from sim.mission_protocol import MissionProtocol
+from sim.param_protocol import ParamProtocol
+from sim.telemetry import send_telemetry
+from sim.udp_link import UdpLink, _Writer, parse_connection  # noqa: F401  (re-exported)
 
 M = mavlink
 #: messages that can be streamed or requested, by id
@@ -62,114 +60,6 @@ DATA_STREAMS = {
     M.MAV_DATA_STREAM_EXTRA2: [M.MAVLINK_MSG_ID_VFR_HUD],
     M.MAV_DATA_STREAM_EXTRA3: [M.MAVLINK_MSG_ID_EKF_STATUS_REPORT, M.MAVLINK_MSG_ID_SYSTEM_TIME],
 }
-#: mission upload: re-request an item after this long, give up after that long without progress (sim s)
-MISSION_RETRY_S = 1.0
-MISSION_ABANDON_S = 8.0
-MAX_MISSION_ITEMS = 700
-
-
-def parse_connection(connection: str) -> tuple[str, str, int]:
-    """("udpout" | "udpin", host, port) from 'udpout:127.0.0.1:14550' (udp: means udpin);
-    the one parser of markercli.mavlink.connections."""
-    spec = parse_udp_connection(connection)
-    return spec.kind, spec.host, spec.port
-
-
-class UdpLink:
-    """A non-blocking UDP socket with seeded packet loss both ways."""
-
-    def __init__(self, connection: str, packet_loss: float = 0.0, seed: int = 0):
-        if not 0.0 <= packet_loss < 1.0:
-            raise InputError(f"packet loss must be in [0, 1), got {packet_loss}")
-        spec = parse_udp_connection(connection)
-        self.kind, port = spec.kind, spec.port
-        self.loss = packet_loss
-        self.rng = np.random.default_rng([seed, 0x1055])
-        host = resolve_ipv4(spec, connection)
-        # no SO_REUSEADDR: on Linux it would let two listeners share a UDP port without an error
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            if self.kind == "udpin":
-                self.sock.bind((host, port))
-                self.peer = None
-            else:
-                loopback = host.startswith("127.")
-                self.sock.bind(("127.0.0.1" if loopback else "", 0))
-                self.peer = (host, port)
-        except OSError as exc:
-            self.sock.close()
-            raise bind_error(exc, connection, host, port) from None
-        self.sock.setblocking(False)
-        self.sent = self.dropped_out = self.received = self.dropped_in = 0
-
-    def send(self, data: bytes) -> None:
-        if self.peer is None:
-            return
-        if self.loss and self.rng.random() < self.loss:
-            self.dropped_out += 1
-            return
-        try:
-            self.sock.sendto(data, self.peer)
-            self.sent += 1
-        except OSError:  # nobody listening (ECONNREFUSED) or buffer full: like a lossy radio
-            pass
-
-    def receive(self) -> list[bytes]:
-        out = []
-        while True:
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError:  # ECONNREFUSED from an earlier send: ignore
-                continue
-            if self.loss and self.rng.random() < self.loss:
-                self.dropped_in += 1
-                continue
-            self.received += 1
-            if self.kind == "udpin":
-                self.peer = addr
-            out.append(data)
-        return out
-
-    def close(self) -> None:
-        self.sock.close()
-
-
-class _Writer:
-    def __init__(self, link: UdpLink):
-        self.link = link
-
-    def write(self, data: bytes) -> None:
-        self.link.send(bytes(data))
-
-
-@dataclass
-class _Param:
-    name: str
-    field: str          # SimSpec field
-    scale: float        # parameter value = field value * scale
-    ptype: int = M.MAV_PARAM_TYPE_REAL32
-
-
-PARAMS = [
-    _Param("WPNAV_SPEED", "wpnav_speed_mps", 100.0), _Param("WPNAV_SPEED_UP", "wpnav_speed_up_mps", 100.0),
-    _Param("WPNAV_SPEED_DN", "wpnav_speed_dn_mps", 100.0), _Param("WPNAV_ACCEL", "wpnav_accel_mps2", 100.0),
-    _Param("WPNAV_RADIUS", "wpnav_radius_m", 100.0), _Param("ANGLE_MAX", "angle_max_deg", 100.0),
-    _Param("RTL_ALT", "rtl_alt_m", 100.0), _Param("RTL_LOIT_TIME", "rtl_loiter_s", 1000.0),
-    _Param("LAND_SPEED", "land_speed_mps", 100.0), _Param("LAND_ALT_LOW", "land_alt_low_m", 100.0),
-    _Param("DISARM_DELAY", "disarm_delay_s", 1.0, M.MAV_PARAM_TYPE_INT8),
-    _Param("FS_GCS_ENABLE", "fs_gcs_enable", 1.0, M.MAV_PARAM_TYPE_INT8),
-    _Param("FS_GCS_TIMEOUT", "fs_gcs_timeout_s", 1.0),
-    _Param("WP_YAW_BEHAVIOR", "wp_yaw_behavior", 1.0, M.MAV_PARAM_TYPE_INT8),
-    _Param("PLND_ENABLED", "precland_enabled", 1.0, M.MAV_PARAM_TYPE_INT8),
-    _Param("ATC_SLEW_YAW", "yaw_rate_deg_s", 100.0),
-]
-#: ArduCopter parameters beyond SimSpec (sim.copter_params.CopterParams), all REAL32 here
-COPTER_PARAMS = {name: (fieldname, scale) for name, (fieldname, scale) in PARAM_TABLE.items()}
-_FIXED_PARAMS = {"SYSID_THISMAV": (None, M.MAV_PARAM_TYPE_UINT8), "PLND_TYPE": (1.0, M.MAV_PARAM_TYPE_INT8),
-                 "ARMING_CHECK": (1.0, M.MAV_PARAM_TYPE_INT32), "FRAME_CLASS": (1.0, M.MAV_PARAM_TYPE_INT8),
-                 "FRAME_TYPE": (1.0, M.MAV_PARAM_TYPE_INT8)}
 
 
 class MavlinkEndpoint:
@@ -189,8 +79,8 @@ class MavlinkEndpoint:
         self.next_due: dict[int, float] = {}
         self.gcs_sysid = 255
         self.gcs_compid = 190
-        self._upload: dict | None = None
-        self._last_upload_done: dict | None = None
+        self.missions = MissionProtocol(self)
+        self.params = ParamProtocol(self)
         self.bad_messages = 0
         self.last_error = ""
         self.errors: deque = deque(maxlen=20)     # the last handler errors, for debugging
@@ -213,7 +103,7 @@ class MavlinkEndpoint:
                     self.bad_messages += 1
                     self.last_error = f"{msg.get_type()}: {exc!r}"
                     self.errors.append(self.last_error)
-        self._mission_upload_timeouts()
+        self.missions.upload_timeouts()
         self._events()
         self._streams()
 
@@ -255,94 +145,7 @@ class MavlinkEndpoint:
 
     def send_message(self, msgid: int) -> bool:
         """Send one message by id now; False if this vehicle does not have it."""
-        ap = self.ap
-        s = ap.dyn.state
-        tb = self._time_boot_ms()
-        mav = self.mav
-        if msgid == M.MAVLINK_MSG_ID_HEARTBEAT:
-            base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
-            if ap.mode in (CopterMode.AUTO, CopterMode.GUIDED, CopterMode.LOITER, CopterMode.RTL,
-                           CopterMode.POSHOLD, CopterMode.BRAKE):
-                base |= M.MAV_MODE_FLAG_GUIDED_ENABLED
-            if ap.armed:
-                base |= M.MAV_MODE_FLAG_SAFETY_ARMED
-            state = M.MAV_STATE_CRITICAL if ap.failsafe_gcs else (
-                M.MAV_STATE_STANDBY if ap.landed else M.MAV_STATE_ACTIVE)
-            mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_ARDUPILOTMEGA, base, ap.custom_mode, state)
-        elif msgid == M.MAVLINK_MSG_ID_SYS_STATUS:
-            health = proto.sys_status_health(ap.booted, ap.ekf_ready, ap.arming_problem() is None or ap.armed)
-            sensors = proto.SYS_STATUS_SENSORS
-            mav.sys_status_send(sensors, sensors, health, 200, 12600, 1000 if ap.armed else 0, 95,
-                                0, 0, 0, 0, 0, 0)
-        elif msgid == M.MAVLINK_MSG_ID_GPS_RAW_INT:
-            fix = M.GPS_FIX_TYPE_3D_FIX if ap.booted else M.GPS_FIX_TYPE_NO_FIX
-            lat, lon, alt = ap.geodetic(ap.est_p_ned)
-            v = s.v_ned_mps
-            cog = proto.rad_to_cdeg(math.atan2(v[1], v[0])) if math.hypot(v[0], v[1]) > 0.2 else 0
-            ok = ap.booted
-            mav.gps_raw_int_send(int(ap.time_s * 1e6), fix, proto.deg_to_e7(lat) if ok else 0,
-                                 proto.deg_to_e7(lon) if ok else 0, proto.m_to_mm(alt) if ok else 0,
-                                 121 if ok else 9999, 200 if ok else 9999,
-                                 proto.mps_to_cmps(math.hypot(v[0], v[1])), cog, 10 if ok else 0)
-        elif msgid == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-            lat, lon, alt = ap.geodetic(ap.est_p_ned)
-            v = s.v_ned_mps
-            mav.global_position_int_send(tb, proto.deg_to_e7(lat), proto.deg_to_e7(lon), proto.m_to_mm(alt),
-                                         proto.m_to_mm(ap.height_above_home_m()), *(proto.mps_to_cmps(x) for x in v),
-                                         proto.rad_to_cdeg(ap.yaw_rad))
-        elif msgid == M.MAVLINK_MSG_ID_ATTITUDE:
-            roll, pitch, yaw = frames.attitude_from_R_ned_body(s.R_ned_body)
-            w = s.w_body_rps
-            mav.attitude_send(tb, roll, pitch, yaw, w[0], w[1], w[2])
-        elif msgid == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            p, v = ap.est_p_ned, s.v_ned_mps
-            mav.local_position_ned_send(tb, p[0], p[1], p[2], v[0], v[1], v[2])
-        elif msgid == M.MAVLINK_MSG_ID_VFR_HUD:
-            v = s.v_ned_mps
-            thr = int(round(100 * float(ap.dyn.motor_n.sum()) / (4 * ap.spec.quad.max_thrust_per_motor_n)))
-            _, _, alt = ap.geodetic(ap.est_p_ned)
-            mav.vfr_hud_send(math.hypot(v[0] - ap.dyn.air_ned[0], v[1] - ap.dyn.air_ned[1]), math.hypot(v[0], v[1]),
-                             int(round(math.degrees(ap.yaw_rad) % 360)) % 360, thr, alt, -v[2])
-        elif msgid == M.MAVLINK_MSG_ID_HOME_POSITION:
-            if not ap.home_set:
-                return True
-            h = ap.home_ned
-            mav.home_position_send(proto.deg_to_e7(ap.home_lat_deg), proto.deg_to_e7(ap.home_lon_deg),
-                                   proto.m_to_mm(ap.home_alt_m), h[0], h[1], h[2], [1.0, 0.0, 0.0, 0.0],
-                                   0.0, 0.0, 0.0, int(ap.time_s * 1e6))
-        elif msgid == M.MAVLINK_MSG_ID_MISSION_CURRENT:
-            total = max(len(ap.mission) - 1, 0)
-            state = M.MISSION_STATE_NO_MISSION if total == 0 else (
-                M.MISSION_STATE_COMPLETE if ap.mission_done else (
-                    M.MISSION_STATE_ACTIVE if ap.mode == CopterMode.AUTO else M.MISSION_STATE_NOT_STARTED))
-            mav.mission_current_send(ap.mission_current, total, state, 1 if ap.mode == CopterMode.AUTO else 0)
-        elif msgid == M.MAVLINK_MSG_ID_EKF_STATUS_REPORT:
-            if ap.ekf_ready:
-                flags = proto.EKF_NAV_FLAGS
-                var = 0.05
-            else:
-                flags = proto.EKF_NO_GPS_FLAGS
-                if ap.booted:
-                    flags |= M.EKF_PRED_POS_HORIZ_REL | M.EKF_PRED_POS_HORIZ_ABS
-                var = 0.8
-            mav.ekf_status_report_send(flags, var, var, 0.02, 0.02, 0.0)
-        elif msgid == M.MAVLINK_MSG_ID_SYSTEM_TIME:
-            mav.system_time_send(int(time.time() * 1e6) if ap.booted else 0, tb)
-        elif msgid == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
-            landed = M.MAV_LANDED_STATE_ON_GROUND if ap.landed else M.MAV_LANDED_STATE_IN_AIR
-            mav.extended_sys_state_send(M.MAV_VTOL_STATE_UNDEFINED, landed)
-        elif msgid == M.MAVLINK_MSG_ID_RC_CHANNELS:
-            count, values = ap.rc.channels(ap.time_s)
-            mav.rc_channels_send(tb, count, *values, 0)   # no receiver: rssi 0
-        elif msgid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            caps = (M.MAV_PROTOCOL_CAPABILITY_MISSION_INT | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                    | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-                    | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT)
-            mav.autopilot_version_send(caps, (4 << 24) | (5 << 16) | (7 << 8) | 255, 0, 0, 0,
-                                       [0] * 8, [0] * 8, [0] * 8, 0, 0, 0)
-        else:
-            return False
-        return True
+        return send_telemetry(self.mav, self.ap, msgid)
 
     def _ack(self, command: int, result: int) -> None:
         self.mav.command_ack_send(command, result, 0, 0, self.gcs_sysid, self.gcs_compid)
@@ -378,11 +181,11 @@ class MavlinkEndpoint:
             ap.rc_override(msg.get_srcSystem(), [getattr(msg, f"chan{i}_raw", 0) for i in range(1, 19)])
         elif t in ("MISSION_COUNT", "MISSION_ITEM", "MISSION_ITEM_INT", "MISSION_REQUEST_LIST", "MISSION_REQUEST",
                    "MISSION_REQUEST_INT", "MISSION_CLEAR_ALL", "MISSION_SET_CURRENT", "MISSION_ACK"):
-            self._mission(msg, t)
+            self.missions.handle(msg, t)
         elif t == "REQUEST_DATA_STREAM":
             self._request_data_stream(msg)
         elif t in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
-            self._param(msg, t)
+            self.params.handle(msg, t)
 
     def _set_mode_message(self, msg) -> None:
         """SET_MODE (GCS_MAVLINK::handle_set_mode -> _set_mode_common): needs the custom-mode flag."""
@@ -583,160 +386,6 @@ class MavlinkEndpoint:
                 return
         self._guided_target(use, pos, vel, msg)
 
-    # ------------------------------------------------------------------ mission protocol
-    def _send_item(self, seq: int, as_int: bool) -> None:
-        ap = self.ap
-        item = ap.home_item() if seq == 0 else ap.mission[seq]
-        current = 1 if seq == ap.mission_current else 0
-        if as_int:
-            proto.send_mission_item_int(self.mav, self.gcs_sysid, self.gcs_compid, item, current)
-        else:
-            self.mav.mission_item_send(self.gcs_sysid, self.gcs_compid, seq, item.frame, item.command, current,
-                                       item.autocontinue, item.param1, item.param2, item.param3, item.param4,
-                                       item.lat_deg, item.lon_deg, item.alt_m, M.MAV_MISSION_TYPE_MISSION)
-
-    def _mission_ack(self, result: int, mission_type: int = M.MAV_MISSION_TYPE_MISSION) -> None:
-        self.mav.mission_ack_send(self.gcs_sysid, self.gcs_compid, result, mission_type)
-
-    def _request_item(self, seq: int) -> None:
-        self.mav.mission_request_int_send(self.gcs_sysid, self.gcs_compid, seq, M.MAV_MISSION_TYPE_MISSION)
-        if self._upload is not None:
-            self._upload["sent_t"] = self.ap.time_s
-
-    def _mission(self, msg, t: str) -> None:
-        ap = self.ap
-        mtype = getattr(msg, "mission_type", M.MAV_MISSION_TYPE_MISSION)
-        if t != "MISSION_ACK" and mtype != M.MAV_MISSION_TYPE_MISSION:
-            self._mission_ack(M.MAV_MISSION_UNSUPPORTED, mtype)
-            return
-        if t == "MISSION_COUNT":
-            if msg.count == 0:
-                ap.set_mission([ap.home_item()])
-                self._upload = None
-                self._mission_ack(M.MAV_MISSION_ACCEPTED)
-            elif msg.count > MAX_MISSION_ITEMS:
-                self._mission_ack(M.MAV_MISSION_NO_SPACE)
-            else:
-                self._upload = {"count": msg.count, "items": [], "progress_t": self.ap.time_s}
-                self._last_upload_done = None
-                self._request_item(0)
-        elif t in ("MISSION_ITEM", "MISSION_ITEM_INT"):
-            up = self._upload
-            if up is None:
-                done = self._last_upload_done
-                if done is not None and msg.seq == done["count"] - 1:
-                    self._mission_ack(M.MAV_MISSION_ACCEPTED)   # our ACK was lost: say it again
-                return
-            nxt = len(up["items"])
-            if msg.seq != nxt:
-                self._request_item(nxt)
-                return
-            item = MissionItem.from_message(msg)
-            result = check_mission_item(item)
-            if result != M.MAV_MISSION_ACCEPTED:
-                self._upload = None
-                self._mission_ack(result)
-                ap.text(f"Mission item {item.seq} rejected", M.MAV_SEVERITY_WARNING)
-                return
-            up["items"].append(item)
-            up["progress_t"] = self.ap.time_s
-            if len(up["items"]) == up["count"]:
-                ap.set_mission(up["items"])
-                self._upload = None
-                self._last_upload_done = {"count": up["count"]}
-                self._mission_ack(M.MAV_MISSION_ACCEPTED)
-                ap.text(f"Flight plan received: {up['count'] - 1} items")
-            else:
-                self._request_item(len(up["items"]))
-        elif t == "MISSION_REQUEST_LIST":
-            self.mav.mission_count_send(self.gcs_sysid, self.gcs_compid, max(len(ap.mission), 1),
-                                        M.MAV_MISSION_TYPE_MISSION)
-        elif t in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
-            if 0 <= msg.seq < max(len(ap.mission), 1):
-                self._send_item(msg.seq, t == "MISSION_REQUEST_INT")
-            else:
-                self._mission_ack(M.MAV_MISSION_INVALID_SEQUENCE)
-        elif t == "MISSION_CLEAR_ALL":
-            ap.set_mission([ap.home_item()])
-            self._upload = None
-            self._mission_ack(M.MAV_MISSION_ACCEPTED)
-        elif t == "MISSION_SET_CURRENT":
-            if ap.set_mission_current(msg.seq):
-                self.send_message(M.MAVLINK_MSG_ID_MISSION_CURRENT)
-                ap.events.mission_current_changed = False
-            else:
-                ap.text(f"Mission: no item {msg.seq}", M.MAV_SEVERITY_WARNING)
-        # MISSION_ACK from the ground station ends a download: nothing to do
-
-    def _mission_upload_timeouts(self) -> None:
-        up = self._upload
-        if up is None:
-            return
-        now = self.ap.time_s
-        if now - up["progress_t"] > MISSION_ABANDON_S:
-            self._upload = None
-            self._mission_ack(M.MAV_MISSION_OPERATION_CANCELLED)
-            self.ap.text("Mission upload timed out", M.MAV_SEVERITY_WARNING)
-        elif now - up.get("sent_t", 0.0) > MISSION_RETRY_S:
-            self._request_item(len(up["items"]))
-
-    # ------------------------------------------------------------------ parameters
-    def _param_list(self) -> list[tuple[str, float, int]]:
-        spec = self.ap.spec
-        out = [(p.name, float(getattr(spec, p.field)) * p.scale, p.ptype) for p in PARAMS]
-        for name, (value, ptype) in _FIXED_PARAMS.items():
-            out.append((name, float(self.sysid if value is None else value), ptype))
-        for name, (fieldname, scale) in COPTER_PARAMS.items():
-            out.append((name, float(getattr(self.ap.params, fieldname)) * scale, M.MAV_PARAM_TYPE_REAL32))
-        return sorted(out)
-
-    def _send_param(self, index: int, plist: list) -> None:
-        name, value, ptype = plist[index]
-        self.mav.param_value_send(name.encode(), value, ptype, len(plist), index)
-
-    def _param(self, msg, t: str) -> None:
-        plist = self._param_list()
-        names = [p[0] for p in plist]
-        if t == "PARAM_REQUEST_LIST":
-            for i in range(len(plist)):
-                self._send_param(i, plist)
-            return
-        pid = msg.param_id.decode(errors="replace") if isinstance(msg.param_id, bytes) else str(msg.param_id)
-        pid = pid.rstrip("\x00")
-        if t == "PARAM_REQUEST_READ":
-            if msg.param_index >= 0:
-                if msg.param_index < len(plist):
-                    self._send_param(msg.param_index, plist)
-            elif pid in names:
-                self._send_param(names.index(pid), plist)
-            return
-        # PARAM_SET: validated by the schema; a rejected value answers with the old one
-        if pid in COPTER_PARAMS and math.isfinite(msg.param_value):
-            fieldname, scale = COPTER_PARAMS[pid]
-            lo, hi = PARAM_RANGES[fieldname]
-            value = msg.param_value / scale
-            if lo <= value <= hi:
-                setattr(self.ap.params, fieldname, type(getattr(self.ap.params, fieldname))(value))
-            else:
-                self.ap.text(f"Param {pid}: value out of range", M.MAV_SEVERITY_WARNING)
-        spec_param = next((p for p in PARAMS if p.name == pid), None)
-        if spec_param is not None and math.isfinite(msg.param_value):
-            field = type(self.ap.spec).model_fields[spec_param.field]
-            value = msg.param_value / spec_param.scale
-            if field.annotation is bool:
-                value = bool(round(value))
-            elif spec_param.ptype != M.MAV_PARAM_TYPE_REAL32:
-                value = int(round(value))
-            try:
-                setattr(self.ap.spec, spec_param.field, value)
-                if spec_param.field == "wpnav_speed_mps":
-                    self.ap.set_speed_xy(float(value))
-            except Exception:  # noqa: BLE001 - pydantic ValidationError: out of range
-                self.ap.text(f"Param {pid}: value out of range", M.MAV_SEVERITY_WARNING)
-        plist = self._param_list()
-        names = [p[0] for p in plist]
-        if pid in names:
-            self._send_param(names.index(pid), plist)
 
 
 __all__ = ["MavlinkEndpoint", "UdpLink", "parse_connection"]
