@@ -15,8 +15,8 @@ from markercli.errors import ConfigError, InputError
 def fly(
     ctx: typer.Context,
     sitl: Annotated[Optional[str], typer.Option("--sitl", metavar="CONNECTION",
-        help="Fly this vehicle instead of the embedded simulator: any pymavlink connection string "
-             "(udp:127.0.0.1:14550, udpin:..., udpout:..., tcp:host:port, /dev/ttyUSB0).")] = None,
+        help="Fly this vehicle instead of the embedded simulator: udpin:HOST:PORT (udp: the same), "
+             "udpout:HOST:PORT, tcp:HOST:PORT, /dev/ttyUSB0[,BAUD] or serial:DEVICE[:BAUD] (57600 by default).")] = None,
     mission: Annotated[Optional[Path], typer.Option("--mission", help="mission.yaml (default: ./mission.yaml or the thesis defaults).", dir_okay=False)] = None,
     world: Annotated[Optional[Path], typer.Option("--world", help="Simulator world (default: ./world.yaml or the shipped thesis scenario).", dir_okay=False)] = None,
     camera: Annotated[Optional[Path], typer.Option("--camera", help="Camera calibration; default in the simulator: its own camera model.", dir_okay=False)] = None,
