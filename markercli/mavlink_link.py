@@ -88,6 +88,9 @@ class Telemetry:
 class VehicleLink(CommandsMixin, MissionTransferMixin):
     """A MAVLink connection to one vehicle (the first autopilot that sends a HEARTBEAT).
 
+    (Just over 300 lines: the connection, its clock and the telemetry accessors stay together;
+    commands and the mission protocol are the mixins.)
+
     connection: see :mod:`markercli.mavlink.connections` (``udpin:0.0.0.0:14550``,
     ``udpout:host:port``, ``udp:`` (= udpin), ``tcp:host:port``, ``/dev/ttyUSB0,57600``,
     ``serial:/dev/ttyACM0:115200``); baud: for a serial device that names none. tlog_path: write a MAVLink telemetry log (both directions, the

@@ -33,21 +33,22 @@ Positions are local NED metres relative to the world's home (the EKF origin); he
 from __future__ import annotations
 
 import math
-from collections import deque
-from dataclasses import dataclass, field
-from enum import Enum, auto
 
 import numpy as np
 
 from markercli import frames, geodesy
 from markercli.config import WorldConfig
-from markercli.mavlink.protocol import (FORCE_MAGIC, PILOT_THROTTLE_MODES, CopterMode, MissionItem,
+from markercli.mavlink.protocol import (FORCE_MAGIC, CopterMode, MissionItem,
                                         mavlink)
-from sim.auto_mission import AutoMission, check_mission_item
+from sim.ap_types import (GUIDED_VEL_TIMEOUT_S, PRECLAND_TIMEOUT_S, Events, GuidedKind, GuidedState,  # noqa: F401
+                          PrecLandTarget, RtlState, TakeoffState, hover_fraction)
+from sim.auto_mission import AutoMission, check_mission_item  # noqa: F401  (re-exported)
+from sim.autopilot_steps import AutopilotSteps
 from sim.control import FlightController
 from sim.copter_params import CopterParams
 from sim.dynamics import QuadDynamics
 from sim.rc import RcInput, pilot_climb_rate_mps, throttle_control
+from sim.yaw import YawControl
 
 SIMULATED_MODES = frozenset({CopterMode.STABILIZE, CopterMode.ALT_HOLD, CopterMode.AUTO, CopterMode.GUIDED,
                              CopterMode.LOITER, CopterMode.RTL, CopterMode.LAND, CopterMode.POSHOLD,
@@ -65,76 +66,7 @@ GUIDED_LIKE = frozenset({CopterMode.AUTO, CopterMode.GUIDED, CopterMode.LOITER, 
 #: kept for callers that index by name
 MODES: dict[str, int] = {m.name: int(m) for m in SIMULATED_MODES}
 MODE_NAMES: dict[int, str] = {int(m): m.name for m in SIMULATED_MODES}
-GUIDED_VEL_TIMEOUT_S = 3.0
-PRECLAND_TIMEOUT_S = 1.0
 WPNAV_YAW_DIST_MIN_M = 2.0
-IDLE_THRUST_FRACTION = 0.08   # MOT_SPIN_ARM-like: spinning when armed on the ground
-
-
-class YawMode(Enum):
-    HOLD = auto()     # keep the heading target
-    FIXED = auto()    # turn by `remaining` (CONDITION_YAW)
-    LOOK = auto()     # face a bearing (WP_YAW_BEHAVIOR 1, 2)
-    COURSE = auto()   # face along the course flown (WP_YAW_BEHAVIOR 3)
-    RATE = auto()     # turn at a rate (SET_POSITION_TARGET yaw_rate)
-
-
-class GuidedKind(Enum):
-    POSITION = auto()
-    VELOCITY = auto()
-    VELOCITY_STOPPED = auto()
-    TAKEOFF = auto()
-
-
-class RtlState(Enum):
-    STARTING = auto()
-    CLIMB = auto()
-    RETURN = auto()
-    LOITER = auto()
-    LAND = auto()
-
-
-@dataclass
-class YawState:
-    """Heading target (rad, clockwise from north) and how it moves."""
-
-    target: float = 0.0
-    mode: YawMode = YawMode.HOLD
-    remaining: float = 0.0      # FIXED: what is left to turn (signed, rad)
-    rate: float = math.radians(60.0)
-    rate_cmd: float = 0.0       # RATE: rad/s
-    rate_until: float = 0.0
-    look: float = 0.0           # LOOK: the bearing to face (rad)
-
-
-@dataclass
-class GuidedState:
-    kind: GuidedKind = GuidedKind.POSITION
-    until: float = 0.0          # VELOCITY: when the target lapses
-
-
-@dataclass
-class TakeoffState:
-    """A take-off in progress: spool-up until `climb_at`, then the climb to `alt_m` above home."""
-
-    alt_m: float
-    climb_at: float
-
-
-@dataclass
-class PrecLandTarget:
-    xy: np.ndarray
-    t: float
-
-
-@dataclass
-class Events:
-    """What happened since the endpoint last looked (it drains these)."""
-
-    statustext: deque = field(default_factory=deque)          # (severity, text)
-    reached: deque = field(default_factory=deque)              # mission seq
-    home_changed: bool = False
-    mission_current_changed: bool = False
 
 
 class ReturnToLaunch:
@@ -175,7 +107,7 @@ class ReturnToLaunch:
             ap.land_step(home[:2])
 
 
-class Autopilot:
+class Autopilot(AutopilotSteps):
     """The vehicle's brain: modes, commands, mission, estimates, failsafes.
 
     Call :meth:`physics_step` once per physics step; it runs the outer loops every
@@ -208,7 +140,7 @@ class Autopilot:
         self.home_lon_deg = world.home.lon_deg
         self.home_alt_m = world.home.alt_m
         self.home_ned = np.zeros(3)     # home in the local frame (EKF origin = world home)
-        self.yaw = YawState(target=math.radians(world.home.heading_deg), rate=math.radians(self.spec.yaw_rate_deg_s))
+        self.yaw = YawControl(self.spec, math.radians(world.home.heading_deg))
         # GPS error (first-order Gauss-Markov, horizontal), the EKF follows GPS
         self.gps_err = np.zeros(3)
         self._gps_tau_s = 30.0
@@ -367,7 +299,7 @@ class Autopilot:
                 self.fc.ref.set_velocity(np.array([v[0], v[1], 0.0]))
             else:
                 self.fc.ref.set_destination(self.stopping_point(p, v))
-            self.yaw.mode, self.yaw.target = YawMode.HOLD, self.yaw_rad
+            self.yaw.hold(self.yaw_rad)
         if mode == CopterMode.GUIDED:
             self.guided = GuidedState()
         elif mode == CopterMode.AUTO:
@@ -411,7 +343,7 @@ class Autopilot:
             self.set_home_here()
         self.fc.pos.reset()
         self.fc.ref.reset(self.est_p_ned)
-        self.yaw.mode, self.yaw.target = YawMode.HOLD, self.yaw_rad
+        self.yaw.hold(self.yaw_rad)
         self.text("Arming motors")
         return mavlink.MAV_RESULT_ACCEPTED
 
@@ -465,34 +397,16 @@ class Autopilot:
         self.fc.ref.reset(p)
         self.fc.ref.set_destination(np.array([p[0], p[1], self.home_ned[2] - t.alt_m]))
 
-    # ------------------------------------------------------------------ yaw
+    # ------------------------------------------------------------------ yaw (sim.yaw.YawControl)
     def condition_yaw(self, angle_deg: float, rate_deg_s: float, direction: float, relative: float) -> int:
         """MAV_CMD_CONDITION_YAW like ArduCopter's auto_yaw.set_fixed_yaw."""
-        if not (math.isfinite(angle_deg) and 0.0 <= angle_deg <= 360.0) or relative not in (0.0, 1.0):
-            return mavlink.MAV_RESULT_FAILED
-        if not math.isfinite(rate_deg_s) or rate_deg_s < 0 or not math.isfinite(direction):
-            return mavlink.MAV_RESULT_FAILED
-        self.fixed_yaw(math.radians(angle_deg), math.radians(rate_deg_s), int(np.sign(direction)), bool(relative))
-        return mavlink.MAV_RESULT_ACCEPTED
+        return self.yaw.condition_yaw(angle_deg, rate_deg_s, direction, relative)
 
     def fixed_yaw(self, angle_rad: float, rate_rad_s: float, direction: int, relative: bool) -> None:
-        if relative:
-            offset = angle_rad * (-1.0 if direction < 0 else 1.0)
-        else:
-            offset = frames.wrap_pi(angle_rad - self.yaw.target)
-            if direction < 0 and offset > 0:
-                offset -= 2 * math.pi
-            elif direction > 0 and offset < 0:
-                offset += 2 * math.pi
-        self.yaw.mode = YawMode.FIXED
-        self.yaw.remaining = offset
-        self.yaw.rate = rate_rad_s if rate_rad_s > 0 else math.radians(self.spec.yaw_rate_deg_s)
+        self.yaw.fixed(angle_rad, rate_rad_s, direction, relative)
 
     def look_at(self, bearing_rad: float) -> None:
-        """WP_YAW_BEHAVIOR: 1/2 face the next waypoint, 3 face along the course flown."""
-        self.yaw.mode = YawMode.COURSE if self.spec.wp_yaw_behavior == 3 else YawMode.LOOK
-        self.yaw.look = bearing_rad
-        self.yaw.rate = math.radians(self.spec.yaw_rate_deg_s)
+        self.yaw.look_at(bearing_rad)
 
     # ------------------------------------------------------------------ GUIDED targets
     def guided_target(self, p_ned: np.ndarray | None, v_ned: np.ndarray | None,
@@ -520,17 +434,8 @@ class Autopilot:
                 return False
             self.fc.ref.set_velocity(v_ned)
             self.guided = GuidedState(GuidedKind.VELOCITY, self.time_s + GUIDED_VEL_TIMEOUT_S)
-        self._target_yaw(yaw_rad, yaw_rate, yaw_relative)
+        self.yaw.from_target(yaw_rad, yaw_rate, yaw_relative, self.yaw_rad, self.time_s)
         return True
-
-    def _target_yaw(self, yaw_rad: float | None, yaw_rate: float | None, relative: bool) -> None:
-        if yaw_rad is not None and math.isfinite(yaw_rad):
-            target = self.yaw_rad + yaw_rad if relative else yaw_rad
-            self.fixed_yaw(frames.wrap_pi(target) % (2 * math.pi), 0.0, 0, False)
-        elif yaw_rate is not None and math.isfinite(yaw_rate):
-            lim = math.radians(self.spec.yaw_rate_deg_s)
-            self.yaw.mode, self.yaw.rate_cmd = YawMode.RATE, min(max(yaw_rate, -lim), lim)
-            self.yaw.rate_until = self.time_s + GUIDED_VEL_TIMEOUT_S
 
     def reject_guided_target(self) -> None:
         """A malformed or unsupported SET_POSITION_TARGET in GUIDED: stop and hold (ModeGuided::init)."""
@@ -600,229 +505,6 @@ class Autopilot:
         else:
             pl.xy += 0.5 * (target[:2] - pl.xy)
             pl.t = self.time_s
-
-    # ------------------------------------------------------------------ stepping
-    def physics_step(self) -> None:
-        """One physics step: outer loops when due, then the rate loop and the rigid body."""
-        if self.steps % self.outer_every == 0:
-            self._outer(self.outer_dt)
-        self.steps += 1
-        s = self.dyn.state
-        idle = IDLE_THRUST_FRACTION * self.spec.quad.max_thrust_per_motor_n
-        if not self.armed:
-            motors = np.zeros(4)
-        elif self.landed:
-            motors = np.full(4, idle + (self.dyn.hover_thrust_n() / 4 - idle) * self._spool_fraction())
-        else:
-            thrust, torque = self.fc.body_command(s.R_ned_body, s.w_body_rps)
-            motors = self.dyn.mix(thrust, torque)
-        self.dyn.step(motors)
-
-    def _spool_fraction(self) -> float:
-        """0 at ground idle .. 1 at hover thrust, during a take-off's spool-up and throttle ramp."""
-        t = self.takeoff_state
-        if t is None:
-            return 0.0
-        ramp = self.params.mot_spool_time_s + hover_fraction(self.dyn) * self.params.tkoff_slew_time_s
-        return min(max(1.0 - (t.climb_at - self.time_s) / max(ramp, 1e-6), 0.0), 0.95)
-
-    def _outer(self, dt: float) -> None:
-        self._update_gps(dt)
-        if not self._booted_msg and self.booted:
-            self._booted_msg = True
-            self.set_home_here()
-            self.text("GPS 1: detected as u-blox, 3D fix")
-            self.text("EKF3 IMU0 initialised")
-        if not self._ekf_msg and self.ekf_ready:
-            self._ekf_msg = True
-            self.text("EKF3 IMU0 is using GPS")
-        p, v = self.est_p_ned, self.est_v_ned
-        if not self.armed:
-            self.fc.ref.reset(p)
-            self.yaw.target = self.yaw_rad
-            self.yaw.mode = YawMode.HOLD
-            return
-        self._failsafes()
-        if self.takeoff_state is not None and self.landed and not self.taking_off:
-            self._lift_off()
-        self._run_mode(dt, p, v)
-        self._update_yaw(dt)
-        if self.mode == CopterMode.STABILIZE:
-            self.fc.level(self.yaw.target, 0.0)
-        else:
-            self.fc.update_position(dt, p, v, self.yaw.target, self._yaw_rate_ff(),
-                                    hold_xy=self.mode != CopterMode.ALT_HOLD)
-        self._land_detector(dt)
-        self._auto_disarm()
-
-    def _update_gps(self, dt: float) -> None:
-        sigma = self.world.gps_noise_m
-        if sigma <= 0:
-            return
-        phi = math.exp(-dt / self._gps_tau_s)
-        w = sigma * math.sqrt(1 - phi * phi) * self.rng.standard_normal(2)
-        self.gps_err[:2] = phi * self.gps_err[:2] + w
-
-    def _yaw_rate_ff(self) -> float:
-        y = self.yaw
-        if y.mode == YawMode.FIXED and abs(y.remaining) > 1e-3:
-            return math.copysign(y.rate, y.remaining)
-        if y.mode == YawMode.RATE:
-            return y.rate_cmd
-        return 0.0
-
-    def _update_yaw(self, dt: float) -> None:
-        y = self.yaw
-        if self.landed:
-            y.target = self.yaw_rad
-            return
-        if y.mode == YawMode.FIXED and y.remaining != 0.0:
-            step = math.copysign(min(abs(y.remaining), y.rate * dt), y.remaining)
-            y.target = frames.wrap_pi(y.target + step)
-            y.remaining -= step
-            if abs(y.remaining) < 1e-9:
-                y.remaining = 0.0
-        elif y.mode in (YawMode.LOOK, YawMode.COURSE):
-            # turn toward the leg's bearing (or the course, when moving) at the yaw slew rate
-            v = self.fc.ref.v
-            if y.mode == YawMode.COURSE and math.hypot(v[0], v[1]) > 1.0:
-                y.look = math.atan2(v[1], v[0])
-            err = frames.wrap_pi(y.look - y.target)
-            y.target = frames.wrap_pi(y.target + math.copysign(min(abs(err), y.rate * dt), err))
-        elif y.mode == YawMode.RATE:
-            if self.time_s > y.rate_until:
-                y.mode = YawMode.HOLD
-            else:
-                y.target = frames.wrap_pi(y.target + y.rate_cmd * dt)
-
-    def _failsafes(self) -> None:
-        if self.spec.fs_gcs_enable and self._last_gcs_hb is not None and not self.failsafe_gcs:
-            if self.time_s - self._last_gcs_hb > self.spec.fs_gcs_timeout_s:
-                self.failsafe_gcs = True
-                self.text("GCS Failsafe", mavlink.MAV_SEVERITY_CRITICAL)
-                if self.landed:
-                    self.disarm(force=True, reason="GCS failsafe")
-                elif self.mode not in (CopterMode.RTL, CopterMode.LAND):
-                    self._enter(CopterMode.RTL)
-        elif self.failsafe_gcs and self._last_gcs_hb is not None and \
-                self.time_s - self._last_gcs_hb < self.spec.fs_gcs_timeout_s:
-            self.failsafe_gcs = False
-            self.text("GCS Failsafe Cleared")
-
-    def _land_detector(self, dt: float) -> None:
-        """Copter::update_land_detector (ArduCopter/land_detector.cpp): descending, on the
-        ground and still for LAND_DETECTOR_TRIGGER_SEC."""
-        if self.landed:
-            return
-        s = self.dyn.state
-        if self._commanding_descent() and self.dyn.on_ground() and float(np.linalg.norm(s.v_ned_mps)) < 0.3:
-            self._landed_timer += dt
-            if self._landed_timer >= self.params.land_detector_trigger_s:
-                self.landed = True
-                self.takeoff_state = None
-                landing_mode = self.mode in (CopterMode.LAND, CopterMode.RTL, CopterMode.AUTO)
-                self.text("Land complete" if landing_mode else "Landed")
-        else:
-            self._landed_timer = 0.0
-
-    def _commanding_descent(self) -> bool:
-        if self.mode == CopterMode.STABILIZE:
-            return True
-        r = self.fc.ref
-        if r.vz_cmd is not None:
-            return r.vz_cmd > 0
-        return (r.dest is None and r.vel_target[2] > 0) or (r.dest is not None and r.dest[2] >= -0.05) \
-            or self.land_xy is not None
-
-    def _auto_disarm(self) -> None:
-        if not self.armed or not self.landed or self.taking_off:
-            return
-        if self.mode == CopterMode.LAND:          # LAND disarms as soon as it is on the ground
-            self.disarm(force=True, reason="landed")
-            return
-        if self._took_off:
-            if self.mode == CopterMode.RTL or (self.mode == CopterMode.AUTO and self.auto.landing):
-                if self.mode == CopterMode.AUTO:
-                    self.auto.finish_landing()
-                self.disarm(force=True, reason="landed")
-            else:
-                # landed in GUIDED/LOITER/ALT_HOLD/...: DISARM_DELAY counts from the touch-down
-                self._took_off = False
-                self._armed_at = self.time_s
-        elif self.time_s - self._armed_at > self.spec.disarm_delay_s:
-            self.disarm(force=True, reason="auto-disarm (DISARM_DELAY)")
-
-    # ------------------------------------------------------------------ per-mode run
-    def _run_mode(self, dt: float, p: np.ndarray, v: np.ndarray) -> None:
-        m = self.mode
-        if m == CopterMode.GUIDED:
-            g = self.guided
-            if g.kind == GuidedKind.VELOCITY and self.time_s > g.until:
-                self.fc.ref.set_velocity(np.zeros(3))
-                g.kind = GuidedKind.VELOCITY_STOPPED
-        elif m == CopterMode.AUTO:
-            self.auto.run(p)
-        elif m == CopterMode.RTL:
-            self.rtl.run(p)
-        elif m == CopterMode.LAND:
-            if not self.landed:
-                self.land_step(self.land_xy)
-        elif m == CopterMode.BRAKE:
-            self._run_brake(dt)
-        elif m in PILOT_THROTTLE_MODES:
-            self._run_pilot_throttle()
-
-    def _run_brake(self, dt: float) -> None:
-        """ModeBrake::run (ArduCopter/mode_brake.cpp): zero desired velocity, height held."""
-        ref = self.fc.ref
-        if self.landed or ref.dest is not None:
-            return
-        v = ref.v * math.exp(-dt / self.params.brake_tau_s)
-        v[2] = 0.0
-        if float(np.linalg.norm(v)) < 0.02:
-            ref.set_destination(ref.p.copy())
-        else:
-            ref.set_velocity(v)
-
-    def _run_pilot_throttle(self) -> None:
-        """LOITER / POSHOLD / ALT_HOLD: the height follows the throttle stick
-        (ModeLoiter::run, ModePosHold::run, ModeAltHold::run with
-        get_pilot_desired_climb_rate); horizontally LOITER and POSHOLD hold position."""
-        if self.takeoff_state is not None and not self.landed:
-            t = self.takeoff_state    # a NAV_TAKEOFF in a pilot mode (takeoff.start): climb first
-            if self.fc.ref.reached(0.1) or self.height_above_home_m() >= t.alt_m - 0.05:
-                self.takeoff_state = None
-            return
-        if self.taking_off:
-            return
-        climb = self.pilot_climb_rate_mps()
-        if self.landed:
-            if climb > 0:
-                self.start_takeoff(self.height_above_home_m() + 1.0)
-            return
-        self.fc.ref.set_climb(-climb)
-
-    def land_step(self, xy: np.ndarray) -> None:
-        """Descend over xy (or the precision-landing target) at the landing speeds
-        (ModeLand, land_run_vertical_control: WPNAV_SPEED_DN above LAND_ALT_LOW, LAND_SPEED below)."""
-        if self.landed:
-            return
-        self.land_xy = xy
-        pl = self.precland
-        if self.spec.precland_enabled and pl is not None and self.time_s - pl.t <= PRECLAND_TIMEOUT_S:
-            xy = pl.xy
-        height = self.height_above_home_m()
-        vz = self.spec.wpnav_speed_dn_mps if height > self.spec.land_alt_low_m else self.spec.land_speed_mps
-        vxy = xy - self.fc.ref.p[:2]
-        n = float(np.linalg.norm(vxy))
-        if n > self.spec.wpnav_speed_mps:
-            vxy *= self.spec.wpnav_speed_mps / n
-        self.fc.ref.set_velocity(np.array([vxy[0], vxy[1], vz]))
-
-
-def hover_fraction(dyn: QuadDynamics) -> float:
-    """Hover throttle as a fraction of full thrust (VFR_HUD throttle)."""
-    return dyn.hover_thrust_n() / (4 * dyn.quad.max_thrust_per_motor_n)
 
 
 __all__ = ["Autopilot", "MissionItem", "MODES", "MODE_NAMES", "CopterMode", "check_mission_item", "hover_fraction",

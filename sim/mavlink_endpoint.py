@@ -63,7 +63,11 @@ DATA_STREAMS = {
 
 
 class MavlinkEndpoint:
-    """MAVLink server for one Autopilot. Call :meth:`poll` often (every outer-loop tick)."""
+    """MAVLink server for one Autopilot. Call :meth:`poll` often (every outer-loop tick).
+
+    (Just over 300 lines: the receive loop, every COMMAND_LONG/INT and the GUIDED targets;
+    telemetry, missions and parameters are in sim.telemetry / mission_protocol / param_protocol.)
+    """
 
     def __init__(self, ap: Autopilot, connection: str = "udpout:127.0.0.1:14550", packet_loss: float = 0.0,
                  seed: int = 0):

@@ -64,33 +64,7 @@ class MissionProtocol:
                 self._last_upload_done = None
                 self._request_item(0)
         elif t in ("MISSION_ITEM", "MISSION_ITEM_INT"):
-            up = self._upload
-            if up is None:
-                done = self._last_upload_done
-                if done is not None and msg.seq == done["count"] - 1:
-                    self._mission_ack(M.MAV_MISSION_ACCEPTED)   # our ACK was lost: say it again
-                return
-            nxt = len(up["items"])
-            if msg.seq != nxt:
-                self._request_item(nxt)
-                return
-            item = MissionItem.from_message(msg)
-            result = check_mission_item(item)
-            if result != M.MAV_MISSION_ACCEPTED:
-                self._upload = None
-                self._mission_ack(result)
-                ap.text(f"Mission item {item.seq} rejected", M.MAV_SEVERITY_WARNING)
-                return
-            up["items"].append(item)
-            up["progress_t"] = self.ep.ap.time_s
-            if len(up["items"]) == up["count"]:
-                ap.set_mission(up["items"])
-                self._upload = None
-                self._last_upload_done = {"count": up["count"]}
-                self._mission_ack(M.MAV_MISSION_ACCEPTED)
-                ap.text(f"Flight plan received: {up['count'] - 1} items")
-            else:
-                self._request_item(len(up["items"]))
+            self._item(msg)
         elif t == "MISSION_REQUEST_LIST":
             self.ep.mav.mission_count_send(self.ep.gcs_sysid, self.ep.gcs_compid, max(len(ap.mission), 1),
                                         M.MAV_MISSION_TYPE_MISSION)
@@ -121,4 +95,36 @@ class MissionProtocol:
             self._mission_ack(M.MAV_MISSION_OPERATION_CANCELLED)
             self.ep.ap.text("Mission upload timed out", M.MAV_SEVERITY_WARNING)
         elif now - up.get("sent_t", 0.0) > MISSION_RETRY_S:
+            self._request_item(len(up["items"]))
+
+    def _item(self, msg) -> None:
+        """One uploaded item: the next one is checked (check_mission_item) and stored, any other
+        re-requests the next; a repeated last item after the upload re-ACKs it (our ACK was lost)."""
+        ap = self.ep.ap
+        up = self._upload
+        if up is None:
+            done = self._last_upload_done
+            if done is not None and msg.seq == done["count"] - 1:
+                self._mission_ack(M.MAV_MISSION_ACCEPTED)   # our ACK was lost: say it again
+            return
+        nxt = len(up["items"])
+        if msg.seq != nxt:
+            self._request_item(nxt)
+            return
+        item = MissionItem.from_message(msg)
+        result = check_mission_item(item)
+        if result != M.MAV_MISSION_ACCEPTED:
+            self._upload = None
+            self._mission_ack(result)
+            ap.text(f"Mission item {item.seq} rejected", M.MAV_SEVERITY_WARNING)
+            return
+        up["items"].append(item)
+        up["progress_t"] = self.ep.ap.time_s
+        if len(up["items"]) == up["count"]:
+            ap.set_mission(up["items"])
+            self._upload = None
+            self._last_upload_done = {"count": up["count"]}
+            self._mission_ack(M.MAV_MISSION_ACCEPTED)
+            ap.text(f"Flight plan received: {up['count'] - 1} items")
+        else:
             self._request_item(len(up["items"]))
