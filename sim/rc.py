@@ -1,4 +1,4 @@
-"""RC input as the simulated vehicle sees it: no receiver, plus RC_CHANNELS_OVERRIDE.
+"""RC input as the simulated vehicle sees it: SITL's idle receiver, plus RC_CHANNELS_OVERRIDE.
 
 ArduCopter (libraries/GCS_MAVLink/GCS_Common.cpp, GCS_MAVLINK::handle_rc_channels_override):
 only the ground station whose system id is SYSID_MYGCS (255) may override; channels 1-8 take
@@ -6,8 +6,10 @@ any value but UINT16_MAX (0 releases the channel), channels 9-18 ignore 0 and UI
 release on UINT16_MAX - 1. An override lapses RC_OVERRIDE_TIME (3 s) after it was last set
 (libraries/RC_Channel/RC_Channels.cpp).
 
-With no receiver and no override every channel reads 0; the throttle then counts as low
-(Copter::get_pilot_desired_climb_rate clamps it to 0), as SITL's RC3 = 1000 does.
+Without overrides the channels read what ArduCopter SITL's simulated receiver gives a ground
+station that flies no sticks (measured on SITL, master 90700977c553: RC_CHANNELS chancount 8,
+1500 1500 1000 1500 1800 1000 1000 1800, rssi 255): sticks centred, throttle (RC3) at 1000 =
+low, so the pilot-throttle modes descend.
 """
 
 from __future__ import annotations
@@ -18,12 +20,19 @@ from markercli.mavlink.protocol import RC_CHANNELS, RC_OVERRIDE_TIME_S
 
 SYSID_MYGCS = 255
 UINT16_MAX = 65535
+#: SITL's receiver with nobody on the sticks (channels 1-8)
+SITL_RADIO_US = (1500, 1500, 1000, 1500, 1800, 1000, 1000, 1800)
+RSSI_SITL = 255
 
 
 class RcInput:
-    """Channel values in PWM microseconds (0 = no signal), by 1-based channel number."""
+    """Channel values in PWM microseconds (0 = no signal), by 1-based channel number.
 
-    def __init__(self) -> None:
+    radio_us: what the receiver gives without overrides (SITL's by default; () = no receiver)."""
+
+    def __init__(self, radio_us: tuple[int, ...] = SITL_RADIO_US) -> None:
+        self.radio = list(radio_us) + [0] * (RC_CHANNELS - len(radio_us))
+        self.radio_count = len(radio_us)
         self._value = [0] * RC_CHANNELS
         self._set_at = [-math.inf] * RC_CHANNELS
 
@@ -46,21 +55,18 @@ class RcInput:
         return True
 
     def pwm(self, channel: int, time_s: float) -> int:
-        """The value of a 1-based channel now (0 = none: no receiver, override released or lapsed)."""
+        """The value of a 1-based channel now: an active override, else the receiver's (0: none)."""
         i = channel - 1
         if self._value[i] and time_s - self._set_at[i] <= RC_OVERRIDE_TIME_S:
             return self._value[i]
-        return 0
+        return self.radio[i]
 
     def channels(self, time_s: float) -> tuple[int, list[int]]:
-        """(channel count, the 18 values) for RC_CHANNELS: no receiver counts 0 channels
-        (RC_Channels::get_valid_channel_count) unless overrides are active."""
+        """(channel count, the 18 values) for RC_CHANNELS: the receiver's channel count
+        (RC_Channels::get_valid_channel_count), more if overrides reach further."""
         values = [self.pwm(c, time_s) for c in range(1, RC_CHANNELS + 1)]
-        count = max((i + 1 for i, v in enumerate(values) if v), default=0)
+        count = max([self.radio_count] + [i + 1 for i, v in enumerate(values) if v and i >= self.radio_count])
         return count, values
-
-    def any_active(self, time_s: float) -> bool:
-        return any(self.pwm(c, time_s) for c in range(1, RC_CHANNELS + 1))
 
 
 def throttle_control(pwm: int, rc3_min_us: int, rc3_max_us: int) -> float:

@@ -10,6 +10,7 @@ from markercli import frames
 from markercli.mavlink import protocol as proto
 from markercli.mavlink.protocol import CopterMode, mavlink
 from sim.autopilot import Autopilot
+from sim.rc import RSSI_SITL
 
 M = mavlink
 
@@ -111,7 +112,7 @@ def _extended_sys_state(mav, ap: Autopilot, s, tb: int) -> None:
 
 def _rc_channels(mav, ap: Autopilot, s, tb: int) -> None:
     count, values = ap.rc.channels(ap.time_s)
-    mav.rc_channels_send(tb, count, *values, 0)   # no receiver: rssi 0
+    mav.rc_channels_send(tb, count, *values, RSSI_SITL)
 
 
 def _autopilot_version(mav, ap: Autopilot, s, tb: int) -> None:

@@ -158,9 +158,15 @@ class CommandsMixin:
         self.set_mode(CopterMode.GUIDED, timeout_s)
 
     def rc_channel_count(self) -> int | None:
-        """RC_CHANNELS.chancount (0: no receiver and no override), None before any RC_CHANNELS."""
+        """RC_CHANNELS.chancount (0: no receiver and no override; SITL reports 8), None before any."""
         rc = self.latest.get("RC_CHANNELS")
         return int(rc.chancount) if rc is not None else None
+
+    def rc_throttle_us(self) -> int | None:
+        """RC3 (throttle) PWM from RC_CHANNELS: 0 or RC3_MIN-ish (SITL: 1000) means no pilot
+        throttle, so LOITER / ALT_HOLD / POSHOLD would descend. None before any RC_CHANNELS."""
+        rc = self.latest.get("RC_CHANNELS")
+        return int(rc.chan3_raw) if rc is not None else None
 
     def condition_yaw_relative(self, delta_deg: float, rate_dps: float = 30.0) -> None:
         """MAV_CMD_CONDITION_YAW relative (param4 = 1): turn by |delta| clockwise (delta > 0)

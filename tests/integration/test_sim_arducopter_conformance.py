@@ -112,19 +112,25 @@ def test_loiter_holds_height_with_mid_throttle_override_and_sinks_when_it_lapses
     assert vz > 1.5
 
 
-def test_rc_channels_reports_no_receiver_then_the_override(run):
+def test_rc_channels_reports_sitls_idle_receiver_then_the_override(run):
     """GCS_MAVLINK::send_rc_channels: chancount RC_Channels::get_valid_channel_count, the values of
-    rc().get_radio_in (0 with no receiver)."""
+    rc().get_radio_in; ArduCopter SITL with nobody on the sticks reports 8 channels
+    1500 1500 1000 1500 1800 1000 1000 1800 and rssi 255 (measured)."""
     assert run.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_RC_CHANNELS, 100000) == 0
     run.sim.run_for(0.3)
     run.pump()
     rc = run.client.last["RC_CHANNELS"]
-    assert rc.chancount == 0 and rc.chan3_raw == 0
-    run.mav.rc_channels_override_send(1, 1, 1500, 1500, 1200, 1500, 0, 0, 0, 0)
+    assert rc.chancount == 8 and rc.rssi == 255
+    assert [getattr(rc, f"chan{i}_raw") for i in range(1, 9)] == [1500, 1500, 1000, 1500, 1800, 1000, 1000, 1800]
+    run.mav.rc_channels_override_send(1, 1, 1500, 1500, 1200, 1500, 65535, 65535, 65535, 65535)
     run.sim.run_for(0.3)
     run.pump()
     rc = run.client.last["RC_CHANNELS"]
-    assert rc.chancount == 4 and rc.chan3_raw == 1200
+    assert rc.chancount == 8 and rc.chan3_raw == 1200 and rc.chan5_raw == 1800
+    run.mav.rc_channels_override_send(1, 1, 65535, 65535, 0, 65535, 65535, 65535, 65535, 65535)  # 0 releases
+    run.sim.run_for(0.3)
+    run.pump()
+    assert run.client.last["RC_CHANNELS"].chan3_raw == 1000
 
 
 def test_guided_with_no_target_holds_position_and_height(run):
