@@ -8,6 +8,7 @@ from typing import Annotated, Optional
 import typer
 
 from markercli.cli.app import app, err, out, project_of
+from markercli.cli.options import ForceOpt
 from markercli.errors import InputError
 
 def _refuse_misspelt_subcommand(word: str, names: list[str]) -> None:
@@ -138,6 +139,7 @@ def calibrate_run(
                                                               "views into DIR.", file_okay=False)] = None,
     preview_count: Annotated[int, typer.Option("--preview-count", min=1, help="How many undistorted previews.")] = 4,
     camera_name: Annotated[str, typer.Option("--camera-name", help="camera_name in the output file.")] = "camera",
+    force: ForceOpt = False,
 ) -> None:
     """Calibrate a camera from views of a chessboard or ChArUco board; write camera.yaml.
 
@@ -158,10 +160,25 @@ def calibrate_run(
         raise InputError(f"--report {report}: use a .png, .pdf, .svg or .jpg file name")
     if model not in cal.MODELS:
         raise InputError(f"--model: expected one of {', '.join(cal.MODELS)}, got {model!r}")
-    paths = cal.expand_inputs(inputs, exclude=[p for p in (output, report, undistort_preview) if p is not None])
     from markercli.fileio import check_writable
+    from markercli.outputs import Outputs
 
-    check_writable(output)  # before the work, not after it: no camera.yaml with a failed report
+    guard = Outputs("calibrate", force=force)
+    # this command's own earlier outputs in an input folder (a re-run) are not inputs; anything else is
+    paths = guard.drop_own(cal.expand_inputs(inputs))
+    if not paths:
+        raise InputError("no input images or videos given (only this command's own earlier outputs)")
+    # files in folders that are not images or videos are listed as skipped, not read: not inputs
+    guard.add_inputs([*inputs, *(p for p in paths if p.suffix.lower() in cal.IMAGE_SUFFIXES | cal.VIDEO_SUFFIXES),
+                      target, project_of(ctx).source])
+    # every output checked before the work (no camera.yaml with a failed report, no photo overwritten),
+    # and before any folder is made
+    guard.check(output, "-o")
+    if report is not None:
+        guard.check(report, "--report")
+    if undistort_preview is not None:
+        guard.check_folder(undistort_preview, "--undistort-preview")
+    check_writable(output)
     if report is not None:
         check_writable(report)
     if undistort_preview is not None:
@@ -180,8 +197,12 @@ def calibrate_run(
         run = cal.calibrate(paths, tgt, opts, on_frame=tick)
     sol = run.solution
     cam = run.calibrated_camera(camera_name)
-    save_camera(cam, output, f"Camera calibration by `markercli calibrate` on {cam.calibration.date}\n"
-                f"target: {cal.describe_target(tgt)}; {len(sol.views)} views, RMS {sol.rms_px:.3f} px")
+    if undistort_preview is not None:  # every output checked before the first is written
+        for _, f in cal.preview_names(sol.views, undistort_preview, preview_count):
+            guard.check(f, "--undistort-preview")
+    with guard.writing(output, "-o") as tmp:
+        save_camera(cam, tmp, f"Camera calibration by `markercli calibrate` on {cam.calibration.date}\n"
+                    f"target: {cal.describe_target(tgt)}; {len(sol.views)} views, RMS {sol.rms_px:.3f} px")
 
     if run.rejected:
         t = Table(title=f"{len(run.rejected)} input{'s' if len(run.rejected) != 1 else ''} not used", title_justify="left", show_edge=False)
@@ -214,9 +235,11 @@ def calibrate_run(
     if report is not None:
         from markercli.calib_report import write_report
 
-        out.print(f"wrote report {write_report(run, report)}")
+        with guard.writing(report, "--report") as tmp:
+            write_report(run, tmp)
+        out.print(f"wrote report {report}")
     if undistort_preview is not None:
-        files = cal.write_undistort_previews(sol.views, cam, undistort_preview, preview_count)
+        files = cal.write_undistort_previews(sol.views, cam, undistort_preview, preview_count, outputs=guard)
         out.print(f"wrote {len(files)} undistorted previews in {undistort_preview}")
     out.print(f"wrote {output}")
 
@@ -228,6 +251,7 @@ def calibrate_rescale(
     output: Annotated[Path, typer.Option("--output", "-o", help="Camera file to write.", dir_okay=False)],
     allow_crop: Annotated[bool, typer.Option("--allow-crop", help="Allow an aspect-ratio change, assuming the new "
                                              "mode is a centred crop of the calibrated frame.")] = False,
+    force: ForceOpt = False,
 ) -> None:
     """Rescale a calibration to another image size of the same camera (fx, fy, cx, cy scale; distortion stays)."""
     from markercli.calibrate import parse_size, rescale_camera
@@ -236,8 +260,13 @@ def calibrate_rescale(
     w, h = parse_size(size, "--size", "WxH in pixels such as 1280x960")
     cam = load_camera(camera)
     new = rescale_camera(cam, w, h, allow_crop=allow_crop)
-    save_camera(new, output, f"Rescaled by `markercli calibrate rescale` from {camera} "
-                f"({cam.width}x{cam.height} -> {w}x{h})")
+    from markercli.outputs import Outputs
+
+    guard = Outputs("calibrate rescale", force=force)
+    guard.add_inputs([camera])
+    with guard.writing(output, "-o") as tmp:
+        save_camera(new, tmp, f"Rescaled by `markercli calibrate rescale` from {camera} "
+                    f"({cam.width}x{cam.height} -> {w}x{h})")
     out.print(f"{cam.width}x{cam.height} -> {w}x{h}: fx {new.fx:.3f} fy {new.fy:.3f} cx {new.cx:.3f} cy {new.cy:.3f}")
     out.print(f"wrote {output}")
 

@@ -8,7 +8,8 @@ from typing import Annotated, Optional
 import typer
 
 from markercli.cli.app import app, err, out
-from markercli.cli.options import CameraOpt, DictOpt, MarkersOpt, SizeOpt, VehicleOpt, detect_setup
+from markercli.cli.options import (CameraOpt, DictOpt, ForceOpt, MarkersOpt, SizeOpt, VehicleOpt, config_inputs,
+                                   detect_setup, note_sim_camera, run_outputs)
 from markercli.errors import InputError
 
 
@@ -22,6 +23,18 @@ def _det_row(d) -> list[str]:
             "-" if off is None else f"{off[0]:+.3f} {off[1]:+.3f} {off[2]:+.3f}",
             f(d.bearing_deg, "+.1f"), f(d.yaw_to_align_deg, "+.1f"),
             f(d.reprojection_error_px, ".2f"), f(d.ambiguity, ".2f")]
+
+
+def _check_annotations(guard, annotate: Path, source, single: bool, annotation_path) -> None:
+    """Every still image's annotated file checked before anything is written (video frames as they come)."""
+    from markercli.annotate import IMAGE_OUT_SUFFIXES
+
+    if not single or annotate.suffix.lower() not in IMAGE_OUT_SUFFIXES:
+        guard.check_folder(annotate, "--annotate")
+    planned: dict = {}
+    for item in source.items:
+        if item.kind == "image":
+            guard.check(annotation_path(annotate, item.target, 0, single, False, planned), "--annotate")
 
 
 @app.command()
@@ -39,6 +52,7 @@ def detect(
     track: Annotated[bool, typer.Option("--track/--no-track", help="In videos, search near the last detections first.")] = True,
     subpix: Annotated[bool, typer.Option("--subpix/--no-subpix", help="Sub-pixel corner refinement.")] = True,
     pose_prior: Annotated[str, typer.Option("--pose-prior", help="flat: markers lie on the ground (pick the IPPE solution facing up); lowest_error: the better-fitting solution.")] = "flat",
+    force: ForceOpt = False,
 ) -> None:
     """Detect markers; with a calibration, their pose in the camera and vehicle frames."""
     import json as _json
@@ -50,12 +64,19 @@ def detect(
     from markercli.sources import open_inputs
 
     cam, mk, veh = detect_setup(ctx, camera, markers, vehicle, dictionary, size_m, require_camera=False)
+    note_sim_camera(ctx, camera, cam)
     source = open_inputs(inputs, max_frames=max_frames)
-    single = len(source.items) == 1
+    # an existing folder is a folder, whatever its name (--annotate a.png onto a folder a.png)
+    single = len(source.items) == 1 and not (annotate is not None and annotate.is_dir())
     if (annotate is not None and annotate.suffix.lower() in IMAGE_OUT_SUFFIXES and not annotate.is_dir()
             and not (single and source.items[0].kind == "image")):
         raise InputError(f"--annotate {annotate} names one image file, but the input has several images or a "
                          "video: give a folder for the annotated frames")
+    guard = run_outputs("detect", force, inputs, [it.target for it in source.items],
+                        config_inputs(ctx, camera, markers, vehicle))
+    ctx.call_on_close(guard.flush)  # the record of annotated files, also after an error or Ctrl-C
+    if annotate is not None:
+        _check_annotations(guard, annotate, source, single, annotation_path)
     det = MarkerDetector(mk, cam, veh, refine_subpix=subpix, tracking=track, pose_prior=pose_prior)
     if cam is None:
         err.print("note: no camera calibration (--camera): ids and corners only; pose needs a calibration")
@@ -72,9 +93,9 @@ def detect(
         n_frames += 1
         n_dets += len(dets)
         if annotate is not None:
-            write_image(annotation_path(annotate, frame.source, frame.index, single, frame.t_s is not None,
-                                        annotated),
-                        draw_detections(frame.image, dets, cam))
+            with guard.writing(annotation_path(annotate, frame.source, frame.index, single, frame.t_s is not None,
+                                               annotated), "--annotate") as tmp:
+                write_image(tmp, draw_detections(frame.image, dets, cam))
         if json_out:
             out.print(_json.dumps({"source": frame.source, "frame": frame.index, "t_s": frame.t_s,
                                    "width": frame.width, "height": frame.height,

@@ -8,7 +8,8 @@ from typing import Annotated, Optional
 import typer
 
 from markercli.cli.app import app, err, out
-from markercli.cli.options import DictOpt, MarkersOpt, SizeOpt, VehicleOpt, detect_setup
+from markercli.cli.options import (DictOpt, ForceOpt, MarkersOpt, SizeOpt, VehicleOpt, config_inputs, detect_setup,
+                                   note_sim_camera, run_outputs)
 from markercli.errors import InputError
 
 
@@ -30,6 +31,7 @@ def geolocate(
     size_m: SizeOpt = None,
     json_out: Annotated[bool, typer.Option("--json", help="One JSON object on stdout.")] = False,
     geojson_out: Annotated[Optional[Path], typer.Option("--geojson", help="Write the markers (and the vehicle) as GeoJSON.", dir_okay=False)] = None,
+    force: ForceOpt = False,
 ) -> None:
     """Latitude and longitude of each marker in an image taken from a known position and attitude."""
     import json as _json
@@ -39,7 +41,6 @@ def geolocate(
 
     from markercli.detect import MarkerDetector
     from markercli.errors import MarkercliError
-    from markercli.fileio import atomic_write_text
     from markercli.geodesy import check_lat_lon
     from markercli.geolocate import geojson, geolocate_offset
     from markercli.sources import open_inputs
@@ -53,10 +54,15 @@ def geolocate(
     if not -180.0 <= roll_deg <= 180.0:
         raise InputError(f"--roll-deg {roll_deg} is out of range: expected -180 to 180 degrees")
     cam, mk, veh = detect_setup(ctx, camera, markers, vehicle, dictionary, size_m, require_camera=True)
+    note_sim_camera(ctx, camera, cam)
     src = open_inputs([image], max_frames=1)
     if len(src.items) != 1 or Path(image).is_dir():
         raise InputError(f"{image}: geolocate takes one image (or a video, for its first frame), not a folder or "
                          "several files: the position and attitude belong to one view")
+    guard = run_outputs("geolocate", force, [image], [it.target for it in src.items],
+                        config_inputs(ctx, camera, markers, vehicle))
+    if geojson_out is not None:
+        guard.check(geojson_out, "--geojson")  # before the work
     frame = next(iter(src), None)
     if frame is None:
         raise InputError(f"{image}: no readable image" + (f" ({src.bad[0][0]}: {src.bad[0][1]})" if src.bad else ""))
@@ -75,7 +81,7 @@ def geolocate(
     vehicle_info = {"lat": lat, "lon": lon, "alt_m": alt_m, "heading_deg": heading_deg,
                     "pitch_deg": pitch_deg, "roll_deg": roll_deg}
     if geojson_out is not None:
-        atomic_write_text(geojson_out, _json.dumps(geojson(fixes, vehicle_info), indent=1) + "\n")
+        guard.write_text(geojson_out, _json.dumps(geojson(fixes, vehicle_info), indent=1) + "\n", "--geojson")
     if json_out:
         out.print(_json.dumps({"source": frame.source, "vehicle": vehicle_info,
                                "markers": [{**p, **f.to_json()} for p, f in fixes]}), markup=False)
