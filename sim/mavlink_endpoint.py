@@ -271,16 +271,19 @@ class MavlinkEndpoint:
         return M.MAV_RESULT_UNSUPPORTED
 
     def _reposition(self, loc: proto.Location, flags: float) -> int:
+        """GCS_MAVLINK_Copter::handle_command_int_do_reposition: outside GUIDED without the
+        CHANGE_MODE flag DENIED (checked first), a bad location DENIED, then GUIDED (FAILED if refused)."""
         ap = self.ap
+        change_mode = math.isfinite(flags) and bool(int(flags) & M.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE)
+        if ap.mode != CopterMode.GUIDED and not change_mode:
+            return M.MAV_RESULT_DENIED
         if not loc.valid_latlon() or not math.isfinite(loc.alt_m):
             return M.MAV_RESULT_DENIED
         target = ap.local_target(loc.lat_deg, loc.lon_deg, loc.alt_m, loc.frame)
         if target is None or target[2] > ap.home_ned[2]:
             return M.MAV_RESULT_DENIED
-        if ap.mode != CopterMode.GUIDED:
-            if not int(flags) & M.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE or \
-                    ap.set_mode(CopterMode.GUIDED) != M.MAV_RESULT_ACCEPTED:
-                return M.MAV_RESULT_FAILED
+        if ap.mode != CopterMode.GUIDED and ap.set_mode(CopterMode.GUIDED) != M.MAV_RESULT_ACCEPTED:
+            return M.MAV_RESULT_FAILED
         ap.guided_target(target, None)
         return M.MAV_RESULT_ACCEPTED
 

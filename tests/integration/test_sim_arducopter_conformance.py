@@ -240,3 +240,26 @@ def test_vehicle_link_hold_brakes_then_holds_in_guided():
     finally:
         link.close()
         es.stop()
+
+
+def test_reposition_outside_guided_needs_the_change_mode_flag(run):
+    """GCS_MAVLINK_Copter::handle_command_int_do_reposition: not in GUIDED and no
+    MAV_DO_REPOSITION_FLAGS_CHANGE_MODE -> DENIED before the location is looked at; with the flag
+    it switches to GUIDED and flies there."""
+    _airborne(run, 5.0)
+    assert run.set_mode("LOITER")
+    h = run.sim.home
+    lat, lon = geodesy.offset_ned(h.lat_deg, h.lon_deg, 5.0, 0.0)
+
+    def reposition(flags: int) -> int | None:
+        n0 = len(run.client.log)
+        run.mav.command_int_send(1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_CMD_DO_REPOSITION, 0, 0,
+                                 -1, flags, 0, 0, int(lat * 1e7), int(lon * 1e7), 5.0)
+        run.until(lambda: any(m.get_type() == "COMMAND_ACK" for m in run.client.log[n0:]), 2.0)
+        acks = [m for m in run.client.log[n0:] if m.get_type() == "COMMAND_ACK"]
+        return acks[0].result if acks else None
+
+    assert reposition(0) == M.MAV_RESULT_DENIED
+    assert reposition(M.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE) == M.MAV_RESULT_ACCEPTED
+    assert run.sim.ap.mode == CopterMode.GUIDED
+    assert run.sim.run_until(lambda s: abs(s.truth().p_ned_m[0] - 5.0) < 0.3, 15.0)
