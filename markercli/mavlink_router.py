@@ -97,22 +97,18 @@ class MavlinkRouter:
     listen, ``udpout:`` to send first, ``tcp:``, a serial device). gcs: ground-station endpoints.
     The mission connects to :attr:`client_connection`."""
 
-    def __init__(self, vehicle: str, gcs: list[str], *, baud: int = 57600):
+    def __init__(self, vehicle: str, gcs: list[str], *, baud: int | None = None):
         self._gcs = [open_udp_end(g, "--gcs") for g in gcs]
         self._client = _UdpEnd(self._bound_loopback(), None, "mission")
         self._vehicle_udp: _UdpEnd | None = None
         self._vehicle_stream = None
-        kind = vehicle.partition(":")[0]
-        if kind in ("udpin", "udp", "udpout"):
-            self._vehicle_udp = open_udp_end("udpin:" + vehicle.partition(":")[2] if kind == "udp" else vehicle,
-                                             "--sitl")
-        else:
-            from pymavlink import mavutil
+        from markercli.mavlink.connections import open_connection, parse_connection
 
-            try:
-                self._vehicle_stream = mavutil.mavlink_connection(vehicle, baud=baud, autoreconnect=True)
-            except Exception as exc:  # pymavlink raises bare OSError/serial errors/ValueError
-                raise InputError(f"cannot open MAVLink connection '{vehicle}': {exc}") from exc
+        spec = parse_connection(vehicle, baud)  # one line naming the accepted forms if it does not parse
+        if spec.kind in ("udpin", "udpout"):
+            self._vehicle_udp = open_udp_end(f"{spec.kind}:{spec.host}:{spec.port}", "--sitl")
+        else:
+            self._vehicle_stream = open_connection(vehicle, baud=baud)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="mavlink-router", daemon=True)
         self.error: BaseException | None = None
