@@ -147,6 +147,12 @@ def check_pdf_page(width_mm: float, height_mm: float) -> None:
                          f"({MAX_PDF_PAGE_MM:.0f} mm, 200 in): make it smaller, or write .svg")
 
 
+def fits_common_paper(width_mm: float, height_mm: float) -> bool:
+    """True if a page of this size prints at 100 % on both A4 and US letter (either way round)."""
+    short, long_ = sorted((width_mm, height_mm))
+    return all(short <= min(W, H) + 1e-6 and long_ <= max(W, H) + 1e-6 for W, H in PAGE_SIZES_MM.values())
+
+
 def check_suffix(path: str | os.PathLike) -> str:
     """The output format ('.pdf', '.svg', '.png') from a file name, or InputError."""
     suffix = Path(path).suffix.lower()

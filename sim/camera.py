@@ -333,57 +333,124 @@ class SimCamera:
 
 
 class FrameRecorder:
-    """Saves camera frames as numbered PNGs plus ``frames.csv`` (time and pose).
+    """Saves camera frames as numbered PNGs plus ``frames.csv`` (time and pose), in a background thread.
 
-    Each PNG is written atomically. frames.csv has one row per frame:
+    :meth:`write` only queues the frame (a bounded queue of `queue_frames`): PNG encoding and the disk never
+    slow the simulation down; a frame that finds the queue full is dropped and counted (:attr:`dropped`).
+    Each PNG is written atomically. frames.csv has one row per saved frame:
     frame, file, time_s, north_m, east_m, down_m (body position, NED) and
     roll_deg, pitch_deg, yaw_deg (body attitude); it is rewritten atomically
     at most every `csv_every_s` seconds of wall time and on :meth:`close`, so
     it always lists frames that exist.
+
+    The folder follows the output rule (:mod:`markercli.outputs`, command ``sim``): files in it that an
+    earlier ``markercli sim --record`` did not make (a photo, another program's frame_000001.png) are refused
+    unless `force`; this command's own earlier frames are removed first, so the folder holds one recording.
     """
 
     COLUMNS = ("frame", "file", "time_s", "north_m", "east_m", "down_m", "roll_deg", "pitch_deg", "yaw_deg")
+    FILES = ("camera.yaml", "frames.csv")
 
-    def __init__(self, folder: str | Path, csv_every_s: float = 1.0) -> None:
+    def __init__(self, folder: str | Path, csv_every_s: float = 1.0, force: bool = False,
+                 queue_frames: int = 64) -> None:
+        import queue
+        import threading
+
+        from markercli.outputs import Outputs
+
         self.folder = Path(folder)
+        self._guard = Outputs("sim", force=force, batch=True)
+        self._prepare_folder()
+        self.csv_every_s = csv_every_s
+        self._rows: list[tuple] = []
+        self._last_csv = -math.inf
+        self.count = 0      # frames given to write()
+        self.saved = 0      # frames on disk
+        self.dropped = 0    # frames the writer could not keep up with
+        self._error: BaseException | None = None
+        self._queue: queue.Queue = queue.Queue(maxsize=queue_frames)
+        self._thread = threading.Thread(target=self._run, name="sim-record", daemon=True)
+        self._thread.start()
+
+    def _prepare_folder(self) -> None:
         if self.folder.exists() and not self.folder.is_dir():
             raise InputError(f"--record {self.folder}: exists and is not a folder")
+        old_frames = sorted(self.folder.glob("frame_*.png")) if self.folder.is_dir() else []
+        for f in (*(self.folder / n for n in self.FILES), *old_frames):
+            self._guard.check(f, "--record")  # a file markercli sim did not make: refused unless --force
         try:
             self.folder.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise InputError(f"--record {self.folder}: cannot create folder ({exc.strerror})") from exc
-        self.csv_every_s = csv_every_s
-        self._rows: list[tuple] = []
-        self._last_csv = -math.inf
-        self.count = 0
+        for f in old_frames:  # this command's own earlier recording (or, with --force, replaced files)
+            if self._guard.made_here(f):
+                f.unlink(missing_ok=True)
 
-    def write(self, image: np.ndarray, time_s: float, p_ned_body_m: ArrayLike, R_ned_body: ArrayLike) -> Path:
-        """Save one frame (BGR uint8) taken at sim time `time_s` from the given body pose."""
+    def writing(self, name: str):
+        """A temporary path for one more file of the recording (camera.yaml), renamed into place under the
+        output rule: ``with recorder.writing("camera.yaml") as tmp: ...``."""
+        return self._guard.writing(self.folder / name, "--record")
+
+    def write(self, image: np.ndarray, time_s: float, p_ned_body_m: ArrayLike, R_ned_body: ArrayLike) -> None:
+        """Queue one frame (BGR uint8) taken at sim time `time_s` from the given body pose; never blocks."""
+        import queue
+
+        if self._error is not None:
+            raise self._error
         self.count += 1
-        name = f"frame_{self.count:06d}.png"
+        item = (np.array(image, copy=True), float(time_s), np.array(p_ned_body_m, dtype=float).ravel(),
+                np.array(R_ned_body, dtype=float))
+        try:
+            self._queue.put_nowait(item)
+        except queue.Full:
+            self.dropped += 1
+
+    def _run(self) -> None:
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            try:
+                self._save(*item)
+            except BaseException as exc:  # noqa: BLE001 - reported by the next write() or close()
+                self._error = exc if isinstance(exc, InputError) else \
+                    InputError(f"--record {self.folder}: cannot write frames ({exc})")
+                return
+
+    def _save(self, image: np.ndarray, time_s: float, p_ned: np.ndarray, R_ned_body: np.ndarray) -> None:
+        self.saved += 1
+        name = f"frame_{self.saved:06d}.png"
         path = self.folder / name
-        with atomic_path(path) as tmp:
-            if not cv2.imwrite(str(tmp), image):
+        with self._guard.writing(path, "--record") as tmp:
+            # fast zlib level: the default (3) costs 2-3 x the time for ~10 % smaller files
+            if not cv2.imwrite(str(tmp), image, [cv2.IMWRITE_PNG_COMPRESSION, 1]):
                 raise InputError(f"cannot write frame {path}")
         roll, pitch, yaw = frames.attitude_from_R_ned_body(R_ned_body)
-        n, e, d = (float(v) for v in np.asarray(p_ned_body_m, dtype=float).ravel())
-        self._rows.append((self.count, name, f"{time_s:.4f}", f"{n:.4f}", f"{e:.4f}", f"{d:.4f}",
+        n, e, d = (float(v) for v in p_ned)
+        self._rows.append((self.saved, name, f"{time_s:.4f}", f"{n:.4f}", f"{e:.4f}", f"{d:.4f}",
                            f"{math.degrees(roll):.3f}", f"{math.degrees(pitch):.3f}", f"{math.degrees(yaw):.3f}"))
-        now = time.monotonic()
-        if now - self._last_csv >= self.csv_every_s:
+        if time.monotonic() - self._last_csv >= self.csv_every_s:
             self.flush()
-        return path
 
     def flush(self) -> None:
         buf = io.StringIO()
         w = csv.writer(buf, lineterminator="\n")
         w.writerow(self.COLUMNS)
         w.writerows(self._rows)
-        atomic_write_text(self.folder / "frames.csv", buf.getvalue())
+        self._guard.write_text(self.folder / "frames.csv", buf.getvalue(), "--record")
+        self._guard.flush()
         self._last_csv = time.monotonic()
 
     def close(self) -> None:
-        self.flush()
+        """Write what is queued, then frames.csv; raises the writer's error, if it had one."""
+        if self._thread.is_alive():
+            self._queue.put(None)
+            self._thread.join()
+        if self._error is None:
+            self.flush()
+        else:
+            self._guard.flush()
+            raise self._error
 
     def __enter__(self) -> FrameRecorder:
         return self

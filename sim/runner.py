@@ -78,7 +78,7 @@ class Simulation:
 
     def __init__(self, world: WorldConfig, vehicle: VehicleConfig | None = None,
                  connection: str | None = "udpout:127.0.0.1:14550", packet_loss: float = 0.0,
-                 camera: bool = True, record_dir: Path | None = None):
+                 camera: bool = True, record_dir: Path | None = None, record_force: bool = False):
         self.world = world.model_copy(deep=True)
         self.vehicle = vehicle or VehicleConfig()
         seeds = np.random.SeedSequence(self.world.seed).spawn(3)
@@ -93,6 +93,7 @@ class Simulation:
         self._next_frame_t = 0.0
         self.frames_rendered = 0
         self.record_dir = Path(record_dir) if record_dir is not None else None
+        self.record_force = record_force
         self._recorder = None
         try:
             if connection:
@@ -210,8 +211,14 @@ class Simulation:
             raise InputError("--record needs the camera (sim.camera), but the camera is off")
         from sim.camera import FrameRecorder
 
-        self._recorder = FrameRecorder(self.record_dir)
-        self.camera.write_camera_yaml(self.record_dir / "camera.yaml")
+        self._recorder = FrameRecorder(self.record_dir, force=self.record_force)
+        with self._recorder.writing("camera.yaml") as tmp:
+            self.camera.write_camera_yaml(tmp)
+
+    @property
+    def recorder(self):
+        """The sim.camera.FrameRecorder of --record (its saved / dropped counts), or None."""
+        return self._recorder
 
 
 class EmbeddedSim:
@@ -224,11 +231,11 @@ class EmbeddedSim:
 
     def __init__(self, world: WorldConfig, vehicle: VehicleConfig | None = None,
                  connection: str = "udpout:127.0.0.1:14550", speedup: float = 1.0, packet_loss: float = 0.0,
-                 camera: bool = True, record_dir: Path | None = None):
+                 camera: bool = True, record_dir: Path | None = None, record_force: bool = False):
         if not speedup > 0:
             raise InputError(f"speedup must be positive, got {speedup}")
         self.speedup = float(speedup)
-        self.sim = Simulation(world, vehicle, connection, packet_loss, camera, record_dir)
+        self.sim = Simulation(world, vehicle, connection, packet_loss, camera, record_dir, record_force)
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._error: BaseException | None = None
@@ -327,7 +334,7 @@ class EmbeddedSim:
 def serve(world: WorldConfig, vehicle: VehicleConfig | None, connection: str, speedup: float = 1.0,
           packet_loss: float = 0.0, camera: bool = True, record_dir: Path | None = None,
           duration_s: float | None = None, status=None, status_every_s: float = 5.0,
-          on_start=None) -> EmbeddedSim:
+          on_start=None, record_force: bool = False) -> EmbeddedSim:
     """Run the simulator until `duration_s` of sim time (None: until Ctrl-C).
 
     `on_start()` is called once the endpoint is open and the simulation runs
@@ -335,7 +342,7 @@ def serve(world: WorldConfig, vehicle: VehicleConfig | None, connection: str, sp
     `status(sim)` is called every `status_every_s` wall seconds. Returns the
     stopped EmbeddedSim (for its figures). KeyboardInterrupt stops it cleanly.
     """
-    es = EmbeddedSim(world, vehicle, connection, speedup, packet_loss, camera, record_dir)
+    es = EmbeddedSim(world, vehicle, connection, speedup, packet_loss, camera, record_dir, record_force)
     es.stop_at_s = duration_s
     try:
         es.start()

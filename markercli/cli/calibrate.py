@@ -8,7 +8,7 @@ from typing import Annotated, Optional
 import typer
 
 from markercli.cli.app import app, err, out, project_of
-from markercli.cli.options import ForceOpt
+from markercli.cli.options import ForceOpt, PlainCommand, length_mm
 from markercli.errors import InputError
 
 def _refuse_misspelt_subcommand(word: str, names: list[str]) -> None:
@@ -48,13 +48,15 @@ class _CalibrateGroup(typer.core.TyperGroup):
 calibrate_app = typer.Typer(
     cls=_CalibrateGroup,
     no_args_is_help=True,
-    help="Camera intrinsics from chessboard/ChArUco images or videos, and rescaling to another image size.\n\n"
+    help="Calibrate a camera from chessboard/ChArUco images or videos, or rescale a calibration to another "
+    "image size.\n\n"
     "`markercli calibrate INPUT...` is short for `markercli calibrate run INPUT...`.",
 )
 app.add_typer(calibrate_app, name="calibrate")
 
 
-def _calibration_target(ctx: typer.Context, target_file, chessboard, charuco, square_mm, marker_mm, dictionary):
+def _calibration_target(ctx: typer.Context, target_file, chessboard, charuco, square_mm, marker_mm, dictionary,
+                        square_m=None, marker_m=None):
     """The target from inline flags, else --target, else the project's target file."""
     from pydantic import ValidationError
 
@@ -65,6 +67,8 @@ def _calibration_target(ctx: typer.Context, target_file, chessboard, charuco, sq
         raise InputError("give either --chessboard or --charuco, not both")
     if (chessboard or charuco) and target_file is not None:
         raise InputError("give either --target FILE or an inline --chessboard/--charuco, not both")
+    square_mm = length_mm(ctx, square_mm, square_m, "square_mm", "square_m", "the square size")
+    marker_mm = length_mm(ctx, marker_mm, marker_m, "marker_mm", "marker_m", "the marker size")
     if chessboard or charuco:
         flag = "--chessboard" if chessboard else "--charuco"
         if square_mm is None:
@@ -95,7 +99,7 @@ def _calibration_target(ctx: typer.Context, target_file, chessboard, charuco, sq
     return load_target(project.require("target", target_file, "target"))
 
 
-@calibrate_app.command("run")
+@calibrate_app.command("run", cls=PlainCommand)
 def calibrate_run(
     ctx: typer.Context,
     inputs: Annotated[list[str], typer.Argument(help="Image files, folders, globs (quote them) or video files.",
@@ -109,45 +113,52 @@ def calibrate_run(
                                                       "10x7 squares.")] = None,
     charuco: Annotated[Optional[str], typer.Option("--charuco", metavar="SXxSY",
                                                    help="Inline ChArUco board: SQUARES, e.g. 7x5.")] = None,
-    square_mm: Annotated[Optional[float], typer.Option("--square-mm", help="Side of one square in mm (inline target).")] = None,
-    marker_mm: Annotated[Optional[float], typer.Option("--marker-mm", help="Side of one marker's black square in mm (inline ChArUco).")] = None,
-    dictionary: Annotated[Optional[str], typer.Option("--dictionary", help="ArUco dictionary of an inline ChArUco "
-                                                      "board (default DICT_5X5_100).")] = None,
-    model: Annotated[str, typer.Option("--model", help="Distortion model: plumb_bob (k1 k2 p1 p2 k3) or rational "
+    square_mm: Annotated[Optional[float], typer.Option("--square-mm", help="Side of one square, millimetres "
+                                                       "(inline target; or --square-m).")] = None,
+    square_m: Annotated[Optional[float], typer.Option("--square-m", help="Side of one square, metres.")] = None,
+    marker_mm: Annotated[Optional[float], typer.Option("--marker-mm", help="Side of one marker's black square, "
+                                                       "millimetres (inline ChArUco; or --marker-m).")] = None,
+    marker_m: Annotated[Optional[float], typer.Option("--marker-m", help="Side of one marker's black square, "
+                                                      "metres.")] = None,
+    dictionary: Annotated[Optional[str], typer.Option("--dictionary", "-d", metavar="NAME",
+                                                      help="ArUco dictionary of an inline ChArUco board (default "
+                                                      "DICT_5X5_100).")] = None,
+    model: Annotated[str, typer.Option("--model", metavar="NAME", help="Distortion model: plumb_bob (k1 k2 p1 p2 k3) or rational "
                                        "(k1..k6, for wide lenses).")] = "plumb_bob",
-    every: Annotated[int, typer.Option("--every", min=1, help="Videos: look at every N-th frame.")] = 10,
-    blur_ratio: Annotated[float, typer.Option("--blur-ratio", min=0.0, help="Videos: drop frames whose sharpness "
+    every: Annotated[int, typer.Option("--every", min=1, metavar="N", help="Videos: look at every N-th frame.")] = 10,
+    blur_ratio: Annotated[float, typer.Option("--blur-ratio", min=0.0, metavar="FACTOR", help="Videos: drop frames whose sharpness "
                                               "(variance of Laplacian) is below this x the recent median.")] = 0.5,
-    min_sharpness: Annotated[float, typer.Option("--min-sharpness", min=0.0, help="Drop any image or frame below "
+    min_sharpness: Annotated[float, typer.Option("--min-sharpness", min=0.0, metavar="LEVEL", help="Drop any image or frame below "
                                                  "this absolute sharpness: variance of the Laplacian, in grey "
                                                  "levels squared (0 = off).")] = 0.0,
-    duplicate_level: Annotated[float, typer.Option("--duplicate-level", min=0.0, help="Videos: drop frames that "
+    duplicate_level: Annotated[float, typer.Option("--duplicate-level", min=0.0, metavar="LEVEL", help="Videos: drop frames that "
                                                    "differ from the last kept one by less than this mean grey "
                                                    "level (0 = off).")] = 2.0,
     sb: Annotated[bool, typer.Option("--sb", help="Chessboard: use findChessboardCornersSB (more robust to blur "
                                      "and lighting) instead of findChessboardCorners + cornerSubPix.")] = False,
-    edge_blur_ratio: Annotated[float, typer.Option("--edge-blur-ratio", min=0.0, help="Chessboards: drop views "
+    edge_blur_ratio: Annotated[float, typer.Option("--edge-blur-ratio", min=0.0, metavar="FACTOR", help="Chessboards: drop views "
                                                    "whose edges are wider (blurrier) than this x the median "
                                                    "(0 = off).")] = 2.0,
-    outlier_ratio: Annotated[float, typer.Option("--outlier-ratio", min=0.0, help="Drop views whose RMS exceeds "
+    outlier_ratio: Annotated[float, typer.Option("--outlier-ratio", min=0.0, metavar="FACTOR", help="Drop views whose RMS exceeds "
                                                  "this x the median RMS, then solve again (0 = keep all).")] = 3.0,
-    min_views: Annotated[int, typer.Option("--min-views", min=3, help="Fewest usable views to accept.")] = 5,
+    min_views: Annotated[int, typer.Option("--min-views", min=3, metavar="N", help="Fewest usable views to accept.")] = 5,
     report: Annotated[Optional[Path], typer.Option("--report", help="Write a report PNG (coverage, per-view "
                                                    "errors, distortion field).", dir_okay=False)] = None,
     undistort_preview: Annotated[Optional[Path], typer.Option("--undistort-preview", metavar="DIR",
                                                               help="Write original|undistorted copies of a few "
                                                               "views into DIR.", file_okay=False)] = None,
-    preview_count: Annotated[int, typer.Option("--preview-count", min=1, help="How many undistorted previews.")] = 4,
-    camera_name: Annotated[str, typer.Option("--camera-name", help="camera_name in the output file.")] = "camera",
+    preview_count: Annotated[int, typer.Option("--preview-count", min=1, metavar="N", help="How many undistorted previews.")] = 4,
+    camera_name: Annotated[str, typer.Option("--camera-name", metavar="NAME", help="camera_name in the output file.")] = "camera",
     force: ForceOpt = False,
 ) -> None:
     """Calibrate a camera from views of a chessboard or ChArUco board; write camera.yaml.
 
     Examples:
 
-      markercli calibrate shots/ --chessboard 9x6 --square-mm 25 -o camera.yaml --report report.png
-
+    \b
+      markercli calibrate shots/ --chessboard 9x6 --square-mm 20 --report report.png
       markercli calibrate pan.mp4 --every 15 --target board.yaml -o camera.yaml
+      markercli calibrate shots/ --charuco 5x7 --square-mm 35 --marker-mm 26
     """
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
     from rich.table import Table
@@ -155,7 +166,7 @@ def calibrate_run(
     from markercli import calibrate as cal
     from markercli.config import save_camera
 
-    tgt = _calibration_target(ctx, target, chessboard, charuco, square_mm, marker_mm, dictionary)
+    tgt = _calibration_target(ctx, target, chessboard, charuco, square_mm, marker_mm, dictionary, square_m, marker_m)
     if report is not None and report.suffix.lower() not in (".png", ".pdf", ".svg", ".jpg", ".jpeg"):
         raise InputError(f"--report {report}: use a .png, .pdf, .svg or .jpg file name")
     if model not in cal.MODELS:
@@ -244,11 +255,13 @@ def calibrate_run(
     out.print(f"wrote {output}")
 
 
-@calibrate_app.command("rescale")
+@calibrate_app.command("rescale", cls=PlainCommand)
 def calibrate_rescale(
-    camera: Annotated[Path, typer.Argument(help="Camera file to rescale.", dir_okay=False)],
+    camera: Annotated[Path, typer.Argument(help="Camera file to rescale.", dir_okay=False, metavar="CAMERA")],
     size: Annotated[str, typer.Option("--size", metavar="WxH", help="New image size in pixels, e.g. 1280x720.")],
-    output: Annotated[Path, typer.Option("--output", "-o", help="Camera file to write.", dir_okay=False)],
+    output: Annotated[Optional[Path], typer.Option("--output", "-o", help="Camera file to write. Default: "
+                                                   "<CAMERA stem>_<W>x<H>.yaml beside CAMERA.",
+                                                   dir_okay=False)] = None,
     allow_crop: Annotated[bool, typer.Option("--allow-crop", help="Allow an aspect-ratio change, assuming the new "
                                              "mode is a centred crop of the calibrated frame.")] = False,
     force: ForceOpt = False,
@@ -259,6 +272,8 @@ def calibrate_rescale(
 
     w, h = parse_size(size, "--size", "WxH in pixels such as 1280x960")
     cam = load_camera(camera)
+    if output is None:
+        output = camera.with_name(f"{camera.stem}_{w}x{h}.yaml")
     new = rescale_camera(cam, w, h, allow_crop=allow_crop)
     from markercli.outputs import Outputs
 

@@ -8,17 +8,19 @@ from typing import Annotated, Optional
 import typer
 
 from markercli.cli.app import app, err, out
-from markercli.cli.options import (DictOpt, ForceOpt, MarkersOpt, SizeOpt, VehicleOpt, config_inputs, detect_setup,
-                                   note_sim_camera, run_outputs)
+from markercli.cli.options import (DictOpt, ForceOpt, MarkersOpt, PlainCommand, SizeMmOpt, SizeOpt, VehicleOpt,
+                                   config_inputs, detect_setup, length_m, note_sim_camera, run_outputs)
 from markercli.errors import InputError
 
 
-@app.command()
+@app.command(cls=PlainCommand)
 def geolocate(
     ctx: typer.Context,
-    image: Annotated[str, typer.Argument(help="The image (or the first frame of a video).")],
-    lat: Annotated[float, typer.Option("--lat", help="Vehicle latitude, degrees (WGS84).")],
-    lon: Annotated[float, typer.Option("--lon", help="Vehicle longitude, degrees (WGS84).")],
+    image: Annotated[str, typer.Argument(help="The image (or the first frame of a video).", metavar="IMAGE")],
+    lat: Annotated[float, typer.Option("--lat-deg", "--lat", metavar="DEG", help="Vehicle latitude, degrees "
+                                       "(WGS84; --lat also works).")],
+    lon: Annotated[float, typer.Option("--lon-deg", "--lon", metavar="DEG", help="Vehicle longitude, degrees "
+                                       "(WGS84; --lon also works).")],
     alt_m: Annotated[float, typer.Option("--alt-m", help="Vehicle altitude, metres (AMSL or relative: the marker's alt uses the same datum).")],
     heading_deg: Annotated[float, typer.Option("--heading-deg", help="Vehicle heading (yaw), degrees clockwise from true north.")],
     pitch_deg: Annotated[float, typer.Option("--pitch-deg", help="Vehicle pitch, degrees, nose up positive.")] = 0.0,
@@ -29,11 +31,12 @@ def geolocate(
     vehicle: VehicleOpt = None,
     dictionary: DictOpt = None,
     size_m: SizeOpt = None,
+    size_mm: SizeMmOpt = None,
     json_out: Annotated[bool, typer.Option("--json", help="One JSON object on stdout.")] = False,
     geojson_out: Annotated[Optional[Path], typer.Option("--geojson", help="Write the markers (and the vehicle) as GeoJSON.", dir_okay=False)] = None,
     force: ForceOpt = False,
 ) -> None:
-    """Latitude and longitude of each marker in an image taken from a known position and attitude."""
+    """Locate each marker of an image on the map (latitude, longitude) from the vehicle's position and attitude."""
     import json as _json
     import math
 
@@ -53,6 +56,7 @@ def geolocate(
         raise InputError(f"--pitch-deg {pitch_deg} is out of range: expected -90 to 90 degrees")
     if not -180.0 <= roll_deg <= 180.0:
         raise InputError(f"--roll-deg {roll_deg} is out of range: expected -180 to 180 degrees")
+    size_m = length_m(ctx, size_mm, size_m, "size_mm", "size_m", "the marker size")
     cam, mk, veh = detect_setup(ctx, camera, markers, vehicle, dictionary, size_m, require_camera=True)
     note_sim_camera(ctx, camera, cam)
     src = open_inputs([image], max_frames=1)

@@ -8,12 +8,13 @@ from typing import Annotated
 import typer
 
 from markercli.cli.app import app, err, out
+from markercli.cli.options import PlainCommand
 
 
 
-@app.command()
+@app.command(cls=PlainCommand)
 def init(
-    folder: Annotated[Path, typer.Argument(help="Folder to write the starter files into.")] = Path("."),
+    folder: Annotated[Path, typer.Argument(help="Folder to write the starter files into.", metavar="DIR")] = Path("."),
     force: Annotated[bool, typer.Option("--force", help="Overwrite files that already exist.")] = False,
 ) -> None:
     """Write a commented starter markercli.yaml and example config files."""

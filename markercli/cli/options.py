@@ -100,3 +100,125 @@ def world_of(project, flag: Optional[Path]):
     text = example_text("world.yaml")
     return parse_model(WorldConfig, yaml.safe_load(text), "shipped examples/world.yaml"), \
         "the shipped thesis scenario (examples/world.yaml; --world FILE for another)"
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# The naming scheme of options (docs/conventions.md, "Command-line options"): help that reads like a person wrote it.
+# ---------------------------------------------------------------------------------------------------------------
+
+#: metavar of a value option by the unit its name ends with (--size-mm MM, --heading-deg DEG, --duration-s S)
+UNIT_METAVARS = {"mm": "MM", "m": "M", "deg": "DEG", "s": "S", "hz": "HZ", "px": "PX", "mps": "M/S"}
+
+
+#: metavar of a text option by its name (the same idea has the same metavar in every command)
+NAME_METAVARS = {"--dictionary": "NAME", "--sitl": "CONNECTION", "--out": "CONNECTION", "--listen": "CONNECTION",
+                 "--gcs": "CONNECTION", "--camera-source": "SOURCE", "--page": "PAPER", "--size": "WxH"}
+
+
+def _default_metavar(param) -> str | None:
+    """The metavar of a value option that names none: its unit, else FILE / DIR / N / NUMBER / TEXT."""
+    longest = max((o for o in param.opts if o.startswith("--")), key=len, default="")
+    unit = longest.rsplit("-", 1)[-1].lower() if longest.count("-") > 2 else ""
+    if unit in UNIT_METAVARS:
+        return UNIT_METAVARS[unit]
+    if longest in NAME_METAVARS:
+        return NAME_METAVARS[longest]
+    desc = getattr(param, "type_descriptor", None)  # Typer >= 0.2x keeps the annotation here
+    if desc is None:
+        return None
+    if desc.is_choice:
+        return None  # typer lists the choices
+    if desc.is_path:
+        return desc.path_type.upper()
+    ann = desc.annotation
+    kinds = set(getattr(ann, "__args__", ())) | {ann}
+    if bool in kinds:
+        return None
+    if int in kinds:
+        return "N"
+    if float in kinds:
+        return "NUMBER"
+    return "TEXT"
+
+
+def _argument_name(param) -> str:
+    name = param.metavar or param.name.upper()
+    return name + ("..." if param.nargs != 1 else "")
+
+
+class PlainCommand(typer.core.TyperCommand):
+    """A command whose help reads like a person wrote it: positional arguments as ``INPUT...`` and ``FILE``
+    (Typer writes ``{INPUT}...`` in the usage and ``INPUT <list[str]>`` in the list), and every value option
+    with a metavar (its unit, FILE, DIR, N ...) instead of ``<float>`` or ``<path>``.
+
+    Use as ``@app.command(cls=PlainCommand)``."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        for p in self.params:
+            if p.param_type_name == "option" and not getattr(p, "is_flag", False) and p.metavar is None:
+                p.metavar = _default_metavar(p)
+
+    def collect_usage_pieces(self, ctx) -> list[str]:
+        rv = [self.options_metavar] if self.options_metavar else []
+        for p in self.get_params(ctx):
+            if p.param_type_name == "argument":
+                rv.append(_argument_name(p) if p.required else f"[{_argument_name(p)}]")
+            else:
+                rv.extend(p.get_usage_pieces(ctx))
+        return rv
+
+    def format_options(self, ctx, formatter) -> None:
+        args, opts = [], []
+        for p in self.get_params(ctx):
+            if p.param_type_name == "argument":
+                extra = "" if p.required or p.default is None else f"  [default: {p.default}]"
+                args.append((_argument_name(p), (p.help or "") + extra))
+            elif (rv := p.get_help_record(ctx)) is not None:
+                opts.append(rv)
+        if args:
+            with formatter.section("Arguments"):
+                formatter.write_dl(args)
+        if opts:
+            with formatter.section("Options"):
+                formatter.write_dl(opts)
+
+
+def length_m(ctx: typer.Context, mm: Optional[float], m: Optional[float], mm_param: str, m_param: str,
+             what: str) -> Optional[float]:
+    """One length given in millimetres (--X-mm) or metres (--X-m), in metres (None if neither).
+
+    Both on the command line is an error; one from markercli.yaml `defaults:` and the other on the command
+    line: the command line wins. Non-positive or non-finite values are refused, naming the flag."""
+    import math
+
+    flag_mm, flag_m = f"--{mm_param.replace('_', '-')}", f"--{m_param.replace('_', '-')}"
+    if mm is not None and m is not None:
+        def from_defaults(name: str) -> bool:
+            src = ctx.get_parameter_source(name)
+            return src is not None and src.name in ("DEFAULT_MAP", "DEFAULT")
+
+        if from_defaults(mm_param) and not from_defaults(m_param):
+            mm = None
+        elif from_defaults(m_param) and not from_defaults(mm_param):
+            m = None
+        else:
+            raise InputError(f"give {what} once: {flag_mm} (millimetres) or {flag_m} (metres), not both")
+    for flag, v, unit in ((flag_mm, mm, "millimetres"), (flag_m, m, "metres")):
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise InputError(f"{flag} must be a positive number of {unit}, got {v:g}")
+    if mm is not None:
+        return round(mm / 1000.0, 12)
+    return m
+
+
+def length_mm(ctx: typer.Context, mm: Optional[float], m: Optional[float], mm_param: str, m_param: str,
+              what: str) -> Optional[float]:
+    """:func:`length_m` in millimetres (rounded to a nanometre, so 0.14 m is 140 mm, not 140.00000000000003)."""
+    v = length_m(ctx, mm, m, mm_param, m_param, what)
+    return None if v is None else round(v * 1000.0, 6)
+
+
+#: the other spelling of the markers' side (detect/geolocate: --size-m; gen: --size-mm): same idea, same names
+SizeMmOpt = Annotated[Optional[float], typer.Option("--size-mm", help="Override every marker's side length, "
+                                                    "millimetres (or --size-m).")]

@@ -8,28 +8,41 @@ from typing import Annotated, Optional
 import typer
 
 from markercli.cli.app import app, err, out, project_of
+from markercli.cli.options import ForceOpt, PlainCommand
 from markercli.errors import ConfigError, InputError
 
-@app.command("sim")
+#: the ranges `fly` takes too (markercli/cli/fly.py): the same option means the same thing in both
+SPEEDUP_RANGE = (0.05, 200.0)
+PACKET_LOSS_MAX = 0.9
+
+@app.command("sim", cls=PlainCommand)
 def sim_command(
     ctx: typer.Context,
     world: Annotated[Optional[Path], typer.Option("--world", help="World file (home, markers, wind, sim: ...). "
                                                   "Default: the project's or ./world.yaml, else the shipped thesis scenario.", dir_okay=False)] = None,
     vehicle: Annotated[Optional[Path], typer.Option("--vehicle", help="Vehicle file (camera mount).",
                                                     dir_okay=False)] = None,
-    out_: Annotated[Optional[str], typer.Option("--out", help="Send MAVLink to a ground station listening "
+    out_: Annotated[Optional[str], typer.Option("--out", metavar="CONNECTION", help="Send MAVLink to a ground station listening "
                                                 "there, like SITL+MAVProxy (default udpout:127.0.0.1:14550).")] = None,
-    listen: Annotated[Optional[str], typer.Option("--listen", help="Wait for a ground station on this "
+    listen: Annotated[Optional[str], typer.Option("--listen", metavar="CONNECTION", help="Wait for a ground station on this "
                                                   "address instead, e.g. udpin:127.0.0.1:14560.")] = None,
-    speedup: Annotated[float, typer.Option("--speedup", help="Sim time per wall time, like SITL's --speedup.")] = 1.0,
-    packet_loss: Annotated[float, typer.Option("--packet-loss", help="Drop this fraction of datagrams both "
-                                               "ways (seeded), to test clients.")] = 0.0,
+    speedup: Annotated[float, typer.Option("--speedup", min=SPEEDUP_RANGE[0], max=SPEEDUP_RANGE[1],
+                                           metavar="FACTOR",
+                                           help="Run sim time at FACTOR x wall time, like SITL's --speedup. "
+                                           "Default 1, like SITL: a ground station or a person watches it in "
+                                           "real time (`fly` defaults to 4: its embedded mission needs no "
+                                           "watcher).")] = 1.0,
+    packet_loss: Annotated[float, typer.Option("--packet-loss", min=0.0, max=PACKET_LOSS_MAX, metavar="FRACTION",
+                                               help="Drop this fraction of datagrams both ways (seeded), to "
+                                               "test clients; as in `fly`.")] = 0.0,
     record: Annotated[Optional[Path], typer.Option("--record", help="Save every camera frame (PNG), "
-                                                   "frames.csv and camera.yaml into this folder.",
-                                                   file_okay=False)] = None,
+                                                   "frames.csv and camera.yaml into this folder (written in the "
+                                                   "background; a frame the disk cannot keep up with is dropped "
+                                                   "and counted).", file_okay=False)] = None,
     duration_s: Annotated[Optional[float], typer.Option("--duration-s", help="Stop after this many sim "
                                                         "seconds (default: run until Ctrl-C).")] = None,
     no_camera: Annotated[bool, typer.Option("--no-camera", help="Do not render camera frames.")] = False,
+    force: ForceOpt = False,
 ) -> None:
     """Run the embedded quadcopter simulator: a MAVLink vehicle like ArduCopter SITL."""
     from markercli.cli.options import world_of
@@ -43,10 +56,12 @@ def sim_command(
         raise InputError(f"--listen {listen}: expected udpin:HOST:PORT")
     if out_ is not None and not out_.startswith("udpout:"):
         raise InputError(f"--out {out_}: expected udpout:HOST:PORT")
-    if not speedup > 0:
-        raise InputError(f"--speedup must be positive, got {speedup}")
-    if not 0.0 <= packet_loss < 1.0:
-        raise InputError(f"--packet-loss must be in [0, 1), got {packet_loss}")
+    import math
+
+    if not math.isfinite(speedup):
+        raise InputError(f"--speedup must be a number from {SPEEDUP_RANGE[0]:g} to {SPEEDUP_RANGE[1]:g}, got {speedup}")
+    if not math.isfinite(packet_loss):
+        raise InputError(f"--packet-loss must be a fraction from 0 to {PACKET_LOSS_MAX:g}, got {packet_loss}")
     if duration_s is not None and not duration_s > 0:
         raise InputError(f"--duration-s must be positive, got {duration_s}")
     world_cfg, world_from = world_of(project, world)
@@ -73,12 +88,18 @@ def sim_command(
         es = serve(world_cfg, vehicle_cfg, connection, speedup, packet_loss, not no_camera, record,
                    duration_s, status,
                    on_start=lambda: err.print(f"markercli sim: {connection}, world: {world_from} (Ctrl-C to stop)",
-                                           markup=False))
+                                           markup=False), record_force=force)
     finally:
         if old_term is not None:
             signal.signal(signal.SIGTERM, old_term)
     t = es.truth()
     out.print(f"sim stopped at t={t.time_s:.1f} s; achieved speedup {es.achieved_speedup:.1f}; "
-              f"{es.sim.frames_rendered} frames")
+              f"{es.sim.frames_rendered} frame{'' if es.sim.frames_rendered == 1 else 's'}")
+    rec = es.sim.recorder
+    if rec is not None:
+        out.print(f"recorded {rec.saved} frame{'' if rec.saved == 1 else 's'} in {record}", markup=False)
+        if rec.dropped:
+            err.print(f"warning: {rec.dropped} of {rec.count} frames were dropped: the disk could not keep up "
+                      "with the camera at this speedup (try a lower --speedup or camera_rate_hz)", markup=False)
 
 

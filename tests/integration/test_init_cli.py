@@ -143,9 +143,11 @@ def test_written_files_get_the_usual_permissions(here, run_cli):
 
 def test_usage_errors_are_one_line_exit_2(here, run_cli):
     """click's own errors (missing/unknown option, bad value, a folder for a file) are one line, not a box."""
-    r = run_cli("gen", "marker", "--id", "1")
+    r = run_cli("geolocate", "x.png", "--lon-deg", "1", "--alt-m", "3", "--heading-deg", "0")
     assert r.code == 2
-    assert r.err_lines == ["error: Missing option '--size-mm' (see 'markercli gen marker --help')"]
+    assert r.err_lines == ["error: Missing option '--lat-deg' / '--lat' (see 'markercli geolocate --help')"]
+    r = run_cli("gen", "marker", "--id", "1")  # neither --size-mm nor --size-m
+    assert r.code == 2 and len(r.err_lines) == 1 and "--size-mm MM" in r.err_lines[0]
     r = run_cli("gen", "marker", "--id", "x", "--size-mm", "3")
     assert r.code == 2 and len(r.err_lines) == 1 and "Invalid value for '--id'" in r.err_lines[0]
     r = run_cli("gen", "marker", "--id", "1", "--size-mm", "3", "-o", str(here))

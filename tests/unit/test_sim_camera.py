@@ -299,7 +299,7 @@ def test_frame_recorder_writes_pngs_and_csv(tmp_path):
         for k in range(3):
             R = frames.R_ned_body_from_attitude(0.0, 0.0, math.radians(10.0 * k))
             rec.write(img, 0.1 * k, [k, 2.0, -4.0], R)
-    files = sorted(p.name for p in folder.iterdir())
+    files = sorted(p.name for p in folder.iterdir() if not p.name.startswith("."))  # .markercli-outputs.json
     assert files == ["frame_000001.png", "frame_000002.png", "frame_000003.png", "frames.csv"]
     assert np.array_equal(cv2.imread(str(folder / "frame_000002.png")), img)
     with open(folder / "frames.csv", newline="") as f:
