@@ -441,7 +441,7 @@ class Detector:
                 cc, ci, n = cc2, ci2, len(ci2)
         if n < self.min_charuco_corners:
             self.markers_seen += 1
-            return f"too few ChArUco corners ({n} < {self.min_charuco_corners}; {n_markers} markers seen)"
+            return f"too few ChArUco corners ({n} < {self.min_charuco_corners}; {n_markers} marker{'' if n_markers == 1 else 's'} seen)"
         obj, img = self.board.matchImagePoints(cc, ci)
         obj = obj.reshape(-1, 3).astype(np.float32)
         img = img.reshape(-1, 2).astype(np.float32)
@@ -492,7 +492,7 @@ def _calibrate_once(views: list[View], size: tuple[int, int], flags: int):
         return cv2.calibrateCameraExtended(obj, img, size, None, None, flags=flags, criteria=crit)
     except cv2.error as exc:
         msg = (exc.err or str(exc)).strip().splitlines()[-1]
-        raise MarkercliError(f"OpenCV could not calibrate from these {len(views)} views: {msg}") from None
+        raise MarkercliError(f"OpenCV could not calibrate from these {len(views)} view{'' if len(views) == 1 else 's'}: {msg}") from None
 
 
 def view_rms(view: View, K: np.ndarray, dist: np.ndarray) -> float | None:
@@ -529,7 +529,7 @@ def solve(
     if model not in MODELS:
         raise InputError(f"--model: expected one of {', '.join(MODELS)}, got {model!r}")
     if len(views) < min_views:
-        raise InputError(f"only {len(views)} usable views, need at least {min_views}")
+        raise InputError(f"only {len(views)} usable view{'' if len(views) == 1 else 's'}, need at least {min_views}")
     flags = MODELS[model]
     current = list(views)
     outliers: list[tuple[View, float, str]] = []
@@ -772,17 +772,22 @@ def _chessboard_hint(target: ChessboardTarget, frames: list[Frame]) -> str:
     return ""
 
 
+def _in_images(n: int) -> str:
+    """'in the image' / 'in any of the 3 images' (no "1 images")."""
+    return "in the image" if n == 1 else f"in any of the {n} images"
+
+
 def never_found_message(target: Target, n_frames: int, detector: Detector, frames_sample: list[Frame]) -> str:
     if isinstance(target, ChessboardTarget):
-        return (f"the {target.cols}x{target.rows} chessboard was not found in any of the {n_frames} images: check "
+        return (f"the {target.cols}x{target.rows} chessboard was not found {_in_images(n_frames)}: check "
                 f"cols x rows, which count INNER corners (squares minus one: a board of "
                 f"{target.cols + 1}x{target.rows + 1} squares has {target.cols}x{target.rows} inner corners)"
                 + _chessboard_hint(target, frames_sample))
     if detector.markers_seen:
-        return (f"the ChArUco board was not found in any of the {n_frames} images: markers of {target.dictionary} "
+        return (f"the ChArUco board was not found {_in_images(n_frames)}: markers of {target.dictionary} "
                 f"are visible but give too few ChArUco corners; check squares_x x squares_y (SQUARES, not inner "
                 f"corners) and the square/marker sizes")
-    return (f"the ChArUco board was not found in any of the {n_frames} images: no markers of {target.dictionary} "
+    return (f"the ChArUco board was not found {_in_images(n_frames)}: no markers of {target.dictionary} "
             f"were detected; check --dictionary and that the board is in view")
 
 
@@ -825,7 +830,8 @@ def calibrate(
     if n_frames == 0:
         unreadable = all(r.reason.startswith("skipped") for r in rejected)
         head = "no readable images in the inputs" if unreadable else \
-            f"no usable images in the inputs: all {len(rejected)} were rejected"
+            ("no usable image in the inputs: the only one was rejected" if len(rejected) == 1 else
+             f"no usable images in the inputs: all {len(rejected)} were rejected")
         lines = [head] + [f"  {r.source}: {r.reason}" for r in rejected[:10]]
         raise InputError("\n".join(lines))
     if len(sizes) > 1:
@@ -842,7 +848,7 @@ def calibrate(
     if len(views) < opt.min_views:
         why = (f"; the other {len(rejected)}: {_reason_summary(rejected)}" if rejected
                else ": add views (" + ("the one image was used" if n_frames == 1 else f"all {n_frames} images were used") + ")")
-        lines = [f"only {len(views)} usable views of the {describe_target(target)} (need at least {opt.min_views})"
+        lines = [f"only {len(views)} usable view{'' if len(views) == 1 else 's'} of the {describe_target(target)} (need at least {opt.min_views})"
                  + why]
         lines += [f"  {r.source}: {r.reason}" for r in rejected[:20]]
         if len(rejected) > 20:

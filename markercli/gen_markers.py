@@ -720,7 +720,7 @@ def gen_marker(dictionary: str, ids: list[int], size_mm: float, output: str | os
     data = {"dictionary": _dictionary_for_yaml(dictionary, yaml_file), "size_m": float(size_mm) / 1000.0,
             "target_ids": [int(i) for i in ids]}
     text = config.dump_yaml(data, (
-        f"markers.yaml for {output.name}, written by `markercli gen marker`.\n"
+        f"{yaml_file.name} for {output.name} (a markers file), written by `markercli gen marker`.\n"
         "size_m is the side of the black square as generated: measure the print\n"
         "and correct it if the printer scaled the page. Use with `detect --markers`."))
     return _write_both(pages, output, text, config.load_markers, dpi, f"{dictionary} markers",
@@ -738,7 +738,7 @@ def gen_chessboard(cols: int, rows: int, square_mm: float, output: str | os.Path
     data = {"target": {"kind": "chessboard", "cols": int(cols), "rows": int(rows),
                        "square_size_m": float(square_mm) / 1000.0}}
     text = config.dump_yaml(data, (
-        f"target.yaml for {output.name}, written by `markercli gen chessboard`.\n"
+        f"{yaml_path_for(output).name} for {output.name} (a target file), written by `markercli gen chessboard`.\n"
         "cols x rows count INNER corners. Measure a printed square and correct\n"
         "square_size_m if the printer scaled the page. Use with `calibrate --target`."))
     return _write_both([pg], output, text, config.load_target, dpi, f"chessboard {cols}x{rows}", outputs)
@@ -761,7 +761,7 @@ def gen_charuco(squares_x: int, squares_y: int, square_mm: float, marker_mm: flo
     if legacy:
         data["target"]["legacy_pattern"] = True
     text = config.dump_yaml(data, (
-        f"target.yaml for {output.name}, written by `markercli gen charuco`.\n"
+        f"{yaml_file.name} for {output.name} (a target file), written by `markercli gen charuco`.\n"
         "Measure a printed square and marker and correct the sizes if the printer\n"
         "scaled the page. Use with `calibrate --target`."))
     return _write_both([pg], output, text, config.load_target, dpi, f"ChArUco {squares_x}x{squares_y}",

@@ -202,6 +202,8 @@ class FrameSource:
                     break
                 t_ms = cap.get(cv2.CAP_PROP_POS_MSEC)
                 t_s = t_ms / 1000.0 if t_ms and t_ms > 0 else (index / fps if fps > 0 else None)
+                if t_s is not None:  # to the microsecond: 2.8, not 2.8000000000000003 (ms / 1000 in binary)
+                    t_s = round(t_s, 6)
                 yield Frame(image, str(item.target), index, t_s)
                 index += 1
             if index == 0:

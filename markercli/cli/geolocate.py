@@ -90,7 +90,7 @@ def geolocate(
         out.print(_json.dumps({"source": frame.source, "vehicle": vehicle_info,
                                "markers": [{**p, **f.to_json()} for p, f in fixes]}), markup=False)
     else:
-        table = Table(title=f"{frame.source}: {len(fixes)} marker(s)", title_justify="left")
+        table = Table(title=f"{frame.source}: {len(fixes)} marker{'' if len(fixes) == 1 else 's'}", title_justify="left")
         for col in ("id", "lat", "lon", "alt m", "north m", "east m", "ground m", "bearing"):
             table.add_column(col, justify="right", overflow="fold")  # never cut digits in a narrow terminal
         for p, f in fixes:

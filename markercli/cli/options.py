@@ -147,7 +147,9 @@ def _argument_name(param) -> str:
 
 
 class PlainCommand(typer.core.TyperCommand):
-    """A command whose help reads like a person wrote it: positional arguments as ``INPUT...`` and ``FILE``
+    """A command whose help reads like a person wrote it, and that says so when Ctrl-C stops it (exit 130).
+
+    Help: positional arguments as ``INPUT...`` and ``FILE``
     (Typer writes ``{INPUT}...`` in the usage and ``INPUT <list[str]>`` in the list), and every value option
     with a metavar (its unit, FILE, DIR, N ...) instead of ``<float>`` or ``<path>``.
 
@@ -158,6 +160,14 @@ class PlainCommand(typer.core.TyperCommand):
         for p in self.params:
             if p.param_type_name == "option" and not getattr(p, "is_flag", False) and p.metavar is None:
                 p.metavar = _default_metavar(p)
+
+    def invoke(self, ctx):
+        # Typer turns Ctrl-C into a silent exit 130 before markercli.cli.app.main sees it: say what happened
+        try:
+            return super().invoke(ctx)
+        except KeyboardInterrupt:
+            err.print("interrupted: stopped by Ctrl-C; nothing half-written was kept", markup=False)
+            raise typer.Exit(130) from None
 
     def collect_usage_pieces(self, ctx) -> list[str]:
         rv = [self.options_metavar] if self.options_metavar else []

@@ -56,12 +56,6 @@ def sim_command(
         raise InputError(f"--listen {listen}: expected udpin:HOST:PORT")
     if out_ is not None and not out_.startswith("udpout:"):
         raise InputError(f"--out {out_}: expected udpout:HOST:PORT")
-    import math
-
-    if not math.isfinite(speedup):
-        raise InputError(f"--speedup must be a number from {SPEEDUP_RANGE[0]:g} to {SPEEDUP_RANGE[1]:g}, got {speedup}")
-    if not math.isfinite(packet_loss):
-        raise InputError(f"--packet-loss must be a fraction from 0 to {PACKET_LOSS_MAX:g}, got {packet_loss}")
     if duration_s is not None and not duration_s > 0:
         raise InputError(f"--duration-s must be positive, got {duration_s}")
     world_cfg, world_from = world_of(project, world)
