@@ -112,7 +112,7 @@ def calibrate_run(
                                                       help="Inline chessboard: INNER corners, e.g. 9x6 for a board of "
                                                       "10x7 squares.")] = None,
     charuco: Annotated[Optional[str], typer.Option("--charuco", metavar="SXxSY",
-                                                   help="Inline ChArUco board: SQUARES, e.g. 7x5.")] = None,
+                                                   help="Inline ChArUco board: SQUARES across x down, e.g. 5x7.")] = None,
     square_mm: Annotated[Optional[float], typer.Option("--square-mm", help="Side of one square, millimetres "
                                                        "(inline target; or --square-m).")] = None,
     square_m: Annotated[Optional[float], typer.Option("--square-m", help="Side of one square, metres.")] = None,

@@ -146,6 +146,22 @@ def _argument_name(param) -> str:
     return name + ("..." if param.nargs != 1 else "")
 
 
+def _plain_extras(help_text: str) -> str:
+    """The trailing ``[default: 10; x>=1]`` of an option's help in words: ``[default: 10; at least 1]``,
+    ``0.05<=x<=200`` as ``0.05 to 200``, and ``300.0`` as ``300``."""
+    import re
+
+    m = re.search(r"\[([^\[\]]*)\]\s*$", help_text)
+    if m is None:
+        return help_text
+    extra = m.group(1)
+    extra = re.sub(r"(?<![\w.])(-?\d+)\.0(?![\d.])", r"\1", extra)
+    extra = re.sub(r"(\S+)<=x<=(\S+)", r"\1 to \2", extra)
+    extra = re.sub(r"x>=(\S+)", r"at least \1", extra)
+    extra = re.sub(r"x<=(\S+)", r"at most \1", extra)
+    return help_text[:m.start()] + f"[{extra}]"
+
+
 class PlainCommand(typer.core.TyperCommand):
     """A command whose help reads like a person wrote it, and that says so when Ctrl-C stops it (exit 130).
 
@@ -185,7 +201,7 @@ class PlainCommand(typer.core.TyperCommand):
                 extra = "" if p.required or p.default is None else f"  [default: {p.default}]"
                 args.append((_argument_name(p), (p.help or "") + extra))
             elif (rv := p.get_help_record(ctx)) is not None:
-                opts.append(rv)
+                opts.append((rv[0], _plain_extras(rv[1])))
         if args:
             with formatter.section("Arguments"):
                 formatter.write_dl(args)

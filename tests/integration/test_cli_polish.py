@@ -39,7 +39,7 @@ def test_metavars_name_the_unit_or_what_to_type(run_cli):
                   "--size-m M", "--geojson FILE"):
         assert piece in out
     out = run_cli("sim", "--help").out
-    for piece in ("--out CONNECTION", "--record DIR", "--duration-s S", "--speedup FACTOR", "0.05<=x<=200"):
+    for piece in ("--out CONNECTION", "--record DIR", "--duration-s S", "--speedup FACTOR", "0.05 to 200"):
         assert piece in out
     out = run_cli("calibrate", "run", "--help").out
     for piece in ("Usage: markercli calibrate run [OPTIONS] INPUT...", "--chessboard COLSxROWS", "--every N",
@@ -168,14 +168,21 @@ def test_sim_ranges_are_those_of_fly(here, run_cli, args, words):
 
 def test_fly_and_sim_speedup_and_packet_loss_ranges_match(run_cli):
     def ranges(cmd):
-        return {m.group(1): m.group(2) for m in
-                re.finditer(r"--(speedup|packet-loss)\b[^\[]*?\[(?:default: [^;\]]*; )?([^\]]*<=x<=[^\]]*)\]",
-                            " ".join(run_cli(cmd, "--help").out.split()))}
+        text = " ".join(run_cli(cmd, "--help").out.split())
+        found = {}
+        for name in ("speedup", "packet-loss"):
+            m = re.search(rf"--{name}\b.*?\[(?:default: [^;\]]*; )?([-\d.]+)(?:<=x<=| to )([-\d.]+)\]", text)
+            found[name] = (float(m.group(1)), float(m.group(2)))
+        return found
 
-    sim, fly = ranges("sim"), ranges("fly")
-    assert set(sim) == {"speedup", "packet-loss"}
-    assert {k: v.replace(".0<", "<").replace("200.0", "200") for k, v in sim.items()} == \
-        {k: v.replace(".0<", "<").replace("200.0", "200") for k, v in fly.items()}
+    assert ranges("sim") == ranges("fly") == {"speedup": (0.05, 200.0), "packet-loss": (0.0, 0.9)}
+
+
+def test_ranges_and_defaults_read_as_words(run_cli):
+    out = " ".join(run_cli("sim", "--help").out.split())
+    assert "[default: 1; 0.05 to 200]" in out and "x<=" not in out
+    out = " ".join(run_cli("calibrate", "run", "--help").out.split())
+    assert "[default: 10; at least 1]" in out and "[default: 0.5; at least 0]" in out
 
 
 # ---------------------------------------------------------------- messages
