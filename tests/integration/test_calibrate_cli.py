@@ -313,8 +313,8 @@ def test_help_names_units(run_cli):
     r = run_cli("calibrate", "run", "--help")
     assert r.code == 0
     text = " ".join(r.out.replace("│", " ").split())
-    assert "--square-mm <float> Side of one square in mm (inline target)" in text
-    assert "Side of one marker's black square in mm (inline ChArUco)" in text
+    assert "--square-mm MM Side of one square, millimetres (inline target" in text
+    assert "Side of one marker's black square, millimetres (inline ChArUco" in text
     assert "variance of the Laplacian, in grey levels squared" in text
     r = run_cli("calibrate", "rescale", "--help")
     assert r.code == 0 and "in pixels" in r.out
