@@ -35,7 +35,6 @@ from numpy.typing import ArrayLike
 from markercli import frames
 from markercli.config import Camera, VehicleConfig, WorldConfig, save_camera
 from markercli.errors import InputError, MarkercliError
-from markercli.fileio import atomic_path, atomic_write_text
 from sim import render_fast
 from sim.render_fast import TexturedPlane
 from sim.world import Scene, build_scene

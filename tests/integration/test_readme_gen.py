@@ -22,7 +22,7 @@ def readme_gen_commands() -> list[list[str]]:
     """The argument lists of every `markercli gen ...` line in README's bash blocks."""
     text = (REPO_ROOT / "README.md").read_text(encoding="utf-8")
     commands = []
-    for block in re.findall(r"```bash\n(.*?)```", text, flags=re.S):
+    for block in re.findall(r"```bash\n(.*?)```", text, flags=re.DOTALL):
         for line in block.replace("\\\n", " ").splitlines():
             words = shlex.split(line, comments=True)
             if words and words[0].endswith("markercli") and words[1:2] == ["gen"]:
