@@ -1,7 +1,8 @@
 """Every `markercli gen` command of README.md, and every default of `gen`, prints on A4 and on US letter at 100 %.
 
 Each README line is run as written (its page must fit both papers, either way round) and again with
-`--page a4` and `--page letter` (gen refuses what does not fit inside the margins)."""
+`--page a4` and `--page letter` (gen refuses what does not fit inside the margins). And every option of the
+README's init / gen / calibrate / geolocate / sim examples exists (a rename must not leave the README behind)."""
 
 from __future__ import annotations
 
@@ -84,3 +85,29 @@ def test_a_page_larger_than_both_papers_gets_a_note(tmp_path, monkeypatch, run_c
     assert r.code == 0, r.err
     r = run_cli("gen", "marker", "--id", "7", "--size-mm", "149", "--page", "a4", "-o", "a4.pdf")
     assert r.code == 2 and "--size-mm 148.8 or less" in r.err
+
+
+def readme_commands(names: tuple[str, ...]) -> list[list[str]]:
+    """Every `markercli NAME ...` line of README's bash blocks for the given subcommands."""
+    text = (REPO_ROOT / "README.md").read_text(encoding="utf-8")
+    commands = []
+    for block in re.findall(r"```bash\n(.*?)```", text, flags=re.DOTALL):
+        for line in block.replace("\\\n", " ").splitlines():
+            words = shlex.split(line, comments=True)
+            if len(words) > 1 and words[0].endswith("markercli") and words[1] in names:
+                commands.append(words[1:])
+    return commands
+
+
+@pytest.mark.parametrize("args", readme_commands(("init", "gen", "calibrate", "geolocate", "sim")),
+                         ids=lambda a: " ".join(a)[:60])
+def test_readme_commands_use_options_that_exist(args, run_cli):
+    """A renamed option must not leave the README behind (every --flag of an example is in the command's help)."""
+    path = args[:2] if args[0] in ("gen", "calibrate") and len(args) > 1 and not args[1].startswith("-") \
+        and args[1] in ("marker", "chessboard", "charuco", "run", "rescale") else args[:1]
+    if path == ["calibrate"]:
+        path = ["calibrate", "run"]
+    help_text = run_cli(*path, "--help").out
+    flags = {re.sub(r"=.*", "", a) for a in args if re.match(r"-[a-zA-Z-]", a)}  # not -35.36
+    for flag in flags:
+        assert re.search(rf"(?<![\w-]){re.escape(flag)}(?![\w-])", help_text), (flag, path)
