@@ -112,7 +112,8 @@ UNIT_METAVARS = {"mm": "MM", "m": "M", "deg": "DEG", "s": "S", "hz": "HZ", "px":
 
 #: metavar of a text option by its name (the same idea has the same metavar in every command)
 NAME_METAVARS = {"--dictionary": "NAME", "--sitl": "CONNECTION", "--out": "CONNECTION", "--listen": "CONNECTION",
-                 "--gcs": "CONNECTION", "--camera-source": "SOURCE", "--page": "PAPER", "--size": "WxH"}
+                 "--gcs": "CONNECTION", "--camera-source": "SOURCE", "--page": "PAPER", "--size": "WxH",
+                 "--detector": "NAME", "--preset": "NAME", "--model": "NAME", "--pose-prior": "NAME"}
 
 
 def _default_metavar(param) -> str | None:
