@@ -318,8 +318,8 @@ def test_geolocate_help_says_the_camera_is_required(capsys):
     assert main(["geolocate", "--help"]) == 0
     text = " ".join(capsys.readouterr().out.replace("│", " ").split())
     assert "Camera calibration (camera.yaml); required" in text and "ids and corners only" not in text
-    for unit in ("--lat <float> Vehicle latitude, degrees", "--alt-m <float> Vehicle altitude, metres",
-                 "--heading-deg <float> Vehicle heading (yaw), degrees clockwise from true north"):
+    for unit in ("--lat-deg, --lat DEG Vehicle latitude, degrees", "--alt-m M Vehicle altitude, metres",
+                 "--heading-deg DEG Vehicle heading (yaw), degrees clockwise from true north"):
         assert unit in text
 
 
