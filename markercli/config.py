@@ -383,19 +383,59 @@ class CharucoBoardSpec(Strict):
         return self
 
 
+class OpenCVDetectorParams(Strict):
+    """OpenCV ArUco detector parameters (cv2.aruco.DetectorParameters); unset = the preset's."""
+
+    adaptive_thresh_win_size_min: int | None = Field(None, ge=3)
+    adaptive_thresh_win_size_max: int | None = Field(None, ge=3)
+    adaptive_thresh_win_size_step: int | None = Field(None, ge=1)
+    min_marker_perimeter_rate: float | None = Field(None, gt=0, le=4)
+    error_correction_rate: float | None = Field(None, ge=0, le=1)
+    corner_refinement: Literal["subpix", "contour", "apriltag", "none"] | None = None
+
+
+class AprilTagDetectorParams(Strict):
+    """AprilTag 3 library parameters (apriltag_detector_t); unset = the preset's."""
+
+    quad_decimate: float | None = Field(None, ge=1)
+    quad_sigma: float | None = Field(None, ge=0)
+    refine_edges: bool | None = None
+    decode_sharpening: float | None = Field(None, ge=0)
+    nthreads: int | None = Field(None, ge=1, le=64)
+    max_hamming: int | None = Field(None, ge=0, le=2)
+
+
+class DetectorConfig(Strict):
+    """markers.yaml ``detector:``: backend (auto: AprilTag library for AprilTag
+    families, OpenCV for the rest), preset, and per-backend parameters."""
+
+    backend: Literal["auto", "opencv", "apriltag"] = "auto"
+    preset: Literal["default", "small", "fast"] = "default"
+    opencv: OpenCVDetectorParams = OpenCVDetectorParams()
+    apriltag: AprilTagDetectorParams = AprilTagDetectorParams()
+
+
 class MarkersConfig(Strict):
     """Which markers to look for and how big they are.
 
-    `dictionary`: an OpenCV dictionary name (DICT_6X6_250, ...) or the path of
-    an OpenCV dictionary file. `size_m`: black-square side of every marker
-    not listed in `sizes_m` (per-id sizes). `target_ids`: the id(s) a mission
-    flies to; empty means any id of the dictionary.
+    `dictionary`: an OpenCV dictionary name (DICT_6X6_250, ...), an AprilTag
+    family (tag36h11, tagStandard41h12, ...; DICT_APRILTAG_36h11 = tag36h11)
+    or the path of an OpenCV dictionary file. `size_m`: side of every marker
+    not listed in `sizes_m` (per-id sizes): the black square for ArUco and
+    classic AprilTag tags, AprilTag's tag_size (the detected square) for
+    Standard/Circle/Custom tags; None = unknown (ids and corners, no metric
+    pose). `target_ids`: the id(s) a mission flies to; empty means any id.
+    `on_ground`: markers lie flat (on the ground or level tops); with the
+    vehicle's attitude known the pose facing up is taken. `detector`: backend,
+    preset and parameters.
     """
 
     dictionary: str = "DICT_6X6_250"
-    size_m: PositiveFloat = 0.2
+    size_m: PositiveFloat | None = None
     sizes_m: dict[int, PositiveFloat] = {}
     target_ids: list[int] = []
+    on_ground: bool = True
+    detector: DetectorConfig = DetectorConfig()
     boards: list[Annotated[GridBoardSpec | CharucoBoardSpec, Field(discriminator="kind")]] = []
 
     _check_dictionary = field_validator("dictionary")(lambda cls, v: _dictionary_name(v))
@@ -409,15 +449,22 @@ class MarkersConfig(Strict):
                 raise ValueError(f"ids {bad} are not in {self.dictionary} (valid ids 0 to {n - 1})")
         return self
 
-    def size_of(self, marker_id: int) -> float:
-        """Side length in metres of marker `marker_id`."""
+    def size_of(self, marker_id: int) -> float | None:
+        """Side length in metres of marker `marker_id`; None when no size is known."""
         return self.sizes_m.get(marker_id, self.size_m)
+
+    @property
+    def has_size(self) -> bool:
+        """True when every marker has a size (size_m set)."""
+        return self.size_m is not None
 
     def is_wanted(self, marker_id: int) -> bool:
         return not self.target_ids or marker_id in self.target_ids
 
 
 def load_markers(path: str | Path) -> MarkersConfig:
+    """Load a markers file. An empty or comments-only file is a MarkersConfig
+    with no size (ids and corners only), not an error."""
     cfg = load_model(MarkersConfig, path, "markers")
     p = Path(cfg.dictionary)
     if cfg.dictionary not in dictionaries.DICTIONARY_NAMES and not p.is_absolute():

@@ -8,14 +8,24 @@ body = FRD, marker = x right, y toward the printed top, z out of the print.
 Lengths are metres, angles radians inside, degrees in :class:`Detection`'s
 ``*_deg`` fields and its JSON.
 
+Detection. A backend (:mod:`markercli.backends`: OpenCV's ArUco detector or
+the AprilTag 3 library, picked from the family unless the markers file's
+``detector.backend`` or the caller says otherwise) gives ids and corners in
+our order; both feed the same pose code.
+
 Pose. ``cv2.solvePnPGeneric(..., SOLVEPNP_IPPE_SQUARE)`` returns the two
-planar solutions; at a few metres the wrong one (the marker mirrored about
-the line of sight) often has the lower reprojection error. With the default
-``pose_prior="flat"`` we take the solution whose marker +Z is closest to
-"up": the world's up seen from the vehicle's (roll, pitch) when given, else
-the body's up axis (a near-level vehicle). ``ambiguity`` is the ratio of the
-lower to the higher reprojection error of the two, in [0, 1]: near 1 the
-image alone cannot tell them apart.
+planar solutions; near face-on, and at a few metres, the wrong one (the
+marker mirrored about the line of sight) can have the lower reprojection
+error. The default ``pose_prior="auto"`` uses the flat prior only where it
+holds: the vehicle's (roll, pitch) is given and the markers lie flat
+(markers.yaml ``on_ground``, the default); it then takes the solution whose
+marker +Z is closest to the world's up. Otherwise (no attitude, or markers
+on walls and stands) it takes the solution with the lower reprojection
+error. ``"flat"`` forces the flat prior (the body's up axis without an
+attitude). ``ambiguity`` is the ratio of the lower to the higher
+reprojection error of the two, in [0, 1]; ``pose_ambiguous`` is set when it
+is at least :data:`AMBIGUOUS_RATIO` and the prior could not decide (near 1
+the image alone cannot tell the two apart).
 
 Boards (markers.yaml ``boards``): the markers of a grid board or a ChArUco
 board give one pooled pose (one :class:`Detection` with ``board`` set). The
@@ -33,10 +43,16 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from markercli import dictionaries, frames
+from markercli import backends, dictionaries, frames
 from markercli.config import Camera, CharucoBoardSpec, GridBoardSpec, MarkersConfig, VehicleConfig
 
 _UP_NED = np.array([0.0, 0.0, -1.0])
+
+#: lower / higher reprojection error of the two IPPE solutions from which a pose
+#: chosen by the lower error alone is reported as ambiguous
+AMBIGUOUS_RATIO = 0.5
+
+POSE_PRIORS = ("auto", "flat", "lowest_error")
 
 
 @dataclass
@@ -59,7 +75,13 @@ class Detection:
     euler_zyx_deg: {yaw, pitch, roll} of the thesis's FLU body relative to
     the marker (thesis eqs. 4.3.1-4.3.5). quaternion_wxyz (4,): the same
     rotation R_marker_flu. ambiguity: lower / higher reprojection error of
-    the two IPPE solutions. R_body_marker (3, 3): marker axes in the body.
+    the two IPPE solutions. pose_ambiguous: the chosen pose could be the
+    mirror one (see the module docstring). R_body_marker (3, 3): marker axes
+    in the body.
+
+    From the detector: refined (corners refined to sub-pixel: OpenCV's
+    sub-pixel step or AprilTag's edge refinement; False = whole-pixel corners),
+    decision_margin and hamming (AprilTag backend; None from OpenCV), backend.
     """
 
     id: int
@@ -75,6 +97,11 @@ class Detection:
     bearing_deg: float | None = None
     yaw_to_align_deg: float | None = None
     ambiguity: float | None = None
+    pose_ambiguous: bool | None = None
+    refined: bool | None = None
+    decision_margin: float | None = None
+    hamming: int | None = None
+    backend: str | None = None
     R_cam_marker: NDArray[np.float64] | None = field(default=None, repr=False)
     _R_body_cam: NDArray[np.float64] | None = field(default=None, repr=False, compare=False)
     _R_flu_cam: NDArray[np.float64] | None = field(default=None, repr=False, compare=False)
@@ -135,6 +162,10 @@ class Detection:
             "dictionary": self.dictionary,
             "corners_px": [[round(u, 3), round(v, 3)] for u, v in self.corners_px.tolist()],
             "size_m": self.size_m,
+            "refined": self.refined,
+            "decision_margin": num(self.decision_margin, 2),
+            "hamming": self.hamming,
+            "backend": self.backend,
         }
         if self.board is not None:
             d["board"] = self.board
@@ -151,6 +182,7 @@ class Detection:
             else {k: round(float(v), 3) for k, v in self.euler_zyx_deg.items()},
             quaternion_wxyz=vec(self.quaternion_wxyz),
             ambiguity=num(self.ambiguity),
+            pose_ambiguous=self.pose_ambiguous,
         )
         return d
 
@@ -194,25 +226,26 @@ def _board_of(spec: GridBoardSpec | CharucoBoardSpec, dictionary: cv2.aruco.Dict
 class MarkerDetector:
     """Detects markers in images and estimates their pose.
 
-    markers: what to look for (dictionary, per-id sizes, boards). camera: the
-    calibration (None: ids and corners only). vehicle: the camera mount
-    (None: the thesis's down-looking camera, image top toward the nose).
-    refine_subpix: OpenCV's sub-pixel corner refinement (CORNER_REFINE_SUBPIX).
-    tracking: for video, search a region around the last detections first
-    and fall back to the full frame (a full-frame search at least every
-    `full_every` frames finds markers that enter the view). aruco3: OpenCV's
-    ArUco3 candidate search on a downscaled image (useAruco3Detection);
-    markers shorter than `aruco3_min_ratio` of the image's larger side are
-    then missed.
-    pose_prior: "flat" (markers lie flat; see the module docstring) or
-    "lowest_error" (the IPPE solution with the lower reprojection error).
-    With "flat", the flat solution is still dropped when its reprojection
-    error exceeds both `flat_reject_ratio` times the other's and
-    `flat_reject_px`: the corners then rule it out (a marker not lying flat,
-    or a hand-held camera far from level). pose_backend: "ippe" (the IPPE
-    closed form below, on corners undistorted once per frame; fast) or
-    "opencv" (cv2.solvePnPGeneric per marker; the reference, same result).
-    Reprojection errors of the "ippe" backend are measured on the
+    markers: what to look for (dictionary, per-id sizes, boards, ``detector:``
+    backend / preset / parameters). camera: the calibration (None: ids and
+    corners only). vehicle: the camera mount (None: the thesis's
+    down-looking camera, image top toward the nose). backend, preset:
+    override markers.detector ("auto" | "opencv" | "apriltag"; "default" |
+    "small" | "fast"). refine_subpix=False: no corner refinement (OpenCV
+    backend). tracking: for video, search a region around the last
+    detections first and fall back to the full frame (a full-frame search
+    at least every `full_every` frames finds markers that enter the view).
+    aruco3: OpenCV's ArUco3 candidate search on a downscaled image
+    (useAruco3Detection); markers shorter than `aruco3_min_ratio` of the
+    image's larger side are then missed. params: OpenCV DetectorParameters
+    to use as they are (OpenCV backend).
+    pose_prior: "auto", "flat" or "lowest_error" (see the module docstring).
+    With the flat prior, the flat solution is still dropped when its
+    reprojection error exceeds both `flat_reject_ratio` times the other's
+    and `flat_reject_px`: the corners then rule it out. pose_backend: "ippe"
+    (the IPPE closed form below, on corners undistorted once per frame;
+    fast) or "opencv" (cv2.solvePnPGeneric per marker; the reference, same
+    result). Reprojection errors of the "ippe" backend are measured on the
     undistorted image plane (times sqrt(fx * fy)); OpenCV's on the image.
     """
 
@@ -224,19 +257,21 @@ class MarkerDetector:
         refine_subpix: bool = True,
         tracking: bool = False,
         *,
+        backend: str | None = None,
+        preset: str | None = None,
         aruco3: bool = False,
         aruco3_min_ratio: float = 0.03,
-        pose_prior: str = "flat",
+        pose_prior: str = "auto",
         full_every: int = 15,
         pose_backend: str = "ippe",
         flat_reject_ratio: float = 4.0,
         flat_reject_px: float = 0.5,
         params: cv2.aruco.DetectorParameters | None = None,
     ):
-        if pose_prior not in ("flat", "lowest_error"):
-            from markercli.errors import InputError
+        from markercli.errors import InputError
 
-            raise InputError(f"pose prior '{pose_prior}' is not one of: flat, lowest_error")
+        if pose_prior not in POSE_PRIORS:
+            raise InputError(f"pose prior '{pose_prior}' is not one of: {', '.join(POSE_PRIORS)}")
         self.markers = markers
         self.camera = camera
         self.vehicle = vehicle or VehicleConfig()
@@ -244,26 +279,24 @@ class MarkerDetector:
         self.full_every = max(1, int(full_every))
         self.pose_prior = pose_prior
         if pose_backend not in ("ippe", "opencv"):
-            from markercli.errors import InputError
-
             raise InputError(f"pose backend '{pose_backend}' is not one of: ippe, opencv")
         self.pose_backend = pose_backend
         self.flat_reject_ratio = float(flat_reject_ratio)
         self.flat_reject_px = float(flat_reject_px)
         self.dictionary_name = dictionaries.canonical_name(markers.dictionary)
-        self.dictionary = dictionaries.get_dictionary(markers.dictionary)
-        self.params = params if params is not None else cv2.aruco.DetectorParameters()
-        if refine_subpix and params is None:
-            self.params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
-        if aruco3:
-            # ArUco3 (Romero-Ramirez et al. 2018): find candidates on an image scaled so
-            # that the smallest marker wanted (aruco3_min_ratio of the image's larger
-            # side) is minSideLengthCanonicalImg pixels long
-            self.params.useAruco3Detection = True
-            self.params.minMarkerLengthRatioOriginalImg = float(aruco3_min_ratio)
-        self.detector = cv2.aruco.ArucoDetector(self.dictionary, self.params)
-        n_dict = int(self.dictionary.bytesList.shape[0])
-        self.boards = [_board_of(spec, self.dictionary, n_dict) for spec in markers.boards]
+        self.backend = self._make_backend(markers, backend, preset, refine_subpix, aruco3, aruco3_min_ratio, params)
+        self.backend_name = self.backend.name
+        # OpenCV's dictionary and parameters (boards, benches); None with the AprilTag backend
+        self.dictionary = getattr(self.backend, "aruco_dictionary", None)
+        self.params = getattr(self.backend, "params", None)
+        if markers.boards:
+            if self.dictionary is None:
+                raise InputError(f"boards need the opencv detector; {self.dictionary_name} with boards: set "
+                                 "detector backend opencv")
+            n_dict = int(self.dictionary.bytesList.shape[0])
+            self.boards = [_board_of(spec, self.dictionary, n_dict) for spec in markers.boards]
+        else:
+            self.boards = []
         self._board_of_id = {i: b for b in self.boards for i in b.ids}
 
         R_body_cam = self.vehicle.R_body_cam_matrix()
@@ -272,7 +305,8 @@ class MarkerDetector:
         self.R_flu_cam = frames.R_flu_frd @ R_body_cam
         # the camera's view of "up" for a level vehicle; attitude-dependent otherwise
         up_level = R_body_cam.T @ _UP_NED
-        self._ctx_level = (up_level, R_body_cam.copy(), up_level.tolist(), R_body_cam[:2].ravel().tolist())
+        flat_level = pose_prior == "flat"
+        self._ctx_level = (up_level, R_body_cam.copy(), up_level.tolist(), R_body_cam[:2].ravel().tolist(), flat_level)
         self._Rb = R_body_cam.ravel().tolist()
         self._ob = self.cam_offset_frd_m.tolist()
         if camera is not None:
@@ -283,7 +317,30 @@ class MarkerDetector:
         self._last_box: tuple[int, int, int, int] | None = None
         self._last_count = 0
         self._since_full = 0
+        self.last_found: backends.Found | None = None
         self.stats = {"frames": 0, "roi_hits": 0, "full_searches": 0}
+
+    @staticmethod
+    def _make_backend(markers, backend, preset, refine_subpix, aruco3, aruco3_min_ratio, params):
+        cfg = markers.detector
+        name = dictionaries.canonical_name(markers.dictionary)
+        which = backend or cfg.backend
+        if markers.boards and which == "auto":
+            which = "opencv"  # boards are OpenCV's layouts
+        which = backends.resolve_backend(which, name)
+        overrides = (cfg.opencv if which == "opencv" else cfg.apriltag).model_dump()
+        if which == "opencv" and not refine_subpix and params is None:
+            overrides["corner_refinement"] = "none"
+        aruco = dictionaries.get_dictionary(markers.dictionary) if which == "opencv" else None
+        be = backends.make_backend(name, which, preset or cfg.preset, overrides, aruco=aruco, detector_params=params)
+        if aruco3 and which == "opencv":
+            # ArUco3 (Romero-Ramirez et al. 2018): find candidates on an image scaled so
+            # that the smallest marker wanted (aruco3_min_ratio of the image's larger
+            # side) is minSideLengthCanonicalImg pixels long
+            be.params.useAruco3Detection = True
+            be.params.minMarkerLengthRatioOriginalImg = float(aruco3_min_ratio)
+            be.detector = cv2.aruco.ArucoDetector(be.aruco_dictionary, be.params)
+        return be
 
     # ------------------------------------------------------------------ detection
 
@@ -292,32 +349,41 @@ class MarkerDetector:
         self._last_box = None
         self._last_count = 0
 
-    def detect_corners(self, image: NDArray[np.uint8]) -> tuple[tuple, NDArray[np.int32] | None]:
-        """OpenCV corners and ids of the markers in `image` (grey or BGR), with
-        tracking when enabled. Returns (corners: tuple of (1, 4, 2) float32, ids: (N, 1) int32 or None)."""
+    def find(self, image: NDArray[np.uint8]) -> backends.Found:
+        """The backend's markers in `image` (grey or BGR), with tracking when enabled."""
         self.stats["frames"] += 1
         if self.tracking and self._last_box is not None and self._since_full < self.full_every:
             x0, y0, x1, y1 = self._last_box
-            corners, ids, _ = self.detector.detectMarkers(image[y0:y1, x0:x1])
-            if ids is not None and len(ids) >= self._last_count:
-                off = np.array([x0, y0], dtype=np.float32)
-                corners = tuple(c + off for c in corners)
+            found = self.backend.detect(image[y0:y1, x0:x1])
+            if len(found.ids) and len(found.ids) >= self._last_count:
+                found = found.shifted(x0, y0)
                 self._since_full += 1
                 self.stats["roi_hits"] += 1
-                self._remember(corners, image.shape)
-                return corners, ids
-        corners, ids, _ = self.detector.detectMarkers(image)
+                self._remember(found.corners, image.shape)
+                self.last_found = found
+                return found
+        found = self.backend.detect(image)
         self.stats["full_searches"] += 1
         self._since_full = 0
         if self.tracking:
-            self._remember(corners, image.shape)
-        return corners, ids
+            self._remember(found.corners, image.shape)
+        self.last_found = found
+        return found
+
+    def detect_corners(self, image: NDArray[np.uint8]) -> tuple[tuple, NDArray[np.int32] | None]:
+        """Corners and ids in OpenCV's container shapes (corners: tuple of (1, 4, 2)
+        float32 in our order, ids: (N, 1) int32 or None)."""
+        f = self.find(image)
+        if not f.ids:
+            return (), None
+        return (tuple(c.reshape(1, 4, 2).astype(np.float32) for c in f.corners),
+                np.array(f.ids, dtype=np.int32).reshape(-1, 1))
 
     def _remember(self, corners, shape) -> None:
-        if not corners:
+        if not len(corners):
             self._last_box, self._last_count = None, 0
             return
-        pts = np.concatenate([c.reshape(-1, 2) for c in corners])
+        pts = np.asarray(corners).reshape(-1, 2)
         (x0, y0), (x1, y1) = pts.min(axis=0), pts.max(axis=0)
         margin = max(0.6 * max(x1 - x0, y1 - y0), 24.0)
         h, w = shape[:2]
@@ -325,60 +391,65 @@ class MarkerDetector:
                           min(w, int(x1 + margin) + 1), min(h, int(y1 + margin) + 1))
         self._last_count = len(corners)
 
+    def _detection(self, found: backends.Found, k: int) -> Detection:
+        mid = found.ids[k]
+        return Detection(mid, self.dictionary_name, found.corners[k], size_m=self.markers.size_of(mid),
+                         refined=found.refined[k], decision_margin=found.margin[k], hamming=found.hamming[k],
+                         backend=self.backend_name)
+
     def detect(self, image: NDArray[np.uint8], attitude_rad: tuple[float, float] | None = None) -> list[Detection]:
         """Markers (and boards) in `image` ((H, W) grey or (H, W, 3) BGR uint8).
 
         attitude_rad: the vehicle's (roll, pitch) in radians when known; it
-        picks the flat-marker pose solution and levels yaw_to_align_deg.
-        With a camera, the image size must match the calibration.
+        picks the flat-marker pose solution (markers on the ground) and levels
+        yaw_to_align_deg. With a camera, the image size must match the
+        calibration. Markers without a size (markers.yaml has no size_m) get
+        ids and corners and no pose.
         """
         if self.camera is not None:
             h, w = image.shape[:2]
             if (w, h) != (self.camera.width, self.camera.height):
                 self.camera.check_image_size(w, h)
-        corners, ids = self.detect_corners(image)
-        if ids is None or not len(ids):
+        found = self.find(image)
+        if not found.ids:
             return []
-        ids_list = ids.ravel().tolist()
-        name, size_of = self.dictionary_name, self.markers.size_of
+        ids_list = found.ids
         if self.camera is None:
-            pts = np.concatenate(corners).astype(np.float64)  # (N, 4, 2)
-            return [Detection(mid, name, pts[k], size_m=size_of(mid)) for k, mid in enumerate(ids_list)]
+            return [self._detection(found, k) for k in range(len(ids_list))]
         ctx = self._frame_context(attitude_rad)
         dets: list[Detection] = []
         pooled: dict[int, list[int]] = {}
-        if self._board_of_id:
-            singles = []
-            for k, marker_id in enumerate(ids_list):
-                board = self._board_of_id.get(marker_id)
-                if board is None:
-                    singles.append(k)
-                else:
-                    pooled.setdefault(id(board), []).append(k)
-            corners_s = [corners[k] for k in singles]
-        else:
-            singles, corners_s = range(len(ids_list)), corners
-        if corners_s:
-            pts32 = np.concatenate(corners_s)  # (N, 4, 2) float32
-            pts = pts32.astype(np.float64)
+        singles = []
+        for k, marker_id in enumerate(ids_list):
+            board = self._board_of_id.get(marker_id)
+            if board is None:
+                singles.append(k)
+            else:
+                pooled.setdefault(id(board), []).append(k)
+        sized = [k for k in singles if self.markers.size_of(ids_list[k]) is not None]
+        dets.extend(self._detection(found, k) for k in singles if self.markers.size_of(ids_list[k]) is None)
+        if sized:
+            pts = found.corners[sized]
             if self.pose_backend == "opencv":
-                for j, k in enumerate(singles):
-                    det = Detection(ids_list[k], name, pts[j], size_m=size_of(ids_list[k]))
+                for j, k in enumerate(sized):
+                    det = self._detection(found, k)
                     self._marker_pose(det, pts[j], ctx)
                     dets.append(det)
             else:
-                und = cv2.undistortPoints(pts32.reshape(-1, 1, 2), self._K, self._dist).reshape(-1, 8).tolist()
-                for j, k in enumerate(singles):
-                    mid = ids_list[k]
-                    det = Detection(mid, name, pts[j], size_m=size_of(mid))
+                und = cv2.undistortPoints(pts.reshape(-1, 1, 2), self._K, self._dist).reshape(-1, 8).tolist()
+                for j, k in enumerate(sized):
+                    det = self._detection(found, k)
                     self._fast_pose(det, und[j], ctx)
                     dets.append(det)
         if pooled:
+            # boards are OpenCV's layouts: OpenCV's corner order
+            order = [2, 3, 0, 1] if getattr(self.backend, "official", False) else [0, 1, 2, 3]
             for board in self.boards:
                 ks = pooled.get(id(board))
                 if ks:
-                    det = self._board_pose(board, image, [corners[k] for k in ks],
-                                           ids[ks].reshape(-1, 1), ctx)
+                    corners = [found.corners[k][order].reshape(1, 4, 2).astype(np.float32) for k in ks]
+                    det = self._board_pose(board, image, corners,
+                                           np.array([ids_list[k] for k in ks], dtype=np.int32).reshape(-1, 1), ctx)
                     if det is not None:
                         dets.append(det)
         return dets
@@ -395,6 +466,8 @@ class MarkerDetector:
             raise InputError("pose needs a camera calibration")
         c = np.asarray(corners_px, dtype=np.float64).reshape(4, 2)
         det = Detection(int(marker_id), self.dictionary_name, c, size_m=self.markers.size_of(int(marker_id)))
+        if det.size_m is None:
+            return det
         ctx = self._frame_context(attitude_rad)
         if self.pose_backend == "opencv":
             self._marker_pose(det, c, ctx)
@@ -405,15 +478,16 @@ class MarkerDetector:
 
     def _frame_context(self, attitude_rad) -> tuple:
         """Per-frame constants: "up" in the camera frame (3,), R_level_cam (3, 3)
-        (camera -> heading-aligned level frame) for yaw_to_align, and both as
-        plain floats for the fast path."""
+        (camera -> heading-aligned level frame) for yaw_to_align, both as
+        plain floats for the fast path, and whether the flat prior applies."""
         if attitude_rad is None:
             return self._ctx_level
         roll, pitch = attitude_rad
         R_level_cam = frames.R_level_body_from_attitude(roll, pitch) @ self.R_body_cam
         # the level frame's z is down, so "up" in the camera is -(third row of R_level_cam)
         up = -R_level_cam[2]
-        return up, R_level_cam, up.tolist(), R_level_cam[:2].ravel().tolist()
+        flat = self.pose_prior == "flat" or (self.pose_prior == "auto" and self.markers.on_ground)
+        return up, R_level_cam, up.tolist(), R_level_cam[:2].ravel().tolist(), flat
 
     def _fast_pose(self, det: Detection, c8: list[float], ctx) -> None:
         """Pose from undistorted normalised corners `c8` (8 floats) with the
@@ -424,7 +498,8 @@ class MarkerDetector:
         zb = Rb[2] * u0 + Rb[5] * u1 + Rb[8] * u2
         hi = ea if ea > eb else eb
         ambiguity = (eb if ea > eb else ea) / hi if hi > 0 else 1.0
-        if self.pose_prior == "lowest_error":
+        flat = ctx[4]
+        if not flat:
             first = ea <= eb
         else:
             first = za >= zb
@@ -450,6 +525,7 @@ class MarkerDetector:
         det.bearing_deg = math.degrees(math.atan2(f1, f0))
         det.yaw_to_align_deg = frames.wrap_180(math.degrees(math.atan2(xl1, xl0)))
         det.ambiguity = ambiguity
+        det.pose_ambiguous = not flat and ambiguity >= AMBIGUOUS_RATIO
         det.R_cam_marker = np.array(R).reshape(3, 3)
         det._R_body_cam = self.R_body_cam
         det._R_flu_cam = self.R_flu_cam
@@ -463,7 +539,7 @@ class MarkerDetector:
         hi = max(e0, e1)
         ambiguity = min(e0, e1) / hi if hi > 0 else 1.0
         R1 = cv2.Rodrigues(rvecs[1])[0]
-        if self.pose_prior == "lowest_error":
+        if not ctx[4]:
             i = 0 if e0 <= e1 else 1
         else:
             up = ctx[0]
@@ -495,6 +571,7 @@ class MarkerDetector:
         x_level = ctx[1] @ R_cam_marker[:, 0]
         det.yaw_to_align_deg = frames.wrap_180(math.degrees(frames.heading_rad_of(x_level)))
         det.ambiguity = ambiguity
+        det.pose_ambiguous = not ctx[4] and ambiguity >= AMBIGUOUS_RATIO
         det.R_cam_marker = R_cam_marker
         det._R_body_cam = self.R_body_cam
         det._R_flu_cam = self.R_flu_cam

@@ -14,24 +14,59 @@ import numpy as np
 
 from markercli.errors import InputError
 
-#: Every predefined OpenCV dictionary, by its canonical name.
-DICTIONARY_NAMES: tuple[str, ...] = (
+#: Every predefined OpenCV ArUco dictionary, by its canonical name.
+OPENCV_NAMES: tuple[str, ...] = (
     "DICT_4X4_50", "DICT_4X4_100", "DICT_4X4_250", "DICT_4X4_1000",
     "DICT_5X5_50", "DICT_5X5_100", "DICT_5X5_250", "DICT_5X5_1000",
     "DICT_6X6_50", "DICT_6X6_100", "DICT_6X6_250", "DICT_6X6_1000",
     "DICT_7X7_50", "DICT_7X7_100", "DICT_7X7_250", "DICT_7X7_1000",
     "DICT_ARUCO_ORIGINAL", "DICT_ARUCO_MIP_36h12",
-    "DICT_APRILTAG_16h5", "DICT_APRILTAG_25h9", "DICT_APRILTAG_36h10", "DICT_APRILTAG_36h11",
 )
 
-_BY_UPPER = {name.upper(): name for name in DICTIONARY_NAMES}
+#: The AprilTag 3 families, by the AprilTag library's names (the canonical spelling here).
+APRILTAG_FAMILIES: tuple[str, ...] = (
+    "tag16h5", "tag25h9", "tag36h10", "tag36h11",
+    "tagStandard41h12", "tagStandard52h13", "tagCircle21h7", "tagCircle49h12", "tagCustom48h12",
+)
+
+#: AprilTag families OpenCV also has (as DICT_APRILTAG_*, drawn rotated 180 degrees
+#: from the official images: see docs/conventions.md).
+OPENCV_APRILTAG: dict[str, str] = {
+    "tag16h5": "DICT_APRILTAG_16h5", "tag25h9": "DICT_APRILTAG_25h9",
+    "tag36h10": "DICT_APRILTAG_36h10", "tag36h11": "DICT_APRILTAG_36h11",
+}
+
+#: Every canonical name: OpenCV's ArUco dictionaries, then the AprilTag families.
+DICTIONARY_NAMES: tuple[str, ...] = OPENCV_NAMES + APRILTAG_FAMILIES
+
+_BY_UPPER = {name.upper(): name for name in OPENCV_NAMES}
+# tag36h11, 36h11, DICT_APRILTAG_36h11, apriltag_36h11, Standard41h12 ... any case
+_APRILTAG_BY_KEY = {f.lower().removeprefix("tag"): f for f in APRILTAG_FAMILIES}
+
+
+def _apriltag_key(key: str) -> str:
+    k = key.lower()
+    for prefix in ("dict_", "apriltag_", "apriltag", "tag"):
+        k = k.removeprefix(prefix)
+    return k
+
+
+def is_apriltag(name: str) -> bool:
+    """True for an AprilTag family (in any accepted spelling)."""
+    return _apriltag_key(name.strip()) in _APRILTAG_BY_KEY
 
 
 def canonical_name(name: str) -> str:
-    """The canonical spelling of a predefined dictionary name, or the path of a
-    custom dictionary file. Case and a missing ``DICT_`` prefix are forgiven
-    (``6x6_250`` -> ``DICT_6X6_250``). Raises InputError listing valid names."""
-    key = name.strip().upper()
+    """The canonical spelling of a predefined dictionary or AprilTag family, or
+    the path of a custom dictionary file. Case and a missing ``DICT_`` prefix
+    are forgiven (``6x6_250`` -> ``DICT_6X6_250``); AprilTag families are
+    accepted in AprilTag's form and OpenCV's (``tag36h11``, ``36h11``,
+    ``DICT_APRILTAG_36h11`` -> ``tag36h11``). Raises InputError listing valid names."""
+    stripped = name.strip()
+    april = _APRILTAG_BY_KEY.get(_apriltag_key(stripped))
+    if april is not None:
+        return april
+    key = stripped.upper()
     if not key.startswith("DICT_"):
         key = "DICT_" + key
     if key in _BY_UPPER:
@@ -39,14 +74,20 @@ def canonical_name(name: str) -> str:
     if name.lower().endswith((".yml", ".yaml", ".xml", ".json")):
         return name
     raise InputError(
-        f"unknown dictionary '{name}': expected one of {', '.join(DICTIONARY_NAMES)}, "
+        f"unknown dictionary '{name}': expected one of {', '.join(OPENCV_NAMES)}, an AprilTag family "
+        f"({', '.join(APRILTAG_FAMILIES)}; DICT_APRILTAG_36h11 is tag36h11), "
         "or the path of an OpenCV dictionary file (.yml)"
     )
 
 
 def _load(name: str) -> cv2.aruco.Dictionary:
-    if name in DICTIONARY_NAMES:
+    if name in OPENCV_NAMES:
         return _predefined(name)
+    if name in APRILTAG_FAMILIES:
+        if name not in OPENCV_APRILTAG:
+            raise InputError(f"{name} is an AprilTag 3 family that OpenCV does not have: it needs the AprilTag "
+                             "backend (detector backend apriltag)")
+        return _predefined(OPENCV_APRILTAG[name])
     path = Path(name)
     if not path.is_file():
         raise InputError(f"dictionary file not found: {path}")
@@ -92,13 +133,92 @@ def _load_file(resolved: str, _mtime_ns: int, _size: int, shown: str) -> cv2.aru
 
 
 def get_dictionary(name: str) -> cv2.aruco.Dictionary:
-    """The OpenCV dictionary for a name accepted by :func:`canonical_name`."""
+    """The OpenCV dictionary for a name accepted by :func:`canonical_name`
+    (for tag16h5/25h9/36h10/36h11 OpenCV's DICT_APRILTAG_*, in OpenCV's
+    orientation). InputError for the AprilTag 3 families OpenCV lacks."""
     return _load(canonical_name(name))
 
 
 def dictionary_size(name: str) -> int:
     """Number of markers (valid ids are 0 .. size-1) in a dictionary."""
-    return int(get_dictionary(name).bytesList.shape[0])
+    canon = canonical_name(name)
+    if canon in APRILTAG_FAMILIES:
+        from markercli import apriltag_lib
+
+        return apriltag_lib.family_info(canon).ncodes
+    return int(get_dictionary(canon).bytesList.shape[0])
+
+
+def has_opencv(name: str) -> bool:
+    """True when OpenCV's ArUco detector can read this dictionary."""
+    canon = canonical_name(name)
+    return canon not in APRILTAG_FAMILIES or canon in OPENCV_APRILTAG
+
+
+def size_modules(name: str) -> int:
+    """Modules across the square that ``size_m`` measures: OpenCV's black
+    square (bits + 2), AprilTag's tag_size (``width_at_border``; for
+    Standard/Circle/Custom tags the inner edge of the black ring)."""
+    canon = canonical_name(name)
+    if canon in APRILTAG_FAMILIES:
+        from markercli import apriltag_lib
+
+        return apriltag_lib.family_info(canon).width_at_border
+    return int(get_dictionary(canon).markerSize) + 2
+
+
+def marker_modules(name: str, marker_id: int) -> tuple[np.ndarray, int]:
+    """The printed modules of a marker, bool (n, n), True = black, row 0 =
+    the printed top, and the number of modules between the printed extent's
+    edge and the ``size_m`` square (0 for OpenCV markers and classic AprilTag
+    tags, whose extent is the black square; 2 or so for tagStandard41h12).
+
+    AprilTag families are drawn from the library's code tables exactly like
+    the official images (AprilRobotics/apriltag-imgs): official orientation,
+    OpenCV's DICT_APRILTAG_* turned 180 degrees. The white outer ring of a
+    classic tag's image is the quiet zone and is not part of the extent."""
+    canon = canonical_name(name)
+    check_id(canon, marker_id)
+    if canon in APRILTAG_FAMILIES:
+        img = apriltag_image(canon, marker_id)
+        from markercli import apriltag_lib
+
+        info = apriltag_lib.family_info(canon)
+        if not info.reversed_border:
+            return img[1:-1, 1:-1] == 0, 0
+        return img == 0, (info.total_width - info.width_at_border) // 2
+    d = get_dictionary(canon)
+    side = int(d.markerSize) + 2
+    return cv2.aruco.generateImageMarker(d, int(marker_id), side, borderBits=1) < 128, 0
+
+
+def apriltag_image(family: str, tag_id: int) -> np.ndarray:
+    """The official image of AprilTag `tag_id`, rendered from the library's code
+    table: (total_width, total_width) uint8, 0 black, 255 white, row 0 = top.
+
+    Layout (AprilTag 3's ``apriltag_to_image``): all black, then a white
+    ring of side ``width_at_border + 2`` (classic tags: the outermost ring) or
+    ``width_at_border`` (reversed-border Standard/Circle/Custom tags), then a
+    white module at (bit_y, bit_x) + offset for every set bit, the code's most
+    significant bit first."""
+    from markercli import apriltag_lib
+
+    info = apriltag_lib.family_info(family)
+    code = int(apriltag_lib.codes(family)[tag_id])
+    bx, by = (a.astype(np.int64) for a in apriltag_lib.bit_positions(family))
+    bx = np.where(bx >= 2**31, bx - 2**32, bx)  # uint32 in C, negative for bits outside the border
+    by = np.where(by >= 2**31, by - 2**32, by)
+    tw, wb = info.total_width, info.width_at_border
+    img = np.zeros((tw, tw), np.uint8)
+    ring = wb + (0 if info.reversed_border else 2)
+    s = (tw - ring) // 2
+    img[s, s:s + ring] = img[s + ring - 1, s:s + ring] = 255
+    img[s:s + ring, s] = img[s:s + ring, s + ring - 1] = 255
+    off = (tw - wb) // 2
+    for i in range(info.nbits):
+        if (code >> (info.nbits - 1 - i)) & 1:
+            img[by[i] + off, bx[i] + off] = 255
+    return img
 
 
 def check_id(name: str, marker_id: int) -> None:

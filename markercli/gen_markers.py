@@ -196,20 +196,29 @@ def parse_ids(text: str) -> list[int]:
 
 
 def marker_bits(dictionary: str, marker_id: int) -> np.ndarray:
-    """Modules of a marker, black border included: bool (n+2, n+2), True = black.
+    """Printed modules of a marker: bool (n, n), True = black, row 0 = the printed top.
 
-    Straight from ``cv2.aruco.generateImageMarker`` at one pixel per module,
-    row 0 = the printed top."""
-    dictionaries.check_id(dictionary, marker_id)
-    d = dictionaries.get_dictionary(dictionary)
+    OpenCV dictionaries: ``cv2.aruco.generateImageMarker`` at one pixel per
+    module, black border included. AprilTag families: the official image
+    from the library's code tables (:func:`markercli.dictionaries.apriltag_image`),
+    without a classic tag's white outer ring (the quiet zone is added here)."""
+    return dictionaries.marker_modules(dictionary, marker_id)[0]
+
+
+def _opencv_bits(d: cv2.aruco.Dictionary, marker_id: int) -> np.ndarray:
     side = int(d.markerSize) + 2
-    img = cv2.aruco.generateImageMarker(d, int(marker_id), side, borderBits=1)
-    return img < 128
+    return cv2.aruco.generateImageMarker(d, int(marker_id), side, borderBits=1) < 128
 
 
 def module_count(dictionary: str) -> int:
-    """Modules across a marker of `dictionary`, black border included (bits + 2)."""
-    return int(dictionaries.get_dictionary(dictionary).markerSize) + 2
+    """Modules across the square that a marker's size measures (OpenCV: bits + 2;
+    AprilTag: its tag_size, ``width_at_border``)."""
+    return dictionaries.size_modules(dictionary)
+
+
+def _outside_modules(dictionary: str) -> int:
+    """Modules printed outside the size square on each side (Standard/Circle/Custom AprilTags)."""
+    return dictionaries.marker_modules(dictionary, 0)[1]
 
 
 def bits_rects(bits: np.ndarray, x_mm: float, y_mm: float, module_mm: float) -> list[Rect]:
@@ -273,9 +282,12 @@ def _fmt_mm(v: float) -> str:
 
 
 def _marker_group(dictionary: str, marker_id: int, x_mm: float, y_mm: float, size_mm: float) -> tuple[Group, Placement]:
-    bits = marker_bits(dictionary, marker_id)
-    module = size_mm / bits.shape[0]
-    group = Group(f"marker-{marker_id}", bits_rects(bits, x_mm, y_mm, module))
+    """A marker whose size square (size_mm) has its top-left at (x_mm, y_mm);
+    a Standard/Circle/Custom AprilTag's outer data ring is drawn around it."""
+    bits, outside = dictionaries.marker_modules(dictionary, marker_id)
+    module = size_mm / module_count(dictionary)
+    pad = outside * module
+    group = Group(f"marker-{marker_id}", bits_rects(bits, x_mm - pad, y_mm - pad, module))
     return group, Placement("marker", x_mm, y_mm, size_mm, size_mm, marker_id)
 
 
@@ -303,7 +315,8 @@ def marker_pages(dictionary: str, ids: list[int], size_mm: float, page: str | No
         raise InputError("no marker ids given: use --id N or --ids 0-11")
     for i in ids:
         dictionaries.check_id(dictionary, i)
-    q = size_mm / module_count(dictionary)       # quiet zone: one module
+    # quiet zone: one module, outside a Standard/Circle/Custom AprilTag's outer data ring
+    q = size_mm / module_count(dictionary) * (1 + _outside_modules(dictionary))
     if page is None:
         if len(ids) != 1:
             raise InputError("several ids go on sheets: give --page a4 or --page letter")
@@ -343,7 +356,7 @@ def _tiled_marker_pages(dictionary: str, ids: list[int], size_mm: float, q: floa
     ncol = int((uw + GUTTER_MM + eps) // (cw + GUTTER_MM))
     nrow = int((uh + GUTTER_MM + eps) // (ch + GUTTER_MM))
     if ncol < 1 or nrow < 1:
-        k = 1.0 + 2.0 / module_count(dictionary)
+        k = 1.0 + 2.0 * q / size_mm
         biggest = min(uw / k, (uh - band) / k)
         raise InputError(
             f"a {_fmt_mm(size_mm)} marker needs {cw:.1f} x {ch:.1f} mm with its quiet zone"
@@ -488,11 +501,11 @@ def charuco_page(squares_x: int, squares_y: int, square_mm: float, marker_mm: fl
         white.add((int(cx // square_mm), int(cy // square_mm)))
         # OpenCV's corner 0 is the marker's top-left (board y runs down the print)
         x0, y0 = corners[:, 0].min(), corners[:, 1].min()
-        bits = marker_bits(dictionary, int(marker_id))
+        bits = _opencv_bits(board.getDictionary(), int(marker_id))  # OpenCV's board: OpenCV's drawing
         groups.append(Group(f"marker-{int(marker_id)}", bits_rects(bits, x0, y0, marker_mm / bits.shape[0])))
     squares = [Rect(i * square_mm, j * square_mm, square_mm, square_mm)
                for j in range(ny) for i in range(nx) if (i, j) not in white]
-    q = marker_mm / module_count(dictionary)
+    q = marker_mm / (int(board.getDictionary().markerSize) + 2)
     text = (f"ChArUco {nx} x {ny} squares, square {_fmt_mm(square_mm)}, marker {_fmt_mm(marker_mm)}, "
             f"{_dict_label(dictionary)}{', legacy pattern' if legacy else ''}")
     return _board_page("charuco", [Group("squares", squares), *groups], nx * square_mm, ny * square_mm,

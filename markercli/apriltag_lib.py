@@ -1,0 +1,266 @@
+"""The AprilTag 3 C library (AprilRobotics/apriltag 3.4.x), as shipped by the
+``apriltag-python`` wheel, through ctypes.
+
+Why this binding: ``apriltag-python`` packages upstream AprilTag 3.4.5 (the
+other PyPI bindings, pupil-apriltags and dt-apriltags, carry 3.1.x). Its
+Python class exposes only threads, maxhamming, decimate, blur and
+refine_edges; ``decode_sharpening``, the quad-threshold parameters, the
+number of quads a frame produced and the families' code tables are fields of
+the C structs. The wheel ships the full ``libapriltag.so``, so we use that
+library directly for those, with the struct layouts of upstream's
+``apriltag.h`` (only the leading, stable fields are declared).
+
+Everything here is the library's own code; we neither copy nor rebuild it.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import threading
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from markercli.errors import InputError
+
+#: The AprilTag 3 families, by the library's names.
+FAMILIES: tuple[str, ...] = (
+    "tag16h5", "tag25h9", "tag36h10", "tag36h11", "tagCircle21h7", "tagCircle49h12",
+    "tagCustom48h12", "tagStandard41h12", "tagStandard52h13",
+)
+
+
+class _Family(ctypes.Structure):
+    _fields_ = [
+        ("ncodes", ctypes.c_uint32),
+        ("codes", ctypes.POINTER(ctypes.c_uint64)),
+        ("width_at_border", ctypes.c_int),
+        ("total_width", ctypes.c_int),
+        ("reversed_border", ctypes.c_bool),
+        ("nbits", ctypes.c_uint32),
+        ("bit_x", ctypes.POINTER(ctypes.c_uint32)),
+        ("bit_y", ctypes.POINTER(ctypes.c_uint32)),
+        ("h", ctypes.c_uint32),
+        ("name", ctypes.c_char_p),
+    ]
+
+
+class _QuadThresh(ctypes.Structure):
+    _fields_ = [
+        ("min_cluster_pixels", ctypes.c_int),
+        ("max_nmaxima", ctypes.c_int),
+        ("critical_rad", ctypes.c_float),
+        ("cos_critical_rad", ctypes.c_float),
+        ("max_line_fit_mse", ctypes.c_float),
+        ("min_white_black_diff", ctypes.c_int),
+        ("deglitch", ctypes.c_int),
+    ]
+
+
+class _Detector(ctypes.Structure):
+    # refine_edges / debug are `bool` in some 3.x headers and `int` in others; each is
+    # followed by padding to the next 8- or 4-byte field, so c_int reads and writes both
+    _fields_ = [
+        ("nthreads", ctypes.c_int),
+        ("quad_decimate", ctypes.c_float),
+        ("quad_sigma", ctypes.c_float),
+        ("refine_edges", ctypes.c_int),
+        ("decode_sharpening", ctypes.c_double),
+        ("debug", ctypes.c_int),
+        ("qtp", _QuadThresh),
+        ("tp", ctypes.c_void_p),
+        ("nedges", ctypes.c_uint32),
+        ("nsegments", ctypes.c_uint32),
+        ("nquads", ctypes.c_uint32),
+    ]
+
+
+class _Matd(ctypes.Structure):
+    _fields_ = [("nrows", ctypes.c_uint), ("ncols", ctypes.c_uint), ("data", ctypes.c_double * 1)]
+
+
+class _Detection(ctypes.Structure):
+    _fields_ = [
+        ("family", ctypes.POINTER(_Family)),
+        ("id", ctypes.c_int),
+        ("hamming", ctypes.c_int),
+        ("decision_margin", ctypes.c_float),
+        ("H", ctypes.POINTER(_Matd)),
+        ("c", ctypes.c_double * 2),
+        ("p", (ctypes.c_double * 2) * 4),
+    ]
+
+
+class _ZArray(ctypes.Structure):
+    _fields_ = [("el_sz", ctypes.c_size_t), ("size", ctypes.c_int), ("alloc", ctypes.c_int),
+                ("data", ctypes.c_void_p)]
+
+
+class _ImageU8(ctypes.Structure):
+    _fields_ = [("width", ctypes.c_int32), ("height", ctypes.c_int32), ("stride", ctypes.c_int32),
+                ("buf", ctypes.POINTER(ctypes.c_uint8))]
+
+
+@lru_cache(maxsize=1)
+def _lib() -> ctypes.CDLL:
+    try:
+        import apriltag  # the apriltag-python wheel
+    except ImportError:
+        raise InputError("the AprilTag backend needs the apriltag-python package: pip install apriltag-python") from None
+    folder = Path(apriltag.__file__).parent
+    for pattern in ("libapriltag.so*", "libapriltag*.dylib", "apriltag*.dll"):
+        found = sorted(folder.glob(pattern))
+        if found:
+            break
+    else:
+        raise InputError(f"apriltag-python at {folder} has no libapriltag library")
+    lib = ctypes.CDLL(str(found[0]))
+    lib.apriltag_detector_create.restype = ctypes.POINTER(_Detector)
+    lib.apriltag_detector_add_family_bits.argtypes = [ctypes.POINTER(_Detector), ctypes.POINTER(_Family), ctypes.c_int]
+    lib.apriltag_detector_destroy.argtypes = [ctypes.POINTER(_Detector)]
+    lib.apriltag_detector_detect.restype = ctypes.POINTER(_ZArray)
+    lib.apriltag_detector_detect.argtypes = [ctypes.POINTER(_Detector), ctypes.POINTER(_ImageU8)]
+    lib.apriltag_detections_destroy.argtypes = [ctypes.POINTER(_ZArray)]
+    lib.apriltag_to_image.restype = ctypes.POINTER(_ImageU8)
+    lib.apriltag_to_image.argtypes = [ctypes.POINTER(_Family), ctypes.c_int]
+    lib.image_u8_destroy.argtypes = [ctypes.POINTER(_ImageU8)]
+    for name in FAMILIES:
+        getattr(lib, f"{name}_create").restype = ctypes.POINTER(_Family)
+        getattr(lib, f"{name}_destroy").argtypes = [ctypes.POINTER(_Family)]
+    return lib
+
+
+@dataclass(frozen=True)
+class FamilyInfo:
+    """A family's layout: ncodes ids; total_width modules across the official
+    image; width_at_border modules across the detected square (AprilTag's
+    tag_size); nbits data bits; h the minimum Hamming distance."""
+
+    name: str
+    ncodes: int
+    total_width: int
+    width_at_border: int
+    reversed_border: bool
+    nbits: int
+    h: int
+
+
+_FAMILY_LOCK = threading.Lock()
+
+
+@lru_cache(maxsize=None)
+def _family_ptr(name: str):
+    if name not in FAMILIES:
+        raise InputError(f"unknown AprilTag family '{name}': expected one of {', '.join(FAMILIES)}")
+    with _FAMILY_LOCK:
+        return getattr(_lib(), f"{name}_create")()
+
+
+def family_info(name: str) -> FamilyInfo:
+    f = _family_ptr(name).contents
+    return FamilyInfo(name, int(f.ncodes), int(f.total_width), int(f.width_at_border), bool(f.reversed_border),
+                      int(f.nbits), int(f.h))
+
+
+@lru_cache(maxsize=None)
+def codes(name: str) -> np.ndarray:
+    """The family's code table, (ncodes,) uint64: bit nbits-1-k of a code is data bit k."""
+    f = _family_ptr(name).contents
+    return np.ctypeslib.as_array(f.codes, shape=(f.ncodes,)).copy()
+
+
+@lru_cache(maxsize=None)
+def bit_positions(name: str) -> tuple[np.ndarray, np.ndarray]:
+    """(bit_x, bit_y): module column and row of each data bit, (nbits,) each,
+    in the official image's frame minus its outer ring: 0 = the first module
+    inside the total_width image's border offset (see :func:`tag_image`)."""
+    f = _family_ptr(name).contents
+    return (np.ctypeslib.as_array(f.bit_x, shape=(f.nbits,)).copy(),
+            np.ctypeslib.as_array(f.bit_y, shape=(f.nbits,)).copy())
+
+
+def library_image(name: str, tag_id: int) -> np.ndarray:
+    """The library's own rendering (``apriltag_to_image``) of tag `tag_id`:
+    (total_width, total_width) uint8, 0 = black, 255 = white, row 0 = top."""
+    lib = _lib()
+    info = family_info(name)
+    if not 0 <= tag_id < info.ncodes:
+        raise InputError(f"marker id {tag_id} is not in {name}: valid ids are 0 to {info.ncodes - 1}")
+    img = lib.apriltag_to_image(_family_ptr(name), int(tag_id))
+    try:
+        im = img.contents
+        buf = np.ctypeslib.as_array(im.buf, shape=(im.height, im.stride))
+        return buf[:, : im.width].copy()
+    finally:
+        lib.image_u8_destroy(img)
+
+
+@dataclass
+class RawDetection:
+    """One tag as the library reports it: p (4, 2) pixels, the library's corner
+    order (tag coordinates (-1, 1), (1, 1), (1, -1), (-1, -1), tag y down =
+    toward the official image's bottom), c (2,) centre, H (3, 3) tag -> pixels."""
+
+    id: int
+    hamming: int
+    decision_margin: float
+    p: np.ndarray
+    c: np.ndarray
+    H: np.ndarray
+
+
+class Detector:
+    """An ``apriltag_detector_t`` for one family, with its parameters set.
+
+    Not thread-safe (one image at a time per detector), like the library."""
+
+    def __init__(self, family: str, *, nthreads: int = 1, quad_decimate: float = 2.0, quad_sigma: float = 0.0,
+                 refine_edges: bool = True, decode_sharpening: float = 0.25, max_hamming: int = 1,
+                 min_white_black_diff: int | None = None):
+        lib = _lib()
+        self.family = family
+        self._lib = lib
+        _family_ptr(family)  # a known name
+        # the detector keeps its decode table in the family (fam->impl) and frees it with
+        # itself: each detector gets a family of its own
+        self._fam = getattr(lib, f"{family}_create")()
+        self._td = lib.apriltag_detector_create()
+        td = self._td.contents
+        td.nthreads = int(nthreads)
+        td.quad_decimate = float(quad_decimate)
+        td.quad_sigma = float(quad_sigma)
+        td.refine_edges = int(bool(refine_edges))
+        td.decode_sharpening = float(decode_sharpening)
+        if min_white_black_diff is not None:
+            td.qtp.min_white_black_diff = int(min_white_black_diff)
+        lib.apriltag_detector_add_family_bits(self._td, self._fam, int(max_hamming))
+        self.nquads = 0
+
+    def detect(self, gray: np.ndarray) -> list[RawDetection]:
+        """Tags in `gray` ((H, W) uint8)."""
+        a = np.ascontiguousarray(gray, dtype=np.uint8)
+        im = _ImageU8(a.shape[1], a.shape[0], a.strides[0], a.ctypes.data_as(ctypes.POINTER(ctypes.c_uint8)))
+        za = self._lib.apriltag_detector_detect(self._td, ctypes.byref(im))
+        try:
+            n = za.contents.size
+            ptrs = ctypes.cast(za.contents.data, ctypes.POINTER(ctypes.POINTER(_Detection)))
+            out = []
+            for k in range(n):
+                d = ptrs[k].contents
+                H = np.ctypeslib.as_array(ctypes.cast(ctypes.addressof(d.H.contents.data),
+                                                      ctypes.POINTER(ctypes.c_double)), shape=(3, 3)).copy()
+                out.append(RawDetection(int(d.id), int(d.hamming), float(d.decision_margin),
+                                        np.array(d.p, dtype=np.float64), np.array(d.c, dtype=np.float64), H))
+        finally:
+            self._lib.apriltag_detections_destroy(za)
+        self.nquads = int(self._td.contents.nquads)
+        return out
+
+    def __del__(self):
+        td = getattr(self, "_td", None)
+        if td:
+            self._lib.apriltag_detector_destroy(td)
+            self._td = None
+            getattr(self._lib, f"{self.family}_destroy")(self._fam)
