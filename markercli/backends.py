@@ -20,6 +20,7 @@ explicit values in markers.yaml ``detector:`` override them.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -228,3 +229,39 @@ def make_backend(dictionary: str, backend: str = "auto", preset: str = "default"
     if which == "apriltag":
         return AprilTagBackend(dictionary, params)
     return OpenCVBackend(dictionary, params, aruco=aruco, detector_params=detector_params)
+
+
+# ---------------------------------------------------------------------------
+# Why nothing was found: which other family decodes what is in the image.
+# ---------------------------------------------------------------------------
+
+#: families tried when nothing of the wanted one is found: each ArUco size's largest
+#: dictionary (a smaller one's ids are its first ids) and every AprilTag family
+HINT_FAMILIES: tuple[str, ...] = (
+    "DICT_4X4_1000", "DICT_5X5_1000", "DICT_6X6_1000", "DICT_7X7_1000", "DICT_ARUCO_ORIGINAL",
+    "DICT_ARUCO_MIP_36h12", *dictionaries.APRILTAG_FAMILIES,
+)
+
+
+@lru_cache(maxsize=None)
+def _hint_backend(family: str):
+    if family in dictionaries.APRILTAG_FAMILIES:
+        # no error correction: a hint must be an exact code, not a lucky decode of texture
+        return AprilTagBackend(family, dict(APRILTAG_PRESETS["fast"], max_hamming=0))
+    return OpenCVBackend(family, dict(OPENCV_PRESETS["default"], corner_refinement="none", error_correction_rate=0.0))
+
+
+def other_families(image: NDArray[np.uint8], wanted: str) -> list[tuple[str, list[int]]]:
+    """Families other than `wanted` that decode markers in `image`: [(name,
+    sorted ids)], most markers first. Costs a detection per family (~0.1-0.3 s
+    for a 640x480 image); meant for explaining an empty result."""
+    out = []
+    for fam in HINT_FAMILIES:
+        if fam == wanted:
+            continue
+        ids = _hint_backend(fam).detect(image).ids
+        if ids:
+            out.append((fam, sorted(set(ids))))
+    # an AprilTag family OpenCV also has is listed once, under AprilTag's name
+    out.sort(key=lambda x: (-len(x[1]), HINT_FAMILIES.index(x[0])))
+    return out

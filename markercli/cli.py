@@ -484,7 +484,8 @@ def calibrate_rescale(
 # detect, geolocate  (issue: detect/geolocate)
 # ---------------------------------------------------------------------------
 def _detect_setup(ctx: typer.Context, camera: Optional[Path], markers: Optional[Path], vehicle: Optional[Path],
-                  dictionary: Optional[str], size_m: Optional[float], require_camera: bool):
+                  dictionary: Optional[str], size_m: Optional[float], require_camera: bool,
+                  detector: Optional[str] = None, preset: Optional[str] = None):
     """Load camera / markers / vehicle through project discovery for detect and geolocate."""
     from markercli import dictionaries
     from markercli.config import MarkersConfig, load_camera, load_markers, load_vehicle
@@ -504,14 +505,22 @@ def _detect_setup(ctx: typer.Context, camera: Optional[Path], markers: Optional[
         mk = MarkersConfig()
         if dictionary is None or size_m is None:
             err.print(f"note: no markers.yaml: using {dictionary or mk.dictionary}"
-                      f"{'' if cam is None else f', marker size {size_m or mk.size_m} m'} (give --markers FILE)")
+                      f"{'' if cam is None or size_m is None else f', marker size {size_m} m'} (give --markers FILE)")
     if dictionary is not None:
-        dictionaries.get_dictionary(dictionary)  # unknown name or file -> one clear line
+        dictionaries.dictionary_size(dictionary)  # unknown name or file -> one clear line
         mk = mk.model_copy(update={"dictionary": dictionaries.canonical_name(dictionary)})
     if size_m is not None:
         if not size_m > 0:
             raise InputError(f"--size-m must be positive, got {size_m}")
         mk = mk.model_copy(update={"size_m": size_m, "sizes_m": {}})
+    if detector is not None or preset is not None:
+        upd = {k: v for k, v in (("backend", detector), ("preset", preset)) if v is not None}
+        mk = mk.model_copy(update={"detector": mk.detector.model_copy(update=upd)})
+    if cam is not None and mk.size_m is None:
+        where = f"{mk_path} has no size_m" if mk_path is not None else "no marker size"
+        err.print(f"note: {where}: ids and corners only, no metric pose"
+                  f"{' except ids ' + ','.join(map(str, sorted(mk.sizes_m))) if mk.sizes_m else ''} "
+                  "(give size_m in metres, or --size-m)", markup=False)
     veh_path = existing("vehicle", vehicle)
     veh = load_vehicle(veh_path) if veh_path is not None else None
     return cam, mk, veh
@@ -520,8 +529,61 @@ def _detect_setup(ctx: typer.Context, camera: Optional[Path], markers: Optional[
 _CameraOpt = Annotated[Optional[Path], typer.Option("--camera", help="Camera calibration (camera.yaml). Without it: ids and corners only.", dir_okay=False)]
 _MarkersOpt = Annotated[Optional[Path], typer.Option("--markers", help="markers.yaml: dictionary, sizes, boards.", dir_okay=False)]
 _VehicleOpt = Annotated[Optional[Path], typer.Option("--vehicle", help="vehicle.yaml: camera mount (default: down-looking, image top to the nose).", dir_okay=False)]
-_DictOpt = Annotated[Optional[str], typer.Option("--dictionary", help="Override the markers.yaml dictionary (name or .yml file).")]
-_SizeOpt = Annotated[Optional[float], typer.Option("--size-m", help="Override every marker's side length, metres.")]
+_DictOpt = Annotated[Optional[str], typer.Option("--dictionary", help="Override the markers.yaml dictionary: DICT_6X6_250 ..., an AprilTag family (tag36h11, tagStandard41h12, ...) or a .yml file.")]
+_SizeOpt = Annotated[Optional[float], typer.Option("--size-m", help="Override every marker's side length, metres (AprilTag: its tag_size).")]
+_DetectorOpt = Annotated[Optional[str], typer.Option("--detector", help="Detector backend: auto (AprilTag library for AprilTag families, OpenCV for ArUco), opencv, apriltag. Overrides markers.yaml detector.backend.")]
+_PresetOpt = Annotated[Optional[str], typer.Option("--preset", help="Detector preset: default, small (far/small markers), fast. Overrides markers.yaml detector.preset.")]
+
+
+def _check_detector_opts(detector: Optional[str], preset: Optional[str]) -> None:
+    from markercli import backends
+
+    if detector is not None and detector not in backends.BACKENDS:
+        raise InputError(f"--detector {detector}: expected one of {', '.join(backends.BACKENDS)}")
+    if preset is not None and preset not in backends.PRESETS:
+        raise InputError(f"--preset {preset}: expected one of {', '.join(backends.PRESETS)}")
+
+
+class _NothingFound:
+    """Says on stderr why a frame gave no markers: candidates rejected, and which
+    other family decodes them (checked for the first few empty frames only)."""
+
+    CHECKS = 3
+
+    def __init__(self, console):
+        self.console = console
+        self.checked = 0
+
+    def explain(self, frame, det) -> None:
+        from markercli import backends
+
+        found = det.last_found
+        n_rej = found.n_candidates_rejected if found is not None else 0
+        where = frame.source + (f" #{frame.index}" if frame.t_s is not None else "")
+        line = f"{where}: 0 markers of {det.dictionary_name}; {n_rej} candidate(s) rejected"
+        if self.checked < self.CHECKS:
+            self.checked += 1
+            others = backends.other_families(frame.image, det.dictionary_name)
+            if others:
+                line += "; " + "; ".join(f"{len(ids)} decode as {fam} (id{'s' if len(ids) > 1 else ''} "
+                                          f"{', '.join(map(str, ids[:8]))}{', ...' if len(ids) > 8 else ''})"
+                                          for fam, ids in others[:3])
+            elif n_rej:
+                line += "; no other family decodes them"
+            if self.checked == self.CHECKS:
+                line += " (other families not checked for later frames)"
+        self.console.print(line, markup=False)
+
+
+def _pose_notes(dets) -> None:
+    """One line per detection whose pose could be the mirror one, or whose corners are not refined."""
+    for d in dets:
+        name = d.board or f"id {d.id}"
+        if d.pose_ambiguous:
+            err.print(f"  {name}: pose ambiguous (the mirror solution fits almost as well, ambiguity "
+                      f"{d.ambiguity:.2f}); yaw and tilt may be wrong", markup=False)
+        if d.refined is False:
+            err.print(f"  {name}: corners not refined (whole pixels)", markup=False)
 
 
 def _det_row(d) -> list[str]:
@@ -550,7 +612,9 @@ def detect(
     max_frames: Annotated[Optional[int], typer.Option("--max-frames", help="Read at most this many frames per video/camera/stream.", min=1)] = None,
     track: Annotated[bool, typer.Option("--track/--no-track", help="In videos, search near the last detections first.")] = True,
     subpix: Annotated[bool, typer.Option("--subpix/--no-subpix", help="Sub-pixel corner refinement.")] = True,
-    pose_prior: Annotated[str, typer.Option("--pose-prior", help="flat: markers lie on the ground (pick the IPPE solution facing up); lowest_error: the better-fitting solution.")] = "flat",
+    pose_prior: Annotated[str, typer.Option("--pose-prior", help="auto: lowest_error here (no attitude is known); flat: markers lie on the ground, the vehicle level (pick the IPPE solution facing up); lowest_error: the better-fitting solution.")] = "auto",
+    detector: _DetectorOpt = None,
+    preset: _PresetOpt = None,
 ) -> None:
     """Detect markers; with a calibration, their pose in the camera and vehicle frames."""
     import json as _json
@@ -561,7 +625,9 @@ def detect(
     from markercli.detect import MarkerDetector
     from markercli.sources import open_inputs
 
-    cam, mk, veh = _detect_setup(ctx, camera, markers, vehicle, dictionary, size_m, require_camera=False)
+    _check_detector_opts(detector, preset)
+    cam, mk, veh = _detect_setup(ctx, camera, markers, vehicle, dictionary, size_m, require_camera=False,
+                                 detector=detector, preset=preset)
     source = open_inputs(inputs, max_frames=max_frames)
     single = len(source.items) == 1
     if (annotate is not None and annotate.suffix.lower() in IMAGE_OUT_SUFFIXES and not annotate.is_dir()
@@ -569,6 +635,7 @@ def detect(
         raise InputError(f"--annotate {annotate} names one image file, but the input has several images or a "
                          "video: give a folder for the annotated frames")
     det = MarkerDetector(mk, cam, veh, refine_subpix=subpix, tracking=track, pose_prior=pose_prior)
+    hints = _NothingFound(err)
     if cam is None:
         err.print("note: no camera calibration (--camera): ids and corners only; pose needs a calibration")
     n_frames = n_dets = 0
@@ -588,12 +655,15 @@ def detect(
                                         annotated),
                         draw_detections(frame.image, dets, cam))
         if json_out:
+            if not dets:
+                hints.explain(frame, det)
             out.print(_json.dumps({"source": frame.source, "frame": frame.index, "t_s": frame.t_s,
                                    "width": frame.width, "height": frame.height,
                                    "detections": [d.to_json() for d in dets]}), markup=False)
             continue
         where = frame.source + (f" #{frame.index}" if frame.t_s is not None else "")
         if not dets:
+            hints.explain(frame, det)
             out.print(f"{where}: no markers", markup=False)
             continue
         if cam is None:
@@ -608,6 +678,7 @@ def detect(
         for d in dets:
             table.add_row(*_det_row(d))
         out.print(table)
+        _pose_notes(dets)
     if source.bad:
         err.print(f"skipped {len(source.bad)} unreadable file(s):", markup=False)
         for path, reason in source.bad:
@@ -636,6 +707,8 @@ def geolocate(
     size_m: _SizeOpt = None,
     json_out: Annotated[bool, typer.Option("--json", help="One JSON object on stdout.")] = False,
     geojson_out: Annotated[Optional[Path], typer.Option("--geojson", help="Write the markers (and the vehicle) as GeoJSON.", dir_okay=False)] = None,
+    detector: _DetectorOpt = None,
+    preset: _PresetOpt = None,
 ) -> None:
     """Latitude and longitude of each marker in an image taken from a known position and attitude."""
     import json as _json
@@ -658,7 +731,9 @@ def geolocate(
         raise InputError(f"--pitch-deg {pitch_deg} is out of range: expected -90 to 90 degrees")
     if not -180.0 <= roll_deg <= 180.0:
         raise InputError(f"--roll-deg {roll_deg} is out of range: expected -180 to 180 degrees")
-    cam, mk, veh = _detect_setup(ctx, camera, markers, vehicle, dictionary, size_m, require_camera=True)
+    _check_detector_opts(detector, preset)
+    cam, mk, veh = _detect_setup(ctx, camera, markers, vehicle, dictionary, size_m, require_camera=True,
+                                 detector=detector, preset=preset)
     src = open_inputs([image], max_frames=1)
     if len(src.items) != 1 or Path(image).is_dir():
         raise InputError(f"{image}: geolocate takes one image (or a video, for its first frame), not a folder or "
@@ -671,6 +746,11 @@ def geolocate(
     dets = MarkerDetector(mk, cam, veh).detect(frame.image, attitude_rad=(roll, pitch))
     if not dets:
         raise MarkercliError(f"{frame.source}: no markers found")
+    unsized = sorted(d.id for d in dets if not d.has_pose)
+    dets = [d for d in dets if d.has_pose]
+    if not dets:
+        raise InputError(f"marker(s) {', '.join(map(str, unsized))} found but their size is unknown: geolocate "
+                         "needs it (size_m in markers.yaml, or --size-m)")
     fixes = []
     for d in dets:
         fix = geolocate_offset(d.marker_offset_frd_m, lat, lon, roll, pitch, yaw, alt_m=alt_m)
