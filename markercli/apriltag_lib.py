@@ -235,7 +235,8 @@ class Detector:
         td.decode_sharpening = float(decode_sharpening)
         if min_white_black_diff is not None:
             td.qtp.min_white_black_diff = int(min_white_black_diff)
-        lib.apriltag_detector_add_family_bits(self._td, self._fam, int(max_hamming))
+        self.max_hamming = int(max_hamming)
+        lib.apriltag_detector_add_family_bits(self._td, self._fam, self.max_hamming)
         self.nquads = 0
 
     def detect(self, gray: np.ndarray) -> list[RawDetection]:

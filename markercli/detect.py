@@ -507,6 +507,17 @@ class MarkerDetector:
             if e_i > self.flat_reject_ratio * e_j and e_i * self._f_px > self.flat_reject_px:
                 first = not first
         R, t, e = (Ra, ta, ea) if first else (Rb, tb, eb)
+        # IPPE is a closed form, not the least-squares pose: polish the chosen one (on real
+        # photos this halves the turn error near face-on, bench/real_photos.py)
+        R, t, e = self._polish(c8, R, t)
+        ambiguous = False
+        if not flat and ambiguity >= AMBIGUOUS_RATIO:
+            # near face-on both IPPE solutions often polish to the same pose: then it is not ambiguous
+            R2, t2, e2 = self._polish(c8, *((Rb, tb) if first else (Ra, ta)))
+            if _angle_deg(R, R2) > 2.0 and min(e, e2) >= AMBIGUOUS_RATIO * max(e, e2):
+                ambiguous = True
+                if e2 < e:
+                    R, t, e = R2, t2, e2
         size = det.size_m
         tx, ty, tz = t[0] * size, t[1] * size, t[2] * size
         b = self._Rb
@@ -525,10 +536,25 @@ class MarkerDetector:
         det.bearing_deg = math.degrees(math.atan2(f1, f0))
         det.yaw_to_align_deg = frames.wrap_180(math.degrees(math.atan2(xl1, xl0)))
         det.ambiguity = ambiguity
-        det.pose_ambiguous = not flat and ambiguity >= AMBIGUOUS_RATIO
+        det.pose_ambiguous = ambiguous
         det.R_cam_marker = np.array(R).reshape(3, 3)
         det._R_body_cam = self.R_body_cam
         det._R_flu_cam = self.R_flu_cam
+
+    _EYE = np.eye(3)
+    _NO_DIST = np.zeros(5)
+
+    def _polish(self, c8: list[float], R, t) -> tuple[tuple[float, ...], tuple[float, float, float], float]:
+        """Levenberg-Marquardt (cv2.solvePnPRefineLM) from an IPPE solution of the unit
+        square on normalised corners: (R 9 floats, t 3 floats, RMS error per coordinate)."""
+        img = np.array(c8, dtype=np.float64).reshape(4, 2)
+        rvec = cv2.Rodrigues(np.array(R, dtype=np.float64).reshape(3, 3))[0]
+        rvec, tvec = cv2.solvePnPRefineLM(self._unit_square, img, self._EYE, self._NO_DIST, rvec,
+                                          np.array(t, dtype=np.float64).reshape(3, 1))
+        Rm = cv2.Rodrigues(rvec)[0]
+        p = self._unit_square @ Rm.T + tvec.ravel()
+        e = math.sqrt(float(np.mean((p[:, :2] / p[:, 2:3] - img) ** 2)))
+        return tuple(Rm.ravel().tolist()), tuple(tvec.ravel().tolist()), e
 
     def _choose(self, rvecs, errs, ctx):
         """Index of the chosen IPPE solution, its R_cam_marker, and the ambiguity (lower/higher error)."""
@@ -557,7 +583,24 @@ class MarkerDetector:
         if not n:
             return
         i, R_cam_marker, ambiguity = self._choose(rvecs, errs, ctx)
-        self._fill_pose(det, rvecs[i].ravel(), tvecs[i].ravel(), R_cam_marker, float(errs[i, 0]), ambiguity, ctx)
+        obj = self._unit_square * det.size_m
+
+        def polish(k):
+            r, t = cv2.solvePnPRefineLM(obj, c, self._K, self._dist, rvecs[k].copy(), tvecs[k].copy())
+            proj, _ = cv2.projectPoints(obj, r, t, self._K, self._dist)
+            return r.ravel(), t.ravel(), float(np.sqrt(np.mean((proj.reshape(-1, 2) - c) ** 2)))
+
+        rvec, tvec, err = polish(i)
+        ambiguous = False
+        if not ctx[4] and len(rvecs) > 1 and ambiguity >= AMBIGUOUS_RATIO:
+            r2, t2, e2 = polish(1 - i)
+            if (_angle_deg(cv2.Rodrigues(rvec)[0], cv2.Rodrigues(r2)[0]) > 2.0
+                    and min(err, e2) >= AMBIGUOUS_RATIO * max(err, e2)):
+                ambiguous = True
+                if e2 < err:
+                    rvec, tvec, err = r2, t2, e2
+        self._fill_pose(det, rvec, tvec, cv2.Rodrigues(rvec)[0], err, ambiguity, ctx)
+        det.pose_ambiguous = ambiguous
 
     def _fill_pose(self, det: Detection, rvec, tvec, R_cam_marker, err: float, ambiguity: float, ctx) -> None:
         offset = self.R_body_cam @ tvec + self.cam_offset_frd_m
@@ -571,7 +614,7 @@ class MarkerDetector:
         x_level = ctx[1] @ R_cam_marker[:, 0]
         det.yaw_to_align_deg = frames.wrap_180(math.degrees(frames.heading_rad_of(x_level)))
         det.ambiguity = ambiguity
-        det.pose_ambiguous = not ctx[4] and ambiguity >= AMBIGUOUS_RATIO
+        det.pose_ambiguous = False
         det.R_cam_marker = R_cam_marker
         det._R_body_cam = self.R_body_cam
         det._R_flu_cam = self.R_flu_cam
@@ -605,6 +648,13 @@ class MarkerDetector:
                         board=board.spec.name, marker_ids=sorted(int(x) for x in ids.ravel()))
         self._fill_pose(det, rvec, tvec, cv2.Rodrigues(rvec)[0], err, ambiguity, ctx)
         return det
+
+
+def _angle_deg(Ra, Rb) -> float:
+    """Angle of the rotation between two rotation matrices (9 floats or (3, 3)), degrees."""
+    A = np.asarray(Ra, dtype=float).reshape(3, 3)
+    B = np.asarray(Rb, dtype=float).reshape(3, 3)
+    return math.degrees(math.acos(max(-1.0, min(1.0, (float(np.trace(A.T @ B)) - 1.0) / 2.0))))
 
 
 def _grid_points(board: _Board, corners, ids):

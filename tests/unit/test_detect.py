@@ -10,7 +10,7 @@ import pytest
 
 from markercli import frames
 from markercli.config import Camera, MarkersConfig, VehicleConfig, load_camera, load_markers, parse_model
-from markercli.detect import MarkerDetector
+from markercli.detect import MarkerDetector, _angle_deg
 from markercli.errors import ConfigError, InputError
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "detect"
@@ -162,9 +162,12 @@ def test_flat_prior_never_flips_where_lowest_error_does(roll_deg, pitch_deg):
         _, rvecs, _, _ = cv2.solvePnPGeneric(frames.marker_object_points(0.2), c, CAM.K, CAM.dist,
                                              flags=cv2.SOLVEPNP_IPPE_SQUARE)
         right = max(rvecs, key=lambda r: frames.R_from_rvec(r)[:, 2] @ true_z).ravel()
+        wrong = min(rvecs, key=lambda r: frames.R_from_rvec(r)[:, 2] @ true_z).ravel()
         for det, is_flat in ((flat, True), (lowest, False)):
             d = _pose_of(det, c, (roll, pitch))
-            flipped = not np.allclose(d.rvec, right, atol=1e-9)
+            # polished by LM: nearer the wrong IPPE solution than the right one
+            flipped = (_angle_deg(d.R_cam_marker, frames.R_from_rvec(wrong))
+                       < _angle_deg(d.R_cam_marker, frames.R_from_rvec(right)))
             if is_flat:
                 flips_flat += flipped
             else:
