@@ -23,10 +23,12 @@ Pose (rotation set): our distance against the library's own
 to each detector's own 0-degree pose (angle about the tag's vertical axis,
 its sign fitted once per detector) against the file's angle.
 
-Time: ms per image (median of 3 runs per image) for the whole
-``MarkerDetector.detect`` (with pose), and "x own": that divided by the
-backend's own call at the same settings (apriltag-python's detect, or bare
-``ArucoDetector.detectMarkers``), the two called alternately.
+Time: ms per image for the whole ``MarkerDetector.detect`` (with pose;
+median over the images of the fastest of 7 runs, the least load-dependent
+figure on a shared machine), and "x own": the sum over the images of that
+divided by the same for the backend's own call at the same settings
+(apriltag-python's detect, or bare ``ArucoDetector.detectMarkers``), the two
+called alternately.
 
     .venv/bin/python bench/real_photos.py [--quick]
 
@@ -152,9 +154,12 @@ def bench_multiple(multiple, truth, quick: bool, progress) -> dict:
                                  backend=backend, preset=preset)
             own = own_call(det)
             dets = det.detect(img)
-            for _ in range(1 if quick else 3):
-                ours_ms.append(_median_ms(det.detect, img, 1))
-                own_ms.append(_median_ms(own, img, 1))
+            ours_i, own_i = [], []
+            for _ in range(1 if quick else 7):  # alternately, so machine load hits both alike
+                ours_i.append(_median_ms(det.detect, img, 1))
+                own_i.append(_median_ms(own, img, 1))
+            ours_ms.append(min(ours_i))
+            own_ms.append(min(own_i))
             for d in dets:
                 unrefined += d.refined is False
                 if d.id in t:
@@ -165,7 +170,7 @@ def bench_multiple(multiple, truth, quick: bool, progress) -> dict:
         rows[label] = dict(recall=found / n_truth, found=found, truth=n_truth, false_ids=false,
                            unrefined=unrefined,
                            corner_median_px=float(np.median(errs)), corner_max_px=float(np.max(errs)),
-                           ms=statistics.median(ours_ms), x_own=statistics.median(ours_ms) / statistics.median(own_ms))
+                           ms=statistics.median(ours_ms), x_own=sum(ours_ms) / sum(own_ms))
         progress.advance(task)
     return rows
 
