@@ -12,23 +12,23 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from markercli import dictionaries
+from markercli import apriltag_lib, dictionaries
 from markercli import gen_markers as gm
+from markercli.config import MarkersConfig
+from markercli.detect import MarkerDetector
 from markercli.errors import InputError
 
 PX_PER_MM_DPI = 25.4          # at this DPI one pixel is one millimetre
 
 
 def detect_ids(img: np.ndarray, dictionary: str) -> list[int]:
-    det = cv2.aruco.ArucoDetector(dictionaries.get_dictionary(dictionary), cv2.aruco.DetectorParameters())
-    _, ids, _ = det.detectMarkers(img)
-    return [] if ids is None else sorted(int(i) for i in ids.ravel())
+    """Ids the detector reads (OpenCV for ArUco, the AprilTag library for AprilTag families)."""
+    return sorted(d.id for d in MarkerDetector(MarkersConfig(dictionary=dictionary)).detect(img))
 
 
 def detect_corners(img: np.ndarray, dictionary: str) -> dict[int, np.ndarray]:
-    det = cv2.aruco.ArucoDetector(dictionaries.get_dictionary(dictionary), cv2.aruco.DetectorParameters())
-    corners, ids, _ = det.detectMarkers(img)
-    return {} if ids is None else {int(i): c.reshape(4, 2) for i, c in zip(ids.ravel(), corners)}
+    """id -> (4, 2) corners, markercli's order (corner 0 = the printed top-left)."""
+    return {d.id: d.corners_px for d in MarkerDetector(MarkersConfig(dictionary=dictionary)).detect(img)}
 
 
 # ---------------------------------------------------------------------------
@@ -115,6 +115,35 @@ def test_single_marker_page_geometry():
     assert "DICT_6X6_250" in lb.text and "id 7" in lb.text and "200 mm" in lb.text
     (pg2,) = gm.marker_pages("DICT_6X6_250", [7], 200.0, label=False)
     assert not pg2.labels and pg2.height_mm == pytest.approx(200.0 + 2 * module)
+
+
+@pytest.mark.parametrize("family", dictionaries.APRILTAG_FAMILIES)
+def test_apriltag_markers_are_drawn_bit_for_bit_like_the_official_images(family):
+    """gen's page, rasterised at 10 px a module and sampled at module centres, is
+    the official image (rendered from the library's code table; for classic tags
+    its white outer ring is gen's quiet zone); the detector reads its corner 0 at
+    the printed top-left."""
+    info = apriltag_lib.family_info(family)
+    n = info.ncodes
+    for tag_id in (0, n - 1):
+        (pg,) = gm.marker_pages(family, [tag_id], 1.0 * info.width_at_border, label=False)  # 1 mm a module
+        img = gm.raster(pg, 254.0)  # 10 px per mm = 10 px per module
+        (pl,) = pg.placements
+        off = (info.total_width - info.width_at_border) // 2
+        x0, y0 = round(pl.x_mm * 10) - off * 10, round(pl.y_mm * 10) - off * 10
+        centres = img[y0 + 5:y0 + info.total_width * 10:10, x0 + 5:x0 + info.total_width * 10:10]
+        assert np.array_equal(centres > 127, dictionaries.apriltag_image(family, tag_id) > 127), tag_id
+        corners = detect_corners(img, family)
+        assert list(corners) == [tag_id]
+        assert corners[tag_id][0] == pytest.approx([pl.x_mm * 10 - 0.5, pl.y_mm * 10 - 0.5], abs=1.0)
+
+
+def test_opencv_apriltag_names_draw_the_official_orientation_too():
+    (a,) = gm.marker_pages("DICT_APRILTAG_36h11", [5], 80.0, label=False)
+    (b,) = gm.marker_pages("tag36h11", [5], 80.0, label=False)
+    assert np.array_equal(gm.raster(a, 100), gm.raster(b, 100))
+    cv = cv2.aruco.generateImageMarker(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11), 5, 8, borderBits=1)
+    assert np.array_equal(gm.marker_bits("tag36h11", 5), np.rot90(cv, 2) < 128)
 
 
 def test_tiny_marker_page_still_fits_its_label():
