@@ -186,8 +186,8 @@ _GEN_LABEL_HELP = "Print a label (what it is, its size) outside the white border
 
 @gen_app.command("marker")
 def gen_marker_cmd(
-    size_mm: Annotated[float, typer.Option("--size-mm", help="Side of the black square in mm (OpenCV's marker length).")],
-    dictionary: Annotated[str, typer.Option("--dictionary", "-d", help="OpenCV dictionary (DICT_4X4_50 ... DICT_APRILTAG_36h11) or a dictionary .yml file.")] = "DICT_6X6_250",
+    size_mm: Annotated[float, typer.Option("--size-mm", help="Side of the black square in mm (OpenCV's marker length; AprilTag's tag_size, for Standard/Circle/Custom tags the inner edge of the black ring).")],
+    dictionary: Annotated[str, typer.Option("--dictionary", "-d", help="OpenCV dictionary (DICT_4X4_50 ... DICT_ARUCO_MIP_36h12), an AprilTag family (tag36h11, tagStandard41h12, tagCircle21h7, ...: drawn like the official images) or a dictionary .yml file.")] = "DICT_6X6_250",
     marker_id: Annotated[Optional[int], typer.Option("--id", help="Id of the one marker to make.")] = None,
     ids: Annotated[Optional[str], typer.Option("--ids", help="Several ids: a list and ranges, e.g. 0-11,15 (needs --page; default a4).")] = None,
     output: Annotated[Path, typer.Option("--output", "-o", help="Output file; format from the suffix: .pdf, .svg, .png.", dir_okay=False)] = Path("marker.pdf"),
@@ -949,6 +949,9 @@ def _fly_run(project, sitl, mission_p, world_p, camera_p, markers_p, vehicle_p, 
         mk = flymod.markers_from_world(wcfg)
     else:
         raise ConfigError("no markers file: give --markers FILE (dictionary, size_m, target_ids) or put a markers.yaml here")
+    unsized = [i for i in mk.target_ids if mk.size_of(i) is None] if mk.target_ids else ([] if mk.has_size else ["any"])
+    if unsized:
+        raise ConfigError(f"{kp}: no size_m: fly cannot fly to a marker of unknown size (give size_m in metres)")
     if kp is not None and source in ("embedded", "sim"):
         for wm in wcfg.markers:
             if mk.is_wanted(wm.id) and abs(mk.size_of(wm.id) - wm.size_m) > 1e-6:

@@ -102,3 +102,11 @@ def test_gen_then_detect_reads_the_marker_upright(capsys, tmp_path, family):
     assert u1 - u0 == pytest.approx(50 * 200 / 25.4, abs=2.0)  # size_m = AprilTag's tag_size
     img = cv2.imread(str(out_png), cv2.IMREAD_GRAYSCALE)
     assert img is not None
+
+
+def test_fly_refuses_a_markers_file_without_size(capsys, tmp_path):
+    mk = tmp_path / "markers.yaml"
+    mk.write_text("dictionary: DICT_6X6_250\ntarget_ids: [7]\n")
+    code, out, err = run(capsys, "fly", "--markers", mk, "--log-dir", tmp_path / "logs")
+    assert code == 2 and "fly cannot fly to a marker of unknown size" in err and "Traceback" not in err
+    assert not (tmp_path / "logs").exists()
