@@ -260,10 +260,10 @@ def marker_texture(dictionary_name: str, marker_id: int, pixels_per_module: int 
     texture's side divided by the marker's (black square's) side, so a marker
     of side s is drawn as a plane of side s * size_factor.
     """
-    dictionaries.check_id(dictionary_name, marker_id)
-    d = dictionaries.get_dictionary(dictionary_name)
-    modules = d.markerSize + 2
-    img = cv2.aruco.generateImageMarker(d, marker_id, modules * pixels_per_module, borderBits=1)
+    # the printed modules as gen draws them (AprilTag families: the official images)
+    bits, _ = dictionaries.marker_modules(dictionary_name, marker_id)
+    img = np.where(bits, 0, 255).astype(np.uint8)
+    img = cv2.resize(img, None, fx=pixels_per_module, fy=pixels_per_module, interpolation=cv2.INTER_NEAREST)
     q = quiet_modules * pixels_per_module
     img = cv2.copyMakeBorder(img, q, q, q, q, cv2.BORDER_CONSTANT, value=255)
-    return img, (modules + 2 * quiet_modules) / modules
+    return img, (bits.shape[0] + 2 * quiet_modules) / dictionaries.size_modules(dictionary_name)

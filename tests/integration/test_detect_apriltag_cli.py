@@ -110,3 +110,33 @@ def test_fly_refuses_a_markers_file_without_size(capsys, tmp_path):
     code, out, err = run(capsys, "fly", "--markers", mk, "--log-dir", tmp_path / "logs")
     assert code == 2 and "fly cannot fly to a marker of unknown size" in err and "Traceback" not in err
     assert not (tmp_path / "logs").exists()
+
+
+@pytest.mark.parametrize("family", ["tag36h11", "tagStandard41h12", "tagCircle21h7"])
+def test_simulator_draws_apriltags_like_the_official_images(family):
+    """A world with an AprilTag family (what `fly`'s embedded simulator renders):
+    the detector finds it at its true offset and with the right heading change."""
+    import math
+
+    import numpy as np
+
+    from markercli import frames
+    from markercli.config import MarkersConfig, load_world
+    from markercli.detect import MarkerDetector
+    from sim.camera import SimCamera
+    from sim.world import T_ned_marker
+
+    base = load_world("examples/world.yaml")
+    m = base.markers[0].model_copy(update={"dictionary": family, "id": 3, "yaw_deg": 30.0})
+    world = base.model_copy(update={"markers": [m], "distractors": []})
+    cam = SimCamera(world, renderer="fast")
+    try:
+        p = np.array([m.north_m + 0.3, m.east_m - 0.2, -4.0])
+        R = frames.R_ned_body_from_attitude(0.0, 0.0, math.radians(-20.0))
+        (d,) = MarkerDetector(MarkersConfig(dictionary=family, size_m=m.size_m), cam.camera_model(),
+                              cam.vehicle).detect(cam.render(p, R), attitude_rad=(0.0, 0.0))
+    finally:
+        cam.close()
+    offset = R.T @ (T_ned_marker(m)[:3, 3] - p)
+    assert d.id == 3 and np.linalg.norm(d.marker_offset_frd_m - offset) < 0.02 * np.linalg.norm(offset)
+    assert d.yaw_to_align_deg == pytest.approx(30.0 - (-20.0), abs=2.0)
