@@ -114,8 +114,8 @@ def overhead(n_scenes: int, repeats: int, progress: Progress) -> list[dict]:
                     t_ours.append(t2 - t1)
                     t_json.append(t3 - t2)
                 # the pose part alone: corners given
-                real = det.detect_corners
-                det.detect_corners = lambda _img, c=corners, i=ids: (c, i)
+                given = det.backend.detect(img)
+                det.find = lambda _img, f=given: f
                 try:
                     for _ in range(repeats):
                         t0 = time.perf_counter()
@@ -123,7 +123,7 @@ def overhead(n_scenes: int, repeats: int, progress: Progress) -> list[dict]:
                             d.marker_offset_frd_m, d.yaw_to_align_deg
                         t_pose.append(time.perf_counter() - t0)
                 finally:
-                    det.detect_corners = real
+                    del det.find
                 progress.advance(task)
             mb, mo, mj, mp = (statistics.median(x) * 1e3 for x in (t_bare, t_ours, t_json, t_pose))
             # the fastest of many runs is the least load-dependent estimate of the cost

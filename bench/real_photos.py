@@ -23,12 +23,13 @@ Pose (rotation set): our distance against the library's own
 to each detector's own 0-degree pose (angle about the tag's vertical axis,
 its sign fitted once per detector) against the file's angle.
 
-Time: ms per image for the whole ``MarkerDetector.detect`` (with pose;
-median over the images of the fastest of 7 runs, the least load-dependent
-figure on a shared machine), and "x own": the sum over the images of that
-divided by the same for the backend's own call at the same settings
-(apriltag-python's detect, or bare ``ArucoDetector.detectMarkers``), the two
-called alternately.
+Time: ms per image for ``MarkerDetector.detect`` without a camera (ids,
+corners, refinement: the detection; median over the images of the fastest
+of 9 runs, the least load-dependent figure on a shared machine), "x own":
+the sum over the images of that divided by the same for the backend's own
+call at the same settings (apriltag-python's detect, or bare
+``ArucoDetector.detectMarkers``), called alternately; "pose ms": what the
+pose adds per marker (with the camera).
 
     .venv/bin/python bench/real_photos.py [--quick]
 
@@ -148,18 +149,22 @@ def bench_multiple(multiple, truth, quick: bool, progress) -> dict:
         progress.advance(task)
     for label, backend, preset in configs():
         found = false = unrefined = 0
-        errs, ours_ms, own_ms = [], [], []
+        errs, ours_ms, own_ms, pose_ms = [], [], [], []
         for (img, cam), t in zip(imgs, truth):
             det = MarkerDetector(MarkersConfig(dictionary="tag36h11", size_m=0.065, on_ground=False), cam,
                                  backend=backend, preset=preset)
+            bare = MarkerDetector(MarkersConfig(dictionary="tag36h11"), backend=backend, preset=preset)
             own = own_call(det)
             dets = det.detect(img)
-            ours_i, own_i = [], []
-            for _ in range(1 if quick else 7):  # alternately, so machine load hits both alike
-                ours_i.append(_median_ms(det.detect, img, 1))
+            ours_i, own_i, pose_i = [], [], []
+            for _ in range(1 if quick else 9):  # alternately, so machine load hits all alike
+                ours_i.append(_median_ms(bare.detect, img, 1))
                 own_i.append(_median_ms(own, img, 1))
+                pose_i.append(_median_ms(det.detect, img, 1))
             ours_ms.append(min(ours_i))
             own_ms.append(min(own_i))
+            if dets:
+                pose_ms.append((min(pose_i) - min(ours_i)) / len(dets))
             for d in dets:
                 unrefined += d.refined is False
                 if d.id in t:
@@ -170,7 +175,8 @@ def bench_multiple(multiple, truth, quick: bool, progress) -> dict:
         rows[label] = dict(recall=found / n_truth, found=found, truth=n_truth, false_ids=false,
                            unrefined=unrefined,
                            corner_median_px=float(np.median(errs)), corner_max_px=float(np.max(errs)),
-                           ms=statistics.median(ours_ms), x_own=sum(ours_ms) / sum(own_ms))
+                           ms=statistics.median(ours_ms), x_own=sum(ours_ms) / sum(own_ms),
+                           pose_ms_per_marker=statistics.median(pose_ms))
         progress.advance(task)
     return rows
 
@@ -274,12 +280,12 @@ def _fmt(v, f):
 def _markdown(r: dict) -> str:
     lines = [f"# Real photos ({r['date']}, {r['machine']})", "",
              "## tag36h11 photos (duckietown: 11 images, truth = the AprilTag library's tags at decimate 1)", "",
-             "| detector | recall | false ids | unrefined | corner median / max px | ms / image | x own |",
-             "|---|---|---|---|---|---|---|"]
+             "| detector | recall | false ids | unrefined | corner median / max px | ms / image | x own | pose ms / marker |",
+             "|---|---|---|---|---|---|---|---|"]
     for k, v in r["tag36h11_photos"].items():
         lines.append(f"| {k} | {v['recall']:.3f} ({v['found']}/{v['truth']}) | {v['false_ids']} | "
                      f"{v.get('unrefined', '-')} | {v['corner_median_px']:.2f} / {v['corner_max_px']:.2f} | "
-                     f"{v['ms']:.1f} | {_fmt(v['x_own'], '.2f')} |")
+                     f"{v['ms']:.1f} | {_fmt(v['x_own'], '.2f')} | {_fmt(v.get('pose_ms_per_marker'), '.2f')} |")
     lines += ["", "## Rotation set (15 images, -70..70 deg; distance vs the library's estimate_tag_pose)", "",
               "| detector | found | distance m | distance err max % | turn err mean / max deg (worst at) | ambiguous at |",
               "|---|---|---|---|---|---|"]

@@ -20,8 +20,10 @@ _YELLOW = (0, 230, 255)
 
 def draw_detections(image: np.ndarray, detections: Sequence[Detection], camera: Camera | None = None) -> np.ndarray:
     """A BGR copy of `image` ((H, W) or (H, W, 3) uint8) with each detection's
-    outline (first corner marked red), its id, and with a pose its axes
-    (x red, y green, z blue; 3/4 of the marker side long) and distance in metres."""
+    outline (first corner marked red: the printed top-left; for AprilTag
+    families the official image's), its id, and with a pose its axes (x red,
+    y green, z blue; 3/4 of the marker side long) and distance in metres; "?"
+    after the distance marks an ambiguous pose, "~" after the id unrefined corners."""
     out = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR) if image.ndim == 2 else image.copy()
     scale = max(0.4, min(out.shape[:2]) / 800.0)
     thick = max(1, int(round(2 * scale)))
@@ -30,8 +32,10 @@ def draw_detections(image: np.ndarray, detections: Sequence[Detection], camera: 
         cv2.polylines(out, [pts.reshape(-1, 1, 2)], True, _GREEN, thick, cv2.LINE_AA)
         cv2.circle(out, tuple(int(x) for x in pts[0]), thick + 2, _RED, -1, cv2.LINE_AA)
         label = f"{det.board}" if det.board else f"id {det.id}"
+        if det.refined is False:
+            label += "~"
         if det.distance_m is not None:
-            label += f"  {det.distance_m:.2f} m"
+            label += f"  {det.distance_m:.2f} m" + ("?" if det.pose_ambiguous else "")
         if camera is not None and det.rvec is not None:
             side = det.size_m if det.size_m else 0.2 * float(det.distance_m)
             cv2.drawFrameAxes(out, camera.K, camera.dist, det.rvec, det.tvec, 0.75 * side, thick + 1)
