@@ -36,8 +36,9 @@ detector:
   # auto: the AprilTag 3 library for AprilTag families, OpenCV for the rest;
   # opencv (also reads tag16h5/25h9/36h10/36h11); apriltag. CLI: --detector.
   backend: auto
-  # default; small (far or small markers: more threshold windows, smaller
-  # markers, more decode sharpening); fast (AprilTag: quad_decimate 2). CLI: --preset.
+  # default; small (far or small markers: OpenCV smaller markers and more
+  # error correction, AprilTag more decode sharpening); fast (AprilTag:
+  # quad_decimate 2). CLI: --preset.
   preset: default
   # explicit values override the preset's (bench/real_photos.py measures them)
   opencv: {}

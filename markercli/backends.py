@@ -36,9 +36,11 @@ PRESETS = ("default", "small", "fast")
 OPENCV_PRESETS: dict[str, dict] = {
     "default": dict(adaptive_thresh_win_size_min=3, adaptive_thresh_win_size_max=23, adaptive_thresh_win_size_step=10,
                     min_marker_perimeter_rate=0.03, error_correction_rate=0.6, corner_refinement="subpix"),
-    # far / small markers: more threshold windows, markers down to 1 % of the image's larger side
-    "small": dict(adaptive_thresh_win_size_min=3, adaptive_thresh_win_size_max=33, adaptive_thresh_win_size_step=5,
-                  min_marker_perimeter_rate=0.01, error_correction_rate=0.6, corner_refinement="subpix"),
+    # far / small markers: markers down to 1 % of the image's larger side, more bit errors
+    # corrected (on the real tag36h11 photos 0.8 finds 56/56 against 54/56, with no false
+    # id there nor on OpenCV's photos; more threshold windows found nothing more and cost 3x)
+    "small": dict(adaptive_thresh_win_size_min=3, adaptive_thresh_win_size_max=23, adaptive_thresh_win_size_step=10,
+                  min_marker_perimeter_rate=0.01, error_correction_rate=0.8, corner_refinement="subpix"),
     "fast": dict(adaptive_thresh_win_size_min=5, adaptive_thresh_win_size_max=25, adaptive_thresh_win_size_step=20,
                  min_marker_perimeter_rate=0.05, error_correction_rate=0.6, corner_refinement="subpix"),
 }
