@@ -25,11 +25,11 @@ its sign fitted once per detector) against the file's angle.
 
 Time: ms per image for ``MarkerDetector.detect`` without a camera (ids,
 corners, refinement: the detection; median over the images of the fastest
-of 9 runs, the least load-dependent figure on a shared machine), "x own":
-the sum over the images of that divided by the same for the backend's own
-call at the same settings (apriltag-python's detect, or bare
-``ArucoDetector.detectMarkers``), called alternately; "pose ms": what the
-pose adds per marker (with the camera).
+of 11 runs, the least load-dependent figure on a shared machine); "x own":
+the median, over images and runs, of its time divided by that of the
+backend's own call at the same settings (apriltag-python's detect, or bare
+``ArucoDetector.detectMarkers``) run right after it; "pose ms": the median
+of what the pose adds per marker (with the camera).
 
     .venv/bin/python bench/real_photos.py [--quick]
 
@@ -107,8 +107,16 @@ def _median_ms(fn, img, runs=3) -> float:
 
 
 def configs():
-    """(label, backend, preset) rows for tag36h11."""
-    return [(f"markercli {b} {p}", b, p) for b in ("apriltag", "opencv") for p in ("default", "small", "fast")]
+    """(label, backend, preset, opencv overrides) rows for tag36h11; the last rows
+    compare OpenCV's corner refinements (the default is the one that measures best)."""
+    rows = [(f"markercli {b} {p}", b, p, {}) for b in ("apriltag", "opencv") for p in ("default", "small", "fast")]
+    return rows + [(f"markercli opencv default, corner_refinement {m}", "opencv", "default", {"corner_refinement": m})
+                   for m in ("contour", "apriltag", "none")]
+
+
+def _markers(size_m, overrides) -> MarkersConfig:
+    return MarkersConfig(dictionary="tag36h11", size_m=size_m, on_ground=False,
+                         detector={"opencv": overrides} if overrides else {})
 
 
 def own_call(det: MarkerDetector):
@@ -147,24 +155,22 @@ def bench_multiple(multiple, truth, quick: bool, progress) -> dict:
                            corner_median_px=float(np.median(errs)), corner_max_px=float(np.max(errs)),
                            ms=statistics.median(ms), x_own=None)
         progress.advance(task)
-    for label, backend, preset in configs():
+    for label, backend, preset, ov in configs():
         found = false = unrefined = 0
-        errs, ours_ms, own_ms, pose_ms = [], [], [], []
+        errs, ours_ms, ratios, pose_ms = [], [], [], []
         for (img, cam), t in zip(imgs, truth):
-            det = MarkerDetector(MarkersConfig(dictionary="tag36h11", size_m=0.065, on_ground=False), cam,
-                                 backend=backend, preset=preset)
-            bare = MarkerDetector(MarkersConfig(dictionary="tag36h11"), backend=backend, preset=preset)
+            det = MarkerDetector(_markers(0.065, ov), cam, backend=backend, preset=preset)
+            bare = MarkerDetector(_markers(None, ov), backend=backend, preset=preset)
             own = own_call(det)
             dets = det.detect(img)
-            ours_i, own_i, pose_i = [], [], []
-            for _ in range(1 if quick else 9):  # alternately, so machine load hits all alike
-                ours_i.append(_median_ms(bare.detect, img, 1))
-                own_i.append(_median_ms(own, img, 1))
-                pose_i.append(_median_ms(det.detect, img, 1))
+            ours_i = []
+            for _ in range(1 if quick else 11):  # alternately, so machine load hits all alike
+                a, b, c = (_median_ms(f, img, 1) for f in (bare.detect, own, det.detect))
+                ours_i.append(a)
+                ratios.append(a / b)
+                if dets:
+                    pose_ms.append((c - a) / len(dets))
             ours_ms.append(min(ours_i))
-            own_ms.append(min(own_i))
-            if dets:
-                pose_ms.append((min(pose_i) - min(ours_i)) / len(dets))
             for d in dets:
                 unrefined += d.refined is False
                 if d.id in t:
@@ -175,7 +181,7 @@ def bench_multiple(multiple, truth, quick: bool, progress) -> dict:
         rows[label] = dict(recall=found / n_truth, found=found, truth=n_truth, false_ids=false,
                            unrefined=unrefined,
                            corner_median_px=float(np.median(errs)), corner_max_px=float(np.max(errs)),
-                           ms=statistics.median(ours_ms), x_own=sum(ours_ms) / sum(own_ms),
+                           ms=statistics.median(ours_ms), x_own=statistics.median(ratios),
                            pose_ms_per_marker=statistics.median(pose_ms))
         progress.advance(task)
     return rows
@@ -194,9 +200,8 @@ def bench_rotation(rot, cam: Camera, tag_m: float, progress) -> dict:
             ref_R[a], ref_d[a] = np.asarray(pose["R"]), float(np.linalg.norm(pose["t"]))
     progress.advance(task)
     out = {"AprilTag library (estimate_tag_pose)": _turn_stats(ref_R, ref_d, ref_d, len(imgs))}
-    for label, backend, preset in configs():
-        det = MarkerDetector(MarkersConfig(dictionary="tag36h11", size_m=tag_m, on_ground=False), cam,
-                             backend=backend, preset=preset)
+    for label, backend, preset, ov in configs():
+        det = MarkerDetector(_markers(tag_m, ov), cam, backend=backend, preset=preset)
         R, dist, amb = {}, {}, []
         for a, img in imgs.items():
             ds = [d for d in det.detect(img) if d.has_pose]

@@ -545,34 +545,20 @@ def _check_detector_opts(detector: Optional[str], preset: Optional[str]) -> None
 
 
 class _NothingFound:
-    """Says on stderr why a frame gave no markers: candidates rejected, and which
-    other family decodes them (checked for the first few empty frames only)."""
+    """Says on stderr why a frame gave no markers (other families tried for the first 3 empty frames)."""
 
     CHECKS = 3
 
     def __init__(self, console):
-        self.console = console
-        self.checked = 0
+        self.console, self.checked = console, 0
 
     def explain(self, frame, det) -> None:
-        from markercli import backends
-
-        found = det.last_found
-        n_rej = found.n_candidates_rejected if found is not None else 0
         where = frame.source + (f" #{frame.index}" if frame.t_s is not None else "")
-        line = f"{where}: 0 markers of {det.dictionary_name}; {n_rej} candidate(s) rejected"
-        if self.checked < self.CHECKS:
-            self.checked += 1
-            others = backends.other_families(frame.image, det.dictionary_name)
-            if others:
-                line += "; " + "; ".join(f"{len(ids)} decode as {fam} (id{'s' if len(ids) > 1 else ''} "
-                                          f"{', '.join(map(str, ids[:8]))}{', ...' if len(ids) > 8 else ''})"
-                                          for fam, ids in others[:3])
-            elif n_rej:
-                line += "; no other family decodes them"
-            if self.checked == self.CHECKS:
-                line += " (other families not checked for later frames)"
-        self.console.print(line, markup=False)
+        check = self.checked < self.CHECKS
+        self.checked += check
+        line = det.why_nothing(frame.image, check_other_families=check)
+        last = " (other families not checked for later frames)" if check and self.checked == self.CHECKS else ""
+        self.console.print(f"{where}: {line}{last}", markup=False)
 
 
 def _pose_notes(dets) -> None:

@@ -379,6 +379,22 @@ class MarkerDetector:
         return (tuple(c.reshape(1, 4, 2).astype(np.float32) for c in f.corners),
                 np.array(f.ids, dtype=np.int32).reshape(-1, 1))
 
+    def why_nothing(self, image: NDArray[np.uint8], check_other_families: bool = True) -> str:
+        """Why the last frame gave no markers, in one line: the candidates the
+        backend rejected and, when asked, which other families decode markers
+        in `image` (``0 markers of DICT_6X6_250; 19 candidate(s) rejected; 2
+        decode as tag36h11 (ids 85, 144)``). Costs a detection per family."""
+        n_rej = self.last_found.n_candidates_rejected if self.last_found is not None else 0
+        line = f"0 markers of {self.dictionary_name}; {n_rej} candidate(s) rejected"
+        if not check_other_families:
+            return line
+        others = backends.other_families(image, self.dictionary_name)
+        if others:
+            return line + "; " + "; ".join(
+                f"{len(ids)} decode as {fam} (id{'s' if len(ids) > 1 else ''} {', '.join(map(str, ids[:8]))}"
+                f"{', ...' if len(ids) > 8 else ''})" for fam, ids in others[:3])
+        return line + ("; no other family decodes them" if n_rej else "")
+
     def _remember(self, corners, shape) -> None:
         if not len(corners):
             self._last_box, self._last_count = None, 0
