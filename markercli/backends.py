@@ -180,13 +180,19 @@ class OpenCVBackend:
 
 
 def _max_hamming(family: str) -> int:
-    """2 (upstream's recommendation) where the quick-decode table stays small
-    (ncodes x (1 + nbits + nbits(nbits-1)/2) entries), else 1: tagStandard52h13,
-    tagCircle49h12 and tagCustom48h12 would need more than a gigabyte with 2."""
+    """Bits corrected by default: (h - 5) // 3, at most 2 (upstream's recommendation)
+    and 1 where the quick-decode table would be large (ncodes x (1 + nbits +
+    nbits(nbits-1)/2) entries: tagStandard52h13, tagCircle49h12, tagCustom48h12 would
+    need more than a gigabyte with 2). On the Duckietown tag36h11 photos this reads no
+    tag as another family; with 2 for every family, tag16h5 read real tag36h11 tags
+    as 16h5 ids (margins up to 93) and tag25h9 one."""
     from markercli import apriltag_lib
 
     info = apriltag_lib.family_info(family)
-    return 2 if info.ncodes * (1 + info.nbits + info.nbits * (info.nbits - 1) // 2) < 5_000_000 else 1
+    bits = max(0, min(2, (info.h - 5) // 3))
+    if info.ncodes * (1 + info.nbits + info.nbits * (info.nbits - 1) // 2) >= 5_000_000:
+        bits = min(bits, 1)
+    return bits
 
 
 class AprilTagBackend:

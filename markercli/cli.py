@@ -935,8 +935,9 @@ def _fly_run(project, sitl, mission_p, world_p, camera_p, markers_p, vehicle_p, 
         mk = flymod.markers_from_world(wcfg)
     else:
         raise ConfigError("no markers file: give --markers FILE (dictionary, size_m, target_ids) or put a markers.yaml here")
+    # (a simulator world's markers all have sizes; a world with none flies the search and returns)
     unsized = [i for i in mk.target_ids if mk.size_of(i) is None] if mk.target_ids else ([] if mk.has_size else ["any"])
-    if unsized:
+    if kp is not None and unsized:
         raise ConfigError(f"{kp}: no size_m: fly cannot fly to a marker of unknown size (give size_m in metres)")
     if kp is not None and source in ("embedded", "sim"):
         for wm in wcfg.markers:

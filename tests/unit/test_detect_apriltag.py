@@ -221,3 +221,12 @@ def test_other_families_name_what_the_image_holds():
     ref = {d["id"] for d in _library(decimate=2.0, maxhamming=0).detect(img)}
     assert set(others["tag36h11"]) == ref
     assert next(iter(backends.other_families(img, "DICT_6X6_250")))[0] == "tag36h11"
+
+
+@pytest.mark.parametrize("family", [f for f in FAMILIES if f != "tag36h11"])
+def test_tag36h11_photos_read_as_no_other_family(family):
+    """The default error correction keeps other families from decoding real tags
+    (tag16h5 with 2 corrected bits read tag36h11 tags as 16h5 ids)."""
+    for name in ("test_image_multiple_01.png", "test_image_multiple_05.png", "test_image_rotation_40.png"):
+        img = cv2.imread(str(DATA / name), cv2.IMREAD_GRAYSCALE)
+        assert MarkerDetector(MarkersConfig(dictionary=family)).detect(img) == [], (family, name)
