@@ -61,8 +61,10 @@ class Detection:
 
     id: marker id (for a board: its ``first_id``). dictionary: canonical
     dictionary name (or the custom dictionary file). corners_px: (4, 2) image
-    corners in OpenCV order (top-left, top-right, bottom-right, bottom-left of
-    the printed marker); for a board, its outline projected with the pose.
+    corners, pixel centres at integers (OpenCV), in the order top-left,
+    top-right, bottom-right, bottom-left of the printed marker (for AprilTag
+    families of the official image, whichever backend); for a board, its
+    outline projected with the pose.
     size_m: marker side (None for a board).
 
     With a camera: rvec, tvec (3,): OpenCV pose, marker -> camera, metres.
