@@ -230,3 +230,16 @@ def test_tag36h11_photos_read_as_no_other_family(family):
     for name in ("test_image_multiple_01.png", "test_image_multiple_05.png", "test_image_rotation_40.png"):
         img = cv2.imread(str(DATA / name), cv2.IMREAD_GRAYSCALE)
         assert MarkerDetector(MarkersConfig(dictionary=family)).detect(img) == [], (family, name)
+
+
+@pytest.mark.parametrize("name", ["test_image_multiple_01.png", "test_image_multiple_05.png"])
+def test_presets_on_real_photos(name):
+    """`small` (OpenCV) finds every tag the library finds at its best; `fast` (AprilTag,
+    quad_decimate 2) finds what the library finds at its defaults; neither a false id."""
+    img = cv2.imread(str(DATA / name), cv2.IMREAD_GRAYSCALE)
+    best = {d["id"] for d in _library().detect(img)}
+    default = {d["id"] for d in _library(decimate=2.0).detect(img)}
+    small = {d.id for d in MarkerDetector(MarkersConfig(dictionary="tag36h11"), backend="opencv", preset="small").detect(img)}
+    fast = {d.id for d in MarkerDetector(MarkersConfig(dictionary="tag36h11"), preset="fast").detect(img)}
+    assert small == best
+    assert fast == default and fast <= best
