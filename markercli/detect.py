@@ -525,10 +525,13 @@ class MarkerDetector:
             if e_i > self.flat_reject_ratio * e_j and e_i * self._f_px > self.flat_reject_px:
                 first = not first
         R, t, e = (Ra, ta, ea) if first else (Rb, tb, eb)
-        # IPPE is a closed form, not the least-squares pose: polish the chosen one (on real
-        # photos this halves the turn error near face-on, bench/real_photos.py)
-        R, t, e = self._polish(c8, R, t)
         ambiguous = False
+        if not flat:
+            # IPPE is a closed form, not the least-squares pose: with no prior to pick the
+            # solution, polish it (real upright tags, bench/real_photos.py: turn error near
+            # face-on halved). The flat prior keeps the closed form (bench/pose_accuracy.py,
+            # and the flight loop's time)
+            R, t, e = self._polish(c8, R, t)
         if not flat and ambiguity >= AMBIGUOUS_RATIO:
             # near face-on both IPPE solutions often polish to the same pose: then it is not ambiguous
             R2, t2, e2 = self._polish(c8, *((Rb, tb) if first else (Ra, ta)))
@@ -608,7 +611,7 @@ class MarkerDetector:
             proj, _ = cv2.projectPoints(obj, r, t, self._K, self._dist)
             return r.ravel(), t.ravel(), float(np.sqrt(np.mean((proj.reshape(-1, 2) - c) ** 2)))
 
-        rvec, tvec, err = polish(i)
+        rvec, tvec, err = polish(i) if not ctx[4] else (rvecs[i].ravel(), tvecs[i].ravel(), float(errs[i, 0]))
         ambiguous = False
         if not ctx[4] and len(rvecs) > 1 and ambiguity >= AMBIGUOUS_RATIO:
             r2, t2, e2 = polish(1 - i)

@@ -101,7 +101,7 @@ def test_per_id_sizes():
         d = _only(dets, m.id)
         assert d.size_m == m.size_m
         assert d.distance_m == pytest.approx(np.linalg.norm(scene.truth[m.id].offset_frd_m), rel=0.02)
-    wrong = _only(MarkerDetector(MarkersConfig(size_m=0.2), CAM).detect(scene.image), 23)
+    wrong = _only(MarkerDetector(MarkersConfig(size_m=0.2), CAM).detect(scene.image, (0.0, 0.0)), 23)
     assert wrong.distance_m == pytest.approx(_only(dets, 23).distance_m * 0.2 / 0.5, rel=1e-6)
 
 
