@@ -81,8 +81,9 @@ class Detection:
     mirror one (see the module docstring). R_body_marker (3, 3): marker axes
     in the body.
 
-    From the detector: refined (corners refined to sub-pixel: OpenCV's
-    sub-pixel step or AprilTag's edge refinement; False = whole-pixel corners),
+    From the detector: refined (the corner refinement ran and held: OpenCV's
+    sub-pixel step, or AprilTag's edge refinement; False: OpenCV's whole-pixel
+    corners, or AprilTag's line-fit corners with refine_edges off),
     decision_margin and hamming (AprilTag backend; None from OpenCV), backend.
     """
 
@@ -233,8 +234,8 @@ class MarkerDetector:
     corners only). vehicle: the camera mount (None: the thesis's
     down-looking camera, image top toward the nose). backend, preset:
     override markers.detector ("auto" | "opencv" | "apriltag"; "default" |
-    "small" | "fast"). refine_subpix=False: no corner refinement (OpenCV
-    backend). tracking: for video, search a region around the last
+    "small" | "fast"). refine_subpix=False: no corner refinement (OpenCV's
+    sub-pixel step, AprilTag's refine_edges; detections say refined: false). tracking: for video, search a region around the last
     detections first and fall back to the full frame (a full-frame search
     at least every `full_every` frames finds markers that enter the view).
     aruco3: OpenCV's ArUco3 candidate search on a downscaled image
@@ -331,8 +332,8 @@ class MarkerDetector:
             which = "opencv"  # boards are OpenCV's layouts
         which = backends.resolve_backend(which, name)
         overrides = (cfg.opencv if which == "opencv" else cfg.apriltag).model_dump()
-        if which == "opencv" and not refine_subpix and params is None:
-            overrides["corner_refinement"] = "none"
+        if not refine_subpix and params is None:  # --no-subpix: OpenCV's refinement or AprilTag's edge refinement off
+            overrides["corner_refinement" if which == "opencv" else "refine_edges"] = "none" if which == "opencv" else False
         aruco = dictionaries.get_dictionary(markers.dictionary) if which == "opencv" else None
         be = backends.make_backend(name, which, preset or cfg.preset, overrides, aruco=aruco, detector_params=params)
         if aruco3 and which == "opencv":

@@ -51,7 +51,7 @@ def _pose_notes(dets) -> None:
             err.print(f"  {name}: pose ambiguous (the mirror solution fits almost as well, ambiguity "
                       f"{d.ambiguity:.2f}); yaw and tilt may be wrong", markup=False)
         if d.refined is False:
-            err.print(f"  {name}: corners not refined (whole pixels)", markup=False)
+            err.print(f"  {name}: corners not refined (no sub-pixel / edge refinement)", markup=False)
 
 
 def _check_annotations(guard, annotate: Path, source, single: bool, annotation_path) -> None:
