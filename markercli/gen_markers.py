@@ -216,6 +216,13 @@ def module_count(dictionary: str) -> int:
     return dictionaries.size_modules(dictionary)
 
 
+def _size_words(dictionary: str) -> str:
+    """What a marker's size measures, for labels."""
+    if _outside_modules(dictionary):
+        return "AprilTag tag_size: side of the inner edge of the black ring"
+    return "side of the black square"
+
+
 def _outside_modules(dictionary: str) -> int:
     """Modules printed outside the size square on each side (Standard/Circle/Custom AprilTags)."""
     return dictionaries.marker_modules(dictionary, 0)[1]
@@ -373,7 +380,7 @@ def _tiled_marker_pages(dictionary: str, ids: list[int], size_mm: float, q: floa
         total_w = cols_used * cw + (cols_used - 1) * GUTTER_MM
         x_start = (W - total_w) / 2.0
         pg = Page(W, H)
-        header = (f"{_dict_label(dictionary)}: {_fmt_mm(size_mm)} markers (side of the black square). "
+        header = (f"{_dict_label(dictionary)}: {_fmt_mm(size_mm)} markers ({_size_words(dictionary)}). "
                   f"Print at 100 % (actual size, no fit to page). Page {p + 1} of {n_pages}.")
         pg.labels.append(Label(PAGE_MARGIN_MM, PAGE_TOP_MM - 5.0, header, HEADER_PT, "start"))
         for k, marker_id in enumerate(chunk):
@@ -728,7 +735,7 @@ def gen_marker(dictionary: str, ids: list[int], size_mm: float, output: str | os
             "target_ids": [int(i) for i in ids]}
     text = config.dump_yaml(data, (
         f"markers.yaml for {output.name}, written by `markercli gen marker`.\n"
-        "size_m is the side of the black square as generated: measure the print\n"
+        f"size_m is the {_size_words(dictionary)} as generated: measure the print\n"
         "and correct it if the printer scaled the page. Use with `detect --markers`."))
     return _write_both(pages, output, text, config.load_markers, dpi, f"{dictionary} markers",
                        outputs if outputs is not None else gen_outputs(inputs=(dictionary,)))
