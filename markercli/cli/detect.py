@@ -8,8 +8,9 @@ from typing import Annotated, Optional
 import typer
 
 from markercli.cli.app import app, err, out
-from markercli.cli.options import (CameraOpt, DictOpt, ForceOpt, MarkersOpt, SizeOpt, VehicleOpt, config_inputs,
-                                   detect_setup, note_sim_camera, run_outputs)
+from markercli.cli.options import (CameraOpt, DetectorOpt, DictOpt, ForceOpt, MarkersOpt, PresetOpt, SizeOpt,
+                                   VehicleOpt, check_detector_opts, config_inputs, detect_setup, note_sim_camera,
+                                   run_outputs)
 from markercli.errors import InputError
 
 
@@ -23,6 +24,34 @@ def _det_row(d) -> list[str]:
             "-" if off is None else f"{off[0]:+.3f} {off[1]:+.3f} {off[2]:+.3f}",
             f(d.bearing_deg, "+.1f"), f(d.yaw_to_align_deg, "+.1f"),
             f(d.reprojection_error_px, ".2f"), f(d.ambiguity, ".2f")]
+
+
+class _NothingFound:
+    """Says on stderr why a frame gave no markers (other families tried for the first 3 empty frames)."""
+
+    CHECKS = 3
+
+    def __init__(self, console):
+        self.console, self.checked = console, 0
+
+    def explain(self, frame, det) -> None:
+        where = frame.source + (f" #{frame.index}" if frame.t_s is not None else "")
+        check = self.checked < self.CHECKS
+        self.checked += check
+        line = det.why_nothing(frame.image, check_other_families=check)
+        last = " (other families not checked for later frames)" if check and self.checked == self.CHECKS else ""
+        self.console.print(f"{where}: {line}{last}", markup=False)
+
+
+def _pose_notes(dets) -> None:
+    """One line per detection whose pose could be the mirror one, or whose corners are not refined."""
+    for d in dets:
+        name = d.board or f"id {d.id}"
+        if d.pose_ambiguous:
+            err.print(f"  {name}: pose ambiguous (the mirror solution fits almost as well, ambiguity "
+                      f"{d.ambiguity:.2f}); yaw and tilt may be wrong", markup=False)
+        if d.refined is False:
+            err.print(f"  {name}: corners not refined (no sub-pixel / edge refinement)", markup=False)
 
 
 def _check_annotations(guard, annotate: Path, source, single: bool, annotation_path) -> None:
@@ -51,7 +80,9 @@ def detect(
     max_frames: Annotated[Optional[int], typer.Option("--max-frames", help="Read at most this many frames per video/camera/stream.", min=1)] = None,
     track: Annotated[bool, typer.Option("--track/--no-track", help="In videos, search near the last detections first.")] = True,
     subpix: Annotated[bool, typer.Option("--subpix/--no-subpix", help="Sub-pixel corner refinement.")] = True,
-    pose_prior: Annotated[str, typer.Option("--pose-prior", help="flat: markers lie on the ground (pick the IPPE solution facing up); lowest_error: the better-fitting solution.")] = "flat",
+    pose_prior: Annotated[str, typer.Option("--pose-prior", help="auto: lowest_error here (no attitude is known); flat: markers lie on the ground, the vehicle level (pick the IPPE solution facing up); lowest_error: the better-fitting solution.")] = "auto",
+    detector: DetectorOpt = None,
+    preset: PresetOpt = None,
     force: ForceOpt = False,
 ) -> None:
     """Detect markers; with a calibration, their pose in the camera and vehicle frames."""
@@ -63,7 +94,9 @@ def detect(
     from markercli.detect import MarkerDetector
     from markercli.sources import open_inputs
 
-    cam, mk, veh = detect_setup(ctx, camera, markers, vehicle, dictionary, size_m, require_camera=False)
+    check_detector_opts(detector, preset)
+    cam, mk, veh = detect_setup(ctx, camera, markers, vehicle, dictionary, size_m, require_camera=False,
+                                detector=detector, preset=preset)
     note_sim_camera(ctx, camera, cam)
     source = open_inputs(inputs, max_frames=max_frames)
     # an existing folder is a folder, whatever its name (--annotate a.png onto a folder a.png)
@@ -78,6 +111,7 @@ def detect(
     if annotate is not None:
         _check_annotations(guard, annotate, source, single, annotation_path)
     det = MarkerDetector(mk, cam, veh, refine_subpix=subpix, tracking=track, pose_prior=pose_prior)
+    hints = _NothingFound(err)
     if cam is None:
         err.print("note: no camera calibration (--camera): ids and corners only; pose needs a calibration")
     n_frames = n_dets = 0
@@ -96,6 +130,8 @@ def detect(
             with guard.writing(annotation_path(annotate, frame.source, frame.index, single, frame.t_s is not None,
                                                annotated), "--annotate") as tmp:
                 write_image(tmp, draw_detections(frame.image, dets, cam))
+        if not dets:
+            hints.explain(frame, det)
         if json_out:
             out.print(_json.dumps({"source": frame.source, "frame": frame.index, "t_s": frame.t_s,
                                    "width": frame.width, "height": frame.height,
@@ -117,6 +153,7 @@ def detect(
         for d in dets:
             table.add_row(*_det_row(d))
         out.print(table)
+        _pose_notes(dets)
     if source.bad:
         err.print(f"skipped {len(source.bad)} unreadable file(s):", markup=False)
         for path, reason in source.bad:

@@ -54,9 +54,11 @@ def _fits_note(result) -> None:
 def gen_marker_cmd(
     ctx: typer.Context,
     size_mm: Annotated[Optional[float], typer.Option("--size-mm", help="Side of the black square, millimetres "
-                                                     "as printed (OpenCV's marker length). Or --size-m.")] = None,
+                                                     "as printed (OpenCV's marker length; AprilTag's tag_size, for "
+                                                     "Standard/Circle/Custom tags the inner edge of the black ring). "
+                                                     "Or --size-m.")] = None,
     size_m: Annotated[Optional[float], typer.Option("--size-m", help="Side of the black square, metres.")] = None,
-    dictionary: Annotated[str, typer.Option("--dictionary", "-d", metavar="NAME", help="OpenCV dictionary (DICT_4X4_50 ... DICT_APRILTAG_36h11) or a dictionary .yml file.")] = "DICT_6X6_250",
+    dictionary: Annotated[str, typer.Option("--dictionary", "-d", metavar="NAME", help="OpenCV dictionary (DICT_4X4_50 ... DICT_ARUCO_MIP_36h12), an AprilTag family (tag36h11, tagStandard41h12, tagCircle21h7, ...: drawn like the official images) or a dictionary .yml file.")] = "DICT_6X6_250",
     marker_id: Annotated[Optional[int], typer.Option("--id", help="Id of the one marker to make.")] = None,
     ids: Annotated[Optional[str], typer.Option("--ids", metavar="LIST", help="Several ids: a list and ranges, e.g. 0-11,15 (tiled on --page; default a4).")] = None,
     output: Annotated[Path, typer.Option("--output", "-o", help=_GEN_OUTPUT_HELP, dir_okay=False)] = Path("marker.pdf"),

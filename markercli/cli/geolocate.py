@@ -8,8 +8,9 @@ from typing import Annotated, Optional
 import typer
 
 from markercli.cli.app import app, err, out
-from markercli.cli.options import (DictOpt, ForceOpt, MarkersOpt, PlainCommand, SizeMmOpt, SizeOpt, VehicleOpt,
-                                   config_inputs, detect_setup, length_m, note_sim_camera, run_outputs)
+from markercli.cli.options import (DetectorOpt, DictOpt, ForceOpt, MarkersOpt, PlainCommand, PresetOpt, SizeMmOpt,
+                                   SizeOpt, VehicleOpt, check_detector_opts, config_inputs, detect_setup, length_m,
+                                   note_sim_camera, run_outputs)
 from markercli.errors import InputError
 
 
@@ -34,6 +35,8 @@ def geolocate(
     size_mm: SizeMmOpt = None,
     json_out: Annotated[bool, typer.Option("--json", help="One JSON object on stdout.")] = False,
     geojson_out: Annotated[Optional[Path], typer.Option("--geojson", help="Write the markers (and the vehicle) as GeoJSON.", dir_okay=False)] = None,
+    detector: DetectorOpt = None,
+    preset: PresetOpt = None,
     force: ForceOpt = False,
 ) -> None:
     """Locate each marker of an image on the map (latitude, longitude) from the vehicle's position and attitude."""
@@ -57,7 +60,9 @@ def geolocate(
     if not -180.0 <= roll_deg <= 180.0:
         raise InputError(f"--roll-deg {roll_deg} is out of range: expected -180 to 180 degrees")
     size_m = length_m(ctx, size_mm, size_m, "size_mm", "size_m", "the marker size")
-    cam, mk, veh = detect_setup(ctx, camera, markers, vehicle, dictionary, size_m, require_camera=True)
+    check_detector_opts(detector, preset)
+    cam, mk, veh = detect_setup(ctx, camera, markers, vehicle, dictionary, size_m, require_camera=True,
+                                detector=detector, preset=preset)
     note_sim_camera(ctx, camera, cam)
     src = open_inputs([image], max_frames=1)
     if len(src.items) != 1 or Path(image).is_dir():
@@ -75,6 +80,11 @@ def geolocate(
     dets = MarkerDetector(mk, cam, veh).detect(frame.image, attitude_rad=(roll, pitch))
     if not dets:
         raise MarkercliError(f"{frame.source}: no markers found")
+    unsized = sorted(d.id for d in dets if not d.has_pose)
+    dets = [d for d in dets if d.has_pose]
+    if not dets:
+        raise InputError(f"marker(s) {', '.join(map(str, unsized))} found but their size is unknown: geolocate "
+                         "needs it (size_m in markers.yaml, or --size-m)")
     fixes = []
     for d in dets:
         fix = geolocate_offset(d.marker_offset_frd_m, lat, lon, roll, pitch, yaw, alt_m=alt_m)

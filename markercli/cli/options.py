@@ -12,7 +12,8 @@ from markercli.errors import InputError
 
 
 def detect_setup(ctx: typer.Context, camera: Optional[Path], markers: Optional[Path], vehicle: Optional[Path],
-                  dictionary: Optional[str], size_m: Optional[float], require_camera: bool):
+                  dictionary: Optional[str], size_m: Optional[float], require_camera: bool,
+                  detector: Optional[str] = None, preset: Optional[str] = None):
     """Load camera / markers / vehicle through project discovery for detect and geolocate."""
     from markercli import dictionaries
     from markercli.config import MarkersConfig, load_camera, load_markers, load_vehicle
@@ -32,17 +33,37 @@ def detect_setup(ctx: typer.Context, camera: Optional[Path], markers: Optional[P
         mk = MarkersConfig()
         if dictionary is None or size_m is None:
             err.print(f"note: no markers.yaml: using {dictionary or mk.dictionary}"
-                      f"{'' if cam is None else f', marker size {size_m or mk.size_m} m'} (give --markers FILE)")
+                      f"{'' if cam is None or size_m is None else f', marker size {size_m} m'} (give --markers FILE)")
     if dictionary is not None:
-        dictionaries.get_dictionary(dictionary)  # unknown name or file -> one clear line
+        dictionaries.dictionary_size(dictionary)  # unknown name or file -> one clear line
         mk = mk.model_copy(update={"dictionary": dictionaries.canonical_name(dictionary)})
     if size_m is not None:
         if not size_m > 0:
             raise InputError(f"--size-m must be positive, got {size_m}")
         mk = mk.model_copy(update={"size_m": size_m, "sizes_m": {}})
+    if detector is not None or preset is not None:
+        upd = {k: v for k, v in (("backend", detector), ("preset", preset)) if v is not None}
+        mk = mk.model_copy(update={"detector": mk.detector.model_copy(update=upd)})
+    if cam is not None and mk.size_m is None:
+        where = f"{mk_path} has no size_m" if mk_path is not None else "no marker size"
+        err.print(f"note: {where}: ids and corners only, no metric pose"
+                  f"{' except ids ' + ','.join(map(str, sorted(mk.sizes_m))) if mk.sizes_m else ''} "
+                  "(give size_m in metres, or --size-m)", markup=False)
     veh_path = existing("vehicle", vehicle)
     veh = load_vehicle(veh_path) if veh_path is not None else None
     return cam, mk, veh
+
+
+#: detector backends and presets (markercli.backends.BACKENDS / PRESETS; listed here so --help loads no OpenCV)
+DETECTOR_BACKENDS = ("auto", "opencv", "apriltag")
+DETECTOR_PRESETS = ("default", "small", "fast")
+
+
+def check_detector_opts(detector: Optional[str], preset: Optional[str]) -> None:
+    if detector is not None and detector not in DETECTOR_BACKENDS:
+        raise InputError(f"--detector {detector}: expected one of {', '.join(DETECTOR_BACKENDS)}")
+    if preset is not None and preset not in DETECTOR_PRESETS:
+        raise InputError(f"--preset {preset}: expected one of {', '.join(DETECTOR_PRESETS)}")
 
 
 #: --force of every command that writes files (markercli never overwrites a file it did not make)
@@ -81,8 +102,10 @@ def run_outputs(command: str, force: bool, *input_lists):
 CameraOpt = Annotated[Optional[Path], typer.Option("--camera", help="Camera calibration (camera.yaml). Without it: ids and corners only.", dir_okay=False)]
 MarkersOpt = Annotated[Optional[Path], typer.Option("--markers", help="markers.yaml: dictionary, sizes, boards.", dir_okay=False)]
 VehicleOpt = Annotated[Optional[Path], typer.Option("--vehicle", help="vehicle.yaml: camera mount (default: down-looking, image top to the nose).", dir_okay=False)]
-DictOpt = Annotated[Optional[str], typer.Option("--dictionary", help="Override the markers.yaml dictionary (name or .yml file).")]
-SizeOpt = Annotated[Optional[float], typer.Option("--size-m", help="Override every marker's side length, metres.")]
+DictOpt = Annotated[Optional[str], typer.Option("--dictionary", help="Override the markers.yaml dictionary: DICT_6X6_250 ..., an AprilTag family (tag36h11, tagStandard41h12, ...) or a .yml file.")]
+SizeOpt = Annotated[Optional[float], typer.Option("--size-m", help="Override every marker's side length, metres (AprilTag: its tag_size).")]
+DetectorOpt = Annotated[Optional[str], typer.Option("--detector", help="Detector backend: auto (AprilTag library for AprilTag families, OpenCV for ArUco), opencv, apriltag. Overrides markers.yaml detector.backend.")]
+PresetOpt = Annotated[Optional[str], typer.Option("--preset", help="Detector preset: default, small (far/small markers), fast. Overrides markers.yaml detector.preset.")]
 
 
 def world_of(project, flag: Optional[Path]):
