@@ -8,10 +8,15 @@ from typing import Annotated, Optional
 import typer
 
 from markercli.cli.app import app, err, out
-from markercli.cli.options import (CameraOpt, DetectorOpt, DictOpt, ForceOpt, MarkersOpt, PresetOpt, SizeOpt,
-                                   VehicleOpt, check_detector_opts, config_inputs, detect_setup, note_sim_camera,
-                                   run_outputs)
+from markercli.cli.options import (CameraOpt, DetectorOpt, DictOpt, ForceOpt, MarkersOpt, PlainCommand, PresetOpt,
+                                   SizeMmOpt, SizeOpt, VehicleOpt, check_detector_opts, config_inputs, detect_setup,
+                                   length_m, note_sim_camera, run_outputs)
 from markercli.errors import InputError
+
+
+def _n(count: int, noun: str) -> str:
+    """'1 marker', '2 markers'."""
+    return f"{count} {noun}{'' if count == 1 else 's'}"
 
 
 def _det_row(d) -> list[str]:
@@ -66,15 +71,16 @@ def _check_annotations(guard, annotate: Path, source, single: bool, annotation_p
             guard.check(annotation_path(annotate, item.target, 0, single, False, planned), "--annotate")
 
 
-@app.command()
+@app.command(cls=PlainCommand)
 def detect(
     ctx: typer.Context,
-    inputs: Annotated[list[str], typer.Argument(help="Images, folders, globs, videos, a camera index (0) or a stream URL.")],
+    inputs: Annotated[list[str], typer.Argument(metavar="INPUT", help="Images, folders, globs, videos, a camera index (0) or a stream URL.")],
     camera: CameraOpt = None,
     markers: MarkersOpt = None,
     vehicle: VehicleOpt = None,
     dictionary: DictOpt = None,
     size_m: SizeOpt = None,
+    size_mm: SizeMmOpt = None,
     json_out: Annotated[bool, typer.Option("--json", help="JSON Lines on stdout, one object per frame.")] = False,
     annotate: Annotated[Optional[Path], typer.Option("--annotate", help="Write annotated images: a file for one image, else a folder.")] = None,
     max_frames: Annotated[Optional[int], typer.Option("--max-frames", help="Read at most this many frames per video/camera/stream.", min=1)] = None,
@@ -85,7 +91,7 @@ def detect(
     preset: PresetOpt = None,
     force: ForceOpt = False,
 ) -> None:
-    """Detect markers; with a calibration, their pose in the camera and vehicle frames."""
+    """Detect markers; with a calibration, also their pose in the camera and vehicle frames."""
     import json as _json
 
     from rich.table import Table
@@ -94,6 +100,7 @@ def detect(
     from markercli.detect import MarkerDetector
     from markercli.sources import open_inputs
 
+    size_m = length_m(ctx, size_mm, size_m, "size_mm", "size_m", "the marker size")
     check_detector_opts(detector, preset)
     cam, mk, veh = detect_setup(ctx, camera, markers, vehicle, dictionary, size_m, require_camera=False,
                                 detector=detector, preset=preset)
@@ -142,12 +149,12 @@ def detect(
             out.print(f"{where}: no markers", markup=False)
             continue
         if cam is None:
-            out.print(f"{where}: {len(dets)} marker(s)", markup=False)
+            out.print(f"{where}: {_n(len(dets), 'marker')}", markup=False)
             for d in dets:
                 corners = " ".join(f"({u:.1f},{v:.1f})" for u, v in d.corners_px)
                 out.print(f"  id {d.id}: {corners}", markup=False)
             continue
-        table = Table(title=f"{where}: {len(dets)} marker(s)", title_justify="left")
+        table = Table(title=f"{where}: {_n(len(dets), 'marker')}", title_justify="left")
         for col in ("id", "dist m", "offset F R D m", "bearing", "yaw align", "err px", "ambig"):
             table.add_column(col, justify="right")
         for d in dets:
@@ -155,10 +162,10 @@ def detect(
         out.print(table)
         _pose_notes(dets)
     if source.bad:
-        err.print(f"skipped {len(source.bad)} unreadable file(s):", markup=False)
+        err.print(f"skipped {_n(len(source.bad), 'unreadable file')}:", markup=False)
         for path, reason in source.bad:
             err.print(f"  {path}: {reason}", markup=False)
     if n_frames == 0:
         raise InputError("no readable images or video frames in the input")
     if not json_out:
-        err.print(f"{n_frames} frame(s), {n_dets} detection(s)")
+        err.print(f"{_n(n_frames, 'frame')}, {_n(n_dets, 'detection')}")

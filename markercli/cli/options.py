@@ -102,7 +102,7 @@ def run_outputs(command: str, force: bool, *input_lists):
 CameraOpt = Annotated[Optional[Path], typer.Option("--camera", help="Camera calibration (camera.yaml). Without it: ids and corners only.", dir_okay=False)]
 MarkersOpt = Annotated[Optional[Path], typer.Option("--markers", help="markers.yaml: dictionary, sizes, boards.", dir_okay=False)]
 VehicleOpt = Annotated[Optional[Path], typer.Option("--vehicle", help="vehicle.yaml: camera mount (default: down-looking, image top to the nose).", dir_okay=False)]
-DictOpt = Annotated[Optional[str], typer.Option("--dictionary", help="Override the markers.yaml dictionary: DICT_6X6_250 ..., an AprilTag family (tag36h11, tagStandard41h12, ...) or a .yml file.")]
+DictOpt = Annotated[Optional[str], typer.Option("--dictionary", "-d", metavar="NAME", help="Override the markers.yaml dictionary: DICT_6X6_250 ..., an AprilTag family (tag36h11, tagStandard41h12, ...) or a .yml file.")]
 SizeOpt = Annotated[Optional[float], typer.Option("--size-m", help="Override every marker's side length, metres (AprilTag: its tag_size).")]
 DetectorOpt = Annotated[Optional[str], typer.Option("--detector", help="Detector backend: auto (AprilTag library for AprilTag families, OpenCV for ArUco), opencv, apriltag. Overrides markers.yaml detector.backend.")]
 PresetOpt = Annotated[Optional[str], typer.Option("--preset", help="Detector preset: default, small (far/small markers), fast. Overrides markers.yaml detector.preset.")]

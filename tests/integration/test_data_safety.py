@@ -215,7 +215,7 @@ def test_detect_lists_bad_files_in_folders_and_goes_on(ws, run_cli):
     before = snapshot(ws)
     r = run_cli("detect", "p", "--markers", "mk.yaml", "--annotate", "out")
     assert r.code == 0, r.err
-    assert "skipped 3 unreadable file(s):" in r.err
+    assert "skipped 3 unreadable files:" in r.err
     assert "p/bomb.png: header claims 10000 MP" in r.err
     assert "p/dangling.png: broken symbolic link to nowhere.png" in r.err and "p/loop.png: symbolic link loop" in r.err
     assert "Traceback" not in r.err

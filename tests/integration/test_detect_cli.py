@@ -90,7 +90,7 @@ def test_folder_with_bad_files_goes_on(capsys, tmp_path):
     assert code == 0, err
     frames = jsonl(out)
     assert [Path(f["source"]).name for f in frames] == ["a.jpg"]
-    assert "skipped 2 unreadable file(s)" in err and "b_broken.jpg" in err and "c_empty.png" in err
+    assert "skipped 2 unreadable files" in err and "b_broken.jpg" in err and "c_empty.png" in err
     assert "notes.txt" not in err
     # only bad files: an error
     (folder / "a.jpg").unlink()
