@@ -8,9 +8,15 @@ from typing import Annotated, Optional
 import typer
 
 from markercli.cli.app import app, err, out
-from markercli.cli.options import (CameraOpt, DictOpt, ForceOpt, MarkersOpt, SizeOpt, VehicleOpt, config_inputs,
-                                   detect_setup, note_sim_camera, run_outputs)
+from markercli.cli.options import (CameraOpt, DetectorOpt, DictOpt, ForceOpt, MarkersOpt, PlainCommand, PresetOpt,
+                                   SizeMmOpt, SizeOpt, VehicleOpt, check_detector_opts, config_inputs, detect_setup,
+                                   length_m, note_sim_camera, run_outputs)
 from markercli.errors import InputError
+
+
+def _n(count: int, noun: str) -> str:
+    """'1 marker', '2 markers'."""
+    return f"{count} {noun}{'' if count == 1 else 's'}"
 
 
 def _det_row(d) -> list[str]:
@@ -25,6 +31,34 @@ def _det_row(d) -> list[str]:
             f(d.reprojection_error_px, ".2f"), f(d.ambiguity, ".2f")]
 
 
+class _NothingFound:
+    """Says on stderr why a frame gave no markers (other families tried for the first 3 empty frames)."""
+
+    CHECKS = 3
+
+    def __init__(self, console):
+        self.console, self.checked = console, 0
+
+    def explain(self, frame, det) -> None:
+        where = frame.source + (f" #{frame.index}" if frame.t_s is not None else "")
+        check = self.checked < self.CHECKS
+        self.checked += check
+        line = det.why_nothing(frame.image, check_other_families=check)
+        last = " (other families not checked for later frames)" if check and self.checked == self.CHECKS else ""
+        self.console.print(f"{where}: {line}{last}", markup=False)
+
+
+def _pose_notes(dets) -> None:
+    """One line per detection whose pose could be the mirror one, or whose corners are not refined."""
+    for d in dets:
+        name = d.board or f"id {d.id}"
+        if d.pose_ambiguous:
+            err.print(f"  {name}: pose ambiguous (the mirror solution fits almost as well, ambiguity "
+                      f"{d.ambiguity:.2f}); yaw and tilt may be wrong", markup=False)
+        if d.refined is False:
+            err.print(f"  {name}: corners not refined (no sub-pixel / edge refinement)", markup=False)
+
+
 def _check_annotations(guard, annotate: Path, source, single: bool, annotation_path) -> None:
     """Every still image's annotated file checked before anything is written (video frames as they come)."""
     from markercli.annotate import IMAGE_OUT_SUFFIXES
@@ -37,24 +71,27 @@ def _check_annotations(guard, annotate: Path, source, single: bool, annotation_p
             guard.check(annotation_path(annotate, item.target, 0, single, False, planned), "--annotate")
 
 
-@app.command()
+@app.command(cls=PlainCommand)
 def detect(
     ctx: typer.Context,
-    inputs: Annotated[list[str], typer.Argument(help="Images, folders, globs, videos, a camera index (0) or a stream URL.")],
+    inputs: Annotated[list[str], typer.Argument(metavar="INPUT", help="Images, folders, globs, videos, a camera index (0) or a stream URL.")],
     camera: CameraOpt = None,
     markers: MarkersOpt = None,
     vehicle: VehicleOpt = None,
     dictionary: DictOpt = None,
     size_m: SizeOpt = None,
+    size_mm: SizeMmOpt = None,
     json_out: Annotated[bool, typer.Option("--json", help="JSON Lines on stdout, one object per frame.")] = False,
     annotate: Annotated[Optional[Path], typer.Option("--annotate", help="Write annotated images: a file for one image, else a folder.")] = None,
     max_frames: Annotated[Optional[int], typer.Option("--max-frames", help="Read at most this many frames per video/camera/stream.", min=1)] = None,
     track: Annotated[bool, typer.Option("--track/--no-track", help="In videos, search near the last detections first.")] = True,
     subpix: Annotated[bool, typer.Option("--subpix/--no-subpix", help="Sub-pixel corner refinement.")] = True,
-    pose_prior: Annotated[str, typer.Option("--pose-prior", help="flat: markers lie on the ground (pick the IPPE solution facing up); lowest_error: the better-fitting solution.")] = "flat",
+    pose_prior: Annotated[str, typer.Option("--pose-prior", help="auto: lowest_error here (no attitude is known); flat: markers lie on the ground, the vehicle level (pick the IPPE solution facing up); lowest_error: the better-fitting solution.")] = "auto",
+    detector: DetectorOpt = None,
+    preset: PresetOpt = None,
     force: ForceOpt = False,
 ) -> None:
-    """Detect markers; with a calibration, their pose in the camera and vehicle frames."""
+    """Detect markers; with a calibration, also their pose in the camera and vehicle frames."""
     import json as _json
 
     from rich.table import Table
@@ -63,7 +100,10 @@ def detect(
     from markercli.detect import MarkerDetector
     from markercli.sources import open_inputs
 
-    cam, mk, veh = detect_setup(ctx, camera, markers, vehicle, dictionary, size_m, require_camera=False)
+    size_m = length_m(ctx, size_mm, size_m, "size_mm", "size_m", "the marker size")
+    check_detector_opts(detector, preset)
+    cam, mk, veh = detect_setup(ctx, camera, markers, vehicle, dictionary, size_m, require_camera=False,
+                                detector=detector, preset=preset)
     note_sim_camera(ctx, camera, cam)
     source = open_inputs(inputs, max_frames=max_frames)
     # an existing folder is a folder, whatever its name (--annotate a.png onto a folder a.png)
@@ -78,6 +118,7 @@ def detect(
     if annotate is not None:
         _check_annotations(guard, annotate, source, single, annotation_path)
     det = MarkerDetector(mk, cam, veh, refine_subpix=subpix, tracking=track, pose_prior=pose_prior)
+    hints = _NothingFound(err)
     if cam is None:
         err.print("note: no camera calibration (--camera): ids and corners only; pose needs a calibration")
     n_frames = n_dets = 0
@@ -96,6 +137,8 @@ def detect(
             with guard.writing(annotation_path(annotate, frame.source, frame.index, single, frame.t_s is not None,
                                                annotated), "--annotate") as tmp:
                 write_image(tmp, draw_detections(frame.image, dets, cam))
+        if not dets:
+            hints.explain(frame, det)
         if json_out:
             out.print(_json.dumps({"source": frame.source, "frame": frame.index, "t_s": frame.t_s,
                                    "width": frame.width, "height": frame.height,
@@ -106,22 +149,23 @@ def detect(
             out.print(f"{where}: no markers", markup=False)
             continue
         if cam is None:
-            out.print(f"{where}: {len(dets)} marker(s)", markup=False)
+            out.print(f"{where}: {_n(len(dets), 'marker')}", markup=False)
             for d in dets:
                 corners = " ".join(f"({u:.1f},{v:.1f})" for u, v in d.corners_px)
                 out.print(f"  id {d.id}: {corners}", markup=False)
             continue
-        table = Table(title=f"{where}: {len(dets)} marker(s)", title_justify="left")
+        table = Table(title=f"{where}: {_n(len(dets), 'marker')}", title_justify="left")
         for col in ("id", "dist m", "offset F R D m", "bearing", "yaw align", "err px", "ambig"):
             table.add_column(col, justify="right")
         for d in dets:
             table.add_row(*_det_row(d))
         out.print(table)
+        _pose_notes(dets)
     if source.bad:
-        err.print(f"skipped {len(source.bad)} unreadable file(s):", markup=False)
+        err.print(f"skipped {_n(len(source.bad), 'unreadable file')}:", markup=False)
         for path, reason in source.bad:
             err.print(f"  {path}: {reason}", markup=False)
     if n_frames == 0:
         raise InputError("no readable images or video frames in the input")
     if not json_out:
-        err.print(f"{n_frames} frame(s), {n_dets} detection(s)")
+        err.print(f"{_n(n_frames, 'frame')}, {_n(n_dets, 'detection')}")

@@ -90,7 +90,7 @@ def test_folder_with_bad_files_goes_on(capsys, tmp_path):
     assert code == 0, err
     frames = jsonl(out)
     assert [Path(f["source"]).name for f in frames] == ["a.jpg"]
-    assert "skipped 2 unreadable file(s)" in err and "b_broken.jpg" in err and "c_empty.png" in err
+    assert "skipped 2 unreadable files" in err and "b_broken.jpg" in err and "c_empty.png" in err
     assert "notes.txt" not in err
     # only bad files: an error
     (folder / "a.jpg").unlink()
@@ -318,8 +318,8 @@ def test_geolocate_help_says_the_camera_is_required(capsys):
     assert main(["geolocate", "--help"]) == 0
     text = " ".join(capsys.readouterr().out.replace("│", " ").split())
     assert "Camera calibration (camera.yaml); required" in text and "ids and corners only" not in text
-    for unit in ("--lat <float> Vehicle latitude, degrees", "--alt-m <float> Vehicle altitude, metres",
-                 "--heading-deg <float> Vehicle heading (yaw), degrees clockwise from true north"):
+    for unit in ("--lat-deg, --lat DEG Vehicle latitude, degrees", "--alt-m M Vehicle altitude, metres",
+                 "--heading-deg DEG Vehicle heading (yaw), degrees clockwise from true north"):
         assert unit in text
 
 
