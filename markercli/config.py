@@ -248,10 +248,12 @@ class Camera:
     def check_image_size(self, width: int, height: int, what: str = "the image") -> None:
         """InputError if an image of (width, height) does not match this calibration."""
         if (width, height) != (self.width, self.height):
+            same_aspect = abs(width * self.height - height * self.width) <= max(width, height) // 100
+            fix = (f"`markercli calibrate rescale CAMERA --size {width}x{height}`" if same_aspect
+                   else f"calibrate at {width}x{height} (the aspect ratio differs: rescaling would guess a crop)")
             raise InputError(
                 f"{what} is {width}x{height} but the camera calibration {self.source or ''} is for "
-                f"{self.width}x{self.height}: use a matching calibration, or "
-                f"`markercli calibrate rescale CAMERA --size {width}x{height}`".replace("  ", " ")
+                f"{self.width}x{self.height}: use a matching calibration, or {fix}".replace("  ", " ")
             )
 
 

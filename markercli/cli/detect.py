@@ -89,6 +89,7 @@ def detect(
     pose_prior: Annotated[str, typer.Option("--pose-prior", help="auto: lowest_error here (no attitude is known); flat: markers lie on the ground, the vehicle level (pick the IPPE solution facing up); lowest_error: the better-fitting solution.")] = "auto",
     detector: DetectorOpt = None,
     preset: PresetOpt = None,
+    no_camera: Annotated[bool, typer.Option("--no-camera", help="Use no calibration, even one found as ./camera.yaml or in markercli.yaml: ids and corners only.")] = False,
     force: ForceOpt = False,
 ) -> None:
     """Detect markers; with a calibration, also their pose in the camera and vehicle frames."""
@@ -103,7 +104,7 @@ def detect(
     size_m = length_m(ctx, size_mm, size_m, "size_mm", "size_m", "the marker size")
     check_detector_opts(detector, preset)
     cam, mk, veh = detect_setup(ctx, camera, markers, vehicle, dictionary, size_m, require_camera=False,
-                                detector=detector, preset=preset)
+                                detector=detector, preset=preset, no_camera=no_camera)
     note_sim_camera(ctx, camera, cam)
     source = open_inputs(inputs, max_frames=max_frames)
     # an existing folder is a folder, whatever its name (--annotate a.png onto a folder a.png)
@@ -129,7 +130,13 @@ def detect(
             det.reset_tracking()
             last_source = frame.source
         if cam is not None:
-            cam.check_image_size(frame.width, frame.height, what=f"{frame.source}")
+            try:
+                cam.check_image_size(frame.width, frame.height, what=f"{frame.source}")
+            except InputError as exc:
+                if camera is not None:
+                    raise
+                raise InputError(f"{exc.lines[0]}; or --no-camera for ids and corners only "
+                                 "(the calibration was found, not given)") from None
         dets = det.detect(frame.image)
         n_frames += 1
         n_dets += len(dets)

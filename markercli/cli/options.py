@@ -13,8 +13,10 @@ from markercli.errors import InputError
 
 def detect_setup(ctx: typer.Context, camera: Optional[Path], markers: Optional[Path], vehicle: Optional[Path],
                   dictionary: Optional[str], size_m: Optional[float], require_camera: bool,
-                  detector: Optional[str] = None, preset: Optional[str] = None):
-    """Load camera / markers / vehicle through project discovery for detect and geolocate."""
+                  detector: Optional[str] = None, preset: Optional[str] = None, no_camera: bool = False):
+    """Load camera / markers / vehicle through project discovery for detect and geolocate.
+
+    no_camera: use no calibration even if one is found (detect --no-camera: ids and corners only)."""
     from markercli import dictionaries
     from markercli.config import MarkersConfig, load_camera, load_markers, load_vehicle
 
@@ -24,7 +26,12 @@ def detect_setup(ctx: typer.Context, camera: Optional[Path], markers: Optional[P
         # a missing file says where its name came from (the flag or markercli.yaml)
         return project.require(kind, flag) if project.path_for(kind, flag) is not None else None
 
-    cam_path = project.require("camera", camera) if require_camera else existing("camera", camera)
+    if no_camera and camera is not None:
+        raise InputError("give --camera FILE or --no-camera, not both")
+    if no_camera:
+        cam_path = None
+    else:
+        cam_path = project.require("camera", camera) if require_camera else existing("camera", camera)
     cam = load_camera(cam_path) if cam_path is not None else None
     mk_path = existing("markers", markers)
     if mk_path is not None:

@@ -351,3 +351,20 @@ def test_annotate_inputs_with_the_same_name_do_not_overwrite(capsys, tmp_path):
     assert names == ["a.png", "a_2.png"]
     first, second = (cv2.imread(str(out_dir / n)) for n in names)
     assert np.count_nonzero(first != second) > 1000  # two different pictures, neither overwritten
+
+
+def test_a_found_calibration_of_another_size_can_be_skipped(run_cli, tmp_path, monkeypatch):
+    """Issue 11 item 7: ./camera.yaml of another camera made detect a dead end (rescale refuses the
+    aspect change): the error names --no-camera, which gives ids and corners only."""
+    from markercli.config import Camera, save_camera
+
+    monkeypatch.chdir(tmp_path)
+    save_camera(Camera.from_fov(1280, 720, 60.0), tmp_path / "camera.yaml")
+    img = DATA / "singlemarkersoriginal.jpg"
+    r = run_cli("detect", str(img), "--dictionary", "DICT_6X6_250")
+    errors = [ln for ln in r.err_lines if ln.startswith("error:")]
+    assert r.code == 2 and len(errors) == 1 and "Traceback" not in r.err
+    assert "--no-camera" in errors[0] and "aspect ratio differs" in errors[0] and "rescale" not in errors[0]
+    r = run_cli("detect", str(img), "--dictionary", "DICT_6X6_250", "--no-camera")
+    assert r.code == 0 and "6 markers" in r.out, r.err
+    assert run_cli("detect", str(img), "--camera", "camera.yaml", "--no-camera").code == 2
