@@ -101,7 +101,6 @@ def test_charuco_one_length_keeps_the_default_ratio(here, run_cli):
 
 def _sim_frame(tmp_path):
     """A rendered frame of the simulator's camera over a 0.4 m marker, 4 m up, and its camera file."""
-    pytest.importorskip("pybullet")
     from markercli.project_init import example_text
     from sim.camera import SimCamera
     import yaml

@@ -13,11 +13,10 @@ import time
 
 import numpy as np
 import pytest
-from pymavlink import mavutil
 
 from markercli import frames, geodesy
 from markercli.config import WorldConfig
-from sim.runner import EmbeddedSim, Simulation
+from sim.runner import EmbeddedSim
 
 from sim_gcs import FAST, Client, Lockstep, M, free_port, square_mission, upload, world  # noqa: F401
 
@@ -313,7 +312,6 @@ def test_mission_upload_and_download_under_packet_loss():
 
 def test_embedded_sim_threaded_takeoff_and_frames():
     """The background-thread simulator at a speedup: real time passes, take-off works, frames come."""
-    pytest.importorskip("sim.camera")
     port = free_port()
     client = Client(port)
     es = EmbeddedSim(world(), connection=f"udpout:127.0.0.1:{port}", speedup=8.0, camera=True)

@@ -9,7 +9,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pytest
 from pymavlink import mavutil
 
 from markercli.cli import main
@@ -101,7 +100,6 @@ def test_sim_command_listens_and_answers_a_ground_station(tmp_path):
 
 
 def test_record_saves_frames_csv_and_camera_yaml(tmp_path):
-    pytest.importorskip("sim.camera")
     import csv
 
     from markercli.config import load_camera
