@@ -806,11 +806,9 @@ def fly(
     127.0.0.1 exactly like an external vehicle. Outputs (telemetry, .tlog,
     detections, plan.waypoints, summary.json, flight.png) go to --log-dir.
     """
-    from markercli import fly as flymod
-
     project = project_of(ctx)
     result = _fly_run(project, sitl, mission, world, camera, markers, vehicle, camera_source, log_dir,
-                      speedup, land, packet_loss, flymod)
+                      speedup, land, packet_loss)
     s = result.summary
     verdict = "SUCCESS" if result.success else "FAILED"
     out.print(f"result: {verdict}: {result.reason}", markup=False)
@@ -824,7 +822,7 @@ def fly(
         out.print(f"final offset from the camera: {fo['horizontal_m']:.3f} m horizontal, "
                   f"yaw to align {fo['yaw_to_align_deg']:+.1f} deg", markup=False)
     tr = s.get("truth")
-    if tr and "horizontal_error_m" in tr and s.get("marker_id") is not None:
+    if result.success and tr and "horizontal_error_m" in tr and s.get("marker_id") is not None:
         out.print(f"true error (simulator): {tr['horizontal_error_m']:.3f} m horizontal, "
                   f"{tr['yaw_error_deg']:+.2f} deg yaw", markup=False)
     out.print(f"logs: {result.log_dir}", markup=False)
@@ -833,9 +831,12 @@ def fly(
 
 
 def _fly_run(project, sitl, mission_p, world_p, camera_p, markers_p, vehicle_p, camera_source, log_dir,
-             speedup, land, packet_loss, flymod):
+             speedup, land, packet_loss):
     import signal
     import threading
+
+    from markercli import fly as flymod
+    from markercli.sim_truth import SimTruth, markers_from_world
 
     from markercli.config import (MissionConfig, VehicleConfig, WorldConfig, load_camera, load_markers,
                                   load_mission, load_vehicle, load_world, parse_model)
@@ -866,7 +867,7 @@ def _fly_run(project, sitl, mission_p, world_p, camera_p, markers_p, vehicle_p, 
     if kp is not None:
         mk = load_markers(kp)
     elif source in ("embedded", "sim"):
-        mk = flymod.markers_from_world(wcfg)
+        mk = markers_from_world(wcfg)
     else:
         raise ConfigError("no markers file: give --markers FILE (dictionary, size_m, target_ids) or put a markers.yaml here")
     if kp is not None and source in ("embedded", "sim"):
@@ -877,7 +878,9 @@ def _fly_run(project, sitl, mission_p, world_p, camera_p, markers_p, vehicle_p, 
                           markup=False)
     if land:
         mcfg = mcfg.model_copy(update={"land": True})
-    cp = project.path_for("camera", camera_p)
+    # a simulated camera is the simulator's own unless --camera names another: a ./camera.yaml
+    # found in the folder is usually the user's real camera, wrong for the simulator's images
+    cp = camera_p if source in ("embedded", "sim") else project.path_for("camera", camera_p)
     given_cam = load_camera(cp) if cp is not None else None
     if source not in ("embedded", "sim") and given_cam is None:
         raise ConfigError(f"camera source '{source}' needs a calibration: give --camera FILE (markercli calibrate makes one)")
@@ -909,6 +912,8 @@ def _fly_run(project, sitl, mission_p, world_p, camera_p, markers_p, vehicle_p, 
             cam_model = given_cam
         cam = given_cam or cam_model
         cam.check_image_size(cam_model.width, cam_model.height, "the simulator's camera")
+        cam_used = f"{cp}" if cp is not None else "the simulator's camera model"
+        note(f"camera: {cam_used}")
         if not embedded and source == "sim":
             from sim.camera import SimCamera
 
@@ -927,21 +932,25 @@ def _fly_run(project, sitl, mission_p, world_p, camera_p, markers_p, vehicle_p, 
             port = link.conn.port.getsockname()[1]
             sim = EmbeddedSim(wcfg, vcfg, connection=f"udpout:127.0.0.1:{port}", speedup=scale,
                               packet_loss=packet_loss, camera=True)
-        truth = truth_markers = None
+        truth = None
         if embedded:
             frames_src = flymod.CallbackFrames(sim.latest_frame, cam)
-            truth = sim.truth
-            truth_markers = flymod.truth_markers_of(wcfg)
+            truth = SimTruth.of_world(sim.truth, wcfg)
         elif source == "sim":
             frames_src = flymod.TelemetryRenderFrames(simcam.render, cam, link,
                                                       (wcfg.home.lat_deg, wcfg.home.lon_deg, wcfg.home.alt_m),
                                                       wcfg.camera_rate_hz)
+        holder = {}
 
         def on_signal(signum, _frame):
-            if stop.is_set():  # a second Ctrl-C: stop waiting for the safe mode
+            if stop.is_set():  # a second Ctrl-C: stop waiting for the safe action
                 raise KeyboardInterrupt
             stop.set()
-            note("stopping: commanding the safe mode (Ctrl-C again to quit at once)")
+            m = holder.get("mission")
+            if m is not None and m.ctl.connected:
+                note(f"stopping: commanding '{mcfg.on_interrupt}' (Ctrl-C again to quit at once)")
+            else:
+                note("stopping (no vehicle connected yet)")
 
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
@@ -950,7 +959,8 @@ def _fly_run(project, sitl, mission_p, world_p, camera_p, markers_p, vehicle_p, 
             sim.start()
         note(f"flying {'the embedded simulator' if embedded else sitl} (x{scale:g}), logs in {folder}")
         mission = flymod.FlyMission(link, frames_src, det, mcfg, log, markers=mk, truth=truth,
-                                    truth_markers=truth_markers, status=status, note=note, stop=stop)
+                                    status=status, note=note, stop=stop, info={"camera": cam_used})
+        holder["mission"] = mission
         result = mission.run()
         if tty:
             sys.stderr.write("\r" + " " * 110 + "\r")

@@ -720,6 +720,9 @@ class StateTimeouts(Strict):
     rtl_s: PositiveFloat = 120.0
 
 
+SafeAction = Literal["hold", "rtl", "land", "loiter"]
+
+
 class MissionConfig(Strict):
     """mission.yaml: the search-and-approach mission of `markercli fly` (thesis ch. 5 defaults).
 
@@ -741,10 +744,13 @@ class MissionConfig(Strict):
     settle_s: float = Field(1.5, ge=0)
     land: bool = False
     link_timeout_s: PositiveFloat = 3.0
-    failsafe: Literal["loiter", "rtl"] = "loiter"
-    on_interrupt: Literal["loiter", "rtl"] = "loiter"
+    #: safe actions (hold: BRAKE then GUIDED position hold; rtl; land; loiter: needs a pilot's throttle)
+    failsafe: SafeAction = "hold"
+    on_interrupt: SafeAction = "hold"
+    on_abort: SafeAction = "hold"
     max_distance_m: PositiveFloat = 100.0
     min_altitude_m: float = Field(1.0, ge=0)
+    max_altitude_m: PositiveFloat = 120.0
     lost_frames: int = Field(10, ge=1)
     timeouts: StateTimeouts = StateTimeouts()
 
@@ -756,7 +762,21 @@ class MissionConfig(Strict):
             raise ValueError("min_altitude_m must not be above final_altitude_m")
         if self.min_altitude_m > self.altitude_m:
             raise ValueError("min_altitude_m must not be above altitude_m")
+        if self.altitude_m > self.max_altitude_m:
+            raise ValueError(f"altitude_m {self.altitude_m:g} is above max_altitude_m {self.max_altitude_m:g}")
+        reach = self.search_reach_m()
+        if reach > self.max_distance_m:
+            raise ValueError(f"the {self.pattern} search reaches {reach:.1f} m from home, beyond "
+                             f"max_distance_m {self.max_distance_m:g}: the fence cannot hold it")
         return self
+
+    def search_reach_m(self) -> float:
+        """Farthest distance from home (m) the search pattern can take the vehicle: the
+        square's corners, or the lawnmower area's farthest corner."""
+        if self.pattern == "square":
+            return self.square_side_m / 2.0 * math.sqrt(2.0)
+        a = self.area
+        return max(math.hypot(n, e) for n in (a.north_min_m, a.north_max_m) for e in (a.east_min_m, a.east_max_m))
 
 
 def load_mission(path: str | Path) -> MissionConfig:

@@ -702,7 +702,7 @@ class VehicleLink:
         """AUTO from item `first`: MISSION_SET_CURRENT, mode AUTO, then MAV_CMD_MISSION_START."""
         self.set_current_mission_item(first)
         self.set_mode("AUTO", timeout_s)
-        self.command(mavlink.MAV_CMD_MISSION_START, first, 0, timeout_s=timeout_s,
+        self.command(mavlink.MAV_CMD_MISSION_START, 0, 0, timeout_s=timeout_s,
                      accept=(mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_UNSUPPORTED))
 
     def mission_current(self) -> int | None:
@@ -717,3 +717,20 @@ class VehicleLink:
             self._reached.add(int(m.seq))
             self.protocol.remove(m)
         return self._reached
+
+    # ---- for the fly runner (added by the fly side) ----------------------------
+
+    def yaw_rate_rps(self) -> float | None:
+        """Body yaw rate from the newest ATTITUDE (rad/s), None before one arrived."""
+        a = self.latest.get("ATTITUDE")
+        return float(a.yawspeed) if a is not None else None
+
+    def rc_throttle_us(self, channel: int = 3) -> int | None:
+        """The RC throttle input (RC_CHANNELS chanN_raw, microseconds; ArduCopter's default
+        RCMAP_THROTTLE is 3), None when no RC is seen: no RC_CHANNELS, too few channels, or
+        a channel value of 0 / UINT16_MAX (unused)."""
+        rc = self.latest.get("RC_CHANNELS")
+        if rc is None or rc.chancount < channel:
+            return None
+        v = int(getattr(rc, f"chan{channel}_raw"))
+        return None if v in (0, 65535) else v

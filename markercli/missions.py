@@ -189,7 +189,7 @@ def read_wpl(path: str | Path) -> list[WplItem]:
 
 
 def fence_problem(north_m: float, east_m: float, rel_alt_m: float, max_distance_m: float,
-                  min_altitude_m: float) -> str | None:
+                  min_altitude_m: float, max_altitude_m: float = math.inf) -> str | None:
     """Why a target (metres from home, altitude above home) is outside the fence, or None."""
     if not all(math.isfinite(v) for v in (north_m, east_m, rel_alt_m)):
         return "target is not a finite position"
@@ -198,13 +198,16 @@ def fence_problem(north_m: float, east_m: float, rel_alt_m: float, max_distance_
         return f"target {d:.1f} m from home is beyond max_distance_m {max_distance_m:g} m"
     if rel_alt_m < min_altitude_m - 1e-6:
         return f"target altitude {rel_alt_m:.2f} m is below min_altitude_m {min_altitude_m:g} m"
+    if rel_alt_m > max_altitude_m + 1e-6:
+        return f"target altitude {rel_alt_m:.2f} m is above max_altitude_m {max_altitude_m:g} m"
     return None
 
 
-def plan_fence_problem(plan: list[Waypoint], max_distance_m: float, min_altitude_m: float) -> str | None:
+def plan_fence_problem(plan: list[Waypoint], max_distance_m: float, min_altitude_m: float,
+                       max_altitude_m: float = math.inf) -> str | None:
     """The first waypoint outside the fence, as a reason, or None."""
     for i, w in enumerate(plan, start=1):
-        why = fence_problem(w.north_m, w.east_m, w.rel_alt_m, max_distance_m, min_altitude_m)
+        why = fence_problem(w.north_m, w.east_m, w.rel_alt_m, max_distance_m, min_altitude_m, max_altitude_m)
         if why:
             return f"search waypoint {i}: {why}"
     return None
