@@ -29,14 +29,22 @@ max_step_m: 3.0             # longest single body-frame correction
 settle_s: 1.5               # wait this long after a correction before measuring again
 land: false                 # true: land on the marker with LANDING_TARGET (same as --land)
 
-# Safety
+# Safety. A safe action is one of:
+#   hold   - BRAKE, then GUIDED holding the point where the vehicle stopped; needs no pilot
+#   rtl    - return to launch and land there
+#   land   - land where it is
+#   loiter - LOITER: follows the RC throttle stick, so a copter without RC DESCENDS
+#            (fly warns when it is chosen and no RC is seen)
 link_timeout_s: 3.0         # no message from the vehicle for this long = link lost
-failsafe: loiter            # mode commanded when a lost link comes back: loiter | rtl
-on_interrupt: loiter        # mode commanded on Ctrl-C / SIGTERM: loiter | rtl
-max_distance_m: 100.0       # never command a target farther than this from home
+failsafe: hold              # safe action when a lost link comes back (rtl if it was returning)
+on_interrupt: hold          # safe action on Ctrl-C / SIGTERM
+on_abort: hold              # safe action when the mission aborts (a refused command, an error)
+max_distance_m: 100.0       # never command a target farther than this from home (the search must fit)
 min_altitude_m: 1.0         # ... or lower than this above home
+max_altitude_m: 120.0       # ... or higher than this above home (altitude_m must not be above it)
 
-# Longest time each state may take; over it the mission returns to launch.
+# Longest time each state may take; over it the mission returns to launch (RTL),
+# as it does when the search ends without the marker.
 timeouts:
   connect_s: 60
   takeoff_s: 60

@@ -47,6 +47,8 @@ STATES = tuple(s.value for s in State)
 
 #: a world.yaml home farther than this from the vehicle's HOME_POSITION is named (m)
 HOME_NOTE_M = 0.5
+#: shortest wall time (s) a mission upload may take before it counts as timed out
+MIN_UPLOAD_WALL_S = 5.0
 
 
 # ---------------------------------------------------------------------------
@@ -391,7 +393,10 @@ class FlyMission:
             link.takeoff(c.alt_m, timeout_s=c.timeout_s)
         elif isinstance(c, UploadMission):
             write_wpl(self.log.plan_path, list(c.items))
-            link.upload_mission([_mission_item(it) for it in c.items], timeout_s=c.timeout_s)
+            # a sped-up simulator makes 20 vehicle s a fraction of a wall second; on a busy machine
+            # the vehicle may not even be scheduled in that: give every upload a few wall seconds
+            timeout_s = max(c.timeout_s, MIN_UPLOAD_WALL_S * getattr(link, "rate", 1.0))
+            link.upload_mission([_mission_item(it) for it in c.items], timeout_s=timeout_s)
         elif isinstance(c, StartMission):
             link.start_mission(1)
         elif isinstance(c, ConditionYaw):

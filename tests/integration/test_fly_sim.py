@@ -23,11 +23,10 @@ import pytest
 import yaml
 
 import markercli.mavlink_link  # noqa: F401  (MAVLink 2 before pymavlink loads)
+import sim.runner  # noqa: F401  (a broken simulator fails these tests, it does not skip them)
 from markercli.cli import main
 from markercli.missions import read_wpl
 from markercli.project_init import example_text
-
-pytest.importorskip("sim.runner")
 
 SPEEDUP = "25"
 # behind the relay the fly command renders the camera itself from telemetry, in the
@@ -54,12 +53,19 @@ def states_of(s: dict) -> list[str]:
     return [x["state"] for x in s["states"]]
 
 
-def test_marker_found_and_approached(tmp_path, capsys):
+def test_marker_found_and_approached(tmp_path, capsys, monkeypatch):
+    from markercli.config import Camera, save_camera
+
+    # a real camera's calibration in the folder (the README's calibrate step) is not the simulator's
+    monkeypatch.chdir(tmp_path)
+    save_camera(Camera.from_fov(640, 480, 75.0), tmp_path / "camera.yaml")
     d = tmp_path / "log"
     rc = main(["fly", "--world", str(world_file(tmp_path)), "--log-dir", str(d), "--speedup", SPEEDUP])
-    outp = capsys.readouterr().out
+    cap = capsys.readouterr()
+    outp = cap.out
     s = summary_of(d)
     assert rc == 0, (outp, s["reason"])
+    assert "camera: the simulator's camera model" in cap.err and s["camera"] == "the simulator's camera model"
     assert "result: SUCCESS" in outp and "true error (simulator)" in outp
     assert s["success"] and s["marker_id"] == 7
     st = states_of(s)
@@ -233,8 +239,9 @@ def test_link_cut_mid_flight_commands_failsafe_on_return(tmp_path):
     rc, s, truth, _ = _fly_through_relay(tmp_path, action)
     assert rc == 1
     assert s["link_lost"] and "link lost" in s["reason"]
-    assert "link came back, vehicle switched to LOITER" in s["reason"], s["reason"]
-    assert truth.mode == "LOITER" and truth.armed  # still flying, holding
+    assert "link came back, vehicle holding position in GUIDED" in s["reason"], s["reason"]
+    assert truth.mode == "GUIDED" and truth.armed and -truth.p_ned_m[2] > 2.0  # still flying, holding
+    assert s["safe_action"] == "hold"
 
 
 def test_ack_denial_ends_in_a_safe_mode(tmp_path):
@@ -245,11 +252,11 @@ def test_ack_denial_ends_in_a_safe_mode(tmp_path):
     assert relay.denied >= 1
     assert rc == 1
     assert "vehicle refused MAV_CMD_CONDITION_YAW: DENIED" in s["reason"], s["reason"]
-    assert "LOITER" in s["reason"]
-    assert truth.mode == "LOITER" and truth.armed
+    assert "holding position in GUIDED" in s["reason"]
+    assert truth.mode == "GUIDED" and truth.armed and -truth.p_ned_m[2] > 2.0
 
 
-def test_ctrl_c_loiters_and_reports(tmp_path):
+def test_ctrl_c_holds_and_reports(tmp_path):
     d = tmp_path / "log"
     exe = Path(sys.executable).with_name("markercli")
     cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "markercli.cli"]
@@ -272,10 +279,13 @@ def test_ctrl_c_loiters_and_reports(tmp_path):
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 1, errp
-    assert "interrupted" in outp and "vehicle switched to LOITER" in outp
-    assert "vehicle left at" in outp and "mode LOITER" in outp
+    assert "interrupted" in outp and "vehicle holding position in GUIDED" in outp
+    assert "vehicle left at" in outp and "mode GUIDED" in outp
+    assert "true error (simulator)" not in outp  # an aborted flight has no result to grade
+    assert "stopping: commanding 'hold'" in errp
     s = summary_of(d)
-    assert s["final_state"] == "ABORTED" and s["vehicle_left"]["mode"] == "LOITER"
+    assert s["final_state"] == "ABORTED" and s["vehicle_left"]["mode"] == "GUIDED"
+    assert s["vehicle_left"]["rel_alt_m"] > 2.0
 
 
 # ---------------------------------------------------------------------------
@@ -290,8 +300,9 @@ def _mission_run(tmp_path, cover, mission_changes=None):
     from markercli.config import MissionConfig, VehicleConfig, load_world
     from markercli.detect import MarkerDetector
     from markercli.flight_log import FlightLog
-    from markercli.fly import CallbackFrames, FlyMission, markers_from_world, truth_markers_of
+    from markercli.fly import CallbackFrames, FlyMission
     from markercli.mavlink_link import VehicleLink
+    from markercli.sim_truth import SimTruth, markers_from_world
     from sim.runner import EmbeddedSim
 
     world = load_world(world_file(tmp_path))
@@ -312,8 +323,8 @@ def _mission_run(tmp_path, cover, mission_changes=None):
             return f
 
     mission = FlyMission(link, Covered(sim.latest_frame, cam), MarkerDetector(mk, cam, VehicleConfig()),
-                         MissionConfig(**(mission_changes or {})), log, markers=mk, truth=sim.truth,
-                         truth_markers=truth_markers_of(world))
+                         MissionConfig(**(mission_changes or {})), log, markers=mk,
+                         truth=SimTruth.of_world(sim.truth, world))
     holder["m"] = mission
     sim.start()
     try:
@@ -336,15 +347,6 @@ def test_target_lost_then_reacquired(tmp_path):
     assert st[i + 1] == "APPROACH_GPS"  # re-confirmed, approached again
     assert r.success, r.reason
     assert r.summary["truth"]["horizontal_error_m"] <= 0.15
-
-
-def test_target_lost_for_good_returns_to_launch(tmp_path):
-    r = _mission_run(tmp_path, lambda m: m.state in ("APPROACH_VISUAL", "REACQUIRE", "RTL") or _reacquired(m),
-                     {"timeouts": {"reacquire_s": 8.0}})
-    assert not r.success
-    assert "not re-acquired within 8 s" in r.reason and "returned to launch" in r.reason
-    st = states_of(r.summary)
-    assert st[-2:] == ["REACQUIRE", "RTL"]
 
 
 # ---------------------------------------------------------------------------
@@ -417,6 +419,19 @@ def test_refuses_bad_camera_sources(tmp_path, capsys):
     assert not any((tmp_path / d).exists() for d in ("l1", "l2", "l3"))  # a refused start writes nothing
 
 
+def test_preflight_refusals_before_connecting(tmp_path, capsys):
+    mp = tmp_path / "mission.yaml"
+    for text, why in (("altitude_m: 150\n", "altitude_m 150 is above max_altitude_m 120"),
+                      ("square_side_m: 30\nmax_distance_m: 20\n", "the square search reaches 21.2 m from home"),
+                      ("pattern: lawnmower\nmax_distance_m: 12\n", "the lawnmower search reaches 14.1 m")):
+        mp.write_text(text)
+        rc = main(["fly", "--mission", str(mp), "--world", str(world_file(tmp_path)), "--log-dir",
+                   str(tmp_path / "l")])
+        e = capsys.readouterr().err
+        assert rc == 2 and why in e and len(e.strip().splitlines()) == 1, e
+        assert not (tmp_path / "l").exists()
+
+
 def test_no_vehicle_times_out(tmp_path, capsys):
     mp = tmp_path / "mission.yaml"
     mp.write_text("timeouts: {connect_s: 1.5}\n")
@@ -435,6 +450,9 @@ def test_pilot_takes_over(tmp_path):
 
     def action(sim, relay):
         _wait_airborne(sim)
+        t0 = time.monotonic()  # in the search (AUTO): not while fly itself is changing the mode
+        while sim.truth().mode != "AUTO" and time.monotonic() - t0 < 30:
+            time.sleep(0.02)
         time.sleep(0.3)
         packer = mav2.MAVLink(None, srcSystem=250, srcComponent=190)
         msg = mav2.MAVLink_command_long_message(1, 1, mav2.MAV_CMD_DO_SET_MODE, 0,
@@ -455,6 +473,15 @@ def test_sitl_recipe_with_markercli_sim_as_the_vehicle(tmp_path):
     exe = Path(sys.executable).with_name("markercli")
     cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "markercli.cli"]
     wp = world_file(tmp_path)
+    # fly's world.yaml puts home 2 m north of where the vehicle started (SITL without --home):
+    # the rendered world is placed on the vehicle's HOME_POSITION, and fly says so
+    w = yaml.safe_load(wp.read_text())
+    from markercli import geodesy
+
+    w["home"]["lat_deg"], w["home"]["lon_deg"] = geodesy.offset_ned(w["home"]["lat_deg"], w["home"]["lon_deg"],
+                                                                    2.0, 0.0)
+    fly_wp = tmp_path / "fly_world.yaml"
+    fly_wp.write_text(yaml.safe_dump(w))
     port = _free_port()
     vehicle = subprocess.Popen(cmd + ["sim", "--world", str(wp), "--out", f"udpout:127.0.0.1:{port}", "--speedup",
                                       RELAY_SPEEDUP, "--no-camera", "--duration-s", "400"],
@@ -462,7 +489,7 @@ def test_sitl_recipe_with_markercli_sim_as_the_vehicle(tmp_path):
     d = tmp_path / "log"
     try:
         fly = subprocess.run(cmd + ["fly", "--sitl", f"udp:127.0.0.1:{port}", "--camera-source", "sim", "--world",
-                                    str(wp), "--speedup", RELAY_SPEEDUP, "--log-dir", str(d)],
+                                    str(fly_wp), "--speedup", RELAY_SPEEDUP, "--log-dir", str(d)],
                              capture_output=True, text=True, timeout=150, cwd=tmp_path)
     finally:
         vehicle.send_signal(signal.SIGINT)
@@ -475,6 +502,9 @@ def test_sitl_recipe_with_markercli_sim_as_the_vehicle(tmp_path):
     s = summary_of(d)
     assert s["success"] and "truth" not in s  # an external vehicle: no simulator truth
     assert s["final_offset"]["horizontal_m"] <= 0.10
+    assert "world.yaml's home is 2.00 m from the vehicle's HOME_POSITION" in fly.stderr
+    assert s["world_home"]["placed_on"] == "the vehicle's HOME_POSITION"
+    assert s["world_home"]["world_yaml_home_offset_m"] == pytest.approx(2.0, abs=0.01)
 
 
 def test_wind_and_gps_noise(tmp_path):

@@ -1,4 +1,4 @@
-"""The fly mission's decisions, without I/O: confirmation, visual steps, search end, logs."""
+"""The fly mission's small decisions, without I/O: confirmation, visual steps, search end; logs and frames."""
 
 from __future__ import annotations
 
@@ -11,10 +11,10 @@ import pytest
 from markercli import frames
 from markercli.config import WorldConfig, parse_model
 from markercli.flight_log import FlightLog
-from markercli.fly import (
-    Sighting, TargetTracker, heading_error_deg, horizontal_offset_fr, markers_from_world, search_finished,
-    truth_markers_of, visual_step,
+from markercli.mission_controller import (
+    Sighting, TargetTracker, heading_error_deg, horizontal_offset_fr, search_finished, visual_step,
 )
+from markercli.sim_truth import markers_from_world, truth_markers_of
 from markercli.project_init import example_text
 import yaml
 
