@@ -8,7 +8,8 @@
 - ``detections.jsonl``: every detection with its geolocation and the state.
 - ``plan.waypoints``: the search plan (QGC WPL 110).
 - ``events.jsonl``: every state transition with its reason.
-- ``summary.json``: result, reason, state timestamps, final offset, true errors.
+- ``summary.json``: result, reason, state timestamps, final offset, the safe action the
+  vehicle was left with, which home was used (and where a rendered world was placed), true errors.
 - ``flight.png``: plan, waypoints, path, detections, estimated and true marker (thesis Fig. 5.1).
 
 Streamed files are written as ``NAME.part`` and renamed when the run ends,

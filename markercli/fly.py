@@ -271,7 +271,7 @@ class FlyMission:
             if dec.done:
                 break
             # the safe-stop commands must not be cut short by a second Ctrl-C
-            self.link.interrupt = None if self.ctl._stopping else self.stop
+            self.link.interrupt = None if self.ctl.stopping else self.stop
             ack = self._execute(dec.commands)
             self._after_tick()
             self.link.sleep(0.01)

@@ -507,7 +507,13 @@ Gen = Iterator  # a mission step: yields command lists, receives observations
 
 class MissionController:
     """The mission as a pure state machine. camera: the frame geometry (for the lawnmower
-    line spacing). land: land on the marker instead of hovering (default: mission.land)."""
+    line spacing). land: land on the marker instead of hovering (default: mission.land).
+
+    Longer than 300 lines on purpose: the mission is one generator sequence over one
+    shared state (home, plan, tracker, the mode it expects); splitting it would scatter
+    that state. The pure rules it uses (tracker, visual step, fence, RC check) and the
+    visual servo loop (:class:`_VisualLoop`) live outside it.
+    """
 
     def __init__(self, mission: MissionConfig, camera: Camera, *, land: bool | None = None,
                  connect_timeout_s: float | None = None):
@@ -555,6 +561,11 @@ class MissionController:
             self.finished = True
             self._out.done = True
         return self._out
+
+    @property
+    def stopping(self) -> bool:
+        """Making the vehicle safe (a second Ctrl-C must not cut that short)."""
+        return self._stopping
 
     @property
     def now(self) -> float:
