@@ -754,15 +754,16 @@ class MissionController:
 
     def _takeoff(self) -> Gen:
         lim, alt = self.m.timeouts.takeoff_s, self.m.altitude_m
-        yield from self._set_mode("GUIDED")
         tel = self._tel()
-        if not (tel and tel.armed and tel.rel_alt_m > 0.8 * alt):
-            if not self.obs.armed and not self.obs.ekf_ready:
-                # arm only once the EKF uses GPS: ArduPilot refuses the take-off before, and
-                # disarms again after DISARM_DELAY if the vehicle does not take off
-                self._note("waiting for the vehicle's EKF to use GPS (EKF_STATUS_REPORT)")
-                yield from self._wait_until(lambda: self.obs.ekf_ready, self.m.timeouts.connect_s,
-                                            "the EKF to use GPS")
+        flying = bool(tel and tel.armed and tel.rel_alt_m > 0.8 * alt)
+        if not flying and not self.obs.armed and not self.obs.ekf_ready:
+            # GUIDED and arming only once the EKF uses GPS: ArduCopter refuses GUIDED without a
+            # position and the take-off before, and disarms again after DISARM_DELAY
+            self._note("waiting for the vehicle's EKF to use GPS (EKF_STATUS_REPORT)")
+            yield from self._wait_until(lambda: self.obs.ekf_ready, self.m.timeouts.connect_s,
+                                        "the EKF to use GPS")
+        yield from self._set_mode("GUIDED")
+        if not flying:
             yield from self._arm_and_take_off(alt, lim)
             self.airborne = True
             yield from self._wait_until(lambda: (t := self._tel()) is not None and t.rel_alt_m >= 0.92 * alt,

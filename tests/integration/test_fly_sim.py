@@ -45,6 +45,17 @@ def world_file(tmp_path: Path, name: str = "world.yaml", **changes) -> Path:
     return p
 
 
+def relay_world_file(tmp_path: Path, name: str = "world.yaml") -> Path:
+    """The thesis world with the marker on the WP1 -> WP2 leg instead of 1 m beside it: behind
+    the relay fly renders the camera itself, and on a loaded machine it gets few frames per
+    metre; these tests are about the link, not the detection margin."""
+    p = world_file(tmp_path, name)
+    w = yaml.safe_load(p.read_text())
+    w["markers"][0].update(north_m=-2.0, east_m=4.2)
+    p.write_text(yaml.safe_dump(w))
+    return p
+
+
 def summary_of(d: Path) -> dict:
     return json.loads((d / "summary.json").read_text())
 
@@ -192,7 +203,7 @@ def _fly_through_relay(tmp_path, relay_action, deny_command=None):
     from markercli.config import VehicleConfig, load_world
     from sim.runner import EmbeddedSim
 
-    wp = world_file(tmp_path)
+    wp = relay_world_file(tmp_path)
     fly_port = _free_port()
     relay = Relay(fly_port, deny_command)
     relay.start()
@@ -472,7 +483,7 @@ def test_sitl_recipe_with_markercli_sim_as_the_vehicle(tmp_path):
     processes, the vehicle sending to 127.0.0.1:PORT and `fly --sitl udp:...:PORT --camera-source sim`."""
     exe = Path(sys.executable).with_name("markercli")
     cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "markercli.cli"]
-    wp = world_file(tmp_path)
+    wp = relay_world_file(tmp_path)
     # fly's world.yaml puts home 2 m north of where the vehicle started (SITL without --home):
     # the rendered world is placed on the vehicle's HOME_POSITION, and fly says so
     w = yaml.safe_load(wp.read_text())
