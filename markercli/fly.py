@@ -37,9 +37,30 @@ from markercli.flight_log import FlightLog
 from markercli.geolocate import geolocate_offset
 from markercli.mavlink_link import MissionItem, WaitInterrupted, mavlink
 from markercli.mission_controller import (  # noqa: F401  (the decisions, re-exported for callers)
-    Ack, Arm, ConditionYaw, Connect, Decision, Disarm, GotoGlobal, LandingTarget, MarkerFix, MissionController,
-    MoveBody, Observation, SetMode, Sighting, StartMission, State, Takeoff, TargetTracker, UploadMission,
-    VehicleState, heading_error_deg, horizontal_offset_fr, search_finished, visual_step,
+    Ack,
+    Arm,
+    ConditionYaw,
+    Connect,
+    Decision,
+    Disarm,
+    GotoGlobal,
+    LandingTarget,
+    MarkerFix,
+    MissionController,
+    MoveBody,
+    Observation,
+    SetMode,
+    Sighting,
+    StartMission,
+    State,
+    Takeoff,
+    TargetTracker,
+    UploadMission,
+    VehicleState,
+    heading_error_deg,
+    horizontal_offset_fr,
+    search_finished,
+    visual_step,
 )
 from markercli.missions import MAV_FRAME_GLOBAL, plan_ne, write_wpl
 
@@ -58,16 +79,17 @@ MIN_UPLOAD_WALL_S = 5.0
 
 @dataclass
 class Frame:
-    """A camera image: (H, W[, 3]) uint8, its time (vehicle s), and in the simulator
-    the true body pose when it was taken (p_ned_m (3,), R_ned_body (3, 3))."""
+    """A camera image: (H, W[, 3]) uint8, and its time (vehicle s)."""
 
     image: np.ndarray
     time_s: float
-    p_ned_m: np.ndarray | None = None
-    R_ned_body: np.ndarray | None = None
 
 
 class FrameSource(Protocol):
+    """What the runner reads frames from. A source that renders a world may also have
+    ``on_home(vehicle_home) -> dict``: called once with the vehicle's HOME_POSITION
+    (lat, lon, alt_amsl) to place its world there; the dict goes into summary.json."""
+
     camera: Camera
 
     def read(self) -> Frame | None:
@@ -90,7 +112,7 @@ class CallbackFrames:
         if f is None or (self._last_t is not None and f.time_s <= self._last_t):
             return None
         self._last_t = f.time_s
-        return Frame(f.image, float(f.time_s), getattr(f, "p_ned_m", None), getattr(f, "R_ned_body", None))
+        return Frame(f.image, float(f.time_s))
 
     def close(self) -> None:
         pass
@@ -150,7 +172,9 @@ class VideoFrames:
     A reader thread keeps only the newest frame (no stale queue)."""
 
     def __init__(self, source: str, camera: Camera, clock: Callable[[], float]):
-        from markercli.sources import open_capture  # OpenCV without its multi-line log noise
+        from markercli.sources import (
+            open_capture,  # OpenCV without its multi-line log noise
+        )
 
         self.camera = camera
         self.clock = clock

@@ -53,7 +53,14 @@ import numpy as np
 
 from markercli import frames, geodesy
 from markercli.config import Camera, MissionConfig
-from markercli.missions import (Waypoint, WplItem, fence_problem, plan_fence_problem, plan_for, wpl_items)
+from markercli.missions import (
+    Waypoint,
+    WplItem,
+    fence_problem,
+    plan_fence_problem,
+    plan_for,
+    wpl_items,
+)
 
 #: visual corrections aimed at half the tolerance before the full tolerance is accepted
 TIGHT_STEPS = 6
@@ -1000,7 +1007,7 @@ class MissionController:
             self._event({"state": "ALIGN", "condition_yaw_deg": delta})
             t_turn, turn_s = self.now, abs(delta) / YAW_RATE_DPS + 1.0
 
-            def turned() -> bool:
+            def turned(target=target, t_turn=t_turn, turn_s=turn_s) -> bool:
                 # ATTITUDE: at the expected heading, or the turn is over (the vehicle may count a
                 # relative turn from its yaw target rather than its yaw); the camera then re-checks
                 tel = self._tel()

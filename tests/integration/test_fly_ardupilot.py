@@ -153,7 +153,7 @@ def test_lawnmower(tmp_path, world):
     wp, w = world
     w["markers"][0].update(north_m=-3.0, east_m=-2.0, yaw_deg=-120.0, on_box_m=0.0)
     wp.write_text(yaml.safe_dump(w))
-    p, s, w = _flight(tmp_path, (wp, w), mission={
+    _, s, w = _flight(tmp_path, (wp, w), mission={
         "pattern": "lawnmower", "area": {"north_min_m": -5, "north_max_m": 5, "east_min_m": -5, "east_max_m": 5}})
     d, ye = _errors(s, w)
     _report("lawnmower", d, ye)
@@ -161,7 +161,7 @@ def test_lawnmower(tmp_path, world):
 
 
 def test_land_with_precision_landing(tmp_path, world):
-    p, s, w = _flight(tmp_path, world, "--land")
+    _, s, w = _flight(tmp_path, world, "--land")
     d, ye = _errors(s, w)
     _report("--land (PLND_TYPE 1)", d, ye)
     assert s["success"] and "landed on marker" in s["reason"]

@@ -16,8 +16,25 @@ import pytest
 from markercli import frames, geodesy
 from markercli.config import Camera, MissionConfig
 from markercli.mission_controller import (
-    Ack, Arm, ConditionYaw, Connect, Disarm, GotoGlobal, LandingTarget, MarkerFix, MissionController, MoveBody,
-    Observation, SetMode, StartMission, State, Takeoff, UploadMission, VehicleState, landing_target_of, rc_problem,
+    Ack,
+    Arm,
+    ConditionYaw,
+    Connect,
+    Disarm,
+    GotoGlobal,
+    LandingTarget,
+    MarkerFix,
+    MissionController,
+    MoveBody,
+    Observation,
+    SetMode,
+    StartMission,
+    State,
+    Takeoff,
+    UploadMission,
+    VehicleState,
+    landing_target_of,
+    rc_problem,
 )
 
 HOME = (-35.363261, 149.165230, 584.0)
