@@ -200,25 +200,32 @@ def _assert_holding(rows: list) -> None:
     assert min(alts) > 1.0 and max(alts) - min(alts) < 0.5, alts  # holding, not descending
 
 
-def test_ctrl_c_holds_without_rc(tmp_path, world):
+@pytest.mark.parametrize("state, extra, delay_s", [
+    ("SEARCH", (), 2.0),            # on the way to the first waypoint, at the search speed
+    ("APPROACH_GPS", (), 0.3),      # flying to the marker's estimate in GUIDED
+    ("DESCEND", (), 0.3),
+    ("LAND", ("--land",), 0.5),     # descending in LAND: BRAKE stops the descent
+])
+def test_ctrl_c_holds_without_rc(tmp_path, world, state, extra, delay_s):
     wp, w = world
     port = _free_udp_port()
     sitl = Sitl(w, port)
     d = tmp_path / "log"
     try:
         proc = subprocess.Popen(_cmd() + ["fly", "--sitl", f"udpin:127.0.0.1:{port}", "--camera-source", "sim",
-                                          "--world", str(wp), "--speedup", SPEEDUP, "--log-dir", str(d)],
+                                          "--world", str(wp), "--speedup", SPEEDUP, "--log-dir", str(d), *extra],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
         ev = d / "events.jsonl.part"
         t0 = time.monotonic()
         while time.monotonic() - t0 < 400 and proc.poll() is None:
-            if ev.exists() and '"to":"SEARCH"' in ev.read_text():
+            if ev.exists() and f'"to":"{state}"' in ev.read_text():
                 break
-            time.sleep(0.2)
-        time.sleep(2.0)  # on the way to the first waypoint: moving at the search speed
+            time.sleep(0.05)
+        time.sleep(delay_s / float(SPEEDUP) * 5.0)
         proc.send_signal(signal.SIGINT)
         outp, errp = proc.communicate(timeout=120)
         assert proc.returncode == 1 and "vehicle holding position in GUIDED after BRAKE" in outp, outp + errp
+        print(f"\nArduCopter SITL Ctrl-C in {state}: {outp.splitlines()[0]}")
         _assert_holding(_watch(port, 20.0))
     finally:
         if proc.poll() is None:

@@ -159,3 +159,39 @@ def test_callback_frames_hand_out_each_frame_once():
     assert src.read() is None  # the same frame again: nothing new
     cur["f"] = SimpleNamespace(image=np.zeros((48, 64, 3), np.uint8), time_s=1.1)
     assert src.read().time_s == 1.1
+
+
+def test_rendered_world_is_placed_on_the_vehicles_home():
+    from types import SimpleNamespace
+
+    from markercli import geodesy
+    from markercli.config import Camera
+    from markercli.fly import TelemetryRenderFrames
+
+    world_home = (-35.363261, 149.165230, 584.0)
+    seen = []
+
+    class Link:
+        def __init__(self, tel):
+            self.tel = tel
+
+        def telemetry(self):
+            return self.tel
+
+        def now(self):
+            return self.tel.time_s
+
+    # the vehicle's home is 0.69 m east of world.yaml's (SITL started from its own parameters)
+    vlat, vlon = geodesy.offset_ned(world_home[0], world_home[1], 0.0, 0.69)
+    tel = SimpleNamespace(time_s=5.0, lat_deg=vlat, lon_deg=vlon, alt_amsl_m=590.0, roll_rad=0.0, pitch_rad=0.0,
+                          yaw_rad=0.0)
+    src = TelemetryRenderFrames(lambda p, R: seen.append(p) or np.zeros((48, 64, 3), np.uint8),
+                                Camera.from_fov(64, 48, 60.0), Link(tel), world_home)
+    assert src.read() is None  # no home yet: nothing is rendered
+    placed = src.on_home((vlat, vlon, 584.0))
+    assert placed["world_yaml_home_offset_m"] == pytest.approx(0.69, abs=1e-3)
+    assert "world.yaml's home is 0.69 m from the vehicle's HOME_POSITION" in placed["note"]
+    assert src.read() is not None
+    assert seen[-1] == pytest.approx([0.0, 0.0, -6.0], abs=1e-6)  # at the vehicle's home, 6 m up
+    near = src.on_home(geodesy.offset_ned(world_home[0], world_home[1], 0.3, 0.0) + (584.0,))
+    assert "note" not in near
