@@ -295,7 +295,13 @@ class FlyMission:
         ack: Ack | None = None
         while True:
             obs = self._observation(ack)
-            dec = self.ctl.step(obs)
+            try:
+                dec = self.ctl.step(obs)
+            except Exception as exc:  # noqa: BLE001 - a bug must still end in a summary, not a traceback
+                self.ctl.finished = True
+                self.ctl.reason = f"internal error in the mission controller: {type(exc).__name__}: {exc}"
+                self.note(self.ctl.reason)
+                break
             self._record(dec)
             if dec.done:
                 break
