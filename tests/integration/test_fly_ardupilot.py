@@ -200,11 +200,11 @@ def _assert_holding(rows: list) -> None:
     assert min(alts) > 1.0 and max(alts) - min(alts) < 0.5, alts  # holding, not descending
 
 
-@pytest.mark.parametrize("state, extra, delay_s", [
-    ("SEARCH", (), 2.0),            # on the way to the first waypoint, at the search speed
-    ("APPROACH_GPS", (), 0.3),      # flying to the marker's estimate in GUIDED
-    ("DESCEND", (), 0.3),
-    ("LAND", ("--land",), 0.5),     # descending in LAND: BRAKE stops the descent
+@pytest.mark.parametrize("state, extra, delay_s", [  # delay: vehicle s after entering the state
+    ("SEARCH", (), 3.0),            # on the way to the first waypoint, at the search speed
+    ("APPROACH_GPS", (), 0.5),      # flying to the marker's estimate in GUIDED
+    ("DESCEND", (), 1.0),
+    ("LAND", ("--land",), 2.0),     # descending in LAND: BRAKE stops the descent
 ])
 def test_ctrl_c_holds_without_rc(tmp_path, world, state, extra, delay_s):
     wp, w = world
@@ -221,11 +221,13 @@ def test_ctrl_c_holds_without_rc(tmp_path, world, state, extra, delay_s):
             if ev.exists() and f'"to":"{state}"' in ev.read_text():
                 break
             time.sleep(0.05)
-        time.sleep(delay_s / float(SPEEDUP) * 5.0)
+        time.sleep(delay_s / float(SPEEDUP))
         proc.send_signal(signal.SIGINT)
         outp, errp = proc.communicate(timeout=120)
         assert proc.returncode == 1 and "vehicle holding position in GUIDED after BRAKE" in outp, outp + errp
         print(f"\nArduCopter SITL Ctrl-C in {state}: {outp.splitlines()[0]}")
+        summary = json.loads((d / "summary.json").read_text())
+        assert summary["states"][-2]["state"] == state, summary["states"]  # interrupted in that state
         _assert_holding(_watch(port, 20.0))
     finally:
         if proc.poll() is None:
