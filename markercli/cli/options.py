@@ -45,6 +45,39 @@ def detect_setup(ctx: typer.Context, camera: Optional[Path], markers: Optional[P
     return cam, mk, veh
 
 
+#: --force of every command that writes files (markercli never overwrites a file it did not make)
+ForceOpt = Annotated[bool, typer.Option("--force", help="Replace output files that exist and were not made by "
+                                        "this command (never an input).")]
+
+#: camera_name of the simulator's camera files (examples/sim_camera.yaml, `markercli sim --record`)
+SIM_CAMERA_NAMES = ("sim_down", "markercli_sim")
+
+
+def note_sim_camera(ctx: typer.Context, flag: Optional[Path], cam) -> None:
+    """A camera file found on its own (not --camera) that is the simulator's: say so once, since real
+    photos need a calibration of the real camera (an older `markercli init` wrote it as camera.yaml)."""
+    if flag is None and cam is not None and cam.name in SIM_CAMERA_NAMES and cam.calibration is None:
+        err.print(f"note: {project_of(ctx).path_for('camera')} is the simulator's camera (camera_name {cam.name}), "
+                  "not a calibration of a real one: for real photos run `markercli calibrate`", markup=False)
+
+
+def config_inputs(ctx: typer.Context, *flags: Optional[Path]) -> list[Path]:
+    """The camera / markers / vehicle files a detect or geolocate run reads (outputs must not land on them)."""
+    project = project_of(ctx)
+    paths = [project.path_for(kind, flag) for kind, flag in zip(("camera", "markers", "vehicle"), flags)]
+    return [p for p in (*paths, project.source) if p is not None]  # markercli.yaml is read too
+
+
+def run_outputs(command: str, force: bool, *input_lists):
+    """The output rule (markercli.outputs.Outputs) of one run, with its inputs."""
+    from markercli.outputs import Outputs
+
+    guard = Outputs(command, force=force, batch=command == "detect")  # detect: one file per video frame
+    for paths in input_lists:
+        guard.add_inputs(paths)
+    return guard
+
+
 CameraOpt = Annotated[Optional[Path], typer.Option("--camera", help="Camera calibration (camera.yaml). Without it: ids and corners only.", dir_okay=False)]
 MarkersOpt = Annotated[Optional[Path], typer.Option("--markers", help="markers.yaml: dictionary, sizes, boards.", dir_okay=False)]
 VehicleOpt = Annotated[Optional[Path], typer.Option("--vehicle", help="vehicle.yaml: camera mount (default: down-looking, image top to the nose).", dir_okay=False)]
