@@ -1132,6 +1132,11 @@ class MissionController:
             if self.obs.interrupted:
                 break
             if self.obs.heartbeats > hb0 and not self.obs.link_lost:
+                tel = self._tel()
+                if tel is not None and tel.armed and tel.rel_alt_m > 0.3:
+                    self.airborne = True
+                if not self.airborne:  # lost before the take-off: nothing to hold
+                    return f"{why}; link came back, the vehicle is on the ground"
                 action = "rtl" if was_returning else self.m.failsafe
                 try:
                     done = yield from self._apply(action)

@@ -100,8 +100,21 @@ def world(tmp_path) -> tuple[Path, dict]:
     return p, w
 
 
+#: a sped-up SITL on a busy machine can go quiet for a second: link_timeout_s in vehicle seconds
+#: that is still a few wall seconds (the link-cut test cuts for longer)
+SITL_MISSION = {"link_timeout_s": 2.0 * float(SPEEDUP)}
+
+
+def _mission_file(tmp_path: Path, changes: dict | None = None) -> Path:
+    mp = tmp_path / "mission.yaml"
+    mp.write_text(yaml.safe_dump({**SITL_MISSION, **(changes or {})}))
+    return mp
+
+
 def _fly(tmp_path: Path, world_path: Path, port: int, *extra: str, timeout_s: float = 600.0):
     d = tmp_path / "log"
+    if "--mission" not in extra:
+        extra = (*extra, "--mission", str(_mission_file(tmp_path)))
     p = subprocess.run(_cmd() + ["fly", "--sitl", f"udpin:127.0.0.1:{port}", "--camera-source", "sim", "--world",
                                  str(world_path), "--speedup", SPEEDUP, "--log-dir", str(d), *extra],
                        capture_output=True, text=True, timeout=timeout_s, cwd=tmp_path)
@@ -126,10 +139,7 @@ def _report(name: str, d: float, yaw_err: float) -> None:
 
 def _flight(tmp_path, world, *extra, mission: dict | None = None):
     wp, w = world
-    if mission:
-        mp = tmp_path / "mission.yaml"
-        mp.write_text(yaml.safe_dump(mission))
-        extra = (*extra, "--mission", str(mp))
+    extra = (*extra, "--mission", str(_mission_file(tmp_path, mission)))
     port = _free_udp_port()
     sitl = Sitl(w, port)
     try:
@@ -213,7 +223,8 @@ def test_ctrl_c_holds_without_rc(tmp_path, world, state, extra, delay_s):
     d = tmp_path / "log"
     try:
         proc = subprocess.Popen(_cmd() + ["fly", "--sitl", f"udpin:127.0.0.1:{port}", "--camera-source", "sim",
-                                          "--world", str(wp), "--speedup", SPEEDUP, "--log-dir", str(d), *extra],
+                                          "--world", str(wp), "--speedup", SPEEDUP, "--log-dir", str(d),
+                                          "--mission", str(_mission_file(tmp_path)), *extra],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
         ev = d / "events.jsonl.part"
         t0 = time.monotonic()
@@ -279,7 +290,8 @@ def test_link_cut_then_back_holds(tmp_path, world):
     d = tmp_path / "log"
     try:
         proc = subprocess.Popen(_cmd() + ["fly", "--sitl", f"udpin:127.0.0.1:{fly_port}", "--camera-source", "sim",
-                                          "--world", str(wp), "--speedup", SPEEDUP, "--log-dir", str(d)],
+                                          "--world", str(wp), "--speedup", SPEEDUP, "--log-dir", str(d),
+                                          "--mission", str(_mission_file(tmp_path))],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
         ev = d / "events.jsonl.part"
         t0 = time.monotonic()
@@ -289,7 +301,7 @@ def test_link_cut_then_back_holds(tmp_path, world):
             time.sleep(0.2)
         time.sleep(1.0)
         relay.cut.set()
-        time.sleep(6.0 / float(SPEEDUP) + 1.5)  # > link_timeout_s of vehicle time and > 1 s of wall time
+        time.sleep(SITL_MISSION["link_timeout_s"] / float(SPEEDUP) + 2.0)  # > link_timeout_s, and > 1 s wall
         relay.cut.clear()
         outp, errp = proc.communicate(timeout=120)
         assert proc.returncode == 1 and "link came back, vehicle holding position" in outp, outp + errp

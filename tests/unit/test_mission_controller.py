@@ -438,3 +438,19 @@ def test_sightings_beyond_the_fence_are_discarded():
     ctl = b.run()
     assert rows and all("beyond max_distance_m 6" in r["discarded"] for r in rows)
     assert ctl.tracker.confirmed_id is None and ctl.reason == "marker not found: returned to launch"
+
+
+def test_link_lost_on_the_ground_commands_nothing_when_it_returns():
+    b = Bench()
+    cut = {}
+
+    def hook(bench):
+        if str(bench.ctl.state) == "TAKEOFF" and "t" not in cut:
+            cut["t"] = bench.t
+            bench.link_lost = True
+        if "t" in cut and bench.t - cut["t"] > 1.0:
+            bench.link_lost = False
+    b.hooks.append(hook)
+    ctl = b.run()
+    assert "link came back, the vehicle is on the ground" in ctl.reason
+    assert not [c for t, c in b.sent if t > cut["t"]] and not b.armed
