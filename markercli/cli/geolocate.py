@@ -8,17 +8,20 @@ from typing import Annotated, Optional
 import typer
 
 from markercli.cli.app import app, err, out
-from markercli.cli.options import (DictOpt, ForceOpt, MarkersOpt, SizeOpt, VehicleOpt, config_inputs, detect_setup,
+from markercli.cli.options import (DetectorOpt, DictOpt, ForceOpt, MarkersOpt, PlainCommand, PresetOpt, SizeMmOpt,
+                                   SizeOpt, VehicleOpt, check_detector_opts, config_inputs, detect_setup, length_m,
                                    note_sim_camera, run_outputs)
 from markercli.errors import InputError
 
 
-@app.command()
+@app.command(cls=PlainCommand)
 def geolocate(
     ctx: typer.Context,
-    image: Annotated[str, typer.Argument(help="The image (or the first frame of a video).")],
-    lat: Annotated[float, typer.Option("--lat", help="Vehicle latitude, degrees (WGS84).")],
-    lon: Annotated[float, typer.Option("--lon", help="Vehicle longitude, degrees (WGS84).")],
+    image: Annotated[str, typer.Argument(help="The image (or the first frame of a video).", metavar="IMAGE")],
+    lat: Annotated[float, typer.Option("--lat-deg", "--lat", metavar="DEG", help="Vehicle latitude, degrees "
+                                       "(WGS84; --lat also works).")],
+    lon: Annotated[float, typer.Option("--lon-deg", "--lon", metavar="DEG", help="Vehicle longitude, degrees "
+                                       "(WGS84; --lon also works).")],
     alt_m: Annotated[float, typer.Option("--alt-m", help="Vehicle altitude, metres (AMSL or relative: the marker's alt uses the same datum).")],
     heading_deg: Annotated[float, typer.Option("--heading-deg", help="Vehicle heading (yaw), degrees clockwise from true north.")],
     pitch_deg: Annotated[float, typer.Option("--pitch-deg", help="Vehicle pitch, degrees, nose up positive.")] = 0.0,
@@ -29,11 +32,14 @@ def geolocate(
     vehicle: VehicleOpt = None,
     dictionary: DictOpt = None,
     size_m: SizeOpt = None,
+    size_mm: SizeMmOpt = None,
     json_out: Annotated[bool, typer.Option("--json", help="One JSON object on stdout.")] = False,
     geojson_out: Annotated[Optional[Path], typer.Option("--geojson", help="Write the markers (and the vehicle) as GeoJSON.", dir_okay=False)] = None,
+    detector: DetectorOpt = None,
+    preset: PresetOpt = None,
     force: ForceOpt = False,
 ) -> None:
-    """Latitude and longitude of each marker in an image taken from a known position and attitude."""
+    """Locate each marker of an image on the map (latitude, longitude) from the vehicle's position and attitude."""
     import json as _json
     import math
 
@@ -53,7 +59,10 @@ def geolocate(
         raise InputError(f"--pitch-deg {pitch_deg} is out of range: expected -90 to 90 degrees")
     if not -180.0 <= roll_deg <= 180.0:
         raise InputError(f"--roll-deg {roll_deg} is out of range: expected -180 to 180 degrees")
-    cam, mk, veh = detect_setup(ctx, camera, markers, vehicle, dictionary, size_m, require_camera=True)
+    size_m = length_m(ctx, size_mm, size_m, "size_mm", "size_m", "the marker size")
+    check_detector_opts(detector, preset)
+    cam, mk, veh = detect_setup(ctx, camera, markers, vehicle, dictionary, size_m, require_camera=True,
+                                detector=detector, preset=preset)
     note_sim_camera(ctx, camera, cam)
     src = open_inputs([image], max_frames=1)
     if len(src.items) != 1 or Path(image).is_dir():
@@ -71,6 +80,11 @@ def geolocate(
     dets = MarkerDetector(mk, cam, veh).detect(frame.image, attitude_rad=(roll, pitch))
     if not dets:
         raise MarkercliError(f"{frame.source}: no markers found")
+    unsized = sorted(d.id for d in dets if not d.has_pose)
+    dets = [d for d in dets if d.has_pose]
+    if not dets:
+        raise InputError(f"marker(s) {', '.join(map(str, unsized))} found but their size is unknown: geolocate "
+                         "needs it (size_m in markers.yaml, or --size-m)")
     fixes = []
     for d in dets:
         fix = geolocate_offset(d.marker_offset_frd_m, lat, lon, roll, pitch, yaw, alt_m=alt_m)
@@ -86,7 +100,7 @@ def geolocate(
         out.print(_json.dumps({"source": frame.source, "vehicle": vehicle_info,
                                "markers": [{**p, **f.to_json()} for p, f in fixes]}), markup=False)
     else:
-        table = Table(title=f"{frame.source}: {len(fixes)} marker(s)", title_justify="left")
+        table = Table(title=f"{frame.source}: {len(fixes)} marker{'' if len(fixes) == 1 else 's'}", title_justify="left")
         for col in ("id", "lat", "lon", "alt m", "north m", "east m", "ground m", "bearing"):
             table.add_column(col, justify="right", overflow="fold")  # never cut digits in a narrow terminal
         for p, f in fixes:
