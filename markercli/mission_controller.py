@@ -1003,7 +1003,15 @@ class MissionController:
                 self._event({"state": "ALIGN", "aligned_deg": delta})
                 return True
             target = self._tel().yaw_rad + math.radians(delta)
-            yield from self._call(ConditionYaw(delta, YAW_RATE_DPS))
+            ack = yield from self._call(ConditionYaw(delta, YAW_RATE_DPS), must=False)
+            if ack.kind == "timeout":
+                # no COMMAND_ACK (lost packets): the turn may or may not have happened, and a
+                # relative turn must not be repeated blindly: measure again with the camera
+                self._event({"state": "ALIGN", "condition_yaw_deg": delta, "unanswered": ack.error})
+                yield from self._wait_s(abs(delta) / YAW_RATE_DPS + 1.0)
+                continue
+            if not ack.ok:
+                raise MissionAbort(ack.error)
             self._event({"state": "ALIGN", "condition_yaw_deg": delta})
             t_turn, turn_s = self.now, abs(delta) / YAW_RATE_DPS + 1.0
 

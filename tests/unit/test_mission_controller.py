@@ -454,3 +454,18 @@ def test_link_lost_on_the_ground_commands_nothing_when_it_returns():
     ctl = b.run()
     assert "link came back, the vehicle is on the ground" in ctl.reason
     assert not [c for t, c in b.sent if t > cut["t"]] and not b.armed
+
+
+def test_an_unanswered_yaw_turn_is_measured_again_not_repeated():
+    b = Bench()
+    answered = {"n": 0}
+
+    def hook(bench):  # the first CONDITION_YAW gets no COMMAND_ACK (and no turn)
+        if bench.of_type(ConditionYaw) and answered["n"] == 0:
+            answered["n"] = 1
+            bench.refuse.pop("ConditionYaw", None)
+    b.refuse["ConditionYaw"] = "timeout"
+    b.hooks.append(hook)
+    ctl = b.run()
+    assert ctl.success, ctl.reason
+    assert abs(frames.wrap_180(math.degrees(b.yaw) - 30.0)) < 3.0
