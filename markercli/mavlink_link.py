@@ -407,3 +407,10 @@ class VehicleLink(CommandsMixin, MissionTransferMixin):
                                        ("GPS fix", self.gps_fix() >= 3),
                                        ("HOME_POSITION", self.home() is not None)) if not ok]
             raise MissionError(f"vehicle not ready after {timeout_s:g} s: no {', '.join(missing)}") from None
+
+    # ---- for the fly runner ------------------------------------------------------
+
+    def yaw_rate_rps(self) -> float | None:
+        """Body yaw rate from the newest ATTITUDE (rad/s), None before one arrived."""
+        a = self.latest.get("ATTITUDE")
+        return float(a.yawspeed) if a is not None else None
