@@ -85,6 +85,7 @@ class Telemetry:
         return math.hypot(self.v_ned_mps[0], self.v_ned_mps[1])
 
 
+# long: the connection, its clock and the telemetry accessors belong together; commands and the mission protocol are mixins
 class VehicleLink(CommandsMixin, MissionTransferMixin):
     """A MAVLink connection to one vehicle (the first autopilot that sends a HEARTBEAT).
 

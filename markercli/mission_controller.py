@@ -512,6 +512,7 @@ class PilotOverride(Exception):
 Gen = Iterator  # a mission step: yields command lists, receives observations
 
 
+# long: the mission is one generator sequence over one shared state (home, plan, tracker, expected mode)
 class MissionController:
     """The mission as a pure state machine. camera: the frame geometry (for the lawnmower
     line spacing). land: land on the marker instead of hovering (default: mission.land).

@@ -107,6 +107,7 @@ class ReturnToLaunch:
             ap.land_step(home[:2])
 
 
+# long: each public method is one thing a MAVLink command asks of the vehicle; AUTO, RTL and the per-tick steps live elsewhere
 class Autopilot(AutopilotSteps):
     """The vehicle's brain: modes, commands, mission, estimates, failsafes.
 

@@ -62,6 +62,7 @@ DATA_STREAMS = {
 }
 
 
+# long: the receive loop and every COMMAND_LONG/INT and GUIDED target; telemetry, missions and parameters live elsewhere
 class MavlinkEndpoint:
     """MAVLink server for one Autopilot. Call :meth:`poll` often (every outer-loop tick).
 
