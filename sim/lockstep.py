@@ -43,7 +43,9 @@ class LockstepLink(VehicleLink):
     @property
     def port(self) -> int:
         """The UDP port this link listens on (the OS chose it)."""
-        return self.conn.port.getsockname()[1]
+        from sim.harness import listening_port
+
+        return listening_port(self)
 
     def _clock(self) -> float:
         return self._sim.time_s if self._sim is not None else 0.0

@@ -160,9 +160,6 @@ def calibrate_run(
       markercli calibrate pan.mp4 --every 15 --target board.yaml -o camera.yaml
       markercli calibrate shots/ --charuco 5x7 --square-mm 35 --marker-mm 26
     """
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-    from rich.table import Table
-
     from markercli import calibrate as cal
     from markercli.config import save_camera
 
@@ -171,7 +168,39 @@ def calibrate_run(
         raise InputError(f"--report {report}: use a .png, .pdf, .svg or .jpg file name")
     if model not in cal.MODELS:
         raise InputError(f"--model: expected one of {', '.join(cal.MODELS)}, got {model!r}")
-    from markercli.fileio import check_writable
+    guard, paths = _guard_inputs(ctx, inputs, target, force)
+    _check_outputs(guard, output, report, undistort_preview)
+    opts = cal.CalibrateOptions(model=model, every=every, blur_ratio=blur_ratio, min_sharpness=min_sharpness,
+                                duplicate_level=duplicate_level, sb=sb, outlier_ratio=outlier_ratio,
+                                min_views=min_views, edge_blur_ratio=edge_blur_ratio)
+    err.print(f"target: {cal.describe_target(tgt)}")
+    run = _calibrate_with_progress(paths, tgt, opts, every)
+    sol = run.solution
+    cam = run.calibrated_camera(camera_name)
+    if undistort_preview is not None:  # every output checked before the first is written
+        for _, f in cal.preview_names(sol.views, undistort_preview, preview_count):
+            guard.check(f, "--undistort-preview")
+    with guard.writing(output, "-o") as tmp:
+        save_camera(cam, tmp, f"Camera calibration by `markercli calibrate` on {cam.calibration.date}\n"
+                    f"target: {cal.describe_target(tgt)}; {len(sol.views)} views, RMS {sol.rms_px:.3f} px")
+    _print_rejected(run.rejected, output)
+    _print_solution(run, cam)
+    _print_notes(run, tgt)
+    if report is not None:
+        from markercli.calib_report import write_report
+
+        with guard.writing(report, "--report") as tmp:
+            write_report(run, tmp)
+        out.print(f"wrote report {report}")
+    if undistort_preview is not None:
+        files = cal.write_undistort_previews(sol.views, cam, undistort_preview, preview_count, outputs=guard)
+        out.print(f"wrote {len(files)} undistorted previews in {undistort_preview}")
+    out.print(f"wrote {output}")
+
+
+def _guard_inputs(ctx, inputs: list[str], target, force: bool):
+    """(the output rule with every input it must not overwrite, the input files to read)."""
+    from markercli import calibrate as cal
     from markercli.outputs import Outputs
 
     guard = Outputs("calibrate", force=force)
@@ -182,8 +211,14 @@ def calibrate_run(
     # files in folders that are not images or videos are listed as skipped, not read: not inputs
     guard.add_inputs([*inputs, *(p for p in paths if p.suffix.lower() in cal.IMAGE_SUFFIXES | cal.VIDEO_SUFFIXES),
                       target, project_of(ctx).source])
-    # every output checked before the work (no camera.yaml with a failed report, no photo overwritten),
-    # and before any folder is made
+    return guard, paths
+
+
+def _check_outputs(guard, output: Path, report, undistort_preview) -> None:
+    """Every output checked before the work (no camera.yaml with a failed report, no photo overwritten),
+    and before any folder is made."""
+    from markercli.fileio import check_writable
+
     guard.check(output, "-o")
     if report is not None:
         guard.check(report, "--report")
@@ -194,10 +229,14 @@ def calibrate_run(
         check_writable(report)
     if undistort_preview is not None:
         check_writable(undistort_preview, folder=True)
-    opts = cal.CalibrateOptions(model=model, every=every, blur_ratio=blur_ratio, min_sharpness=min_sharpness,
-                                duplicate_level=duplicate_level, sb=sb, outlier_ratio=outlier_ratio,
-                                min_views=min_views, edge_blur_ratio=edge_blur_ratio)
-    err.print(f"target: {cal.describe_target(tgt)}")
+
+
+def _calibrate_with_progress(paths, tgt, opts, every: int):
+    """markercli.calibrate.calibrate with a progress bar on stderr (one tick per image or video frame read)."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from markercli import calibrate as cal
+
     with Progress(TextColumn("reading"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   TextColumn("{task.description}"), console=err.console, transient=True) as progress:
         task = progress.add_task("", total=cal.count_work(paths, every))
@@ -205,25 +244,30 @@ def calibrate_run(
         def tick(label: str) -> None:
             progress.update(task, advance=1, description=Path(label.split("#")[0]).name[-40:])
 
-        run = cal.calibrate(paths, tgt, opts, on_frame=tick)
-    sol = run.solution
-    cam = run.calibrated_camera(camera_name)
-    if undistort_preview is not None:  # every output checked before the first is written
-        for _, f in cal.preview_names(sol.views, undistort_preview, preview_count):
-            guard.check(f, "--undistort-preview")
-    with guard.writing(output, "-o") as tmp:
-        save_camera(cam, tmp, f"Camera calibration by `markercli calibrate` on {cam.calibration.date}\n"
-                    f"target: {cal.describe_target(tgt)}; {len(sol.views)} views, RMS {sol.rms_px:.3f} px")
+        return cal.calibrate(paths, tgt, opts, on_frame=tick)
 
-    if run.rejected:
-        t = Table(title=f"{len(run.rejected)} input{'s' if len(run.rejected) != 1 else ''} not used", title_justify="left", show_edge=False)
-        t.add_column("input", overflow="fold")
-        t.add_column("reason", overflow="fold")
-        for r in run.rejected[:40]:
-            t.add_row(r.source, r.reason)
-        if len(run.rejected) > 40:
-            t.add_row(f"... and {len(run.rejected) - 40} more", f"all listed in {output}")
-        err.print(t)
+
+def _print_rejected(rejected, output: Path) -> None:
+    """The inputs not used and why (the first 40; all of them are listed in the camera file)."""
+    if not rejected:
+        return
+    from rich.table import Table
+
+    t = Table(title=f"{len(rejected)} input{'s' if len(rejected) != 1 else ''} not used", title_justify="left", show_edge=False)
+    t.add_column("input", overflow="fold")
+    t.add_column("reason", overflow="fold")
+    for r in rejected[:40]:
+        t.add_row(r.source, r.reason)
+    if len(rejected) > 40:
+        t.add_row(f"... and {len(rejected) - 40} more", f"all listed in {output}")
+    err.print(t)
+
+
+def _print_solution(run, cam) -> None:
+    """The calibrated intrinsics and distortion with their standard deviations."""
+    from rich.table import Table
+
+    sol = run.solution
     s = Table(title=f"calibration ({sol.model}, {run.image_size[0]}x{run.image_size[1]})", title_justify="left")
     s.add_column("parameter")
     s.add_column("value", justify="right")
@@ -237,22 +281,15 @@ def calibrate_run(
         s.add_row(name, f"{val:.6f}", f"{sd:.6f}")
     s.add_row("views used / rejected", f"{len(sol.views)} / {len(run.rejected)}", "")
     out.print(s)
+
+
+def _print_notes(run, tgt) -> None:
     if run.legacy_charuco and not getattr(tgt, "legacy_pattern", False):
         err.print("note: the ChArUco board uses the pre-OpenCV-4.6 layout (even number of rows, as made by "
                   "OpenCV < 4.6 or calib.io); detected with setLegacyPattern(True); put legacy_pattern: true "
                   "in the target file to say so")
     for w in run.warnings:
         err.print(f"[yellow]warning:[/] {w}", markup=True)
-    if report is not None:
-        from markercli.calib_report import write_report
-
-        with guard.writing(report, "--report") as tmp:
-            write_report(run, tmp)
-        out.print(f"wrote report {report}")
-    if undistort_preview is not None:
-        files = cal.write_undistort_previews(sol.views, cam, undistort_preview, preview_count, outputs=guard)
-        out.print(f"wrote {len(files)} undistorted previews in {undistort_preview}")
-    out.print(f"wrote {output}")
 
 
 @calibrate_app.command("rescale", cls=PlainCommand)

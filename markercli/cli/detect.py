@@ -93,31 +93,14 @@ def detect(
     force: ForceOpt = False,
 ) -> None:
     """Detect markers; with a calibration, also their pose in the camera and vehicle frames."""
-    import json as _json
-
-    from rich.table import Table
-
-    from markercli.annotate import IMAGE_OUT_SUFFIXES, annotation_path, draw_detections, write_image
     from markercli.detect import MarkerDetector
-    from markercli.sources import open_inputs
 
     size_m = length_m(ctx, size_mm, size_m, "size_mm", "size_m", "the marker size")
     check_detector_opts(detector, preset)
     cam, mk, veh = detect_setup(ctx, camera, markers, vehicle, dictionary, size_m, require_camera=False,
                                 detector=detector, preset=preset, no_camera=no_camera)
     note_sim_camera(ctx, camera, cam)
-    source = open_inputs(inputs, max_frames=max_frames)
-    # an existing folder is a folder, whatever its name (--annotate a.png onto a folder a.png)
-    single = len(source.items) == 1 and not (annotate is not None and annotate.is_dir())
-    if (annotate is not None and annotate.suffix.lower() in IMAGE_OUT_SUFFIXES and not annotate.is_dir()
-            and not (single and source.items[0].kind == "image")):
-        raise InputError(f"--annotate {annotate} names one image file, but the input has several images or a "
-                         "video: give a folder for the annotated frames")
-    guard = run_outputs("detect", force, inputs, [it.target for it in source.items],
-                        config_inputs(ctx, camera, markers, vehicle))
-    ctx.call_on_close(guard.flush)  # the record of annotated files, also after an error or Ctrl-C
-    if annotate is not None:
-        _check_annotations(guard, annotate, source, single, annotation_path)
+    source, single, guard = _open_inputs(ctx, inputs, max_frames, annotate, force, (camera, markers, vehicle))
     det = MarkerDetector(mk, cam, veh, refine_subpix=subpix, tracking=track, pose_prior=pose_prior)
     hints = _NothingFound(err)
     if cam is None:
@@ -129,50 +112,96 @@ def detect(
         if frame.source != last_source:
             det.reset_tracking()
             last_source = frame.source
-        if cam is not None:
-            try:
-                cam.check_image_size(frame.width, frame.height, what=f"{frame.source}")
-            except InputError as exc:
-                if camera is not None:
-                    raise
-                raise InputError(f"{exc.lines[0]}; or --no-camera for ids and corners only "
-                                 "(the calibration was found, not given)") from None
+        _check_frame_size(cam, frame, camera_given=camera is not None)
         dets = det.detect(frame.image)
         n_frames += 1
         n_dets += len(dets)
         if annotate is not None:
-            with guard.writing(annotation_path(annotate, frame.source, frame.index, single, frame.t_s is not None,
-                                               annotated), "--annotate") as tmp:
-                write_image(tmp, draw_detections(frame.image, dets, cam))
+            _annotate(guard, annotate, frame, dets, cam, single, annotated)
         if not dets:
             hints.explain(frame, det)
-        if json_out:
-            out.print(_json.dumps({"source": frame.source, "frame": frame.index, "t_s": frame.t_s,
-                                   "width": frame.width, "height": frame.height,
-                                   "detections": [d.to_json() for d in dets]}), markup=False)
-            continue
-        where = frame.source + (f" #{frame.index}" if frame.t_s is not None else "")
-        if not dets:
-            out.print(f"{where}: no markers", markup=False)
-            continue
-        if cam is None:
-            out.print(f"{where}: {_n(len(dets), 'marker')}", markup=False)
-            for d in dets:
-                corners = " ".join(f"({u:.1f},{v:.1f})" for u, v in d.corners_px)
-                out.print(f"  id {d.id}: {corners}", markup=False)
-            continue
-        table = Table(title=f"{where}: {_n(len(dets), 'marker')}", title_justify="left")
-        for col in ("id", "dist m", "offset F R D m", "bearing", "yaw align", "err px", "ambig"):
-            table.add_column(col, justify="right")
-        for d in dets:
-            table.add_row(*_det_row(d))
-        out.print(table)
-        _pose_notes(dets)
-    if source.bad:
-        err.print(f"skipped {_n(len(source.bad), 'unreadable file')}:", markup=False)
-        for path, reason in source.bad:
-            err.print(f"  {path}: {reason}", markup=False)
+        _print_frame(frame, dets, cam, json_out)
+    _print_skipped(source.bad)
     if n_frames == 0:
         raise InputError("no readable images or video frames in the input")
     if not json_out:
         err.print(f"{_n(n_frames, 'frame')}, {_n(n_dets, 'detection')}")
+
+
+def _open_inputs(ctx, inputs, max_frames, annotate, force, config_flags):
+    """(the opened inputs (markercli.sources), whether one file is annotated as one file, the output guard):
+    every still image's annotated file checked before anything is written."""
+    from markercli.annotate import IMAGE_OUT_SUFFIXES, annotation_path
+    from markercli.sources import open_inputs
+
+    source = open_inputs(inputs, max_frames=max_frames)
+    # an existing folder is a folder, whatever its name (--annotate a.png onto a folder a.png)
+    single = len(source.items) == 1 and not (annotate is not None and annotate.is_dir())
+    if (annotate is not None and annotate.suffix.lower() in IMAGE_OUT_SUFFIXES and not annotate.is_dir()
+            and not (single and source.items[0].kind == "image")):
+        raise InputError(f"--annotate {annotate} names one image file, but the input has several images or a "
+                         "video: give a folder for the annotated frames")
+    guard = run_outputs("detect", force, inputs, [it.target for it in source.items], config_inputs(ctx, *config_flags))
+    ctx.call_on_close(guard.flush)  # the record of annotated files, also after an error or Ctrl-C
+    if annotate is not None:
+        _check_annotations(guard, annotate, source, single, annotation_path)
+    return source, single, guard
+
+
+def _check_frame_size(cam, frame, camera_given: bool) -> None:
+    """The frame has the calibration's image size (a calibration found, not given, may be set aside)."""
+    if cam is None:
+        return
+    try:
+        cam.check_image_size(frame.width, frame.height, what=f"{frame.source}")
+    except InputError as exc:
+        if camera_given:
+            raise
+        raise InputError(f"{exc.lines[0]}; or --no-camera for ids and corners only "
+                         "(the calibration was found, not given)") from None
+
+
+def _annotate(guard, annotate: Path, frame, dets, cam, single: bool, annotated: dict) -> None:
+    """Write the frame with its detections drawn (a temporary file, then renamed)."""
+    from markercli.annotate import annotation_path, draw_detections, write_image
+
+    with guard.writing(annotation_path(annotate, frame.source, frame.index, single, frame.t_s is not None,
+                                       annotated), "--annotate") as tmp:
+        write_image(tmp, draw_detections(frame.image, dets, cam))
+
+
+def _print_frame(frame, dets, cam, json_out: bool) -> None:
+    """One frame's detections on stdout: a JSON line, a table (with a calibration) or ids and corners."""
+    if json_out:
+        import json
+
+        out.print(json.dumps({"source": frame.source, "frame": frame.index, "t_s": frame.t_s,
+                              "width": frame.width, "height": frame.height,
+                              "detections": [d.to_json() for d in dets]}), markup=False)
+        return
+    where = frame.source + (f" #{frame.index}" if frame.t_s is not None else "")
+    if not dets:
+        out.print(f"{where}: no markers", markup=False)
+        return
+    if cam is None:
+        out.print(f"{where}: {_n(len(dets), 'marker')}", markup=False)
+        for d in dets:
+            corners = " ".join(f"({u:.1f},{v:.1f})" for u, v in d.corners_px)
+            out.print(f"  id {d.id}: {corners}", markup=False)
+        return
+    from rich.table import Table
+
+    table = Table(title=f"{where}: {_n(len(dets), 'marker')}", title_justify="left")
+    for col in ("id", "dist m", "offset F R D m", "bearing", "yaw align", "err px", "ambig"):
+        table.add_column(col, justify="right")
+    for d in dets:
+        table.add_row(*_det_row(d))
+    out.print(table)
+    _pose_notes(dets)
+
+
+def _print_skipped(bad) -> None:
+    if bad:
+        err.print(f"skipped {_n(len(bad), 'unreadable file')}:", markup=False)
+        for path, reason in bad:
+            err.print(f"  {path}: {reason}", markup=False)

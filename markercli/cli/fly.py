@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -38,9 +38,238 @@ def fly(
     127.0.0.1 exactly like an external vehicle. Outputs (telemetry, .tlog,
     detections, plan.waypoints, summary.json, flight.png) go to --log-dir.
     """
-    project = project_of(ctx)
-    result = _fly_run(project, sitl, mission, world, camera, markers, vehicle, camera_source, log_dir,
-                      speedup, land, packet_loss)
+    plan = _plan(project_of(ctx), sitl, mission, world, camera, markers, vehicle, camera_source, log_dir,
+                 speedup, land, packet_loss)
+    result = _fly_run(plan)
+    _print_result(result)
+    if not result.success:
+        raise typer.Exit(1)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# parse: the files and options, checked before anything is opened, bound or written
+# ---------------------------------------------------------------------------------------------------------------
+
+#: camera sources whose frames the simulator renders (its own camera model unless --camera names another)
+SIMULATED = ("embedded", "sim")
+
+
+@dataclass
+class _FlyPlan:
+    """One fly run, parsed and checked: the configs (markercli.config models), where the frames come from,
+    the vehicle's connection (sitl None: the embedded simulator) and the log folder."""
+
+    sitl: str | None
+    source: str  # "embedded", "sim", or a video device / file / stream
+    scale: float  # vehicle seconds per wall second
+    packet_loss: float
+    mission: object
+    vehicle: object
+    world: object
+    markers: object
+    camera_path: Path | None
+    given_camera: object  # a markercli Camera or None
+    folder: Path
+
+    @property
+    def embedded(self) -> bool:
+        return self.sitl is None
+
+
+def _load_configs(project, mission_p, vehicle_p, world_p):
+    """(MissionConfig, VehicleConfig, WorldConfig): the files found, else the defaults and the shipped world."""
+    import yaml
+
+    from markercli.config import (MissionConfig, VehicleConfig, WorldConfig, load_mission, load_vehicle,
+                                  load_world, parse_model)
+    from markercli.project_init import example_text
+
+    mp = project.path_for("mission", mission_p)
+    mcfg = load_mission(mp) if mp is not None else MissionConfig()
+    vp = project.path_for("vehicle", vehicle_p)
+    vcfg = load_vehicle(vp) if vp is not None else VehicleConfig()
+    wp = project.path_for("world", world_p)
+    if wp is not None:
+        return mcfg, vcfg, load_world(wp)
+    return mcfg, vcfg, parse_model(WorldConfig, yaml.safe_load(example_text("world.yaml")),
+                                   "shipped examples/world.yaml")
+
+
+def _source_of(sitl, camera_source, packet_loss) -> str:
+    embedded = sitl is None
+    if embedded and camera_source not in (None, "embedded"):
+        raise InputError("--camera-source needs --sitl: the embedded simulator brings its own camera")
+    if packet_loss and not embedded:
+        raise InputError("--packet-loss is for the embedded simulator only")
+    return "embedded" if embedded else (camera_source or "sim")
+
+
+def _markers_for(project, markers_p, source: str, wcfg):
+    """The markers to fly to: the markers file, else (simulated camera) the world's."""
+    from markercli.config import load_markers
+    from markercli.sim_truth import markers_from_world
+
+    kp = project.path_for("markers", markers_p)
+    if kp is None:
+        if source in SIMULATED:
+            return markers_from_world(wcfg)  # a world with no markers flies the search and returns
+        raise ConfigError("no markers file: give --markers FILE (dictionary, size_m, target_ids) or put a markers.yaml here")
+    mk = load_markers(kp)
+    unsized = [i for i in mk.target_ids if mk.size_of(i) is None] if mk.target_ids else ([] if mk.has_size else ["any"])
+    if unsized:
+        raise ConfigError(f"{kp}: no size_m: fly cannot fly to a marker of unknown size (give size_m in metres)")
+    if source in SIMULATED:
+        for wm in wcfg.markers:
+            if mk.is_wanted(wm.id) and abs(mk.size_of(wm.id) - wm.size_m) > 1e-6:
+                err.print(f"warning: {kp} says marker {wm.id} is {mk.size_of(wm.id):g} m but the world's is "
+                          f"{wm.size_m:g} m: distances to it will be off by x{wm.size_m / mk.size_of(wm.id):.2f}",
+                          markup=False)
+    return mk
+
+
+def _plan(project, sitl, mission_p, world_p, camera_p, markers_p, vehicle_p, camera_source, log_dir,
+          speedup, land, packet_loss) -> _FlyPlan:
+    from markercli.config import load_camera
+    from markercli.flight_log import default_log_dir
+
+    mcfg, vcfg, wcfg = _load_configs(project, mission_p, vehicle_p, world_p)
+    source = _source_of(sitl, camera_source, packet_loss)
+    scale = speedup if speedup is not None else (4.0 if sitl is None else 1.0)
+    mk = _markers_for(project, markers_p, source, wcfg)
+    if land:
+        mcfg = mcfg.model_copy(update={"land": True})
+    # a simulated camera is the simulator's own unless --camera names another: a ./camera.yaml
+    # found in the folder is usually the user's real camera, wrong for the simulator's images
+    cp = camera_p if source in SIMULATED else project.path_for("camera", camera_p)
+    given_cam = load_camera(cp) if cp is not None else None
+    if source not in SIMULATED and given_cam is None:
+        raise ConfigError(f"camera source '{source}' needs a calibration: give --camera FILE (markercli calibrate makes one)")
+    folder = Path(log_dir) if log_dir is not None else default_log_dir(project.root / "flights")
+    return _FlyPlan(sitl, source, scale, packet_loss, mcfg, vcfg, wcfg, mk, cp, given_cam, folder)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# run: open the frames, the log, the link and the vehicle; fly; close them all whatever happens
+# ---------------------------------------------------------------------------------------------------------------
+
+
+class _Flight:
+    """What one fly run holds open; :meth:`close` closes it all in a safe order (any may be None)."""
+
+    def __init__(self):
+        self.frames = self.link = self.log = self.vehicle = self.render_camera = self.mission = None
+
+    def now(self) -> float:
+        """The vehicle's clock (0 before the link opens): video frames are stamped with it."""
+        return self.link.now() if self.link is not None else 0.0
+
+    def close(self) -> None:
+        if self.frames is not None:
+            self.frames.close()
+        if self.link is not None:
+            self.link.close()
+        if self.log is not None:
+            if self.link is None:  # the link never opened: no flight, leave no empty log behind
+                self.log.discard()
+            else:
+                self.log.close()
+        if self.vehicle is not None:
+            self.vehicle.stop()
+        if self.render_camera is not None:
+            self.render_camera.close()
+
+
+def _camera(plan: _FlyPlan):
+    """(the Camera the detector uses, how to name it): the simulator's camera model unless one is given."""
+    if plan.source in SIMULATED:
+        from sim.harness import camera_model
+
+        cam_model = camera_model(plan.world)
+    else:
+        cam_model = plan.given_camera
+    cam = plan.given_camera or cam_model
+    cam.check_image_size(cam_model.width, cam_model.height, "the simulator's camera")
+    return cam, (f"{plan.camera_path}" if plan.camera_path is not None else "the simulator's camera model")
+
+
+def _open_vehicle(plan: _FlyPlan, flight: _Flight, cam):
+    """The link to the vehicle (embedded: the harness's simulator, pointed at it), the frames when the
+    vehicle brings or implies them, and the ground truth (embedded only; else None)."""
+    from markercli import fly as flymod
+    from markercli.mavlink_link import VehicleLink
+    from sim.harness import EmbeddedVehicle
+
+    connection = EmbeddedVehicle.connection if plan.embedded else plan.sitl
+    flight.link = VehicleLink(connection, tlog_path=flight.log.tlog_part, time_scale=plan.scale,
+                              link_timeout_s=plan.mission.link_timeout_s, log=lambda s: None)
+    if plan.embedded:
+        flight.vehicle = EmbeddedVehicle(plan.world, plan.vehicle, speedup=plan.scale, packet_loss=plan.packet_loss)
+        flight.vehicle.attach(flight.link)
+        flight.frames = flymod.CallbackFrames(flight.vehicle.latest_frame, cam)
+        return flight.vehicle.truth()
+    if plan.source == "sim":
+        rc = flight.render_camera
+        flight.frames = flymod.TelemetryRenderFrames(rc.render, cam, flight.link, rc.home, rc.rate_hz)
+    return None
+
+
+def _fly_run(plan: _FlyPlan):
+    """Fly the plan; a markercli.fly.FlyResult. Everything opened is closed, also on an error or Ctrl-C."""
+    from markercli.cli.terminal import StatusLine
+
+    term = StatusLine(err)
+    flight = _Flight()
+    try:
+        return _fly(plan, flight, term)
+    finally:
+        flight.close()
+
+
+def _fly(plan: _FlyPlan, flight: _Flight, term):
+    from markercli import fly as flymod
+    from markercli.cli.terminal import StopOnSignal
+    from markercli.detect import MarkerDetector
+    from markercli.flight_log import FlightLog
+
+    cam, cam_used = _camera(plan)
+    term.note(f"camera: {cam_used}")
+    if not plan.embedded and plan.source == "sim":
+        from sim.harness import TelemetryCamera
+
+        flight.render_camera = TelemetryCamera(plan.world, plan.vehicle)
+    det = MarkerDetector(plan.markers, cam, plan.vehicle)
+    if plan.source not in SIMULATED:
+        # opened (and its frame size checked) before anything is written or bound
+        flight.frames = flymod.VideoFrames(plan.source, cam, flight.now)
+    flight.log = FlightLog(plan.folder)
+    truth = _open_vehicle(plan, flight, cam)
+
+    def on_stop() -> None:
+        if flight.mission is not None and flight.mission.ctl.connected:
+            term.note(f"stopping: commanding '{plan.mission.on_interrupt}' (Ctrl-C again to quit at once)")
+        else:
+            term.note("stopping (no vehicle connected yet)")
+
+    with StopOnSignal(on_stop) as signals:
+        if flight.vehicle is not None:
+            flight.vehicle.start()
+        term.note(f"flying {'the embedded simulator' if plan.embedded else plan.sitl} (x{plan.scale:g}), "
+                  f"logs in {plan.folder}")
+        flight.mission = flymod.FlyMission(flight.link, flight.frames, det, plan.mission, flight.log,
+                                           markers=plan.markers, truth=truth, status=term.status, note=term.note,
+                                           stop=signals.stop, info={"camera": cam_used})
+        result = flight.mission.run()
+        term.clear()
+    return result
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# render
+# ---------------------------------------------------------------------------------------------------------------
+
+
+def _print_result(result) -> None:
+    """The verdict, where the vehicle was left, the final offset (and the true error in the simulator), the logs."""
     s = result.summary
     verdict = "SUCCESS" if result.success else "FAILED"
     out.print(f"result: {verdict}: {result.reason}", markup=False)
@@ -58,162 +287,3 @@ def fly(
         out.print(f"true error (simulator): {tr['horizontal_error_m']:.3f} m horizontal, "
                   f"{tr['yaw_error_deg']:+.2f} deg yaw", markup=False)
     out.print(f"logs: {result.log_dir}", markup=False)
-    if not result.success:
-        raise typer.Exit(1)
-
-
-def _fly_run(project, sitl, mission_p, world_p, camera_p, markers_p, vehicle_p, camera_source, log_dir,
-             speedup, land, packet_loss):
-    import signal
-    import threading
-
-    from markercli import fly as flymod
-    from markercli.sim_truth import SimTruth, markers_from_world
-
-    from markercli.config import (MissionConfig, VehicleConfig, WorldConfig, load_camera, load_markers,
-                                  load_mission, load_vehicle, load_world, parse_model)
-    from markercli.detect import MarkerDetector
-    from markercli.flight_log import FlightLog, default_log_dir
-    from markercli.mavlink_link import VehicleLink
-    from markercli.project_init import example_text
-
-    import yaml
-
-    mp = project.path_for("mission", mission_p)
-    mcfg = load_mission(mp) if mp is not None else MissionConfig()
-    vp = project.path_for("vehicle", vehicle_p)
-    vcfg = load_vehicle(vp) if vp is not None else VehicleConfig()
-    wp = project.path_for("world", world_p)
-    if wp is not None:
-        wcfg = load_world(wp)
-    else:
-        wcfg = parse_model(WorldConfig, yaml.safe_load(example_text("world.yaml")), "shipped examples/world.yaml")
-    embedded = sitl is None
-    if embedded and camera_source not in (None, "embedded"):
-        raise InputError("--camera-source needs --sitl: the embedded simulator brings its own camera")
-    source = "embedded" if embedded else (camera_source or "sim")
-    if packet_loss and not embedded:
-        raise InputError("--packet-loss is for the embedded simulator only")
-    scale = speedup if speedup is not None else (4.0 if embedded else 1.0)
-    kp = project.path_for("markers", markers_p)
-    if kp is not None:
-        mk = load_markers(kp)
-    elif source in ("embedded", "sim"):
-        mk = markers_from_world(wcfg)
-    else:
-        raise ConfigError("no markers file: give --markers FILE (dictionary, size_m, target_ids) or put a markers.yaml here")
-    # (a simulator world's markers all have sizes; a world with none flies the search and returns)
-    unsized = [i for i in mk.target_ids if mk.size_of(i) is None] if mk.target_ids else ([] if mk.has_size else ["any"])
-    if kp is not None and unsized:
-        raise ConfigError(f"{kp}: no size_m: fly cannot fly to a marker of unknown size (give size_m in metres)")
-    if kp is not None and source in ("embedded", "sim"):
-        for wm in wcfg.markers:
-            if mk.is_wanted(wm.id) and abs(mk.size_of(wm.id) - wm.size_m) > 1e-6:
-                err.print(f"warning: {kp} says marker {wm.id} is {mk.size_of(wm.id):g} m but the world's is "
-                          f"{wm.size_m:g} m: distances to it will be off by x{wm.size_m / mk.size_of(wm.id):.2f}",
-                          markup=False)
-    if land:
-        mcfg = mcfg.model_copy(update={"land": True})
-    # a simulated camera is the simulator's own unless --camera names another: a ./camera.yaml
-    # found in the folder is usually the user's real camera, wrong for the simulator's images
-    cp = camera_p if source in ("embedded", "sim") else project.path_for("camera", camera_p)
-    given_cam = load_camera(cp) if cp is not None else None
-    if source not in ("embedded", "sim") and given_cam is None:
-        raise ConfigError(f"camera source '{source}' needs a calibration: give --camera FILE (markercli calibrate makes one)")
-    folder = Path(log_dir) if log_dir is not None else default_log_dir(project.root / "flights")
-    sim = simcam = None
-    frames_src = None
-    stop = threading.Event()
-    tty = err.is_terminal
-
-    def status(line: str) -> None:
-        if tty:
-            sys.stderr.write("\r" + line[:110].ljust(110))
-            sys.stderr.flush()
-
-    def note(line: str) -> None:
-        if tty:
-            sys.stderr.write("\r" + " " * 110 + "\r")
-        err.print(line, markup=False)
-
-    log = None
-    link = None
-    old_handlers = {}
-    try:
-        if source in ("embedded", "sim"):
-            from sim.camera import sim_camera_model
-
-            cam_model = sim_camera_model(wcfg)
-        else:
-            cam_model = given_cam
-        cam = given_cam or cam_model
-        cam.check_image_size(cam_model.width, cam_model.height, "the simulator's camera")
-        cam_used = f"{cp}" if cp is not None else "the simulator's camera model"
-        note(f"camera: {cam_used}")
-        if not embedded and source == "sim":
-            from sim.camera import SimCamera
-
-            simcam = SimCamera(wcfg, vcfg)
-        det = MarkerDetector(mk, cam, vcfg)
-        if source not in ("embedded", "sim"):
-            # opened (and its frame size checked) before anything is written or bound
-            frames_src = flymod.VideoFrames(source, cam, lambda: link.now() if link is not None else 0.0)
-        log = FlightLog(folder)
-        # embedded: listen on a port the OS picks (no race for a "free" port), then point the sim at it
-        link = VehicleLink("udpin:127.0.0.1:0" if embedded else sitl, tlog_path=log.tlog_part, time_scale=scale,
-                           link_timeout_s=mcfg.link_timeout_s, log=lambda s: None)
-        if embedded:
-            from sim.runner import EmbeddedSim
-
-            port = link.conn.port.getsockname()[1]
-            sim = EmbeddedSim(wcfg, vcfg, connection=f"udpout:127.0.0.1:{port}", speedup=scale,
-                              packet_loss=packet_loss, camera=True)
-        truth = None
-        if embedded:
-            frames_src = flymod.CallbackFrames(sim.latest_frame, cam)
-            truth = SimTruth.of_world(sim.truth, wcfg)
-        elif source == "sim":
-            frames_src = flymod.TelemetryRenderFrames(simcam.render, cam, link,
-                                                      (wcfg.home.lat_deg, wcfg.home.lon_deg, wcfg.home.alt_m),
-                                                      wcfg.camera_rate_hz)
-        holder = {}
-
-        def on_signal(signum, _frame):
-            if stop.is_set():  # a second Ctrl-C: stop waiting for the safe action
-                raise KeyboardInterrupt
-            stop.set()
-            m = holder.get("mission")
-            if m is not None and m.ctl.connected:
-                note(f"stopping: commanding '{mcfg.on_interrupt}' (Ctrl-C again to quit at once)")
-            else:
-                note("stopping (no vehicle connected yet)")
-
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                old_handlers[sig] = signal.signal(sig, on_signal)
-        if sim is not None:
-            sim.start()
-        note(f"flying {'the embedded simulator' if embedded else sitl} (x{scale:g}), logs in {folder}")
-        mission = flymod.FlyMission(link, frames_src, det, mcfg, log, markers=mk, truth=truth,
-                                    status=status, note=note, stop=stop, info={"camera": cam_used})
-        holder["mission"] = mission
-        result = mission.run()
-        if tty:
-            sys.stderr.write("\r" + " " * 110 + "\r")
-        return result
-    finally:
-        for sig, h in old_handlers.items():
-            signal.signal(sig, h)
-        if frames_src is not None:
-            frames_src.close()
-        if link is not None:
-            link.close()
-        if log is not None:
-            if link is None:  # the link never opened: no flight, leave no empty log behind
-                log.discard()
-            else:
-                log.close()
-        if sim is not None:
-            sim.stop()
-        if simcam is not None:
-            simcam.close()

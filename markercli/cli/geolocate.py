@@ -40,16 +40,37 @@ def geolocate(
     force: ForceOpt = False,
 ) -> None:
     """Locate each marker of an image on the map (latitude, longitude) from the vehicle's position and attitude."""
-    import json as _json
+    import json
+
+    _check_pose(lat, lon, alt_m, heading_deg, pitch_deg, roll_deg)
+    size_m = length_m(ctx, size_mm, size_m, "size_mm", "size_m", "the marker size")
+    check_detector_opts(detector, preset)
+    cam, mk, veh = detect_setup(ctx, camera, markers, vehicle, dictionary, size_m, require_camera=True,
+                                detector=detector, preset=preset)
+    note_sim_camera(ctx, camera, cam)
+    frame, guard = _read_image(ctx, image, geojson_out, force, (camera, markers, vehicle))
+    cam.check_image_size(frame.width, frame.height, what=frame.source)
+    vehicle_info = {"lat": lat, "lon": lon, "alt_m": alt_m, "heading_deg": heading_deg,
+                    "pitch_deg": pitch_deg, "roll_deg": roll_deg}
+    fixes = _locate(frame, mk, cam, veh, vehicle_info)
+    if geojson_out is not None:
+        from markercli.geolocate import geojson
+
+        guard.write_text(geojson_out, json.dumps(geojson(fixes, vehicle_info), indent=1) + "\n", "--geojson")
+    if json_out:
+        out.print(json.dumps({"source": frame.source, "vehicle": vehicle_info,
+                              "markers": [{**p, **f.to_json()} for p, f in fixes]}), markup=False)
+    else:
+        _print_table(frame.source, fixes)
+    if geojson_out is not None:
+        err.print(f"wrote {geojson_out}")
+
+
+def _check_pose(lat, lon, alt_m, heading_deg, pitch_deg, roll_deg) -> None:
+    """The vehicle's position and attitude are numbers in range (degrees, metres)."""
     import math
 
-    from rich.table import Table
-
-    from markercli.detect import MarkerDetector
-    from markercli.errors import MarkercliError
     from markercli.geodesy import check_lat_lon
-    from markercli.geolocate import geojson, geolocate_offset
-    from markercli.sources import open_inputs
 
     check_lat_lon(lat, lon)
     for name, v in (("--alt-m", alt_m), ("--heading-deg", heading_deg), ("--pitch-deg", pitch_deg), ("--roll-deg", roll_deg)):
@@ -59,24 +80,35 @@ def geolocate(
         raise InputError(f"--pitch-deg {pitch_deg} is out of range: expected -90 to 90 degrees")
     if not -180.0 <= roll_deg <= 180.0:
         raise InputError(f"--roll-deg {roll_deg} is out of range: expected -180 to 180 degrees")
-    size_m = length_m(ctx, size_mm, size_m, "size_mm", "size_m", "the marker size")
-    check_detector_opts(detector, preset)
-    cam, mk, veh = detect_setup(ctx, camera, markers, vehicle, dictionary, size_m, require_camera=True,
-                                detector=detector, preset=preset)
-    note_sim_camera(ctx, camera, cam)
+
+
+def _read_image(ctx, image: str, geojson_out, force: bool, config_flags):
+    """(the one frame, the output guard): one image (or a video's first frame); --geojson checked before the work."""
+    from markercli.sources import open_inputs
+
     src = open_inputs([image], max_frames=1)
     if len(src.items) != 1 or Path(image).is_dir():
         raise InputError(f"{image}: geolocate takes one image (or a video, for its first frame), not a folder or "
                          "several files: the position and attitude belong to one view")
-    guard = run_outputs("geolocate", force, [image], [it.target for it in src.items],
-                        config_inputs(ctx, camera, markers, vehicle))
+    guard = run_outputs("geolocate", force, [image], [it.target for it in src.items], config_inputs(ctx, *config_flags))
     if geojson_out is not None:
         guard.check(geojson_out, "--geojson")  # before the work
     frame = next(iter(src), None)
     if frame is None:
         raise InputError(f"{image}: no readable image" + (f" ({src.bad[0][0]}: {src.bad[0][1]})" if src.bad else ""))
-    cam.check_image_size(frame.width, frame.height, what=frame.source)
-    roll, pitch, yaw = math.radians(roll_deg), math.radians(pitch_deg), math.radians(heading_deg)
+    return frame, guard
+
+
+def _locate(frame, mk, cam, veh, vehicle_info: dict) -> list:
+    """[(GeoJSON properties, markercli.geolocate fix)] of each sized marker in the frame."""
+    import math
+
+    from markercli.detect import MarkerDetector
+    from markercli.errors import MarkercliError
+    from markercli.geolocate import geolocate_offset
+
+    roll, pitch = math.radians(vehicle_info["roll_deg"]), math.radians(vehicle_info["pitch_deg"])
+    yaw = math.radians(vehicle_info["heading_deg"])
     dets = MarkerDetector(mk, cam, veh).detect(frame.image, attitude_rad=(roll, pitch))
     if not dets:
         raise MarkercliError(f"{frame.source}: no markers found")
@@ -87,25 +119,22 @@ def geolocate(
                          "needs it (size_m in markers.yaml, or --size-m)")
     fixes = []
     for d in dets:
-        fix = geolocate_offset(d.marker_offset_frd_m, lat, lon, roll, pitch, yaw, alt_m=alt_m)
+        fix = geolocate_offset(d.marker_offset_frd_m, vehicle_info["lat"], vehicle_info["lon"], roll, pitch, yaw,
+                               alt_m=vehicle_info["alt_m"])
         props = {"id": d.id, "dictionary": d.dictionary, "distance_m": round(float(d.distance_m), 4)}
         if d.board:
             props["board"] = d.board
         fixes.append((props, fix))
-    vehicle_info = {"lat": lat, "lon": lon, "alt_m": alt_m, "heading_deg": heading_deg,
-                    "pitch_deg": pitch_deg, "roll_deg": roll_deg}
-    if geojson_out is not None:
-        guard.write_text(geojson_out, _json.dumps(geojson(fixes, vehicle_info), indent=1) + "\n", "--geojson")
-    if json_out:
-        out.print(_json.dumps({"source": frame.source, "vehicle": vehicle_info,
-                               "markers": [{**p, **f.to_json()} for p, f in fixes]}), markup=False)
-    else:
-        table = Table(title=f"{frame.source}: {len(fixes)} marker{'' if len(fixes) == 1 else 's'}", title_justify="left")
-        for col in ("id", "lat", "lon", "alt m", "north m", "east m", "ground m", "bearing"):
-            table.add_column(col, justify="right", overflow="fold")  # never cut digits in a narrow terminal
-        for p, f in fixes:
-            table.add_row(p.get("board") or str(p["id"]), f"{f.lat_deg:.8f}", f"{f.lon_deg:.8f}", f"{f.alt_m:.2f}",
-                          f"{f.north_m:+.3f}", f"{f.east_m:+.3f}", f"{f.ground_distance_m:.3f}", f"{f.bearing_deg:.1f}")
-        out.print(table)
-    if geojson_out is not None:
-        err.print(f"wrote {geojson_out}")
+    return fixes
+
+
+def _print_table(source: str, fixes: list) -> None:
+    from rich.table import Table
+
+    table = Table(title=f"{source}: {len(fixes)} marker{'' if len(fixes) == 1 else 's'}", title_justify="left")
+    for col in ("id", "lat", "lon", "alt m", "north m", "east m", "ground m", "bearing"):
+        table.add_column(col, justify="right", overflow="fold")  # never cut digits in a narrow terminal
+    for p, f in fixes:
+        table.add_row(p.get("board") or str(p["id"]), f"{f.lat_deg:.8f}", f"{f.lon_deg:.8f}", f"{f.alt_m:.2f}",
+                      f"{f.north_m:+.3f}", f"{f.east_m:+.3f}", f"{f.ground_distance_m:.3f}", f"{f.bearing_deg:.1f}")
+    out.print(table)

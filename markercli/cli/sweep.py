@@ -96,16 +96,16 @@ def fly_adapter(link, sim, world, mission, vehicle, camera, log) -> dict:
     """
     from markercli import fly as flymod
     from markercli.detect import MarkerDetector
-    from sim.camera import sim_camera_model
+    from sim.harness import SimVehicle
 
-    model = sim_camera_model(world)
+    sv = SimVehicle(world, sim)
+    model = sv.camera_model()
     cam = camera or model
     cam.check_image_size(model.width, model.height, "the simulator's camera")
-    markers = flymod.markers_from_world(world)
-    frames_src = flymod.CallbackFrames(sim.latest_frame, cam)
+    markers = sv.markers()
+    frames_src = flymod.CallbackFrames(sv.latest_frame, cam)
     det = MarkerDetector(markers, cam, vehicle)
-    result = flymod.FlyMission(link, frames_src, det, mission, log, markers=markers, truth=sim.truth,
-                               truth_markers=flymod.truth_markers_of(world)).run()
+    result = flymod.FlyMission(link, frames_src, det, mission, log, markers=markers, truth=sv.truth()).run()
     return result.summary
 
 
