@@ -232,7 +232,6 @@ def _fly(plan: _FlyPlan, flight: _Flight, term):
     from markercli.flight_log import FlightLog
 
     cam, cam_used = _camera(plan)
-    term.note(f"camera: {cam_used}")
     if not plan.embedded and plan.source == "sim":
         from sim.harness import TelemetryCamera
 
@@ -242,6 +241,8 @@ def _fly(plan: _FlyPlan, flight: _Flight, term):
         # opened (and its frame size checked) before anything is written or bound
         flight.frames = flymod.VideoFrames(plan.source, cam, flight.now)
     flight.log = FlightLog(plan.folder)
+    # said once the log folder is accepted: a refused folder is the one line the user sees
+    term.note(f"camera: {cam_used}")
     truth = _open_vehicle(plan, flight, cam)
 
     def on_stop() -> None:
