@@ -519,10 +519,10 @@ def test_sitl_recipe_with_markercli_sim_as_the_vehicle(tmp_path):
 
 
 def test_wind_and_gps_noise(tmp_path):
-    """A bench scenario in CI: 2 m/s wind with gusts, ~1 m GPS noise, marker off the square's corner."""
+    """A bench scenario in CI: 2 m/s wind with gusts, ~1 m GPS noise, marker just outside the square's side."""
     wp = world_file(tmp_path, wind={"speed_mps": 2.0, "from_deg": 165.0, "gust_mps": 0.65}, gps_noise_m=0.9, seed=22)
     w = yaml.safe_load(wp.read_text())
-    w["markers"][0].update(north_m=-2.7, east_m=-5.0, yaw_deg=-70.0)
+    w["markers"][0].update(north_m=-2.7, east_m=-4.5, yaw_deg=-70.0)  # 0.5 m outside the side: in the footprint
     wp.write_text(yaml.safe_dump(w))
     d = tmp_path / "log"
     rc = main(["fly", "--world", str(wp), "--log-dir", str(d), "--speedup", SPEEDUP])
