@@ -410,3 +410,31 @@ def yaw_to_align_rad(R_body_marker: ArrayLike, roll_rad: float = 0.0, pitch_rad:
     (0 for a level vehicle)."""
     x_level = R_level_body_from_attitude(roll_rad, pitch_rad) @ np.asarray(R_body_marker, dtype=float)[:, 0]
     return wrap_pi(math.atan2(x_level[1], x_level[0]))
+
+
+# ---------------------------------------------------------------------------
+# Plain-float forms for the per-marker hot path (markercli.pose): numpy's call
+# overhead on 3-vectors costs more than the arithmetic. Same results as the
+# matrix forms above.
+# ---------------------------------------------------------------------------
+
+
+def offset_frd_floats(R_body_cam9: list[float], offset_frd_m: list[float],
+                      t_cam_m: tuple[float, float, float]) -> tuple[float, float, float]:
+    """``R_body_cam @ t_cam_m + offset_frd_m`` with R_body_cam as 9 floats row by row:
+    a camera-frame point (metres) in the FRD body frame."""
+    b, o = R_body_cam9, offset_frd_m
+    tx, ty, tz = t_cam_m
+    return (b[0] * tx + b[1] * ty + b[2] * tz + o[0],
+            b[3] * tx + b[4] * ty + b[5] * tz + o[1],
+            b[6] * tx + b[7] * ty + b[8] * tz + o[2])
+
+
+def level_heading_rad_of_x(R_level_cam_top6: list[float], R_cam_marker9: tuple[float, ...]) -> float:
+    """Heading (rad, clockwise, (-pi, pi]) in the heading-aligned level frame of the
+    marker's +X axis: :func:`heading_rad_of` of ``R_level_cam @ R_cam_marker[:, 0]``,
+    with the first two rows of R_level_cam (6 floats) and R_cam_marker as 9 floats row by row."""
+    L, R = R_level_cam_top6, R_cam_marker9
+    x0 = L[0] * R[0] + L[1] * R[3] + L[2] * R[6]
+    x1 = L[3] * R[0] + L[4] * R[3] + L[5] * R[6]
+    return math.atan2(x1, x0)
