@@ -24,9 +24,7 @@ rows, z into the board); lengths in metres. Distortion vectors are OpenCV's
 from __future__ import annotations
 
 import datetime as _dt
-import glob as _glob
 import math
-import os
 import re
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
@@ -36,16 +34,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from markercli import dictionaries
+from markercli import dictionaries, sources
 from markercli.config import CalibrationInfo, Camera, CharucoTarget, ChessboardTarget, RejectedView, Target
 from markercli.errors import InputError, MarkercliError
-from markercli.sources import UnreadableImage, header_size, link_problem, open_capture
+from markercli.sources import IMAGE_SUFFIXES, VIDEO_SUFFIXES, Frame, UnreadableImage, open_capture
 from markercli.sources import read_image as _read_image
 
-IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".pgm", ".ppm", ".pbm", ".pnm",
-                  ".jp2", ".sr", ".ras"}
-VIDEO_SUFFIXES = {".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg", ".wmv", ".mjpeg", ".mjpg",
-                  ".ts", ".3gp", ".flv"}
+__all__ = ["IMAGE_SUFFIXES", "VIDEO_SUFFIXES", "Frame"]  # the shared input pipeline's names, re-exported
+
 MODELS = {"plumb_bob": 0, "rational": cv2.CALIB_RATIONAL_MODEL}
 ROS_MODEL_NAMES = {"plumb_bob": "plumb_bob", "rational": "rational_polynomial"}
 MIN_VIEWS = 5
@@ -82,16 +78,6 @@ class View:
     edge_px: float | None = None  # chessboards: mean edge (10-90 %) width, pixels; lower = sharper
 
 
-@dataclass
-class Frame:
-    """A decoded input frame: grayscale (H, W) uint8."""
-
-    source: str
-    gray: np.ndarray
-    path: Path
-    frame: int | None = None
-
-
 # ---------------------------------------------------------------------------
 # Inputs
 # ---------------------------------------------------------------------------
@@ -113,57 +99,19 @@ def is_video(path: Path) -> bool:
 
 
 def expand_inputs(inputs: Iterable[str | Path], exclude: Iterable[str | Path] = ()) -> list[Path]:
-    """Image/video paths from files, folders (their files, not recursive) and globs.
+    """Image/video paths from files, folders (their files, not recursive) and globs:
+    :func:`markercli.sources.expand_inputs`, the rules detect uses, with repeats dropped.
 
-    Order: as given; a folder's or glob's files sorted by name; duplicates
-    dropped. A path that does not exist and matches nothing is an InputError.
-    Files in folders are all returned (except hidden ones): the reader lists
-    non-images as skipped rather than silently ignoring them. `exclude`: files
-    and folders never to read (this run's own outputs, on a re-run in the
-    same folder).
+    Order: as given; a folder's or glob's files sorted by name. A path that does not
+    exist and matches nothing is an InputError (one line per name). Files in folders
+    are all returned (except hidden ones): :func:`read_frames` lists non-images as
+    skipped rather than silently ignoring them. `exclude`: files and folders never to
+    read (this run's own outputs, on a re-run in the same folder).
     """
-    paths: list[Path] = []
-    missing: list[str] = []
-    for item in inputs:
-        text = str(item)
-        p = Path(text).expanduser()
-        if p.is_dir():
-            # dangling or looping links are kept: read_frames lists them as skipped
-            found = sorted(f for f in p.iterdir() if (f.is_file() or link_problem(f)) and not f.name.startswith("."))
-            if not found:
-                missing.append(f"{text}: folder has no files")
-            paths.extend(found)
-        elif p.exists():
-            if p.suffix.lower() in IMAGE_SUFFIXES:
-                try:
-                    header_size(p)  # a named image that claims too many pixels: refused
-                except UnreadableImage as exc:
-                    missing.append(str(exc))
-            paths.append(p)
-        elif p.is_symlink():
-            missing.append(f"{text}: {link_problem(p)}")
-        elif any(ch in text for ch in "*?["):
-            found = sorted(Path(f) for f in _glob.glob(str(p), recursive=True) if Path(f).is_file() or link_problem(f))
-            if not found:
-                missing.append(f"{text}: pattern matches no files")
-            paths.extend(found)
-        else:
-            missing.append(f"{text}: no such file or folder")
-    if missing:
-        raise InputError("\n".join(missing))
-    skip = [Path(os.path.realpath(Path(e).expanduser())) for e in exclude]
-    seen: set[Path] = set()
-    unique = []
-    for p in paths:
-        key = Path(os.path.realpath(p))  # (Path.resolve raises on a symlink loop)
-        if any(key == e or e in key.parents for e in skip):
-            continue
-        if key not in seen:
-            seen.add(key)
-            unique.append(p)
-    if not unique:
+    found = sources.expand_inputs(list(inputs), list(exclude), unique=True)
+    if not found:
         raise InputError("no input images or videos given")
-    return unique
+    return [Path(item.target) for item in found]
 
 
 def sharpness(gray: np.ndarray) -> float:
@@ -181,14 +129,6 @@ def sharpness(gray: np.ndarray) -> float:
 
 def _thumbnail(gray: np.ndarray) -> np.ndarray:
     return cv2.resize(gray, (80, 60), interpolation=cv2.INTER_AREA).astype(np.float32)
-
-
-def _to_gray(img: np.ndarray) -> np.ndarray:
-    if img.ndim == 2:
-        return img
-    if img.shape[2] == 4:
-        return cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY)
-    return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
 
 
 def read_image(path: Path, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray | None:
@@ -227,6 +167,82 @@ def count_work(paths: list[Path], every: int) -> int:
     return n
 
 
+def _blur_reason(s: float, min_sharpness: float, blur_ratio: float, recent: deque[float]) -> str | None:
+    """Why a sampled video frame of sharpness `s` is too blurred, or None (`recent`: the last sharpness values)."""
+    med = float(np.median(recent))
+    if min_sharpness > 0 and s < min_sharpness:
+        return f"too blurred (sharpness {s:.0f} < --min-sharpness {min_sharpness:g})"
+    if len(recent) >= 3 and s < blur_ratio * med:
+        return f"too blurred (sharpness {s:.0f} < {blur_ratio:g} x recent median {med:.0f})"
+    return None
+
+
+def _still(path: Path, min_sharpness: float, on_frame) -> Frame | Rejection | None:
+    """A still image's grey Frame or Rejection; None for a file with no image suffix that is not an
+    image (the caller tries it as a video)."""
+    name = str(path)
+    try:
+        img, reason = _read_image(path, cv2.IMREAD_UNCHANGED), ""
+    except UnreadableImage as exc:
+        img, reason = None, exc.reason
+    if img is None and sources.kind_of(path) == "unknown" and "not a readable image" in reason:
+        return None
+    if on_frame:
+        on_frame(name)
+    if img is None:
+        return Rejection(name, f"skipped: {'unreadable image' if 'not a readable image' in reason else reason}")
+    gray = Frame(img, name).gray
+    if min_sharpness > 0 and (s := sharpness(gray)) < min_sharpness:
+        return Rejection(name, f"too blurred (sharpness {s:.0f} < --min-sharpness {min_sharpness:g})")
+    return Frame(gray, name, 0, None, path)
+
+
+def _video_frames(path: Path, every: int, blur_ratio: float, min_sharpness: float, duplicate_level: float,
+                  on_frame, unknown: bool) -> Iterator[Frame | Rejection]:
+    """Every `every`-th frame of a video, grey, or a Rejection (blurred, near-duplicate; unreadable video)."""
+    name = str(path)
+    cap = open_capture(name)
+    if not cap.isOpened():
+        if on_frame:
+            on_frame(name)
+        yield Rejection(name, "skipped: not an image or video file" if unknown else "skipped: unreadable video")
+        return
+    recent: deque[float] = deque(maxlen=25)
+    last_thumb: np.ndarray | None = None
+    index, got_any = -1, False
+    try:
+        while True:
+            index += 1
+            if index % every:
+                if not cap.grab():
+                    break
+                continue
+            ok, img = cap.read()
+            if not ok:
+                break
+            got_any, label = True, f"{name}#frame{index}"
+            if on_frame:
+                on_frame(label)
+            gray = Frame(img, label).gray
+            s = sharpness(gray)
+            recent.append(s)
+            if (why := _blur_reason(s, min_sharpness, blur_ratio, recent)) is not None:
+                yield Rejection(label, why)
+                continue
+            thumb = _thumbnail(gray)
+            if last_thumb is not None and duplicate_level > 0:
+                diff = float(np.mean(np.abs(thumb - last_thumb)))
+                if diff < duplicate_level:
+                    yield Rejection(label, f"near-duplicate of the previous kept frame (mean change {diff:.1f} grey levels)")
+                    continue
+            last_thumb = thumb
+            yield Frame(gray, label, index, None, path, video=True)
+    finally:
+        cap.release()
+    if not got_any:
+        yield Rejection(name, "skipped: video has no readable frames")
+
+
 def read_frames(
     paths: list[Path],
     every: int = 10,
@@ -235,10 +251,12 @@ def read_frames(
     duplicate_level: float = 2.0,
     on_frame: Callable[[str], None] | None = None,
 ) -> Iterator[Frame | Rejection]:
-    """Decode inputs into grayscale frames, or rejections with a reason.
+    """Decode inputs into grayscale frames (:class:`markercli.sources.Frame`, image (H, W)
+    uint8), or rejections with a reason.
 
     Still images are all returned (rejected only when unreadable, or below the
-    absolute `min_sharpness` if that is > 0). Video frames are sampled every
+    absolute `min_sharpness` if that is > 0); a file without an image or video
+    suffix is tried as an image, then as a video. Video frames are sampled every
     `every` frames, then dropped when
     - too blurred: sharpness below `blur_ratio` x the median of the last 25
       sampled frames (motion blur comes and goes during a pan), or below
@@ -251,70 +269,13 @@ def read_frames(
     if every < 1:
         raise InputError(f"--every must be >= 1, got {every}")
     for path in paths:
-        name = str(path)
         if not is_video(path):
-            try:
-                img = _read_image(path, cv2.IMREAD_UNCHANGED)
-            except UnreadableImage as exc:
-                img, reason = None, exc.reason
-            if on_frame:
-                on_frame(name)
-            if img is None:
-                what = "not an image or video file" if path.suffix.lower() not in IMAGE_SUFFIXES else "unreadable image"
-                yield Rejection(name, f"skipped: {what if 'not a readable image' in reason else reason}")
+            still = _still(path, min_sharpness, on_frame)
+            if still is not None:
+                yield still
                 continue
-            gray = _to_gray(img)
-            if min_sharpness > 0 and (s := sharpness(gray)) < min_sharpness:
-                yield Rejection(name, f"too blurred (sharpness {s:.0f} < --min-sharpness {min_sharpness:g})")
-                continue
-            yield Frame(name, gray, path)
-            continue
-        cap = open_capture(str(path))
-        if not cap.isOpened():
-            if on_frame:
-                on_frame(name)
-            yield Rejection(name, "skipped: unreadable video")
-            continue
-        recent: deque[float] = deque(maxlen=25)
-        last_thumb: np.ndarray | None = None
-        index = -1
-        got_any = False
-        try:
-            while True:
-                index += 1
-                if index % every:
-                    if not cap.grab():
-                        break
-                    continue
-                ok, img = cap.read()
-                if not ok:
-                    break
-                got_any = True
-                label = f"{name}#frame{index}"
-                if on_frame:
-                    on_frame(label)
-                gray = _to_gray(img)
-                s = sharpness(gray)
-                recent.append(s)
-                med = float(np.median(recent))
-                if min_sharpness > 0 and s < min_sharpness:
-                    yield Rejection(label, f"too blurred (sharpness {s:.0f} < --min-sharpness {min_sharpness:g})")
-                    continue
-                if len(recent) >= 3 and s < blur_ratio * med:
-                    yield Rejection(label, f"too blurred (sharpness {s:.0f} < {blur_ratio:g} x recent median {med:.0f})")
-                    continue
-                thumb = _thumbnail(gray)
-                if last_thumb is not None and duplicate_level > 0:
-                    diff = float(np.mean(np.abs(thumb - last_thumb)))
-                    if diff < duplicate_level:
-                        yield Rejection(label, f"near-duplicate of the previous kept frame (mean change {diff:.1f} grey levels)")
-                        continue
-                last_thumb = thumb
-                yield Frame(label, gray, path, index)
-        finally:
-            cap.release()
-        if not got_any:
-            yield Rejection(name, "skipped: video has no readable frames")
+        yield from _video_frames(path, every, blur_ratio, min_sharpness, duplicate_level, on_frame,
+                                 unknown=not is_video(path))
 
 
 # ---------------------------------------------------------------------------

@@ -79,7 +79,11 @@ MIN_UPLOAD_WALL_S = 5.0
 
 @dataclass
 class Frame:
-    """A camera image: (H, W[, 3]) uint8, and its time (vehicle s)."""
+    """A camera image: (H, W[, 3]) uint8, and its time (vehicle s).
+
+    Kept apart from :class:`markercli.sources.Frame` on purpose: the runner needs a
+    live frame stamped in the vehicle's clock (time_s, to pair it with telemetry),
+    not a file name, an index within a file and a time within a video."""
 
     image: np.ndarray
     time_s: float

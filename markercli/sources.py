@@ -1,5 +1,11 @@
-"""Frame sources for `detect`: image files, folders, globs, video files, and
-cameras or streams that OpenCV's VideoCapture opens.
+"""The input pipeline of `detect` and `calibrate`: image files, folders, globs,
+video files, and (detect) cameras or streams that OpenCV's VideoCapture opens.
+
+One suffix table (:data:`IMAGE_SUFFIXES`, :data:`VIDEO_SUFFIXES`, :func:`kind_of`),
+one expansion of the names given (:func:`expand_inputs`: files, folders,
+globs, each problem on its own line) and one :class:`Frame` type are shared by
+both commands; :func:`markercli.calibrate.read_frames` samples and filters
+video frames for a calibration, :class:`FrameSource` reads every frame.
 
 :func:`open_inputs` checks the inputs up front (a missing file named on the
 command line, or a glob that matches nothing, is an InputError) and gives a
@@ -37,22 +43,47 @@ MAX_IMAGE_PIXELS = 2 * 89_478_485
 #: OpenCV's CV_IO_MAX_IMAGE_WIDTH / HEIGHT (imgcodecs/src/loadsave.cpp): a wider header is an assertion
 MAX_IMAGE_SIDE = 1 << 20
 
+#: what OpenCV's imread decodes (imgcodecs) ...
 IMAGE_SUFFIXES = frozenset({".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".pgm", ".ppm", ".pbm",
                             ".jp2", ".exr", ".hdr", ".pfm", ".sr", ".ras", ".pnm", ".pxm"})
+#: ... and what its VideoCapture (FFmpeg) reads frame by frame; an animated .gif is a video
 VIDEO_SUFFIXES = frozenset({".mp4", ".avi", ".mkv", ".mov", ".m4v", ".webm", ".mpg", ".mpeg", ".wmv", ".flv",
                             ".ogv", ".3gp", ".ts", ".mjpeg", ".mjpg", ".gif"})
 
 
 @dataclass
 class Frame:
-    """One image. image: (H, W, 3) BGR or (H, W) grey uint8. source: the file,
-    device or URL it came from. index: frame number within that source (0 for
-    a still image). t_s: time stamp in seconds within a video (None for stills)."""
+    """One image from a file, device or stream (detect, geolocate, calibrate).
+
+    image: (H, W, 3) BGR or (H, W) grey uint8. source: the file, device or URL
+    it came from (calibrate: a label, "pan.mp4#frame120"). index: frame number
+    within that source (0 for a still image). t_s: time stamp in seconds
+    within a video (None for stills). path: the file to read it again from
+    (None for devices and streams). video: it is a frame of a video.
+
+    Not the flight runner's :class:`markercli.fly.Frame` (a live camera image
+    stamped in vehicle time) nor the simulator's ``sim.runner.SimFrame``
+    (a rendered image with the vehicle's true pose)."""
 
     image: np.ndarray
     source: str
     index: int = 0
     t_s: float | None = None
+    path: Path | None = None
+    video: bool = False
+
+    @property
+    def gray(self) -> np.ndarray:
+        """(H, W) uint8 grey image."""
+        if self.image.ndim == 2:
+            return self.image
+        code = cv2.COLOR_BGRA2GRAY if self.image.shape[2] == 4 else cv2.COLOR_BGR2GRAY
+        return cv2.cvtColor(self.image, code)
+
+    @property
+    def frame(self) -> int | None:
+        """Frame index within a video, None for a still image."""
+        return self.index if self.video else None
 
     @property
     def width(self) -> int:
@@ -139,23 +170,32 @@ def read_image(path: str | os.PathLike, flags: int = cv2.IMREAD_COLOR) -> np.nda
     return image
 
 
-@dataclass
-class _Item:
-    kind: str  # "image" | "video" | "device" | "stream" | "unknown"
+@dataclass(frozen=True)
+class Input:
+    """One input to read. kind: "image" | "video" | "unknown" (by :func:`kind_of`) | "device" | "stream".
+    target: path, device index or URL. origin: "named" (given as such), "folder" or "glob"."""
+
+    kind: str
     target: str
-    explicit: bool
+    origin: str = "named"
+
+    @property
+    def explicit(self) -> bool:
+        return self.origin == "named"
 
 
 @dataclass
 class FrameSource:
     """Iterable of :class:`Frame`. ``bad`` lists (source, reason) of skipped files."""
 
-    items: list[_Item]
+    items: list[Input]
     max_frames: int | None = None
     bad: list[tuple[str, str]] = field(default_factory=list)
 
     def __iter__(self) -> Iterator[Frame]:
         for item in self.items:
+            if item.kind == "unknown" and item.origin == "folder":
+                continue  # a folder of photos also holds notes, configs and detect's own outputs
             if item.kind == "image":
                 frame = self._image(item)
                 if frame is not None:
@@ -169,21 +209,21 @@ class FrameSource:
             else:
                 yield from self._video(item)
 
-    def _fail(self, item: _Item, reason: str) -> None:
+    def _fail(self, item: Input, reason: str) -> None:
         if item.explicit:
             raise InputError(f"{item.target}: {reason}")
         self.bad.append((item.target, reason))
 
-    def _image(self, item: _Item, quiet: bool = False) -> Frame | None:
+    def _image(self, item: Input, quiet: bool = False) -> Frame | None:
         try:
             image = read_image(item.target, cv2.IMREAD_COLOR)
         except UnreadableImage as exc:
             if not quiet or "not a readable image" not in exc.reason:
                 self._fail(item, exc.reason)
             return None
-        return Frame(image, item.target, 0, None)
+        return Frame(image, item.target, 0, None, Path(item.target))
 
-    def _video(self, item: _Item) -> Iterator[Frame]:
+    def _video(self, item: Input) -> Iterator[Frame]:
         target: int | str = int(item.target) if item.kind == "device" else item.target
         cap = open_capture(target)
         try:
@@ -204,7 +244,8 @@ class FrameSource:
                 t_s = t_ms / 1000.0 if t_ms and t_ms > 0 else (index / fps if fps > 0 else None)
                 if t_s is not None:  # to the microsecond: 2.8, not 2.8000000000000003 (ms / 1000 in binary)
                     t_s = round(t_s, 6)
-                yield Frame(image, str(item.target), index, t_s)
+                yield Frame(image, str(item.target), index, t_s,
+                            None if item.kind in ("device", "stream") else Path(item.target), True)
                 index += 1
             if index == 0:
                 self._fail(item, "no frames could be read")
@@ -227,8 +268,9 @@ def open_capture(target: int | str) -> cv2.VideoCapture:
         cv2.utils.logging.setLogLevel(previous)
 
 
-def _kind_of(path: Path) -> str:
-    suffix = path.suffix.lower()
+def kind_of(path: str | os.PathLike) -> str:
+    """"image", "video" or "unknown", from the file name's suffix (the one suffix table)."""
+    suffix = Path(path).suffix.lower()
     if suffix in IMAGE_SUFFIXES:
         return "image"
     if suffix in VIDEO_SUFFIXES:
@@ -240,38 +282,83 @@ def _has_magic(s: str) -> bool:
     return any(ch in s for ch in "*?[")
 
 
+def _expand_one(text: str) -> tuple[list[Input], str | None]:
+    """The inputs one name stands for, or a one-line problem."""
+    p = Path(text).expanduser()
+    target = str(p) if text.startswith("~") else text
+    if p.is_dir():
+        # dangling or looping symbolic links are kept, so that they are listed as skipped
+        found = [f for f in sorted(p.iterdir()) if (f.is_file() or link_problem(f)) and not f.name.startswith(".")]
+        if not found:
+            return [], f"{text}: folder holds no images or videos (no files in it)"
+        return [Input(kind_of(f), str(f), "folder") for f in found], None
+    if p.is_file():
+        if kind_of(p) == "image":
+            try:
+                header_size(p)  # a named image that claims too many pixels: refused before any work
+            except UnreadableImage as exc:
+                return [], str(exc)
+        return [Input(kind_of(p), target, "named")], None
+    if p.exists():
+        return [], f"{text}: not a regular file"
+    if os.path.lexists(p):
+        return [], f"{text}: {link_problem(p) or 'cannot read'}"
+    if _has_magic(text):
+        found = [f for f in sorted(_glob.glob(str(p), recursive=True)) if Path(f).is_file() or link_problem(f)]
+        if not found:
+            return [], f"{text}: pattern matches no files"
+        return [Input(kind_of(f), f, "glob") for f in found], None
+    return [], f"{text}: no such file or folder"
+
+
+def expand_inputs(inputs: list[str | os.PathLike], exclude: list[str | os.PathLike] = (), *,
+                  unique: bool = False) -> list[Input]:
+    """The files that image/video paths, folders (their files, not recursive, hidden ones
+    left out, sorted by name) and glob patterns stand for, in the order given.
+
+    InputError with one line per name that stands for nothing (missing, empty folder,
+    pattern without matches, broken link, not a regular file, a named image whose header
+    claims too many pixels). `exclude`: files and folders never to read (a command's own
+    outputs). unique: drop repeats of a file (same real path) - a calibration must not
+    count a view twice, while detect reports each input it was given."""
+    items: list[Input] = []
+    problems: list[str] = []
+    for raw in inputs:
+        found, problem = _expand_one(str(raw))
+        items.extend(found)
+        if problem:
+            problems.append(problem)
+    if problems:
+        raise InputError("\n".join(problems))
+    skip = [Path(os.path.realpath(Path(e).expanduser())) for e in exclude]
+    seen: set[Path] = set()
+    kept = []
+    for item in items:
+        key = Path(os.path.realpath(item.target))  # (Path.resolve raises on a symlink loop)
+        if any(key == e or e in key.parents for e in skip) or (unique and key in seen):
+            continue
+        seen.add(key)
+        kept.append(item)
+    return kept
+
+
 def open_inputs(inputs: list[str], max_frames: int | None = None) -> FrameSource:
     """A FrameSource over `inputs`: paths of images or videos, folders (their
     images and videos, sorted by name; other files are ignored), glob
-    patterns, a camera index ("0") or a stream URL ("rtsp://...").
+    patterns (see :func:`expand_inputs`), a camera index ("0") or a stream URL ("rtsp://...").
     `max_frames` caps the frames read from each video/camera/stream."""
     if not inputs:
         raise InputError("no input: give image files, folders, globs, videos, a camera index or a stream URL")
-    items: list[_Item] = []
+    items: list[Input] = []
     for raw in inputs:
         s = str(raw)
         if s.isdigit() and not Path(s).exists():
-            items.append(_Item("device", s, True))
+            items.append(Input("device", s))
         elif "://" in s:
-            items.append(_Item("stream", s, True))
-        elif Path(s).is_dir():
-            # dangling or looping symbolic links are kept, so that they are listed as skipped
-            found = [p for p in sorted(Path(s).iterdir())
-                     if (p.is_file() or link_problem(p)) and not p.name.startswith(".") and _kind_of(p) != "unknown"]
-            if not found:
-                raise InputError(f"{s}: folder holds no images or videos")
-            items.extend(_Item(_kind_of(p), str(p), False) for p in found)
-        elif Path(s).is_file():
-            items.append(_Item(_kind_of(Path(s)), s, True))
-        elif _has_magic(s):
-            found = [Path(p) for p in sorted(_glob.glob(s, recursive=True)) if Path(p).is_file() or link_problem(p)]
-            if not found:
-                raise InputError(f"{s}: no files match this pattern")
-            items.extend(_Item(_kind_of(p) if _kind_of(p) != "unknown" else "image", str(p), False) for p in found)
-        elif Path(s).exists():
-            raise InputError(f"{s}: not a regular file")
-        elif os.path.lexists(s):
-            raise InputError(f"{s}: {link_problem(s) or 'cannot read'}")
+            items.append(Input("stream", s))
         else:
-            raise InputError(f"{s}: no such file or folder")
+            found = expand_inputs([s])
+            if Path(s).is_dir() and all(i.kind == "unknown" for i in found):
+                raise InputError(f"{s}: folder holds no images or videos")
+            items.extend(found)
     return FrameSource(items, max_frames=max_frames)

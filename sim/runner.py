@@ -52,7 +52,11 @@ class VehicleTruth:
 @dataclass(frozen=True)
 class SimFrame:
     """A rendered camera frame: image (h, w, 3) uint8 BGR, the sim time it
-    shows, and the vehicle's true pose then (p_ned_m (3,), R_ned_body (3, 3))."""
+    shows, and the vehicle's true pose then (p_ned_m (3,), R_ned_body (3, 3)).
+
+    Different by purpose from :class:`markercli.sources.Frame` (a file or device
+    frame) and :class:`markercli.fly.Frame` (what the runner sees): it carries the
+    simulator's ground truth, which the flight code must never read."""
 
     image: np.ndarray
     time_s: float

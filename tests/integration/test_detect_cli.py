@@ -104,7 +104,7 @@ def test_glob(capsys, tmp_path):
     code, out, err = run(capsys, "detect", str(tmp_path / "x*.jpg"), "--json", "--markers", MK_SINGLE)
     assert code == 0 and len(jsonl(out)) == 2
     code, out, err = run(capsys, "detect", str(tmp_path / "nothing*.png"))
-    assert code == 2 and "no files match" in err
+    assert code == 2 and "matches no files" in err
 
 
 @pytest.mark.parametrize("case", ["missing", "corrupt", "size", "dictionary", "markers_file"])

@@ -53,7 +53,7 @@ def test_video_frames_have_indices_and_times(tmp_path):
 
 @pytest.mark.parametrize("make,expect", [
     (lambda d: str(d / "missing.png"), "no such file"),
-    (lambda d: str(d / "nothing*.png"), "no files match"),
+    (lambda d: str(d / "nothing*.png"), "matches no files"),
     (lambda d: str((d / "empty").mkdir() or d / "empty"), "holds no images"),
     (lambda d: "99", "camera device"),
 ])
