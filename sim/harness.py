@@ -86,11 +86,13 @@ class EmbeddedVehicle(SimVehicle):
         self.speedup = speedup
         self.packet_loss = packet_loss
 
-    def attach(self, link) -> None:
-        """Build the simulator, sending MAVLink to `link` (a VehicleLink listening on LISTEN_CONNECTION)."""
+    def attach(self, link=None, *, port: int | None = None) -> None:
+        """Build the simulator, sending MAVLink to `link` (a VehicleLink listening on LISTEN_CONNECTION),
+        or to a UDP `port` on 127.0.0.1 (a router's vehicle side, for ground stations)."""
         from sim.runner import EmbeddedSim
 
-        self.sim = EmbeddedSim(self.world, self.vehicle, connection=f"udpout:127.0.0.1:{listening_port(link)}",
+        port = listening_port(link) if port is None else port
+        self.sim = EmbeddedSim(self.world, self.vehicle, connection=f"udpout:127.0.0.1:{port}",
                                speedup=self.speedup, packet_loss=self.packet_loss, camera=True)
 
     def start(self) -> None:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -31,6 +31,10 @@ def fly(
     land: Annotated[bool, typer.Option("--land", help="Land on the marker (LANDING_TARGET) instead of hovering at final_altitude_m.")] = False,
     packet_loss: Annotated[float, typer.Option("--packet-loss", min=0.0, max=0.9,
         help="Embedded simulator only: drop this fraction of MAVLink packets each way (testing).")] = 0.0,
+    gcs: Annotated[Optional[list[str]], typer.Option("--gcs", metavar="CONNECTION",
+        help="Also share the vehicle's MAVLink with a ground station (QGroundControl, Mission Planner, "
+             "MAVProxy): udpout:HOST:PORT sends to one listening there (QGroundControl: 14550), "
+             "udpin:HOST:PORT waits for one. Repeat for several. A mode change from it stops the mission.")] = None,
 ) -> None:
     """Search for the marker, confirm it, fly to it and align with it (thesis ch. 5).
 
@@ -40,6 +44,7 @@ def fly(
     """
     plan = _plan(project_of(ctx), sitl, mission, world, camera, markers, vehicle, camera_source, log_dir,
                  speedup, land, packet_loss)
+    plan.gcs = list(gcs or [])
     result = _fly_run(plan)
     _print_result(result)
     if not result.success:
@@ -70,6 +75,7 @@ class _FlyPlan:
     camera_path: Path | None
     given_camera: object  # a markercli Camera or None
     folder: Path
+    gcs: list = field(default_factory=list)  # ground-station endpoints the link is shared with (--gcs)
 
     @property
     def embedded(self) -> bool:
@@ -158,6 +164,7 @@ class _Flight:
 
     def __init__(self):
         self.frames = self.link = self.log = self.vehicle = self.render_camera = self.mission = None
+        self.router = None
 
     def now(self) -> float:
         """The vehicle's clock (0 before the link opens): video frames are stamped with it."""
@@ -175,6 +182,8 @@ class _Flight:
                 self.log.close()
         if self.vehicle is not None:
             self.vehicle.stop()
+        if self.router is not None:
+            self.router.close()
         if self.render_camera is not None:
             self.render_camera.close()
 
@@ -200,11 +209,19 @@ def _open_vehicle(plan: _FlyPlan, flight: _Flight, cam):
     from sim.harness import EmbeddedVehicle
 
     connection = EmbeddedVehicle.connection if plan.embedded else plan.sitl
+    if plan.gcs:  # the mission's link and the ground stations share the vehicle through a router
+        from markercli.mavlink_router import MavlinkRouter
+
+        flight.router = MavlinkRouter(connection, plan.gcs).start()
+        connection = flight.router.client_connection
     flight.link = VehicleLink(connection, tlog_path=flight.log.tlog_part, time_scale=plan.scale,
                               link_timeout_s=plan.mission.link_timeout_s, log=lambda s: None)
     if plan.embedded:
         flight.vehicle = EmbeddedVehicle(plan.world, plan.vehicle, speedup=plan.scale, packet_loss=plan.packet_loss)
-        flight.vehicle.attach(flight.link)
+        if flight.router is not None:
+            flight.vehicle.attach(port=flight.router.vehicle_port)
+        else:
+            flight.vehicle.attach(flight.link)
         flight.frames = flymod.CallbackFrames(flight.vehicle.latest_frame, cam)
         return flight.vehicle.truth()
     if plan.source == "sim":
