@@ -37,13 +37,28 @@ distractors:
     yaw_deg: 20.0
     color_rgb: [0.7, 0.3, 0.2]
 
-# Wind: mean speed, the direction it blows FROM (clockwise from north), gusts.
+# Wind where the vehicle flies (ArduPilot SITL's SIM_WIND_SPD / SIM_WIND_DIR) plus
+# gusts: the low-altitude Dryden model in first-order form (sim/wind.py), correlated
+# over L / airspeed (L about 30 m at 4 m height: a gust lasts ~6 s in 5 m/s of wind).
 wind:
-  speed_mps: 0.0
-  from_deg: 0.0
-  gust_mps: 0.0
+  speed_mps: 0.0            # mean wind speed
+  from_deg: 0.0             # the direction it blows FROM, clockwise from north
+  gust_mps: 0.0             # standard deviation of the horizontal gust (~ speed / 5 to / 3 near the ground)
+  gust_tau_s: null          # a fixed gust correlation time (s) instead of the Dryden L / airspeed
 
-gps_noise_m: 0.0            # standard deviation of the reported GPS position
+# The GNSS receiver, like a u-blox M8/M9 with open sky (sim/sensors.py): a bias that
+# drifts slowly (first-order Gauss-Markov, as in PX4's SITL GPS model) plus jitter on
+# each fix, at ArduPilot SITL's SIM_GPS1_HZ and SIM_GPS1_LAG_MS. GPS_RAW_INT reports
+# the raw fix; GLOBAL_POSITION_INT / LOCAL_POSITION_NED the EKF's estimate, which
+# follows the bias and smooths the jitter (and is not late), as ArduCopter's EKF3 does.
+# All zero = a perfect receiver. (Older files: gps_noise_m: S = drift_m S, 30 s, no lag.)
+gps:
+  drift_m: 0.5              # bias standard deviation per horizontal axis (m)
+  drift_tau_s: 60.0         # bias correlation time (s)
+  noise_m: 0.05             # white noise of one fix per axis (m)
+  rate_hz: 5.0              # fixes per second (SIM_GPS1_HZ)
+  lag_s: 0.1                # age of a fix when it is output (SIM_GPS1_LAG_MS)
+  h_acc_m: 0.8              # horizontal accuracy the receiver reports (GPS_RAW_INT h_acc)
 seed: 1                     # every random number of the simulator comes from this
 
 ground_texture: grass       # grass | checker | plain
@@ -55,4 +70,5 @@ camera_width: 640
 camera_height: 480
 camera_hfov_deg: 60.0
 camera_rate_hz: 10.0
+camera_latency_s: 0.07      # frames arrive this long after capture (time_s = capture time)
 camera_distortion: [0.0, 0.0, 0.0, 0.0, 0.0]   # k1 k2 p1 p2 k3 applied to frames

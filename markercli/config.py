@@ -585,9 +585,35 @@ class Distractor(Strict):
 
 
 class WindSpec(Strict):
+    """Mean wind (ArduPilot SITL's SIM_WIND_SPD / SIM_WIND_DIR) plus gusts (sim/wind.py).
+
+    speed_mps blowing FROM from_deg (clockwise from north); gust_mps: standard deviation of
+    the horizontal gust (Dryden-like, correlated over L / airspeed); gust_tau_s: a fixed
+    correlation time instead (None: Dryden).
+    """
+
     speed_mps: float = Field(0.0, ge=0, le=30)
     from_deg: float = 0.0
     gust_mps: float = Field(0.0, ge=0, le=30)
+    gust_tau_s: float | None = Field(None, gt=0, le=600)
+
+
+class GpsSpec(Strict):
+    """The simulated GNSS receiver (sim/sensors.py): a drifting bias plus jitter, fixes at
+    rate_hz that are lag_s old. Defaults: a perfect receiver; examples/world.yaml has a
+    u-blox M8/M9-like one.
+
+    drift_m: standard deviation of the bias per horizontal axis (first-order Gauss-Markov,
+    correlation time drift_tau_s); noise_m: white noise of one fix per axis; rate_hz
+    (SIM_GPS1_HZ); lag_s (SIM_GPS1_LAG_MS); h_acc_m: the accuracy the receiver reports.
+    """
+
+    drift_m: float = Field(0.0, ge=0, le=20)
+    drift_tau_s: float = Field(60.0, gt=0, le=3600)
+    noise_m: float = Field(0.0, ge=0, le=10)
+    rate_hz: float = Field(5.0, ge=1, le=50)
+    lag_s: float = Field(0.1, ge=0, le=1)
+    h_acc_m: float = Field(0.3, gt=0, le=100)
 
 
 class QuadSpec(Strict):
@@ -658,7 +684,10 @@ class WorldConfig(Strict):
     markers: list[WorldMarker] = []
     distractors: list[Distractor] = []
     wind: WindSpec = WindSpec()
-    gps_noise_m: float = Field(0.0, ge=0, le=20)
+    gps: GpsSpec = GpsSpec()
+    #: older world files: a bias of this standard deviation (30 s correlation), no jitter, no lag;
+    #: only when `gps` is not given
+    gps_noise_m: float | None = Field(None, ge=0, le=20)
     seed: int = Field(0, ge=0)
     ground_texture: Literal["grass", "checker", "plain"] = "grass"
     renderer: Literal["fast", "tiny"] = "fast"
@@ -666,10 +695,18 @@ class WorldConfig(Strict):
     camera_width: int = Field(640, gt=0, le=8192)   # rendered every frame: 8K is plenty
     camera_height: int = Field(480, gt=0, le=8192)
     camera_rate_hz: float = Field(10.0, gt=0, le=120)
+    #: frames are delivered this long after they were taken (their time_s is the capture time)
+    camera_latency_s: float = Field(0.0, ge=0, le=2)
     camera_distortion: list[float] = [0.0, 0.0, 0.0, 0.0, 0.0]
     sim: SimSpec = SimSpec()
 
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+    @model_validator(mode="after")
+    def _legacy_gps_noise(self) -> WorldConfig:
+        if self.gps_noise_m is not None and "gps" not in self.model_fields_set and self.gps_noise_m > 0:
+            object.__setattr__(self, "gps", GpsSpec(drift_m=self.gps_noise_m, drift_tau_s=30.0, lag_s=0.0))
+        return self
 
     @field_validator("camera_distortion")
     @classmethod

@@ -48,6 +48,7 @@ from sim.control import FlightController
 from sim.copter_params import CopterParams
 from sim.dynamics import QuadDynamics
 from sim.rc import RcInput, pilot_climb_rate_mps, throttle_control
+from sim.sensors import GpsReceiver
 from sim.yaw import YawControl
 
 SIMULATED_MODES = frozenset({CopterMode.STABILIZE, CopterMode.ALT_HOLD, CopterMode.AUTO, CopterMode.GUIDED,
@@ -141,9 +142,9 @@ class Autopilot(AutopilotSteps):
         self.home_alt_m = world.home.alt_m
         self.home_ned = np.zeros(3)     # home in the local frame (EKF origin = world home)
         self.yaw = YawControl(self.spec, math.radians(world.home.heading_deg))
-        # GPS error (first-order Gauss-Markov, horizontal), the EKF follows GPS
-        self.gps_err = np.zeros(3)
-        self._gps_tau_s = 30.0
+        # the GNSS receiver and the EKF's error (sim/sensors.py); the EKF follows GPS
+        g = world.gps
+        self.gps = GpsReceiver(rng, g.drift_m, g.drift_tau_s, g.noise_m, g.rate_hz, g.lag_s, g.h_acc_m)
         self.auto = AutoMission(self)
         self.rtl = ReturnToLaunch(self)
         self.guided = GuidedState()
@@ -197,8 +198,18 @@ class Autopilot(AutopilotSteps):
     # ------------------------------------------------------------------ estimates
     @property
     def est_p_ned(self) -> np.ndarray:
-        """The EKF's position (3,) local NED m: truth plus the GPS error."""
-        return self.dyn.state.p_ned_m + self.gps_err
+        """The EKF's position (3,) local NED m: truth plus its GPS-driven error."""
+        return self.dyn.state.p_ned_m + self.gps.ekf_error_ned
+
+    @property
+    def gps_err(self) -> np.ndarray:
+        """The EKF's position error (3,) NED m (estimate minus truth)."""
+        return self.gps.ekf_error_ned
+
+    def gps_raw_ned(self) -> np.ndarray:
+        """The receiver's newest fix (3,) local NED m (GPS_RAW_INT): lagged truth + bias + jitter."""
+        fix = self.gps.fix
+        return fix.p_ned_m if fix is not None else self.est_p_ned
 
     @property
     def est_v_ned(self) -> np.ndarray:

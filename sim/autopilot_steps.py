@@ -69,12 +69,7 @@ class AutopilotSteps:
         self._auto_disarm()
 
     def _update_gps(self, dt: float) -> None:
-        sigma = self.world.gps_noise_m
-        if sigma <= 0:
-            return
-        phi = math.exp(-dt / self._gps_tau_s)
-        w = sigma * math.sqrt(1 - phi * phi) * self.rng.standard_normal(2)
-        self.gps_err[:2] = phi * self.gps_err[:2] + w
+        self.gps.step(self.time_s, dt, self.dyn.state.p_ned_m)
 
     def _failsafes(self) -> None:
         if self.spec.fs_gcs_enable and self._last_gcs_hb is not None and not self.failsafe_gcs:

@@ -24,6 +24,7 @@ import pybullet as p
 
 from markercli import frames
 from markercli.config import QuadSpec
+from sim.wind import Wind  # noqa: F401  (re-exported: sim.dynamics.Wind)
 
 GRAVITY_MPS2 = 9.80665
 
@@ -40,31 +41,6 @@ class RigidState:
     v_ned_mps: np.ndarray
     R_ned_body: np.ndarray
     w_body_rps: np.ndarray
-
-
-class Wind:
-    """Mean wind plus gusts (first-order Gauss-Markov per axis, seeded).
-
-    speed_mps blowing FROM `from_deg` (clockwise from north); gust_mps is the
-    standard deviation of the gust velocity, correlated over `tau_s`.
-    """
-
-    def __init__(self, speed_mps: float, from_deg: float, gust_mps: float, rng: np.random.Generator,
-                 tau_s: float = 2.0):
-        a = math.radians(from_deg)
-        self.mean_ned = -speed_mps * np.array([math.cos(a), math.sin(a), 0.0])
-        self.gust_mps = gust_mps
-        self.tau_s = tau_s
-        self.rng = rng
-        self.gust_ned = np.zeros(3)
-
-    def step(self, dt: float) -> np.ndarray:
-        """Advance by dt seconds; the air velocity (3,) NED m/s."""
-        if self.gust_mps > 0:
-            phi = math.exp(-dt / self.tau_s)
-            sigma = self.gust_mps * math.sqrt(1.0 - phi * phi)
-            self.gust_ned = phi * self.gust_ned + sigma * self.rng.standard_normal(3) * np.array([1.0, 1.0, 0.3])
-        return self.mean_ned + self.gust_ned
 
 
 class QuadDynamics:
@@ -162,7 +138,8 @@ class QuadDynamics:
         ft = self.A @ self.motor_n
         s = self._state
         f_ned = s.R_ned_body @ np.array([0.0, 0.0, -ft[0]])
-        self.air_ned = self.wind.step(self.dt) if self.wind is not None else self.air_ned
+        if self.wind is not None:
+            self.air_ned = self.wind.step(self.dt, -s.p_ned_m[2], s.v_ned_mps)
         f_ned = f_ned - q.drag_n_per_mps * (s.v_ned_mps - self.air_ned)
         tau_ned = s.R_ned_body @ ft[1:4]
         com_enu = frames.enu_from_ned(s.p_ned_m)

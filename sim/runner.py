@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -29,8 +30,9 @@ import numpy as np
 from markercli.config import Camera, HomeSpec, VehicleConfig, WorldConfig
 from markercli.errors import InputError
 from sim.autopilot import Autopilot
-from sim.dynamics import QuadDynamics, Wind
+from sim.dynamics import QuadDynamics
 from sim.mavlink_endpoint import MavlinkEndpoint
+from sim.wind import Wind
 
 
 @dataclass(frozen=True)
@@ -52,7 +54,8 @@ class VehicleTruth:
 @dataclass(frozen=True)
 class SimFrame:
     """A rendered camera frame: image (h, w, 3) uint8 BGR, the sim time it
-    shows, and the vehicle's true pose then (p_ned_m (3,), R_ned_body (3, 3))."""
+    shows (the capture time; it is delivered world.camera_latency_s later), and the
+    vehicle's true pose then (p_ned_m (3,), R_ned_body (3, 3))."""
 
     image: np.ndarray
     time_s: float
@@ -83,13 +86,14 @@ class Simulation:
         self.vehicle = vehicle or VehicleConfig()
         seeds = np.random.SeedSequence(self.world.seed).spawn(3)
         w = self.world.wind
-        wind = Wind(w.speed_mps, w.from_deg, w.gust_mps, np.random.default_rng(seeds[0]))
+        wind = Wind(w.speed_mps, w.from_deg, w.gust_mps, np.random.default_rng(seeds[0]), w.gust_tau_s)
         self.dyn = QuadDynamics(self.world.sim.quad, self.world.sim.physics_hz,
                                 math.radians(self.world.home.heading_deg), wind)
         self.ap = Autopilot(self.world, self.dyn, np.random.default_rng(seeds[1]))
         self.endpoint: MavlinkEndpoint | None = None
         self.camera = None
         self._frame: SimFrame | None = None
+        self._in_flight: deque[SimFrame] = deque()   # taken, not yet delivered (camera latency)
         self._next_frame_t = 0.0
         self.frames_rendered = 0
         self.record_dir = Path(record_dir) if record_dir is not None else None
@@ -133,6 +137,8 @@ class Simulation:
                 self._truth = self._make_truth()
                 if self.camera is not None and self.time_s + 1e-9 >= self._next_frame_t:
                     self._render()
+                if self._in_flight and self._in_flight[0].time_s + self.world.camera_latency_s <= self.time_s + 1e-9:
+                    self._deliver()
 
     def run_for(self, seconds: float) -> None:
         """Advance `seconds` of sim time."""
@@ -152,6 +158,7 @@ class Simulation:
         return self._truth
 
     def latest_frame(self) -> SimFrame | None:
+        """The newest delivered frame (taken camera_latency_s or more ago), or None."""
         return self._frame
 
     def camera_model(self) -> Camera:
@@ -197,13 +204,20 @@ class Simulation:
         s = self.dyn.state
         t = self.time_s
         image = self.camera.render(s.p_ned_m.copy(), s.R_ned_body.copy())
-        self._frame = SimFrame(image, t, s.p_ned_m.copy(), s.R_ned_body.copy())
+        frame = SimFrame(image, t, s.p_ned_m.copy(), s.R_ned_body.copy())
+        self._in_flight.append(frame)
         self.frames_rendered += 1
         self._next_frame_t += 1.0 / self.world.camera_rate_hz
         if self._next_frame_t <= t:   # never queue a backlog of frames
             self._next_frame_t = t + 1.0 / self.world.camera_rate_hz
         if self._recorder is not None:
-            self._recorder.write(image, t, self._frame.p_ned_m, self._frame.R_ned_body)
+            self._recorder.write(image, t, frame.p_ned_m, frame.R_ned_body)
+
+    def _deliver(self) -> None:
+        """Hand out the frames whose latency has passed (the newest of them is latest_frame)."""
+        due = self.time_s + 1e-9 - self.world.camera_latency_s
+        while self._in_flight and self._in_flight[0].time_s <= due:
+            self._frame = self._in_flight.popleft()
 
     def _start_recording(self) -> None:
         if self.camera is None:

@@ -34,15 +34,19 @@ def _sys_status(mav, ap: Autopilot, s, tb: int) -> None:
 
 
 def _gps_raw_int(mav, ap: Autopilot, s, tb: int) -> None:
+    # the receiver's own fix, not the EKF's estimate (AP_GPS::send_mavlink_gps_raw): lagged, noisy
     fix = M.GPS_FIX_TYPE_3D_FIX if ap.booted else M.GPS_FIX_TYPE_NO_FIX
-    lat, lon, alt = ap.geodetic(ap.est_p_ned)
+    raw = ap.gps.fix
+    lat, lon, alt = ap.geodetic(ap.gps_raw_ned())
     v = s.v_ned_mps
     cog = proto.rad_to_cdeg(math.atan2(v[1], v[0])) if math.hypot(v[0], v[1]) > 0.2 else 0
     ok = ap.booted
-    mav.gps_raw_int_send(int(ap.time_s * 1e6), fix, proto.deg_to_e7(lat) if ok else 0,
+    t_us = int((raw.time_s if raw is not None else ap.time_s) * 1e6)
+    mav.gps_raw_int_send(t_us, fix, proto.deg_to_e7(lat) if ok else 0,
                          proto.deg_to_e7(lon) if ok else 0, proto.m_to_mm(alt) if ok else 0,
                          121 if ok else 9999, 200 if ok else 9999,
-                         proto.mps_to_cmps(math.hypot(v[0], v[1])), cog, 10 if ok else 0)
+                         proto.mps_to_cmps(math.hypot(v[0], v[1])), cog, 10 if ok else 0,
+                         h_acc=proto.m_to_mm(ap.gps.h_acc_m) if ok else 0)
 
 
 def _global_position_int(mav, ap: Autopilot, s, tb: int) -> None:
