@@ -97,7 +97,7 @@ def run_one(seed: int, speedup: float, folder: Path) -> dict:
         rc = main(["fly", "--world", str(wp), "--log-dir", str(log), "--speedup", str(speedup)])
     wall = time.monotonic() - t0
     row = {"seed": seed, "rc": rc, "wall_s": wall, "marker": w["markers"][0], "wind": w["wind"],
-           "gps_noise_m": w["gps_noise_m"]}
+           "gps_noise_m": w.get("gps_noise_m")}
     sp = log / "summary.json"
     if sp.exists():
         s = json.loads(sp.read_text())

@@ -1,0 +1,220 @@
+"""Approach accuracy of `markercli fly` under realistic conditions, beside today's bench, in one run.
+
+Every run is one full `markercli fly` (the real command, MAVLink over 127.0.0.1) in a seeded
+world; the marker's place and heading are those of bench/approach_accuracy.py for the same
+seed. Condition sets, all measured in this one run:
+
+- **today**: bench/approach_accuracy.py's worlds (wind 0-3 m/s, gusts a third of it, the
+  older GPS error `gps_noise_m` 0-1 m, no camera latency);
+- **realistic** (issue 13): a u-blox M8/M9-like receiver (bias 0.3-1.0 m, 60 s correlation,
+  jitter 0.03-0.10 m per fix, 5 Hz fixes 100 ms old; see examples/world.yaml), wind 0-5 m/s
+  from anywhere with Dryden-like gusts of a third of it, camera latency 50-100 ms;
+- **where the error comes from**: the first `--subset` realistic worlds again with one source
+  switched off (no GPS error / no wind / no camera latency) and with all three off (what is
+  left: control settling and the camera's pose noise).
+
+Per run: success, the true final horizontal and yaw errors (simulator truth), the offset the
+camera measured in the frames that showed convergence, the mission time, the wall time.
+
+Goals (issue 13, realistic set): 100 % success, horizontal error median <= 0.05 m and
+p95 <= 0.10 m, |yaw error| p95 <= 2 deg.
+
+    .venv/bin/python bench/approach_realistic.py [--runs 100] [--today-runs 30] [--subset 30] [--speedup 20]
+
+Writes bench/results/approach_realistic.json and .md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from rich.console import Console
+from rich.progress import Progress
+from rich.table import Table
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
+
+import approach_accuracy as today  # noqa: E402
+
+from markercli.fileio import atomic_write_text  # noqa: E402
+
+GOALS = {"success_rate": 1.0, "h_median_m": 0.05, "h_p95_m": 0.10, "yaw_p95_deg": 2.0}
+NO_GPS = {"drift_m": 0.0, "noise_m": 0.0}
+
+
+def realistic(seed: int) -> dict:
+    """The seeded realistic world: today's marker placement, u-blox GPS, wind 0-5 m/s, latency."""
+    w = today.scenario(seed)
+    w.pop("gps_noise_m", None)
+    rng = np.random.default_rng([seed, 13])
+    wind = float(np.round(rng.uniform(0.0, 5.0), 2))
+    w["wind"] = {"speed_mps": wind, "from_deg": float(np.round(rng.uniform(0, 360), 1)),
+                 "gust_mps": round(wind / 3.0, 2)}
+    w["gps"] = {"drift_m": float(np.round(rng.uniform(0.3, 1.0), 3)), "drift_tau_s": 60.0,
+                "noise_m": float(np.round(rng.uniform(0.03, 0.10), 3)), "rate_hz": 5.0, "lag_s": 0.1,
+                "h_acc_m": 0.8}
+    w["camera_latency_s"] = float(np.round(rng.uniform(0.05, 0.10), 3))
+    return w
+
+
+def variant(name: str):
+    """World builders of the condition sets: seed -> world dict."""
+    def build(seed: int) -> dict:
+        if name == "today":
+            return today.scenario(seed)
+        w = realistic(seed)
+        if name in ("no GPS error", "none of the three"):
+            w["gps"].update(NO_GPS)
+        if name in ("no wind", "none of the three"):
+            w["wind"] = {"speed_mps": 0.0, "from_deg": 0.0, "gust_mps": 0.0}
+        if name in ("no camera latency", "none of the three"):
+            w["camera_latency_s"] = 0.0
+        return w
+    return build
+
+
+def fly(build, seed: int, speedup: float, folder: Path) -> dict:
+    """One `markercli fly` in the world build(seed); the row of approach_accuracy.run_one plus
+    the camera's final measured offset."""
+    w = build(seed)
+    orig = today.scenario
+    today.scenario = lambda s: w       # run_one writes and flies scenario(seed)
+    try:
+        row = today.run_one(seed, speedup, folder)
+    finally:
+        today.scenario = orig
+    row["world"] = {k: w.get(k) for k in ("wind", "gps", "gps_noise_m", "camera_latency_s")}
+    sp = folder / f"flight_{seed}" / "summary.json"
+    if sp.exists():
+        s = json.loads(sp.read_text())
+        row["measured_offset_m"] = (s.get("final_offset") or {}).get("horizontal_m")
+    return row
+
+
+def stats(rows: list[dict]) -> dict:
+    ok = [r for r in rows if r.get("success")]
+    h = [r["horizontal_error_m"] for r in ok if r.get("horizontal_error_m") is not None]
+    y = [abs(r["yaw_error_deg"]) for r in ok if r.get("yaw_error_deg") is not None]
+    m = [r["measured_offset_m"] for r in ok if r.get("measured_offset_m") is not None]
+    mt = [r["mission_time_s"] for r in ok if r.get("mission_time_s") is not None]
+
+    def pct(xs, q):
+        return float(np.percentile(xs, q)) if xs else None
+
+    return {"runs": len(rows), "successes": len(ok), "success_rate": len(ok) / max(len(rows), 1),
+            "h_median_m": pct(h, 50), "h_p95_m": pct(h, 95), "h_max_m": max(h) if h else None,
+            "yaw_median_deg": pct(y, 50), "yaw_p95_deg": pct(y, 95), "yaw_max_deg": max(y) if y else None,
+            "measured_median_m": pct(m, 50), "measured_p95_m": pct(m, 95),
+            "mission_median_s": pct(mt, 50), "wall_total_s": sum(r["wall_s"] for r in rows),
+            "failures": [f"seed {r['seed']}: {r.get('reason', '')}" for r in rows if not r.get("success")]}
+
+
+def goals_met(s: dict) -> dict:
+    def le(k):
+        return s[k] is not None and s[k] <= GOALS[k]
+    return {"success_100": s["success_rate"] >= 1.0, "h_median_le_0.05": le("h_median_m"),
+            "h_p95_le_0.10": le("h_p95_m"), "yaw_p95_le_2": le("yaw_p95_deg")}
+
+
+def f(v, nd=3):
+    return "-" if v is None else f"{v:.{nd}f}"
+
+
+COLS = ("set", "runs", "success", "h median (m)", "h p95 (m)", "h max (m)", "|yaw| p95 (deg)",
+        "camera-measured median / p95 (m)", "mission median (s)")
+
+
+def row_cells(name: str, s: dict) -> list[str]:
+    return [name, str(s["runs"]), f"{s['successes']}/{s['runs']}", f(s["h_median_m"]), f(s["h_p95_m"]),
+            f(s["h_max_m"]), f(s["yaw_p95_deg"], 2), f"{f(s['measured_median_m'])} / {f(s['measured_p95_m'])}",
+            f(s["mission_median_s"], 1)]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=100, help="realistic missions")
+    ap.add_argument("--today-runs", type=int, default=30, help="missions in today's conditions")
+    ap.add_argument("--subset", type=int, default=30, help="realistic worlds re-flown per switched-off source")
+    ap.add_argument("--speedup", type=float, default=20.0)
+    ap.add_argument("--seed", type=int, default=0, help="first seed")
+    ap.add_argument("--keep", type=Path, default=None, help="keep the flights' logs in this folder")
+    args = ap.parse_args(argv)
+    con = Console(width=150)
+    plan = [("today", args.today_runs), ("realistic", args.runs)]
+    plan += [(n, min(args.subset, args.runs)) for n in ("no GPS error", "no wind", "no camera latency",
+                                                        "none of the three")]
+    load0 = os.getloadavg()[0]
+    results: dict[str, list[dict]] = {}
+    with tempfile.TemporaryDirectory() as tmp, Progress(console=con) as prog:
+        task = prog.add_task("flights", total=sum(n for _, n in plan))
+        for name, n in plan:
+            build = variant(name)
+            rows = results[name] = []
+            folder = (args.keep or Path(tmp)) / name.replace(" ", "_")
+            folder.mkdir(parents=True, exist_ok=True)
+            for k in range(n):
+                r = fly(build, args.seed + k, args.speedup, folder)
+                rows.append(r)
+                prog.console.print(f"{name:<18} seed {r['seed']:3d}: {'ok ' if r.get('success') else 'FAIL'} "
+                                   f"h {r.get('horizontal_error_m') or float('nan'):.3f} m "
+                                   f"yaw {r.get('yaw_error_deg') or float('nan'):+.2f} deg wall {r['wall_s']:.1f} s "
+                                   f"{'' if r.get('success') else r.get('reason', '')}")
+                prog.advance(task)
+    summary = {name: stats(rows) for name, rows in results.items()}
+    table = Table(title="markercli fly approach: today's bench beside realistic conditions (one run)")
+    for c in COLS:
+        table.add_column(c, justify="left" if c == "set" else "right")
+    for name, s in summary.items():
+        table.add_row(*row_cells(name, s))
+    con.print(table)
+    met = goals_met(summary["realistic"])
+    con.print(f"goals (realistic): {met}")
+    meta = {"python": platform.python_version(), "cpus": os.cpu_count(), "speedup": args.speedup,
+            "loadavg_1m_before_after": [round(load0, 2), round(os.getloadavg()[0], 2)],
+            "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime())}
+    out = ROOT / "bench" / "results"
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / "approach_realistic.json", json.dumps(
+        {"meta": meta, "goals": GOALS, "goals_met": met, "summary": summary, "per_run": results},
+        indent=2, default=float) + "\n")
+    atomic_write_text(out / "approach_realistic.md", markdown(summary, met, meta))
+    con.print(f"wrote {out / 'approach_realistic.json'} and .md")
+    return 0
+
+
+def markdown(summary: dict, met: dict, meta: dict) -> str:
+    md = ["# approach_realistic (`bench/approach_realistic.py`)", "",
+          "`markercli fly` in the embedded simulator, every set measured in the same run "
+          f"({meta['date_utc']} UTC, speed-up x{meta['speedup']:g}, {meta['cpus']} shared CPUs, load "
+          f"{meta['loadavg_1m_before_after'][0]:g} -> {meta['loadavg_1m_before_after'][1]:g}). "
+          "**today**: bench/approach_accuracy.py's worlds (wind 0-3 m/s, older GPS error 0-1 m, no latency). "
+          "**realistic**: u-blox M8/M9-like GPS (bias 0.3-1.0 m over 60 s, jitter 0.03-0.10 m, 5 Hz, 100 ms lag), "
+          "wind 0-5 m/s with Dryden-like gusts, camera latency 50-100 ms. The last four rows re-fly the first "
+          "realistic worlds with one error source (or all three) switched off.", "",
+          "| " + " | ".join(COLS) + " |", "|" + "---|" * len(COLS)]
+    for name, s in summary.items():
+        md.append("| " + " | ".join(row_cells(name, s)) + " |")
+    md += ["", f"Goals (realistic set): 100 % success {'met' if met['success_100'] else 'NOT met'}; "
+           f"median <= 0.05 m {'met' if met['h_median_le_0.05'] else 'NOT met'}; "
+           f"p95 <= 0.10 m {'met' if met['h_p95_le_0.10'] else 'NOT met'}; "
+           f"|yaw| p95 <= 2 deg {'met' if met['yaw_p95_le_2'] else 'NOT met'}.", "",
+           "\"camera-measured\" is the horizontal offset the camera saw in the frames that ended the approach "
+           "(what fly knows); the true error is taken from the simulator when fly finishes.", ""]
+    for name, s in summary.items():
+        if s["failures"]:
+            md += [f"Failed runs ({name}):", ""] + [f"- {x}" for x in s["failures"]] + [""]
+    return "\n".join(md)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
