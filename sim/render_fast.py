@@ -154,11 +154,15 @@ def render(planes: list[TexturedPlane], camera: Camera, T_world_cam: NDArray, ba
     """
     H, W = camera.height, camera.width
     image = np.empty((H, W, 3), np.uint8)
-    image[:] = np.asarray(background_bgr, dtype=np.uint8)
-    zbuf = np.full((H, W), np.inf, np.float32)
+    # inverse depth (1 / z along the optical axis) of the nearest bounded plane drawn; 0 = nothing.
+    # Allocated on first use: a frame of ground alone never needs it.
+    zinv: np.ndarray | None = None
     rx, ry = pixel_rays(camera)
     T_cam_world = T_inverse(T_world_cam)
+    undistorted = not np.any(np.asarray(camera.dist) != 0)
+    Kinv = np.linalg.inv(camera.K) if undistorted else None
     first_full = True
+    painted = False      # image holds something (the background is filled only when needed)
     # infinite (tiled) planes first: they are the ground, behind everything else
     for plane in sorted(planes, key=lambda pl: pl.tile_m is None):
         T_cam_plane = T_cam_world @ plane.T_world_plane
@@ -190,10 +194,10 @@ def render(planes: list[TexturedPlane], camera: Camera, T_world_cam: NDArray, ba
             [0.0, -th / plane.size_m[1], 0.5 * th - 0.5],
             [0.0, 0.0, 1.0],
         ])
-        if first_full and plane.tile_m is not None and not np.any(np.asarray(camera.dist) != 0):
+        if first_full and plane.tile_m is not None and undistorted:
             # distortion-free ground: one homography from pixels to texels. Nothing
-            # lies below the ground, so it needs no depth test (zbuf stays inf).
-            Ht_pix = A @ H_plane_ray @ np.linalg.inv(camera.K)
+            # lies below the ground, so it needs no depth test (no inverse depth written).
+            Ht_pix = A @ H_plane_ray @ Kinv
             q = Ht_pix @ np.array([[0, W - 1, 0, W - 1], [0, 0, H - 1, H - 1], [1, 1, 1, 1]])
             if np.all(q[2] > 1e-12):
                 # all image corners see the ground: the frame's texels lie in their hull
@@ -208,7 +212,17 @@ def render(planes: list[TexturedPlane], camera: Camera, T_world_cam: NDArray, ba
                     cv2.warpPerspective(big, shift @ Ht_pix, (W, H), dst=image,
                                         flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
                 first_full = False
+                painted = True
                 continue
+        if not painted:
+            image[:] = np.asarray(background_bgr, dtype=np.uint8)
+            painted = True
+        if zinv is None:
+            zinv = np.zeros((H, W), np.float32)
+        if undistorted and plane.tile_m is None and _in_front(plane, T_cam_plane):
+            _warp_bounded(image, zinv, tex, A @ H_plane_ray @ Kinv, box)
+            first_full = False
+            continue
         Ht = (A @ H_plane_ray).astype(np.float32)
         x = rx[y0:y1, x0:x1]
         y = ry[y0:y1, x0:x1]
@@ -237,19 +251,70 @@ def render(planes: list[TexturedPlane], camera: Camera, T_world_cam: NDArray, ba
         else:
             mask = front & (mx >= -0.5) & (mx <= tw - 0.5) & (my >= -0.5) & (my <= th - 0.5)
             sampled = cv2.remap(tex, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        zb = zbuf[y0:y1, x0:x1]
+        zb = zinv[y0:y1, x0:x1]
+        w_front = np.where(front, w, 0.0).astype(np.float32)   # inverse depth, 0 behind the camera
         if first_full and (x0, y0, x1, y1) == (0, 0, W, H) and front.all():
             # the first plane that fills the frame: nothing to test against
             image[:] = sampled
             if plane.tile_m is None:
-                zbuf[:] = depth
+                zinv[:] = w_front
             first_full = False
             continue
         first_full = False
-        mask &= depth < zb
+        mask &= w_front > zb
         np.copyto(image[y0:y1, x0:x1], sampled, where=mask[:, :, None])
-        np.copyto(zb, depth, where=mask)
+        np.copyto(zb, w_front, where=mask)
+    if not painted:
+        image[:] = np.asarray(background_bgr, dtype=np.uint8)
     return image
+
+
+def _in_front(plane: TexturedPlane, T_cam_plane: np.ndarray, near_m: float = 1e-3) -> bool:
+    """True if every corner of a bounded plane is in front of the camera (z > near_m):
+    then no pixel's ray meets it behind the camera."""
+    w2, h2 = plane.size_m[0] / 2.0, plane.size_m[1] / 2.0
+    R, o = T_cam_plane[:3, :3], T_cam_plane[:3, 3]
+    for sx, sy in ((-1, -1), (1, -1), (1, 1), (-1, 1)):
+        if o[2] + sx * w2 * R[2, 0] + sy * h2 * R[2, 1] <= near_m:
+            return False
+    return True
+
+
+def _warp_bounded(image: np.ndarray, zinv: np.ndarray, tex: np.ndarray, Ht_pix: np.ndarray,
+                  box: tuple[int, int, int, int]) -> None:
+    """Draw a bounded plane wholly in front of an undistorted camera: pixel -> texel is the
+    homography Ht_pix (3, 3), so OpenCV's warpPerspective samples it (the same bilinear
+    texels as the remap path); the texture's extent is a nearest-texel warp of ones
+    (inside iff the texel coordinate is within [-0.5, size - 0.5)); the inverse depth is
+    the homography's third row, affine in the pixel coordinates."""
+    x0, y0, x1, y1 = box
+    bw, bh = x1 - x0, y1 - y0
+    Hb = Ht_pix @ np.array([[1.0, 0.0, x0], [0.0, 1.0, y0], [0.0, 0.0, 1.0]])
+    flags = cv2.WARP_INVERSE_MAP
+    sampled = cv2.warpPerspective(tex, Hb, (bw, bh), flags=cv2.INTER_LINEAR | flags, borderMode=cv2.BORDER_REPLICATE)
+    ones = _ones_like(tex)
+    inside = cv2.warpPerspective(ones, Hb, (bw, bh), flags=cv2.INTER_NEAREST | flags,
+                                 borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    # the ray (x, y, 1) meets the plane at depth 1 / w; A's third row is (0, 0, 1): w = Hb[2] @ (u, v, 1)
+    w = (Hb[2, 0] * np.arange(bw, dtype=np.float32))[None, :] + \
+        (Hb[2, 1] * np.arange(bh, dtype=np.float32) + Hb[2, 2])[:, None]
+    zb = zinv[y0:y1, x0:x1]
+    mask = (inside > 0) & (w > zb)
+    np.copyto(image[y0:y1, x0:x1], sampled, where=mask[:, :, None])
+    np.copyto(zb, w.astype(np.float32, copy=False), where=mask)
+
+
+_ONES: dict[tuple, np.ndarray] = {}
+
+
+def _ones_like(tex: np.ndarray) -> np.ndarray:
+    key = tex.shape[:2]
+    ones = _ONES.get(key)
+    if ones is None:
+        if len(_ONES) > 64:
+            _ONES.clear()
+        ones = _ONES[key] = np.ones(key, np.uint8)
+    return ones
 
 
 def marker_texture(dictionary_name: str, marker_id: int, pixels_per_module: int = 16,
