@@ -248,7 +248,23 @@ def R_enu_flu_from_R_ned_frd(R_ned_frd: ArrayLike) -> Mat3:
 
 def R_ned_frd_from_R_enu_flu(R_enu_flu: ArrayLike) -> Mat3:
     """Inverse of :func:`R_enu_flu_from_R_ned_frd`."""
-    return R_ned_enu @ np.asarray(R_enu_flu, dtype=float) @ R_flu_frd
+    # = R_ned_enu @ R @ R_flu_frd: rows 0 and 1 swapped, signs (every physics step: no matmul)
+    return np.asarray(R_enu_flu, dtype=float)[_SWAP_XY] * _SIGNS_NED_FRD
+
+
+#: R_ned_enu @ R @ R_flu_frd is a row permutation and these signs
+_SWAP_XY = [1, 0, 2]
+_SIGNS_NED_FRD = np.outer([1.0, 1.0, -1.0], [1.0, -1.0, -1.0])
+
+
+def enu_list_from_ned(v_ned: ArrayLike) -> list[float]:
+    """One vector (3,) from NED into ENU as a Python list (what PyBullet's calls take)."""
+    return [float(v_ned[1]), float(v_ned[0]), -float(v_ned[2])]
+
+
+def ned_from_enu_tuple(v_enu) -> NDArray[np.float64]:
+    """One vector (a 3-tuple, as PyBullet returns) from ENU into NED."""
+    return np.array((v_enu[1], v_enu[0], -v_enu[2]))
 
 
 #: Maps OpenGL camera vectors (x right, y up, z backward: the camera looks

@@ -31,7 +31,7 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def _clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
-    n = float(np.linalg.norm(v))
+    n = math.sqrt(float(v @ v))
     return v * (limit / n) if n > limit > 0 else v
 
 
@@ -249,8 +249,9 @@ class AttitudeController:
         E = R_ned_body.T @ R_des
         err = 0.5 * np.array([E[2, 1] - E[1, 2], E[0, 2] - E[2, 0], E[1, 0] - E[0, 1]])
         # P on the error plus the heading-rate feed-forward (seen in the body), rate limited
-        w_des = self.kp_ang * err + R_ned_body.T @ np.array([0.0, 0.0, yaw_rate_ff])
-        w_des = np.clip(w_des, -self.max_rate, self.max_rate)
+        # R^T (0, 0, r) is r times R's last row
+        w_des = self.kp_ang * err + yaw_rate_ff * R_ned_body[2]
+        w_des = np.minimum(np.maximum(w_des, -self.max_rate), self.max_rate)
         Jw = self.J * w_body
         return self.J * (self.kp_rate * (w_des - w_body)) + _cross(w_body, Jw)
 

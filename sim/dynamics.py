@@ -87,6 +87,7 @@ class QuadDynamics:
         ])
         self.A_inv = np.linalg.inv(self.A)
         self.motor_n = np.zeros(4)
+        self._alpha = self.dt / (quad.motor_time_constant_s + self.dt)   # first-order motor lag per step
         self.air_ned = np.zeros(3)
         self.time_s = 0.0
         self._state = self._read()
@@ -98,9 +99,8 @@ class QuadDynamics:
         # PyBullet's own (fast) quaternion -> matrix of its FLU-in-ENU body
         R_enu_flu = np.array(p.getMatrixFromQuaternion(q_xyzw, physicsClientId=self.client)).reshape(3, 3)
         R_ned_body = frames.R_ned_frd_from_R_enu_flu(R_enu_flu)
-        p_ned = frames.ned_from_enu(pos)
-        w_body = R_ned_body.T @ frames.ned_from_enu(ang)
-        return RigidState(p_ned, frames.ned_from_enu(lin), R_ned_body, w_body)
+        w_body = frames.ned_from_enu_tuple(ang) @ R_ned_body
+        return RigidState(frames.ned_from_enu_tuple(pos), frames.ned_from_enu_tuple(lin), R_ned_body, w_body)
 
     @property
     def state(self) -> RigidState:
@@ -127,26 +127,24 @@ class QuadDynamics:
                 elif yaw[i] < -1e-12:
                     scale = min(scale, max(0.0, -base[i] / yaw[i]))
             m = base + scale * yaw
-        return np.clip(m, 0.0, tmax)
+        return np.minimum(np.maximum(m, 0.0), tmax)
 
     def step(self, motor_cmd_n: np.ndarray) -> RigidState:
         """One physics step with motor thrust commands (4,) N; returns the new state."""
         q = self.quad
-        cmd = np.clip(np.asarray(motor_cmd_n, dtype=float), 0.0, q.max_thrust_per_motor_n)
-        alpha = self.dt / (q.motor_time_constant_s + self.dt)
-        self.motor_n += alpha * (cmd - self.motor_n)
+        cmd = np.minimum(np.maximum(motor_cmd_n, 0.0), q.max_thrust_per_motor_n)
+        self.motor_n += self._alpha * (cmd - self.motor_n)
         ft = self.A @ self.motor_n
         s = self._state
-        f_ned = s.R_ned_body @ np.array([0.0, 0.0, -ft[0]])
+        f_ned = s.R_ned_body[:, 2] * -ft[0]     # thrust along body -z
         if self.wind is not None:
             self.air_ned = self.wind.step(self.dt, -s.p_ned_m[2], s.v_ned_mps)
         f_ned = f_ned - q.drag_n_per_mps * (s.v_ned_mps - self.air_ned)
         tau_ned = s.R_ned_body @ ft[1:4]
-        com_enu = frames.enu_from_ned(s.p_ned_m)
         cid = self.client
-        p.applyExternalForce(self.body, -1, frames.enu_from_ned(f_ned).tolist(), com_enu.tolist(),
+        p.applyExternalForce(self.body, -1, frames.enu_list_from_ned(f_ned), frames.enu_list_from_ned(s.p_ned_m),
                              p.WORLD_FRAME, physicsClientId=cid)
-        p.applyExternalTorque(self.body, -1, frames.enu_from_ned(tau_ned).tolist(), p.WORLD_FRAME,
+        p.applyExternalTorque(self.body, -1, frames.enu_list_from_ned(tau_ned), p.WORLD_FRAME,
                               physicsClientId=cid)
         p.stepSimulation(physicsClientId=cid)
         self.time_s += self.dt
