@@ -11,12 +11,18 @@ until disarmed. Rows:
 - fast camera + markercli.detect on every frame (what `fly` adds in-process);
 - fast camera + the MAVLink endpoint sending to a UDP port nobody reads.
 
+- the same fast-camera mission with detect and MAVLink out under cProfile, its time grouped
+  by job (physics + flight control, render, MAVLink, detect: bench/sim_profile.py);
+- "today": the physics-alone and fast-camera rows flown by another revision's code
+  (``--baseline``, main by default: ``git archive`` of it into a temporary folder, run
+  in a subprocess with its own examples/world.yaml), in the same run.
+
 Real-time factor = simulated seconds / wall seconds for the whole mission.
 Per-frame render times come from the mission's own frames (640 x 480,
 marker in view or not). The machine is shared (2 cores, other jobs running):
 figures are noisy; run it alone for clean numbers.
 
-    /work/venv/bin/python bench/sim_speed.py [--quick] [--renderers fast,tiny]
+    .venv/bin/python bench/sim_speed.py [--quick] [--renderers fast,tiny] [--baseline main|none]
 
 Writes bench/results/sim_speed.json and .md.
 """
@@ -25,9 +31,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -139,6 +148,51 @@ def fly_mission(world: WorldConfig, camera: bool, detect: bool = False, mavlink:
         sim.close()
 
 
+_BASELINE_SCRIPT = """
+import json, sys
+root = sys.argv[1]
+sys.path[:0] = [root, root + "/bench"]
+import markercli, sim_speed
+from markercli.config import load_world
+assert markercli.__file__.startswith(root), markercli.__file__
+w = load_world(root + "/examples/world.yaml")
+if sys.argv[2] == "quick":
+    w = w.model_copy(update={"sim": w.sim.model_copy(update={"boot_s": 2.0, "ekf_ready_s": 5.0})})
+print("RESULT " + json.dumps(sim_speed.fly_mission(w, camera=sys.argv[3] == "camera")))
+"""
+
+
+def baseline_rows(rev: str, quick: bool) -> list[dict]:
+    """The physics-alone and fast-camera rows flown by revision `rev`'s own code (subprocess)."""
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        arch = subprocess.run(["git", "-C", str(ROOT), "archive", rev, "markercli", "sim", "bench", "examples"],
+                              capture_output=True, check=False)
+        if arch.returncode != 0:
+            return [{"row": f"today ({rev})", "note": f"skipped: git archive {rev} failed"}]
+        subprocess.run(["tar", "-x", "-C", tmp], input=arch.stdout, check=True)
+        sha = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", rev], capture_output=True,
+                             text=True).stdout.strip()
+        for label, cam in (("physics alone", "none"), ("physics + fast camera 10 Hz", "camera")):
+            p = subprocess.run([sys.executable, "-c", _BASELINE_SCRIPT, tmp, "quick" if quick else "full", cam],
+                               capture_output=True, text=True, cwd=tmp, env={**os.environ, "PYTHONPATH": tmp})
+            line = next((x for x in p.stdout.splitlines() if x.startswith("RESULT ")), None)
+            res = json.loads(line[7:]) if line else {"note": f"failed: {p.stderr.strip()[-200:]}"}
+            res.setdefault("note", "")
+            rows.append({"row": f"today ({rev} {sha}): {label}", "renderer": "fast" if cam == "camera" else None,
+                         **res})
+    return rows
+
+
+def profile_rows(world: WorldConfig) -> dict:
+    """One fast-camera mission with detect and MAVLink out under cProfile, grouped by job."""
+    from sim_profile import profile_call
+
+    res, groups, total, top = profile_call(fly_mission, world.model_copy(update={"renderer": "fast"}), camera=True,
+                                           detect=True, mavlink="udpout:127.0.0.1:14999")
+    return {"groups_s": groups, "total_s": total, "top": top, "sim_s": res["sim_s"]}
+
+
 def _roll_pitch(R) -> tuple[float, float]:
     from markercli import frames
 
@@ -159,13 +213,13 @@ def main() -> int:
     ap.add_argument("--renderers", default="fast,tiny", help="comma list of renderers to fly with the camera")
     ap.add_argument("--quick", action="store_true", help="shorter boot (5 s) for a quick look")
     ap.add_argument("--world", default=str(ROOT / "examples" / "world.yaml"))
+    ap.add_argument("--baseline", default="main", help="git revision flown as 'today' in the same run (none: skip)")
     args = ap.parse_args()
     world = load_world(args.world)
     if args.quick:
         world = world.model_copy(update={"sim": world.sim.model_copy(update={"boot_s": 2.0, "ekf_ready_s": 5.0})})
     renderers = [r for r in args.renderers.split(",") if r]
 
-    import os
 
     load_before = os.getloadavg()
     rows: list[dict] = []
@@ -188,6 +242,13 @@ def main() -> int:
                 res = {"note": f"failed: {type(exc).__name__}: {exc}"}
             rows.append({"row": label, "renderer": renderer, **res})
 
+    if args.baseline != "none":
+        console.print(f"flying the baseline ({args.baseline}) in a subprocess ...")
+        rows[1:1] = baseline_rows(args.baseline, args.quick)
+    console.print("profiling a fast-camera mission with detect and MAVLink out ...")
+    sys.path.insert(0, str(ROOT / "bench"))
+    prof = profile_rows(world)
+
     table = Table(title="Simulator speed (whole thesis mission, lockstep, headless)")
     for col in ("row", "sim s", "wall s", "RTF", "CPU s", "RTF (CPU)", "frames", "render ms mean", "p95",
                 "detect ms", "note"):
@@ -203,6 +264,12 @@ def main() -> int:
                       f(r.get("cpu_s"), ".1f"), f(r.get("rtf_cpu"), ".1f"), f(r.get("frames"), "d"), f(rm.get("mean"), ".2f"), f(rm.get("p95"), ".2f"),
                       f(dm.get("mean"), ".2f"), r.get("note", ""))
     console.print(table)
+    ptable = Table(title="Where the time goes (cProfile, fast camera + detect + MAVLink out, own time by job)")
+    for col in ("job", "s", "share"):
+        ptable.add_column(col, justify="left" if col == "job" else "right")
+    for name, sec in sorted(prof["groups_s"].items(), key=lambda x: -x[1]):
+        ptable.add_row(name, f"{sec:.2f}", f"{100 * sec / prof['total_s']:.0f} %")
+    console.print(ptable)
 
     import cv2
     import pybullet
@@ -216,8 +283,9 @@ def main() -> int:
     RESULTS.mkdir(parents=True, exist_ok=True)
     from markercli.fileio import atomic_write_text
 
-    atomic_write_text(RESULTS / "sim_speed.json", json.dumps({"meta": meta, "rows": rows}, indent=2))
+    atomic_write_text(RESULTS / "sim_speed.json", json.dumps({"meta": meta, "rows": rows, "profile": prof}, indent=2))
     fast = next((r for r in rows if r["row"] == "physics + fast camera 10 Hz" and r.get("rtf")), None)
+    base = next((r for r in rows if r["row"].startswith("today") and "fast camera" in r["row"] and r.get("rtf")), None)
     lines = [
         "# Simulator speed (`bench/sim_speed.py`)", "",
         f"Whole thesis mission in lockstep (sim.runner.Simulation), headless: boot until the EKF uses GPS "
@@ -238,14 +306,20 @@ def main() -> int:
                      f"{f(r.get('frames'), 'd')} | {f(rm.get('mean'), '.2f')} | "
                      f"{f(rm.get('p95'), '.2f')} | {f(dm.get('mean'), '.2f')} | {r.get('note', '')} |")
     if fast is not None:
-        def verdict(x: float) -> str:
-            return "met" if x >= 10 else "NOT met"
-
-        lines += ["", f"Target (issue 5): with the fast renderer a whole mission at >= 10x real time: "
-                      f"{fast['rtf']:.1f}x wall ({verdict(fast['rtf'])}), {fast['rtf_cpu']:.1f}x on this process's "
-                      f"CPU time ({verdict(fast['rtf_cpu'])}); the gap is the other jobs sharing the 2 cores. "
-                      f"Fast renderer a few ms per frame: {fast['render_ms']['mean']:.2f} ms mean, "
-                      f"{fast['render_ms']['median']:.2f} ms median (wall)."]
+        was = f" (today: {base['rtf_cpu']:.1f}x, same run)" if base is not None else ""
+        lines += ["", f"Goal (issue 13): the whole mission with the fast camera at >= 20x real time per CPU second: "
+                      f"{fast['rtf_cpu']:.1f}x{was}: {'met' if fast['rtf_cpu'] >= 20 else 'NOT met'}; "
+                      f"{fast['rtf']:.1f}x wall (the other jobs share the 2 cores). "
+                      f"Fast renderer: {fast['render_ms']['mean']:.2f} ms mean, "
+                      f"{fast['render_ms']['median']:.2f} ms median per frame (wall)."]
+    lines += ["", "Where the time goes: one fast-camera mission with detect and MAVLink out under cProfile "
+              f"({prof['total_s']:.1f} profiled s for {prof['sim_s']:.0f} sim s; the profiler inflates Python-heavy "
+              "code such as the physics step against C code such as OpenCV). Own time of each function, grouped by the "
+              "file it is in; numpy / OpenCV / PyBullet built-ins and markercli.frames helpers are charged to their "
+              "callers (bench/sim_profile.py).", "", "| job | s | share |", "|---|---:|---:|"]
+    for name, sec in sorted(prof["groups_s"].items(), key=lambda x: -x[1]):
+        lines.append(f"| {name} | {sec:.2f} | {100 * sec / prof['total_s']:.0f} % |")
+    lines += ["", "Top functions (own time, s): " + "; ".join(f"{n} {t:.2f}" for n, t in prof["top"][:8]) + "."]
     atomic_write_text(RESULTS / "sim_speed.md", "\n".join(lines) + "\n")
     console.print(f"wrote {RESULTS / 'sim_speed.json'} and {RESULTS / 'sim_speed.md'}")
     return 0

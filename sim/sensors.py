@@ -111,7 +111,7 @@ class GpsReceiver:
             self.bias_ned[:2] = self._phi * self.bias_ned[:2] + self._sig * self.rng.standard_normal(2)
         if self.lag_s > 0:
             self._hist.append((time_s, p_true_ned.copy()))
-        if time_s + 1e-9 < self._next_fix_s:
+        if time_s + 1e-6 < self._next_fix_s:
             return
         self._next_fix_s += self.period_s
         if self._next_fix_s <= time_s:

@@ -13,7 +13,7 @@ MIL-HDBK-1797 in its first-order (Gauss-Markov) form, per axis of the wind frame
 
 - length scales (h = height above ground in feet, at least 10 ft):
   L_w = h, L_u = L_v = h / (0.177 + 0.000823 h)^1.2;
-- correlation times tau = L / V with V the vehicle's airspeed (at least 1 m/s);
+- correlation times tau = L / V with V the vehicle's speed through the mean wind (at least 1 m/s);
 - intensities: sigma_u = sigma_v = ``gust_mps``; sigma_w = sigma_u (0.177 + 0.000823 h)^0.4
   (the model's sigma_w / sigma_u; e.g. about half at 4 m).
 
@@ -71,8 +71,9 @@ class Wind:
             if v_ned_mps is None:
                 airspeed = self.speed_mps
             else:
-                airspeed = math.sqrt((v_ned_mps[0] - self.air_ned[0]) ** 2 + (v_ned_mps[1] - self.air_ned[1]) ** 2
-                                     + (v_ned_mps[2] - self.air_ned[2]) ** 2)
+                # against the MEAN wind: a tau that followed the gust itself would bias it
+                m = self.mean_ned
+                airspeed = math.sqrt((v_ned_mps[0] - m[0]) ** 2 + (v_ned_mps[1] - m[1]) ** 2 + v_ned_mps[2] ** 2)
             V = max(airspeed, 1.0)
             tau_uv, tau_w = L_uv / V, L_w / V
         g = self.gust_uvw

@@ -92,3 +92,25 @@ def test_nearer_plane_hides_farther_one():
     for order in ([far, near], [near, far]):
         img = render(order, cam, np.eye(4), background_bgr=(128, 128, 128))
         assert img[120, 160, 0] == 0 and img[10, 10, 0] == 255
+
+
+def test_undistorted_fast_path_draws_the_pixels_of_the_general_path():
+    """Bounded planes of a distortion-free camera go through one warpPerspective per plane;
+    a camera with a negligible distortion takes the per-pixel ray path: same image."""
+    from markercli.config import WorldConfig
+    from sim.camera import SimCamera
+
+    world = WorldConfig(markers=[{"id": 7, "north_m": 0.5, "east_m": -0.3, "yaw_deg": 30.0, "on_box_m": 0.2}],
+                        distractors=[{"north_m": -1.0, "east_m": 1.5, "size_m": [1.0, 0.6, 0.8], "yaw_deg": 10.0}])
+    sharp = SimCamera(world)
+    general = SimCamera(world.model_copy(update={"camera_distortion": [1e-12, 0.0, 0.0, 0.0, 0.0]}))
+    rng = np.random.default_rng(2)
+    drawn = 0
+    for _ in range(12):
+        p = np.array([rng.uniform(-1.5, 1.5), rng.uniform(-1.5, 1.5), -rng.uniform(1.0, 4.0)])
+        R = F.R_ned_body_from_attitude(rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), rng.uniform(-3, 3))
+        a, b = sharp.render(p, R), general.render(p, R)
+        drawn += len(sharp._renderer.visible(sharp.T_ned_cam(p, R))) > 1
+        d = np.abs(a.astype(int) - b.astype(int)).max(axis=2)
+        assert (d > 8).mean() < 1e-3, (d > 8).mean()
+    assert drawn >= 6      # the poses do show the marker, its box or the distractor
