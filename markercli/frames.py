@@ -257,6 +257,12 @@ _SWAP_XY = [1, 0, 2]
 _SIGNS_NED_FRD = np.outer([1.0, 1.0, -1.0], [1.0, -1.0, -1.0])
 
 
+def R_ned_frd_rows_from_enu_flu_rowmajor(m9) -> tuple[tuple[float, float, float], ...]:
+    """:func:`R_ned_frd_from_R_enu_flu` of a row-major 9-sequence (PyBullet's
+    getMatrixFromQuaternion), as three row tuples of floats (no numpy: every physics step)."""
+    return ((m9[3], -m9[4], -m9[5]), (m9[0], -m9[1], -m9[2]), (-m9[6], m9[7], m9[8]))
+
+
 def enu_list_from_ned(v_ned: ArrayLike) -> list[float]:
     """One vector (3,) from NED into ENU as a Python list (what PyBullet's calls take)."""
     return [float(v_ned[1]), float(v_ned[0]), -float(v_ned[2])]

@@ -236,6 +236,8 @@ class AttitudeController:
         self.kp_ang = np.array([7.0, 7.0, 4.5])
         self.kp_rate = np.array([22.0, 22.0, 10.0])
         self.max_rate = np.array([math.radians(220), math.radians(220), math.radians(120)])
+        self._J, self._kp_ang = self.J.tolist(), self.kp_ang.tolist()
+        self._kp_rate, self._max_rate = self.kp_rate.tolist(), self.max_rate.tolist()
 
     def torque(self, R_ned_body: np.ndarray, w_body: np.ndarray, R_des: np.ndarray,
                yaw_rate_ff: float = 0.0) -> np.ndarray:
@@ -246,14 +248,20 @@ class AttitudeController:
         equals the rotation vector for small errors; the heading target is
         slewed (ATC_SLEW_YAW) so errors stay well below 90 degrees.
         """
-        E = R_ned_body.T @ R_des
-        err = 0.5 * np.array([E[2, 1] - E[1, 2], E[0, 2] - E[2, 0], E[1, 0] - E[0, 1]])
-        # P on the error plus the heading-rate feed-forward (seen in the body), rate limited
-        # R^T (0, 0, r) is r times R's last row
-        w_des = self.kp_ang * err + yaw_rate_ff * R_ned_body[2]
-        w_des = np.minimum(np.maximum(w_des, -self.max_rate), self.max_rate)
-        Jw = self.J * w_body
-        return self.J * (self.kp_rate * (w_des - w_body)) + _cross(w_body, Jw)
+        R, Rd, w = R_ned_body.tolist(), R_des.tolist(), w_body.tolist()
+
+        def col_dot(i: int, j: int) -> float:      # (R^T R_des)[i, j] = R[:, i] . R_des[:, j]
+            return R[0][i] * Rd[0][j] + R[1][i] * Rd[1][j] + R[2][i] * Rd[2][j]
+
+        # scalar arithmetic: this runs every physics step, numpy's overhead on 3-vectors dominates
+        err = (0.5 * (col_dot(2, 1) - col_dot(1, 2)), 0.5 * (col_dot(0, 2) - col_dot(2, 0)),
+               0.5 * (col_dot(1, 0) - col_dot(0, 1)))
+        J, kp, kr, mx = self._J, self._kp_ang, self._kp_rate, self._max_rate
+        # P on the error plus the heading-rate feed-forward (R^T (0, 0, r) = r times R's last row), rate limited
+        w_des = [min(max(kp[i] * err[i] + yaw_rate_ff * R[2][i], -mx[i]), mx[i]) for i in range(3)]
+        Jw = [J[i] * w[i] for i in range(3)]
+        gyro = (w[1] * Jw[2] - w[2] * Jw[1], w[2] * Jw[0] - w[0] * Jw[2], w[0] * Jw[1] - w[1] * Jw[0])
+        return np.array([J[i] * kr[i] * (w_des[i] - w[i]) + gyro[i] for i in range(3)])
 
 
 class FlightController:
@@ -291,6 +299,7 @@ class FlightController:
 
     def body_command(self, R_ned_body: np.ndarray, w_body: np.ndarray) -> tuple[float, np.ndarray]:
         """Inner loops (every physics step): collective thrust N and torques (3,) N m."""
-        thrust = float(-self.f_ned @ R_ned_body[:, 2])
+        f, b3 = self.f_ned, R_ned_body[:, 2]
+        thrust = -float(f[0] * b3[0] + f[1] * b3[1] + f[2] * b3[2])
         thrust = min(max(thrust, 0.0), 4.0 * self.quad.max_thrust_per_motor_n)
         return thrust, self.att.torque(R_ned_body, w_body, self.R_des, self.yaw_rate_ff)

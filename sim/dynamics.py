@@ -86,6 +86,8 @@ class QuadDynamics:
             [k, k, -k, -k],
         ])
         self.A_inv = np.linalg.inv(self.A)
+        self._A_rows = tuple(tuple(float(x) for x in row) for row in self.A[1:])
+        self._A_inv_rows = tuple(tuple(float(x) for x in row) for row in self.A_inv)
         self.motor_n = np.zeros(4)
         self._alpha = self.dt / (quad.motor_time_constant_s + self.dt)   # first-order motor lag per step
         self.air_ned = np.zeros(3)
@@ -94,13 +96,17 @@ class QuadDynamics:
 
     # -- state -------------------------------------------------------------
     def _read(self) -> RigidState:
-        pos, q_xyzw = p.getBasePositionAndOrientation(self.body, physicsClientId=self.client)
-        lin, ang = p.getBaseVelocity(self.body, physicsClientId=self.client)
-        # PyBullet's own (fast) quaternion -> matrix of its FLU-in-ENU body
-        R_enu_flu = np.array(p.getMatrixFromQuaternion(q_xyzw, physicsClientId=self.client)).reshape(3, 3)
-        R_ned_body = frames.R_ned_frd_from_R_enu_flu(R_enu_flu)
-        w_body = frames.ned_from_enu_tuple(ang) @ R_ned_body
-        return RigidState(frames.ned_from_enu_tuple(pos), frames.ned_from_enu_tuple(lin), R_ned_body, w_body)
+        cid = self.client
+        pos, q_xyzw = p.getBasePositionAndOrientation(self.body, physicsClientId=cid)
+        lin, ang = p.getBaseVelocity(self.body, physicsClientId=cid)
+        # PyBullet's own (fast) quaternion -> matrix of its FLU-in-ENU body, then FRD in NED
+        R = frames.R_ned_frd_rows_from_enu_flu_rowmajor(p.getMatrixFromQuaternion(q_xyzw, physicsClientId=cid))
+        wn, we, wd = ang[1], ang[0], -ang[2]
+        w_body = [R[0][i] * wn + R[1][i] * we + R[2][i] * wd for i in range(3)]    # R^T w
+        self._rows = R                       # for step(): the same numbers as Python floats
+        self._p = (pos[1], pos[0], -pos[2])
+        self._v = (lin[1], lin[0], -lin[2])
+        return RigidState(np.array(self._p), np.array(self._v), np.array(R), np.array(w_body))
 
     @property
     def state(self) -> RigidState:
@@ -115,10 +121,12 @@ class QuadDynamics:
         Like ArduCopter's mixer, yaw gives way first when motors saturate.
         """
         tmax = self.quad.max_thrust_per_motor_n
-        base = self.A_inv @ np.array([thrust_n, torque_frd[0], torque_frd[1], 0.0])
-        yaw = self.A_inv[:, 3] * torque_frd[2]
-        m = base + yaw
-        if m.min() < 0.0 or m.max() > tmax:
+        Ai = self._A_inv_rows
+        tx, ty, tz = float(torque_frd[0]), float(torque_frd[1]), float(torque_frd[2])
+        base = [r[0] * thrust_n + r[1] * tx + r[2] * ty for r in Ai]
+        yaw = [r[3] * tz for r in Ai]
+        m = [b + y for b, y in zip(base, yaw)]
+        if min(m) < 0.0 or max(m) > tmax:
             # largest yaw share that keeps every motor within range
             scale = 1.0
             for i in range(4):
@@ -126,25 +134,36 @@ class QuadDynamics:
                     scale = min(scale, max(0.0, (tmax - base[i]) / yaw[i]))
                 elif yaw[i] < -1e-12:
                     scale = min(scale, max(0.0, -base[i] / yaw[i]))
-            m = base + scale * yaw
-        return np.minimum(np.maximum(m, 0.0), tmax)
+            m = [b + scale * y for b, y in zip(base, yaw)]
+        return np.array([min(max(x, 0.0), tmax) for x in m])
 
     def step(self, motor_cmd_n: np.ndarray) -> RigidState:
-        """One physics step with motor thrust commands (4,) N; returns the new state."""
+        """One physics step with motor thrust commands (4,) N; returns the new state.
+
+        Scalar Python arithmetic on purpose: it runs 240 times a simulated second and
+        numpy's per-call overhead on 3- and 4-vectors costs more than the arithmetic."""
         q = self.quad
-        cmd = np.minimum(np.maximum(motor_cmd_n, 0.0), q.max_thrust_per_motor_n)
-        self.motor_n += self._alpha * (cmd - self.motor_n)
-        ft = self.A @ self.motor_n
+        tmax, a = q.max_thrust_per_motor_n, self._alpha
+        m = self.motor_n.tolist()
+        for i, c in enumerate(motor_cmd_n.tolist() if isinstance(motor_cmd_n, np.ndarray) else motor_cmd_n):
+            m[i] += a * (min(max(float(c), 0.0), tmax) - m[i])
+        self.motor_n[:] = m
+        (A1, A2, A3) = self._A_rows
+        T = m[0] + m[1] + m[2] + m[3]
+        tx = A1[0] * m[0] + A1[1] * m[1] + A1[2] * m[2] + A1[3] * m[3]
+        ty = A2[0] * m[0] + A2[1] * m[1] + A2[2] * m[2] + A2[3] * m[3]
+        tz = A3[0] * m[0] + A3[1] * m[1] + A3[2] * m[2] + A3[3] * m[3]
         s = self._state
-        f_ned = s.R_ned_body[:, 2] * -ft[0]     # thrust along body -z
         if self.wind is not None:
-            self.air_ned = self.wind.step(self.dt, -s.p_ned_m[2], s.v_ned_mps)
-        f_ned = f_ned - q.drag_n_per_mps * (s.v_ned_mps - self.air_ned)
-        tau_ned = s.R_ned_body @ ft[1:4]
+            self.air_ned = self.wind.step(self.dt, -self._p[2], s.v_ned_mps)
+        air, v, R, kd = self.air_ned, self._v, self._rows, q.drag_n_per_mps
+        # thrust along body -z, drag on the air-relative velocity; torques body -> NED
+        f = [-T * R[i][2] - kd * (v[i] - float(air[i])) for i in range(3)]
+        tau = [R[i][0] * tx + R[i][1] * ty + R[i][2] * tz for i in range(3)]
         cid = self.client
-        p.applyExternalForce(self.body, -1, frames.enu_list_from_ned(f_ned), frames.enu_list_from_ned(s.p_ned_m),
+        p.applyExternalForce(self.body, -1, frames.enu_list_from_ned(f), frames.enu_list_from_ned(self._p),
                              p.WORLD_FRAME, physicsClientId=cid)
-        p.applyExternalTorque(self.body, -1, frames.enu_list_from_ned(tau_ned), p.WORLD_FRAME,
+        p.applyExternalTorque(self.body, -1, frames.enu_list_from_ned(tau), p.WORLD_FRAME,
                               physicsClientId=cid)
         p.stepSimulation(physicsClientId=cid)
         self.time_s += self.dt
