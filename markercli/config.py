@@ -248,10 +248,12 @@ class Camera:
     def check_image_size(self, width: int, height: int, what: str = "the image") -> None:
         """InputError if an image of (width, height) does not match this calibration."""
         if (width, height) != (self.width, self.height):
+            same_aspect = abs(width * self.height - height * self.width) <= max(width, height) // 100
+            fix = (f"`markercli calibrate rescale CAMERA --size {width}x{height}`" if same_aspect
+                   else f"calibrate at {width}x{height} (the aspect ratio differs: rescaling would guess a crop)")
             raise InputError(
                 f"{what} is {width}x{height} but the camera calibration {self.source or ''} is for "
-                f"{self.width}x{self.height}: use a matching calibration, or "
-                f"`markercli calibrate rescale CAMERA --size {width}x{height}`".replace("  ", " ")
+                f"{self.width}x{self.height}: use a matching calibration, or {fix}".replace("  ", " ")
             )
 
 
@@ -383,19 +385,59 @@ class CharucoBoardSpec(Strict):
         return self
 
 
+class OpenCVDetectorParams(Strict):
+    """OpenCV ArUco detector parameters (cv2.aruco.DetectorParameters); unset = the preset's."""
+
+    adaptive_thresh_win_size_min: int | None = Field(None, ge=3)
+    adaptive_thresh_win_size_max: int | None = Field(None, ge=3)
+    adaptive_thresh_win_size_step: int | None = Field(None, ge=1)
+    min_marker_perimeter_rate: float | None = Field(None, gt=0, le=4)
+    error_correction_rate: float | None = Field(None, ge=0, le=1)
+    corner_refinement: Literal["subpix", "contour", "apriltag", "none"] | None = None
+
+
+class AprilTagDetectorParams(Strict):
+    """AprilTag 3 library parameters (apriltag_detector_t); unset = the preset's."""
+
+    quad_decimate: float | None = Field(None, ge=1)
+    quad_sigma: float | None = Field(None, ge=0)
+    refine_edges: bool | None = None
+    decode_sharpening: float | None = Field(None, ge=0)
+    nthreads: int | None = Field(None, ge=1, le=64)
+    max_hamming: int | None = Field(None, ge=0, le=2)
+
+
+class DetectorConfig(Strict):
+    """markers.yaml ``detector:``: backend (auto: AprilTag library for AprilTag
+    families, OpenCV for the rest), preset, and per-backend parameters."""
+
+    backend: Literal["auto", "opencv", "apriltag"] = "auto"
+    preset: Literal["default", "small", "fast"] = "default"
+    opencv: OpenCVDetectorParams = OpenCVDetectorParams()
+    apriltag: AprilTagDetectorParams = AprilTagDetectorParams()
+
+
 class MarkersConfig(Strict):
     """Which markers to look for and how big they are.
 
-    `dictionary`: an OpenCV dictionary name (DICT_6X6_250, ...) or the path of
-    an OpenCV dictionary file. `size_m`: black-square side of every marker
-    not listed in `sizes_m` (per-id sizes). `target_ids`: the id(s) a mission
-    flies to; empty means any id of the dictionary.
+    `dictionary`: an OpenCV dictionary name (DICT_6X6_250, ...), an AprilTag
+    family (tag36h11, tagStandard41h12, ...; DICT_APRILTAG_36h11 = tag36h11)
+    or the path of an OpenCV dictionary file. `size_m`: side of every marker
+    not listed in `sizes_m` (per-id sizes): the black square for ArUco and
+    classic AprilTag tags, AprilTag's tag_size (the detected square) for
+    Standard/Circle/Custom tags; None = unknown (ids and corners, no metric
+    pose). `target_ids`: the id(s) a mission flies to; empty means any id.
+    `on_ground`: markers lie flat (on the ground or level tops); with the
+    vehicle's attitude known the pose facing up is taken. `detector`: backend,
+    preset and parameters.
     """
 
     dictionary: str = "DICT_6X6_250"
-    size_m: PositiveFloat = 0.2
+    size_m: PositiveFloat | None = None
     sizes_m: dict[int, PositiveFloat] = {}
     target_ids: list[int] = []
+    on_ground: bool = True
+    detector: DetectorConfig = DetectorConfig()
     boards: list[Annotated[GridBoardSpec | CharucoBoardSpec, Field(discriminator="kind")]] = []
 
     _check_dictionary = field_validator("dictionary")(lambda cls, v: _dictionary_name(v))
@@ -409,15 +451,22 @@ class MarkersConfig(Strict):
                 raise ValueError(f"ids {bad} are not in {self.dictionary} (valid ids 0 to {n - 1})")
         return self
 
-    def size_of(self, marker_id: int) -> float:
-        """Side length in metres of marker `marker_id`."""
+    def size_of(self, marker_id: int) -> float | None:
+        """Side length in metres of marker `marker_id`; None when no size is known."""
         return self.sizes_m.get(marker_id, self.size_m)
+
+    @property
+    def has_size(self) -> bool:
+        """True when every marker has a size (size_m set)."""
+        return self.size_m is not None
 
     def is_wanted(self, marker_id: int) -> bool:
         return not self.target_ids or marker_id in self.target_ids
 
 
 def load_markers(path: str | Path) -> MarkersConfig:
+    """Load a markers file. An empty or comments-only file is a MarkersConfig
+    with no size (ids and corners only), not an error."""
     cfg = load_model(MarkersConfig, path, "markers")
     p = Path(cfg.dictionary)
     if cfg.dictionary not in dictionaries.DICTIONARY_NAMES and not p.is_absolute():
@@ -757,6 +806,9 @@ class StateTimeouts(Strict):
     rtl_s: PositiveFloat = 120.0
 
 
+SafeAction = Literal["hold", "rtl", "land", "loiter"]
+
+
 class MissionConfig(Strict):
     """mission.yaml: the search-and-approach mission of `markercli fly` (thesis ch. 5 defaults).
 
@@ -778,10 +830,13 @@ class MissionConfig(Strict):
     settle_s: float = Field(1.5, ge=0)
     land: bool = False
     link_timeout_s: PositiveFloat = 3.0
-    failsafe: Literal["loiter", "rtl"] = "loiter"
-    on_interrupt: Literal["loiter", "rtl"] = "loiter"
+    #: safe actions (hold: BRAKE then GUIDED position hold; rtl; land; loiter: needs a pilot's throttle)
+    failsafe: SafeAction = "hold"
+    on_interrupt: SafeAction = "hold"
+    on_abort: SafeAction = "hold"
     max_distance_m: PositiveFloat = 100.0
     min_altitude_m: float = Field(1.0, ge=0)
+    max_altitude_m: PositiveFloat = 120.0
     lost_frames: int = Field(10, ge=1)
     timeouts: StateTimeouts = StateTimeouts()
 
@@ -793,7 +848,21 @@ class MissionConfig(Strict):
             raise ValueError("min_altitude_m must not be above final_altitude_m")
         if self.min_altitude_m > self.altitude_m:
             raise ValueError("min_altitude_m must not be above altitude_m")
+        if self.altitude_m > self.max_altitude_m:
+            raise ValueError(f"altitude_m {self.altitude_m:g} is above max_altitude_m {self.max_altitude_m:g}")
+        reach = self.search_reach_m()
+        if reach > self.max_distance_m:
+            raise ValueError(f"the {self.pattern} search reaches {reach:.1f} m from home, beyond "
+                             f"max_distance_m {self.max_distance_m:g}: the fence cannot hold it")
         return self
+
+    def search_reach_m(self) -> float:
+        """Farthest distance from home (m) the search pattern can take the vehicle: the
+        square's corners, or the lawnmower area's farthest corner."""
+        if self.pattern == "square":
+            return self.square_side_m / 2.0 * math.sqrt(2.0)
+        a = self.area
+        return max(math.hypot(n, e) for n in (a.north_min_m, a.north_max_m) for e in (a.east_min_m, a.east_max_m))
 
 
 def load_mission(path: str | Path) -> MissionConfig:

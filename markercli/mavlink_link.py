@@ -85,6 +85,7 @@ class Telemetry:
         return math.hypot(self.v_ned_mps[0], self.v_ned_mps[1])
 
 
+# long: the connection, its clock and the telemetry accessors belong together; commands and the mission protocol are mixins
 class VehicleLink(CommandsMixin, MissionTransferMixin):
     """A MAVLink connection to one vehicle (the first autopilot that sends a HEARTBEAT).
 
@@ -407,3 +408,10 @@ class VehicleLink(CommandsMixin, MissionTransferMixin):
                                        ("GPS fix", self.gps_fix() >= 3),
                                        ("HOME_POSITION", self.home() is not None)) if not ok]
             raise MissionError(f"vehicle not ready after {timeout_s:g} s: no {', '.join(missing)}") from None
+
+    # ---- for the fly runner ------------------------------------------------------
+
+    def yaw_rate_rps(self) -> float | None:
+        """Body yaw rate from the newest ATTITUDE (rad/s), None before one arrived."""
+        a = self.latest.get("ATTITUDE")
+        return float(a.yawspeed) if a is not None else None

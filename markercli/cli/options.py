@@ -12,8 +12,11 @@ from markercli.errors import InputError
 
 
 def detect_setup(ctx: typer.Context, camera: Optional[Path], markers: Optional[Path], vehicle: Optional[Path],
-                  dictionary: Optional[str], size_m: Optional[float], require_camera: bool):
-    """Load camera / markers / vehicle through project discovery for detect and geolocate."""
+                  dictionary: Optional[str], size_m: Optional[float], require_camera: bool,
+                  detector: Optional[str] = None, preset: Optional[str] = None, no_camera: bool = False):
+    """Load camera / markers / vehicle through project discovery for detect and geolocate.
+
+    no_camera: use no calibration even if one is found (detect --no-camera: ids and corners only)."""
     from markercli import dictionaries
     from markercli.config import MarkersConfig, load_camera, load_markers, load_vehicle
 
@@ -23,7 +26,12 @@ def detect_setup(ctx: typer.Context, camera: Optional[Path], markers: Optional[P
         # a missing file says where its name came from (the flag or markercli.yaml)
         return project.require(kind, flag) if project.path_for(kind, flag) is not None else None
 
-    cam_path = project.require("camera", camera) if require_camera else existing("camera", camera)
+    if no_camera and camera is not None:
+        raise InputError("give --camera FILE or --no-camera, not both")
+    if no_camera:
+        cam_path = None
+    else:
+        cam_path = project.require("camera", camera) if require_camera else existing("camera", camera)
     cam = load_camera(cam_path) if cam_path is not None else None
     mk_path = existing("markers", markers)
     if mk_path is not None:
@@ -32,17 +40,37 @@ def detect_setup(ctx: typer.Context, camera: Optional[Path], markers: Optional[P
         mk = MarkersConfig()
         if dictionary is None or size_m is None:
             err.print(f"note: no markers.yaml: using {dictionary or mk.dictionary}"
-                      f"{'' if cam is None else f', marker size {size_m or mk.size_m} m'} (give --markers FILE)")
+                      f"{'' if cam is None or size_m is None else f', marker size {size_m} m'} (give --markers FILE)")
     if dictionary is not None:
-        dictionaries.get_dictionary(dictionary)  # unknown name or file -> one clear line
+        dictionaries.dictionary_size(dictionary)  # unknown name or file -> one clear line
         mk = mk.model_copy(update={"dictionary": dictionaries.canonical_name(dictionary)})
     if size_m is not None:
         if not size_m > 0:
             raise InputError(f"--size-m must be positive, got {size_m}")
         mk = mk.model_copy(update={"size_m": size_m, "sizes_m": {}})
+    if detector is not None or preset is not None:
+        upd = {k: v for k, v in (("backend", detector), ("preset", preset)) if v is not None}
+        mk = mk.model_copy(update={"detector": mk.detector.model_copy(update=upd)})
+    if cam is not None and mk.size_m is None:
+        where = f"{mk_path} has no size_m" if mk_path is not None else "no marker size"
+        err.print(f"note: {where}: ids and corners only, no metric pose"
+                  f"{' except ids ' + ','.join(map(str, sorted(mk.sizes_m))) if mk.sizes_m else ''} "
+                  "(give size_m in metres, or --size-m)", markup=False)
     veh_path = existing("vehicle", vehicle)
     veh = load_vehicle(veh_path) if veh_path is not None else None
     return cam, mk, veh
+
+
+#: detector backends and presets (markercli.backends.BACKENDS / PRESETS; listed here so --help loads no OpenCV)
+DETECTOR_BACKENDS = ("auto", "opencv", "apriltag")
+DETECTOR_PRESETS = ("default", "small", "fast")
+
+
+def check_detector_opts(detector: Optional[str], preset: Optional[str]) -> None:
+    if detector is not None and detector not in DETECTOR_BACKENDS:
+        raise InputError(f"--detector {detector}: expected one of {', '.join(DETECTOR_BACKENDS)}")
+    if preset is not None and preset not in DETECTOR_PRESETS:
+        raise InputError(f"--preset {preset}: expected one of {', '.join(DETECTOR_PRESETS)}")
 
 
 #: --force of every command that writes files (markercli never overwrites a file it did not make)
@@ -81,8 +109,10 @@ def run_outputs(command: str, force: bool, *input_lists):
 CameraOpt = Annotated[Optional[Path], typer.Option("--camera", help="Camera calibration (camera.yaml). Without it: ids and corners only.", dir_okay=False)]
 MarkersOpt = Annotated[Optional[Path], typer.Option("--markers", help="markers.yaml: dictionary, sizes, boards.", dir_okay=False)]
 VehicleOpt = Annotated[Optional[Path], typer.Option("--vehicle", help="vehicle.yaml: camera mount (default: down-looking, image top to the nose).", dir_okay=False)]
-DictOpt = Annotated[Optional[str], typer.Option("--dictionary", help="Override the markers.yaml dictionary (name or .yml file).")]
-SizeOpt = Annotated[Optional[float], typer.Option("--size-m", help="Override every marker's side length, metres.")]
+DictOpt = Annotated[Optional[str], typer.Option("--dictionary", "-d", metavar="NAME", help="Override the markers.yaml dictionary: DICT_6X6_250 ..., an AprilTag family (tag36h11, tagStandard41h12, ...) or a .yml file.")]
+SizeOpt = Annotated[Optional[float], typer.Option("--size-m", help="Override every marker's side length, metres (AprilTag: its tag_size).")]
+DetectorOpt = Annotated[Optional[str], typer.Option("--detector", help="Detector backend: auto (AprilTag library for AprilTag families, OpenCV for ArUco), opencv, apriltag. Overrides markers.yaml detector.backend.")]
+PresetOpt = Annotated[Optional[str], typer.Option("--preset", help="Detector preset: default, small (far/small markers), fast. Overrides markers.yaml detector.preset.")]
 
 
 def world_of(project, flag: Optional[Path]):
@@ -100,3 +130,153 @@ def world_of(project, flag: Optional[Path]):
     text = example_text("world.yaml")
     return parse_model(WorldConfig, yaml.safe_load(text), "shipped examples/world.yaml"), \
         "the shipped thesis scenario (examples/world.yaml; --world FILE for another)"
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# The naming scheme of options (docs/conventions.md, "Command-line options"): help that reads like a person wrote it.
+# ---------------------------------------------------------------------------------------------------------------
+
+#: metavar of a value option by the unit its name ends with (--size-mm MM, --heading-deg DEG, --duration-s S)
+UNIT_METAVARS = {"mm": "MM", "m": "M", "deg": "DEG", "s": "S", "hz": "HZ", "px": "PX", "mps": "M/S"}
+
+
+#: metavar of an option by its name (the same idea has the same metavar in every command)
+NAME_METAVARS = {"--dictionary": "NAME", "--sitl": "CONNECTION", "--out": "CONNECTION", "--listen": "CONNECTION",
+                 "--gcs": "CONNECTION", "--camera-source": "SOURCE", "--page": "PAPER", "--size": "WxH",
+                 "--detector": "NAME", "--preset": "NAME", "--model": "NAME", "--pose-prior": "NAME",
+                 "--speedup": "FACTOR", "--packet-loss": "FRACTION"}
+
+
+def _default_metavar(param) -> str | None:
+    """The metavar of a value option that names none: its unit, else FILE / DIR / N / NUMBER / TEXT."""
+    longest = max((o for o in param.opts if o.startswith("--")), key=len, default="")
+    unit = longest.rsplit("-", 1)[-1].lower() if longest.count("-") > 2 else ""
+    if unit in UNIT_METAVARS:
+        return UNIT_METAVARS[unit]
+    if longest in NAME_METAVARS:
+        return NAME_METAVARS[longest]
+    desc = getattr(param, "type_descriptor", None)  # Typer >= 0.2x keeps the annotation here
+    if desc is None:
+        return None
+    if desc.is_choice:
+        return None  # typer lists the choices
+    if desc.is_path:
+        return desc.path_type.upper()
+    ann = desc.annotation
+    kinds = set(getattr(ann, "__args__", ())) | {ann}
+    if bool in kinds:
+        return None
+    if int in kinds:
+        return "N"
+    if float in kinds:
+        return "NUMBER"
+    return "TEXT"
+
+
+def _argument_name(param) -> str:
+    name = param.metavar or param.name.upper()
+    return name + ("..." if param.nargs != 1 else "")
+
+
+def _plain_extras(help_text: str) -> str:
+    """The trailing ``[default: 10; x>=1]`` of an option's help in words: ``[default: 10; at least 1]``,
+    ``0.05<=x<=200`` as ``0.05 to 200``, and ``300.0`` as ``300``."""
+    import re
+
+    m = re.search(r"\[([^\[\]]*)\]\s*$", help_text)
+    if m is None:
+        return help_text
+    extra = m.group(1)
+    extra = re.sub(r"(?<![\w.])(-?\d+)\.0(?![\d.])", r"\1", extra)
+    extra = re.sub(r"(\S+)<=x<=(\S+)", r"\1 to \2", extra)
+    extra = re.sub(r"x>=(\S+)", r"at least \1", extra)
+    extra = re.sub(r"x<=(\S+)", r"at most \1", extra)
+    return help_text[:m.start()] + f"[{extra}]"
+
+
+class PlainCommand(typer.core.TyperCommand):
+    """A command whose help reads like a person wrote it, and that says so when Ctrl-C stops it (exit 130).
+
+    Help: positional arguments as ``INPUT...`` and ``FILE``
+    (Typer writes ``{INPUT}...`` in the usage and ``INPUT <list[str]>`` in the list), and every value option
+    with a metavar (its unit, FILE, DIR, N ...) instead of ``<float>`` or ``<path>``.
+
+    Use as ``@app.command(cls=PlainCommand)``."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        for p in self.params:
+            if p.param_type_name == "option" and not getattr(p, "is_flag", False) and p.metavar is None:
+                p.metavar = _default_metavar(p)
+
+    def invoke(self, ctx):
+        # Typer turns Ctrl-C into a silent exit 130 before markercli.cli.app.main sees it: say what happened
+        try:
+            return super().invoke(ctx)
+        except KeyboardInterrupt:
+            err.print("interrupted: stopped by Ctrl-C; nothing half-written was kept", markup=False)
+            raise typer.Exit(130) from None
+
+    def collect_usage_pieces(self, ctx) -> list[str]:
+        rv = [self.options_metavar] if self.options_metavar else []
+        for p in self.get_params(ctx):
+            if p.param_type_name == "argument":
+                rv.append(_argument_name(p) if p.required else f"[{_argument_name(p)}]")
+            else:
+                rv.extend(p.get_usage_pieces(ctx))
+        return rv
+
+    def format_options(self, ctx, formatter) -> None:
+        args, opts = [], []
+        for p in self.get_params(ctx):
+            if p.param_type_name == "argument":
+                extra = "" if p.required or p.default is None else f"  [default: {p.default}]"
+                args.append((_argument_name(p), (p.help or "") + extra))
+            elif (rv := p.get_help_record(ctx)) is not None:
+                opts.append((rv[0], _plain_extras(rv[1])))
+        if args:
+            with formatter.section("Arguments"):
+                formatter.write_dl(args)
+        if opts:
+            with formatter.section("Options"):
+                formatter.write_dl(opts)
+
+
+def length_m(ctx: typer.Context, mm: Optional[float], m: Optional[float], mm_param: str, m_param: str,
+             what: str) -> Optional[float]:
+    """One length given in millimetres (--X-mm) or metres (--X-m), in metres (None if neither).
+
+    Both on the command line is an error; one from markercli.yaml `defaults:` and the other on the command
+    line: the command line wins. Non-positive or non-finite values are refused, naming the flag."""
+    import math
+
+    flag_mm, flag_m = f"--{mm_param.replace('_', '-')}", f"--{m_param.replace('_', '-')}"
+    if mm is not None and m is not None:
+        def from_defaults(name: str) -> bool:
+            src = ctx.get_parameter_source(name)
+            return src is not None and src.name in ("DEFAULT_MAP", "DEFAULT")
+
+        if from_defaults(mm_param) and not from_defaults(m_param):
+            mm = None
+        elif from_defaults(m_param) and not from_defaults(mm_param):
+            m = None
+        else:
+            raise InputError(f"give {what} once: {flag_mm} (millimetres) or {flag_m} (metres), not both")
+    for flag, v, unit in ((flag_mm, mm, "millimetres"), (flag_m, m, "metres")):
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise InputError(f"{flag} must be a positive number of {unit}, got {v:g}")
+    if mm is not None:
+        return round(mm / 1000.0, 12)
+    return m
+
+
+def length_mm(ctx: typer.Context, mm: Optional[float], m: Optional[float], mm_param: str, m_param: str,
+              what: str) -> Optional[float]:
+    """:func:`length_m` in millimetres (rounded to a nanometre, so 0.14 m is 140 mm, not 140.00000000000003)."""
+    v = length_m(ctx, mm, m, mm_param, m_param, what)
+    return None if v is None else round(v * 1000.0, 6)
+
+
+#: the other spelling of the markers' side (detect/geolocate: --size-m; gen: --size-mm): same idea, same names
+SizeMmOpt = Annotated[Optional[float], typer.Option("--size-mm", help="Override every marker's side length, "
+                                                    "millimetres (or --size-m).")]

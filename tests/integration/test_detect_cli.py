@@ -90,7 +90,7 @@ def test_folder_with_bad_files_goes_on(capsys, tmp_path):
     assert code == 0, err
     frames = jsonl(out)
     assert [Path(f["source"]).name for f in frames] == ["a.jpg"]
-    assert "skipped 2 unreadable file(s)" in err and "b_broken.jpg" in err and "c_empty.png" in err
+    assert "skipped 2 unreadable files" in err and "b_broken.jpg" in err and "c_empty.png" in err
     assert "notes.txt" not in err
     # only bad files: an error
     (folder / "a.jpg").unlink()
@@ -318,8 +318,8 @@ def test_geolocate_help_says_the_camera_is_required(capsys):
     assert main(["geolocate", "--help"]) == 0
     text = " ".join(capsys.readouterr().out.replace("│", " ").split())
     assert "Camera calibration (camera.yaml); required" in text and "ids and corners only" not in text
-    for unit in ("--lat <float> Vehicle latitude, degrees", "--alt-m <float> Vehicle altitude, metres",
-                 "--heading-deg <float> Vehicle heading (yaw), degrees clockwise from true north"):
+    for unit in ("--lat-deg, --lat DEG Vehicle latitude, degrees", "--alt-m M Vehicle altitude, metres",
+                 "--heading-deg DEG Vehicle heading (yaw), degrees clockwise from true north"):
         assert unit in text
 
 
@@ -351,3 +351,20 @@ def test_annotate_inputs_with_the_same_name_do_not_overwrite(capsys, tmp_path):
     assert names == ["a.png", "a_2.png"]
     first, second = (cv2.imread(str(out_dir / n)) for n in names)
     assert np.count_nonzero(first != second) > 1000  # two different pictures, neither overwritten
+
+
+def test_a_found_calibration_of_another_size_can_be_skipped(run_cli, tmp_path, monkeypatch):
+    """Issue 11 item 7: ./camera.yaml of another camera made detect a dead end (rescale refuses the
+    aspect change): the error names --no-camera, which gives ids and corners only."""
+    from markercli.config import Camera, save_camera
+
+    monkeypatch.chdir(tmp_path)
+    save_camera(Camera.from_fov(1280, 720, 60.0), tmp_path / "camera.yaml")
+    img = DATA / "singlemarkersoriginal.jpg"
+    r = run_cli("detect", str(img), "--dictionary", "DICT_6X6_250")
+    errors = [ln for ln in r.err_lines if ln.startswith("error:")]
+    assert r.code == 2 and len(errors) == 1 and "Traceback" not in r.err
+    assert "--no-camera" in errors[0] and "aspect ratio differs" in errors[0] and "rescale" not in errors[0]
+    r = run_cli("detect", str(img), "--dictionary", "DICT_6X6_250", "--no-camera")
+    assert r.code == 0 and "6 markers" in r.out, r.err
+    assert run_cli("detect", str(img), "--camera", "camera.yaml", "--no-camera").code == 2

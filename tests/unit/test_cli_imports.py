@@ -32,7 +32,7 @@ def test_importing_the_cli_loads_no_heavy_library():
 
 
 @pytest.mark.parametrize("args", [["--help"], ["detect", "--help"], ["fly", "--help"], ["gen", "marker", "--help"],
-                                  ["calibrate", "--help"], ["sim", "--help"], ["geolocate", "--help"]])
+                                  ["calibrate", "--help"], ["sim", "--help"], ["geolocate", "--help"], ["sweep", "--help"]])
 def test_help_loads_no_heavy_library(args):
     code, loaded = _probe(f"main({args!r})")
     assert code == 0

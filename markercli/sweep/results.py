@@ -1,0 +1,185 @@
+"""A study's output folder: the run journal (resume), results.csv / .parquet, summary.json.
+
+DIR/runs.jsonl is appended (and flushed to disk) as each run finishes: it is
+what Ctrl-C or a crash leaves behind, and what a re-run reads to skip the
+runs already done (rows keyed by the run's parameters, seed and base
+scenario; rows that crashed with an ``error`` are tried again). Every other
+file is written whole, atomically, from the journal. DIR/.markercli-sweep.json
+names the journal as sweep's. The tables and pictures follow the project's
+output rule (markercli.outputs: a file is replaced only if `markercli sweep`
+wrote it and it is unchanged since, or with --force); every file is checked
+before anything runs (InputError, exit 2).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+from markercli.errors import InputError
+from markercli.fileio import atomic_write_text, check_writable
+from markercli.outputs import Outputs
+
+JOURNAL = "runs.jsonl"
+MANIFEST = ".markercli-sweep.json"
+TABLES = ("results.csv", "results.parquet", "summary.json")
+#: row columns before the varied parameters, and after them
+HEAD = ("run", "seed")
+TAIL = ("success", "final_state", "horizontal_error_m", "yaw_error_deg", "estimate_error_m", "mission_time_s",
+        "sim_time_s", "frames", "marker_north_m", "marker_east_m", "reason", "error", "wall_s", "key")
+
+
+class OutputDir:
+    """The study's folder. `force`: replace files sweep did not write (the tables and pictures only)."""
+
+    def __init__(self, folder: str | Path, force: bool = False):
+        self.dir = Path(folder)
+        self.outputs = Outputs("sweep", force=force)
+        self.outputs.check_folder(self.dir, "--out")
+        check_writable(self.dir, folder=True)
+        m = self.dir / MANIFEST
+        try:
+            self.made = set(json.loads(m.read_text())["made"]) if m.exists() else set()
+        except (ValueError, KeyError, TypeError, OSError):
+            raise InputError(f"{m}: not a markercli sweep manifest (broken JSON): move it away") from None
+
+    def claim(self, names) -> None:
+        """InputError if one of `names` may not be written here: the journal unless sweep made it
+        (its manifest), any other file by the output rule. Then record the journal as sweep's."""
+        if JOURNAL in names and (self.dir / JOURNAL).exists() and JOURNAL not in self.made:
+            raise InputError(f"{self.dir / JOURNAL} exists and markercli sweep did not write it: "
+                             f"choose another --out folder or move it")
+        for n in names:
+            if n != JOURNAL:
+                self.outputs.check(self.dir / n)
+        if JOURNAL in names and JOURNAL not in self.made:
+            self.made.add(JOURNAL)
+            atomic_write_text(self.dir / MANIFEST, json.dumps({"made": sorted(self.made)}, indent=1) + "\n")
+
+    def writing(self, name: str):
+        """Context manager: a temporary path to write `name` to; renamed into place and recorded."""
+        return self.outputs.writing(self.dir / name)
+
+    def path(self, name: str) -> Path:
+        return self.dir / name
+
+    # ---- the journal -------------------------------------------------------
+
+    def finished(self) -> dict[str, dict]:
+        """key -> row of the runs in the journal that did not crash (the newest row of a key wins)."""
+        return {k: r for k, r in self.journal_rows().items() if not r.get("error")}
+
+    def journal_rows(self) -> dict[str, dict]:
+        """key -> the newest row of each run in the journal, crashed ones included."""
+        p = self.path(JOURNAL)
+        rows: dict[str, dict] = {}
+        if not p.exists():
+            return rows
+        for line in p.read_text(encoding="utf-8").splitlines():
+            try:
+                row = json.loads(line)
+            except ValueError:
+                continue  # a line cut short by a crash
+            if isinstance(row, dict) and "key" in row:
+                rows[row["key"]] = row
+        return rows
+
+    def append(self, row: dict) -> None:
+        """Add one finished run to the journal, on disk before this returns."""
+        with open(self.path(JOURNAL), "a+b") as f:
+            torn = False
+            if f.tell() > 0:
+                f.seek(-1, os.SEEK_END)
+                torn = f.read(1) != b"\n"
+            # a line cut short by a crash stays alone on its line (skipped), not glued to this row
+            f.write((b"\n" if torn else b"") + json.dumps(_clean(row)).encode("utf-8") + b"\n")
+            f.flush()
+            os.fsync(f.fileno())
+
+
+def _clean(v):
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {k: _clean(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_clean(x) for x in v]
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
+
+
+def columns(varied: list[str], rows: list[dict]) -> list[str]:
+    """Column order: run, seed, the varied parameters, the outcome, anything else."""
+    cols = list(HEAD) + list(varied) + list(TAIL)
+    extra = sorted({k for r in rows for k in r} - set(cols))
+    return cols + extra
+
+
+def _cell(v) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, (list, dict)):
+        return json.dumps(v)
+    return str(v)
+
+
+def write_csv(out: OutputDir, name: str, rows: list[dict], cols: list[str]) -> None:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(cols)
+    for r in rows:
+        w.writerow([_cell(r.get(c)) for c in cols])
+    with out.writing(name) as tmp:
+        tmp.write_text(buf.getvalue(), encoding="utf-8")
+
+
+def write_parquet(out: OutputDir, name: str, rows: list[dict], cols: list[str]) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    data = {}
+    for c in cols:
+        vals = [r.get(c) for r in rows]
+        if any(isinstance(v, (list, dict)) for v in vals):
+            vals = [None if v is None else json.dumps(v) for v in vals]
+        elif any(isinstance(v, str) for v in vals) and not all(isinstance(v, str) or v is None for v in vals):
+            vals = [None if v is None else str(v) for v in vals]
+        data[c] = vals
+    table = pa.table(data)
+    with out.writing(name) as tmp:
+        pq.write_table(table, tmp)
+
+
+def _pct(xs: list[float]) -> dict | None:
+    if not xs:
+        return None
+    a = np.asarray(xs, dtype=float)
+    return {"p50": float(np.percentile(a, 50)), "p90": float(np.percentile(a, 90)),
+            "p95": float(np.percentile(a, 95)), "max": float(a.max())}
+
+
+def summary_of(rows: list[dict], planned: int, varied: list[str], source: str, complete: bool) -> dict:
+    """summary.json: runs, successes, error percentiles (successful runs), failures by final state."""
+    ok = [r for r in rows if r.get("success")]
+    errs = [r for r in rows if r.get("error")]
+    states: dict[str, int] = {}
+    for r in rows:
+        if not r.get("success"):
+            states[r.get("final_state") or "?"] = states.get(r.get("final_state") or "?", 0) + 1
+    def vals(key, f=float):
+        return [f(r[key]) for r in ok if r.get(key) is not None]
+    return {
+        "study": source, "planned_runs": planned, "runs": len(rows), "complete": complete,
+        "successes": len(ok), "success_rate": len(ok) / len(rows) if rows else None,
+        "crashed": len(errs), "failures_by_final_state": states, "varied": varied,
+        "horizontal_error_m": _pct(vals("horizontal_error_m")),
+        "abs_yaw_error_deg": _pct(vals("yaw_error_deg", lambda v: abs(float(v)))),
+        "mission_time_s": _pct(vals("mission_time_s")),
+    }
