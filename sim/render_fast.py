@@ -146,23 +146,65 @@ def _screen_box(plane: TexturedPlane, T_cam_plane: np.ndarray, camera: Camera) -
     return x0, y0, x1, y1
 
 
+class _Canvas:
+    """The image being drawn, its lazily filled background and its lazily allocated inverse
+    depth buffer (1 / z along the optical axis of the nearest bounded plane; 0 = nothing)."""
+
+    def __init__(self, camera: Camera, background_bgr) -> None:
+        self.H, self.W = camera.height, camera.width
+        self.image = np.empty((self.H, self.W, 3), np.uint8)
+        self.background = np.asarray(background_bgr, dtype=np.uint8)
+        self.painted = False
+        self._zinv: np.ndarray | None = None
+        self.first_full = True        # nothing drawn yet: a plane filling the frame needs no test
+
+    def paint_background(self) -> None:
+        if not self.painted:
+            self.image[:] = self.background
+            self.painted = True
+
+    @property
+    def zinv(self) -> np.ndarray:
+        if self._zinv is None:        # a frame of ground alone never needs it
+            self._zinv = np.zeros((self.H, self.W), np.float32)
+        return self._zinv
+
+
+def _plane_setup(plane: TexturedPlane, T_cam_plane: np.ndarray, camera: Camera):
+    """(H_plane_ray (3, 3) ray -> plane point, texture level, A (3, 3) plane metres -> texels),
+    or None if the plane's homography is singular."""
+    R, o = T_cam_plane[:3, :3], T_cam_plane[:3, 3]
+    # rays r = (x, y, 1) ~ H_pc [X, Y, 1] for plane points (X, Y, 0)
+    try:
+        H_plane_ray = np.linalg.inv(np.column_stack([R[:, 0], R[:, 1], o]))
+    except np.linalg.LinAlgError:
+        return None
+    # depth of the plane where the principal ray meets it (for the texture scale)
+    if plane.tile_m is not None:
+        qc = H_plane_ray @ np.array([0.0, 0.0, 1.0])
+        depth_c = 1.0 / qc[2] if qc[2] > 0 else abs(o[2])
+    else:
+        depth_c = max(float(o[2]), 1e-3)
+    tex = plane.level(plane.texture.shape[1] / plane.size_m[0] * depth_c / camera.fx)
+    th, tw = tex.shape[:2]
+    A = np.array([
+        [tw / plane.size_m[0], 0.0, 0.5 * tw - 0.5],
+        [0.0, -th / plane.size_m[1], 0.5 * th - 0.5],
+        [0.0, 0.0, 1.0],
+    ])
+    return H_plane_ray, tex, A
+
+
 def render(planes: list[TexturedPlane], camera: Camera, T_world_cam: NDArray, background_bgr=(90, 90, 90)) -> np.ndarray:
     """Render `planes` seen by `camera` posed at `T_world_cam` (4, 4; camera -> world).
 
     Returns a (H, W, 3) uint8 BGR image. Nearer planes hide farther ones
     (per-pixel depth test). Only the side a plane's +z faces is visible.
     """
-    H, W = camera.height, camera.width
-    image = np.empty((H, W, 3), np.uint8)
-    # inverse depth (1 / z along the optical axis) of the nearest bounded plane drawn; 0 = nothing.
-    # Allocated on first use: a frame of ground alone never needs it.
-    zinv: np.ndarray | None = None
-    rx, ry = pixel_rays(camera)
+    canvas = _Canvas(camera, background_bgr)
     T_cam_world = T_inverse(T_world_cam)
     undistorted = not np.any(np.asarray(camera.dist) != 0)
     Kinv = np.linalg.inv(camera.K) if undistorted else None
-    first_full = True
-    painted = False      # image holds something (the background is filled only when needed)
     # infinite (tiled) planes first: they are the ground, behind everything else
     for plane in sorted(planes, key=lambda pl: pl.tile_m is None):
         T_cam_plane = T_cam_world @ plane.T_world_plane
@@ -170,103 +212,84 @@ def render(planes: list[TexturedPlane], camera: Camera, T_world_cam: NDArray, ba
         if float(R[:, 2] @ o) >= 0.0:  # camera behind the plane (or in it): back face
             continue
         box = _screen_box(plane, T_cam_plane, camera)
-        if box is None:
+        setup = _plane_setup(plane, T_cam_plane, camera) if box is not None else None
+        if setup is None:
             continue
-        x0, y0, x1, y1 = box
-        # rays r = (x, y, 1) ~ H_pc [X, Y, 1] for plane points (X, Y, 0)
-        H_pc = np.column_stack([R[:, 0], R[:, 1], o])
-        try:
-            H_plane_ray = np.linalg.inv(H_pc)
-        except np.linalg.LinAlgError:
+        H_plane_ray, tex, A = setup
+        if canvas.first_full and plane.tile_m is not None and undistorted and \
+                _warp_ground(canvas, plane, tex, A @ H_plane_ray @ Kinv):
             continue
-        # depth of the plane where the principal ray meets it (for the texture scale)
-        if plane.tile_m is not None:
-            qc = H_plane_ray @ np.array([0.0, 0.0, 1.0])
-            depth_c = 1.0 / qc[2] if qc[2] > 0 else abs(o[2])
-        else:
-            depth_c = max(float(o[2]), 1e-3)
-        tw0 = plane.texture.shape[1]
-        texels_per_px = tw0 / plane.size_m[0] * depth_c / camera.fx
-        tex = plane.level(texels_per_px)
-        th, tw = tex.shape[:2]
-        A = np.array([
-            [tw / plane.size_m[0], 0.0, 0.5 * tw - 0.5],
-            [0.0, -th / plane.size_m[1], 0.5 * th - 0.5],
-            [0.0, 0.0, 1.0],
-        ])
-        if first_full and plane.tile_m is not None and undistorted:
-            # distortion-free ground: one homography from pixels to texels. Nothing
-            # lies below the ground, so it needs no depth test (no inverse depth written).
-            Ht_pix = A @ H_plane_ray @ Kinv
-            q = Ht_pix @ np.array([[0, W - 1, 0, W - 1], [0, 0, H - 1, H - 1], [1, 1, 1, 1]])
-            if np.all(q[2] > 1e-12):
-                # all image corners see the ground: the frame's texels lie in their hull
-                u, v = q[0] / q[2], q[1] / q[2]
-                tiled = _untiled(plane, tex, u.min(), u.max(), v.min(), v.max())
-                if tiled is None:
-                    cv2.warpPerspective(tex, Ht_pix, (W, H), dst=image, flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                                        borderMode=cv2.BORDER_WRAP)
-                else:
-                    big, ox, oy = tiled
-                    shift = np.array([[1.0, 0.0, -ox], [0.0, 1.0, -oy], [0.0, 0.0, 1.0]])
-                    cv2.warpPerspective(big, shift @ Ht_pix, (W, H), dst=image,
-                                        flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
-                first_full = False
-                painted = True
-                continue
-        if not painted:
-            image[:] = np.asarray(background_bgr, dtype=np.uint8)
-            painted = True
-        if zinv is None:
-            zinv = np.zeros((H, W), np.float32)
+        canvas.paint_background()
         if undistorted and plane.tile_m is None and _in_front(plane, T_cam_plane):
-            _warp_bounded(image, zinv, tex, A @ H_plane_ray @ Kinv, box)
-            first_full = False
-            continue
-        Ht = (A @ H_plane_ray).astype(np.float32)
-        x = rx[y0:y1, x0:x1]
-        y = ry[y0:y1, x0:x1]
-        w = Ht[2, 0] * x + Ht[2, 1] * y + Ht[2, 2]
-        front = w > 1e-9
-        inv_w = np.zeros_like(w)
-        np.reciprocal(w, out=inv_w, where=front)
-        mx = (Ht[0, 0] * x + Ht[0, 1] * y + Ht[0, 2]) * inv_w
-        my = (Ht[1, 0] * x + Ht[1, 1] * y + Ht[1, 2]) * inv_w
-        # depth of a plane point along the ray: A doesn't change the third row, so z = 1 / w
-        depth = inv_w
-        depth[~front] = np.inf
-        if plane.tile_m is not None:
-            mask = front
-            tiled = None
-            if front.any():
-                fx_, fy_ = (mx, my) if front.all() else (mx[front], my[front])
-                tiled = _untiled(plane, tex, float(fx_.min()), float(fx_.max()), float(fy_.min()), float(fy_.max()))
-            if tiled is None:
-                sampled = cv2.remap(tex, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
-            else:
-                big, ox, oy = tiled
-                mx -= ox
-                my -= oy
-                sampled = cv2.remap(big, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            _warp_bounded(canvas.image, canvas.zinv, tex, A @ H_plane_ray @ Kinv, box)
         else:
-            mask = front & (mx >= -0.5) & (mx <= tw - 0.5) & (my >= -0.5) & (my <= th - 0.5)
-            sampled = cv2.remap(tex, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        zb = zinv[y0:y1, x0:x1]
-        w_front = np.where(front, w, 0.0).astype(np.float32)   # inverse depth, 0 behind the camera
-        if first_full and (x0, y0, x1, y1) == (0, 0, W, H) and front.all():
-            # the first plane that fills the frame: nothing to test against
-            image[:] = sampled
-            if plane.tile_m is None:
-                zinv[:] = w_front
-            first_full = False
-            continue
-        first_full = False
-        mask &= w_front > zb
-        np.copyto(image[y0:y1, x0:x1], sampled, where=mask[:, :, None])
-        np.copyto(zb, w_front, where=mask)
-    if not painted:
-        image[:] = np.asarray(background_bgr, dtype=np.uint8)
-    return image
+            _remap_plane(canvas, plane, tex, (A @ H_plane_ray).astype(np.float32), box, camera)
+        canvas.first_full = False
+    canvas.paint_background()
+    return canvas.image
+
+
+def _warp_ground(canvas: _Canvas, plane: TexturedPlane, tex: np.ndarray, Ht_pix: np.ndarray) -> bool:
+    """Distortion-free ground filling the frame: one homography from pixels to texels. Nothing
+    lies below the ground, so it needs no depth test. False if an image corner misses it."""
+    W, H = canvas.W, canvas.H
+    q = Ht_pix @ np.array([[0, W - 1, 0, W - 1], [0, 0, H - 1, H - 1], [1, 1, 1, 1]])
+    if not np.all(q[2] > 1e-12):
+        return False
+    # all image corners see the ground: the frame's texels lie in their hull
+    u, v = q[0] / q[2], q[1] / q[2]
+    tiled = _untiled(plane, tex, u.min(), u.max(), v.min(), v.max())
+    flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+    if tiled is None:
+        cv2.warpPerspective(tex, Ht_pix, (W, H), dst=canvas.image, flags=flags, borderMode=cv2.BORDER_WRAP)
+    else:
+        big, ox, oy = tiled
+        shift = np.array([[1.0, 0.0, -ox], [0.0, 1.0, -oy], [0.0, 0.0, 1.0]])
+        cv2.warpPerspective(big, shift @ Ht_pix, (W, H), dst=canvas.image, flags=flags,
+                            borderMode=cv2.BORDER_REPLICATE)
+    canvas.first_full = False
+    canvas.painted = True
+    return True
+
+
+def _remap_plane(canvas: _Canvas, plane: TexturedPlane, tex: np.ndarray, Ht: np.ndarray,
+                 box: tuple[int, int, int, int], camera: Camera) -> None:
+    """The general path: every pixel's ray (lens model) through Ht (3, 3; ray -> texel), cv2.remap."""
+    x0, y0, x1, y1 = box
+    rx, ry = pixel_rays(camera)
+    x, y = rx[y0:y1, x0:x1], ry[y0:y1, x0:x1]
+    w = Ht[2, 0] * x + Ht[2, 1] * y + Ht[2, 2]    # A keeps the third row: inverse depth along the ray
+    front = w > 1e-9
+    inv_w = np.zeros_like(w)
+    np.reciprocal(w, out=inv_w, where=front)
+    mx = (Ht[0, 0] * x + Ht[0, 1] * y + Ht[0, 2]) * inv_w
+    my = (Ht[1, 0] * x + Ht[1, 1] * y + Ht[1, 2]) * inv_w
+    th, tw = tex.shape[:2]
+    if plane.tile_m is not None:
+        mask = front
+        tiled = None
+        if front.any():
+            fx_, fy_ = (mx, my) if front.all() else (mx[front], my[front])
+            tiled = _untiled(plane, tex, float(fx_.min()), float(fx_.max()), float(fy_.min()), float(fy_.max()))
+        if tiled is None:
+            sampled = cv2.remap(tex, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+        else:
+            big, ox, oy = tiled
+            sampled = cv2.remap(big, mx - ox, my - oy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    else:
+        mask = front & (mx >= -0.5) & (mx <= tw - 0.5) & (my >= -0.5) & (my <= th - 0.5)
+        sampled = cv2.remap(tex, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    w_front = np.where(front, w, 0.0).astype(np.float32)   # inverse depth, 0 behind the camera
+    if canvas.first_full and (x0, y0, x1, y1) == (0, 0, canvas.W, canvas.H) and front.all():
+        # the first plane that fills the frame: nothing to test against
+        canvas.image[:] = sampled
+        if plane.tile_m is None:
+            canvas.zinv[:] = w_front
+        return
+    zb = canvas.zinv[y0:y1, x0:x1]
+    mask &= w_front > zb
+    np.copyto(canvas.image[y0:y1, x0:x1], sampled, where=mask[:, :, None])
+    np.copyto(zb, w_front, where=mask)
 
 
 def _in_front(plane: TexturedPlane, T_cam_plane: np.ndarray, near_m: float = 1e-3) -> bool:
