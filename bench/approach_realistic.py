@@ -9,6 +9,8 @@ seed. Condition sets, all measured in this one run:
 - **realistic** (issue 13): a u-blox M8/M9-like receiver (bias 0.3-1.0 m, 60 s correlation,
   jitter 0.03-0.10 m per fix, 5 Hz fixes 100 ms old; see examples/world.yaml), wind 0-5 m/s
   from anywhere with Dryden-like gusts of a third of it, camera latency 50-100 ms;
+- **realistic, untuned**: the first `--subset` realistic worlds flown with the approach's
+  settings before issue 13 (TIGHT_STEPS 6, still below 0.25 m/s), monkeypatched back;
 - **where the error comes from**: the first `--subset` realistic worlds again with one source
   switched off (no GPS error / no wind / no camera latency) and with all three off (what is
   left: control settling and the camera's pose noise).
@@ -33,6 +35,7 @@ import platform
 import sys
 import tempfile
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -73,7 +76,7 @@ def variant(name: str):
         if name == "today":
             return today.scenario(seed)
         w = realistic(seed)
-        if name in ("no GPS error", "none of the three"):
+        if name in ("no GPS error", "none of the three"):  # "realistic, untuned": the realistic world
             w["gps"].update(NO_GPS)
         if name in ("no wind", "none of the three"):
             w["wind"] = {"speed_mps": 0.0, "from_deg": 0.0, "gust_mps": 0.0}
@@ -81,6 +84,20 @@ def variant(name: str):
             w["camera_latency_s"] = 0.0
         return w
     return build
+
+
+@contextmanager
+def untuned(active: bool):
+    """The approach's settings before issue 13, for the side-by-side set."""
+    import markercli.mission_controller as mc
+
+    saved = (mc.TIGHT_STEPS, mc.SETTLED_MPS)
+    if active:
+        mc.TIGHT_STEPS, mc.SETTLED_MPS = 6, 0.25
+    try:
+        yield
+    finally:
+        mc.TIGHT_STEPS, mc.SETTLED_MPS = saved
 
 
 def fly(build, seed: int, speedup: float, folder: Path) -> dict:
@@ -151,8 +168,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     con = Console(width=150)
     plan = [("today", args.today_runs), ("realistic", args.runs)]
-    plan += [(n, min(args.subset, args.runs)) for n in ("no GPS error", "no wind", "no camera latency",
-                                                        "none of the three")]
+    plan += [(n, min(args.subset, args.runs)) for n in ("realistic, untuned", "no GPS error", "no wind",
+                                                        "no camera latency", "none of the three")]
     load0 = os.getloadavg()[0]
     results: dict[str, list[dict]] = {}
     with tempfile.TemporaryDirectory() as tmp, Progress(console=con) as prog:
@@ -163,7 +180,8 @@ def main(argv=None) -> int:
             folder = (args.keep or Path(tmp)) / name.replace(" ", "_")
             folder.mkdir(parents=True, exist_ok=True)
             for k in range(n):
-                r = fly(build, args.seed + k, args.speedup, folder)
+                with untuned(name == "realistic, untuned"):
+                    r = fly(build, args.seed + k, args.speedup, folder)
                 rows.append(r)
                 prog.console.print(f"{name:<18} seed {r['seed']:3d}: {'ok ' if r.get('success') else 'FAIL'} "
                                    f"h {r.get('horizontal_error_m') or float('nan'):.3f} m "

@@ -62,8 +62,12 @@ from markercli.missions import (
     wpl_items,
 )
 
-#: visual corrections aimed at half the tolerance before the full tolerance is accepted
-TIGHT_STEPS = 6
+#: visual corrections aimed at half the tolerance before the full tolerance is accepted: the
+#: offset the camera accepts is the final error, and a GPS-only hover wanders (bench/approach_realistic.py)
+TIGHT_STEPS = 12
+#: ground speed (m/s) under which the vehicle counts as still for convergence: at 0.25 m/s it
+#: moves 2.5 cm during a 100 ms camera latency
+SETTLED_MPS = 0.1
 #: shortest time between two visual corrections (vehicle s)
 SERVO_PERIOD_S = 0.3
 #: a new visual target is sent when the marker's estimated place moved more than this (m)
@@ -924,7 +928,7 @@ class MissionController:
 
     def _settled(self) -> bool:
         tel = self._tel()
-        return tel is not None and tel.ground_speed_mps < 0.25 and abs(tel.v_ned_mps[2]) < 0.2
+        return tel is not None and tel.ground_speed_mps < SETTLED_MPS and abs(tel.v_ned_mps[2]) < 0.2
 
     def _approach_visual(self, target_alt: float, state: State) -> Gen:
         """Closed loop to within tolerance_m at target_alt. False: the target was lost.
