@@ -52,6 +52,8 @@ def relay_world_file(tmp_path: Path, name: str = "world.yaml") -> Path:
     p = world_file(tmp_path, name)
     w = yaml.safe_load(p.read_text())
     w["markers"][0].update(north_m=-2.0, east_m=4.2)
+    # a perfect receiver: the vehicle sets HOME from its GPS, and these tests compare homes exactly
+    w["gps"] = {"drift_m": 0.0, "noise_m": 0.0}
     p.write_text(yaml.safe_dump(w))
     return p
 
