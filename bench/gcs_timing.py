@@ -32,7 +32,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from markercli import geodesy  # noqa: E402
-from markercli.config import WorldConfig  # noqa: E402
+from sim.config import WorldConfig  # noqa: E402
 from markercli.mavlink import protocol as proto  # noqa: E402
 from markercli.mavlink.protocol import MissionItem, mavlink  # noqa: E402
 from markercli.mavlink_link import VehicleLink  # noqa: E402

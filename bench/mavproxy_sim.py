@@ -27,7 +27,7 @@ import time
 from pathlib import Path
 
 from markercli import geodesy
-from markercli.config import WorldConfig
+from sim.config import WorldConfig
 from markercli.fileio import atomic_write_text
 from sim.runner import EmbeddedSim
 

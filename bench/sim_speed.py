@@ -38,7 +38,8 @@ from rich.table import Table
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from markercli.config import MarkersConfig, WorldConfig, load_world  # noqa: E402
+from markercli.config import MarkersConfig  # noqa: E402
+from sim.config import WorldConfig, load_world  # noqa: E402
 
 RESULTS = ROOT / "bench" / "results"
 console = Console(width=150)

@@ -35,6 +35,7 @@ os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # Ray on loopba
 import markercli.mavlink_link  # noqa: E402,F401  (MAVLink 2 before pymavlink loads)
 from markercli.sweep import load_study, run_study  # noqa: E402
 from markercli.cli.sweep import run_one  # noqa: E402
+from sim.config import WorldConfig  # noqa: E402
 
 FAST_START = "world: {sim: {boot_s: 2.0, ekf_ready_s: 4.0}}\n"
 NOT_REPRODUCIBLE = ("wall_s",)
@@ -46,7 +47,7 @@ def study_text(runs: int) -> str:
 
 
 def fly(study_path: Path, out: Path, workers: int | None, ray: str | None) -> dict:
-    st = load_study(study_path)
+    st = load_study(study_path, WorldConfig)
     cpu0 = os.times()
     t0 = time.perf_counter()
     res = run_study(st, out, run_one, workers=workers or 1, ray=ray)

@@ -26,7 +26,6 @@ tolerance_m: 0.10
 yaw_tolerance_deg: 3.0
 final_altitude_m: 2.0
 max_step_m: 3.0             # longest single body-frame correction
-settle_s: 1.5               # wait this long after a correction before measuring again
 land: false                 # true: land on the marker with LANDING_TARGET (same as --land)
 
 # Safety. A safe action is one of:

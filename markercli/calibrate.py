@@ -36,8 +36,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from markercli import dictionaries
-from markercli.config import CalibrationInfo, Camera, CharucoTarget, ChessboardTarget, RejectedView, Target
+from markercli.config import (CalibrationInfo, Camera, CharucoTarget, ChessboardTarget, RejectedView, Target,
+                              charuco_board)
 from markercli.errors import InputError, MarkercliError
 from markercli.sources import UnreadableImage, header_size, link_problem, open_capture
 from markercli.sources import read_image as _read_image
@@ -337,15 +337,6 @@ def chessboard_object_points(cols: int, rows: int, square_m: float) -> np.ndarra
     return grid
 
 
-def charuco_board(target: CharucoTarget) -> cv2.aruco.CharucoBoard:
-    """The cv2.aruco.CharucoBoard of a target (OpenCV >= 4.6 layout unless target.legacy_pattern)."""
-    d = dictionaries.get_dictionary(target.dictionary)
-    board = cv2.aruco.CharucoBoard((target.squares_x, target.squares_y), target.square_size_m,
-                                   target.marker_size_m, d)
-    board.setLegacyPattern(bool(target.legacy_pattern))
-    return board
-
-
 def _subpix_half_window(corners: np.ndarray, cols: int, rows: int) -> int:
     """cornerSubPix half window: 11 px (OpenCV's sample), smaller when squares look small.
 
@@ -374,7 +365,7 @@ class Detector:
             self.pattern = (target.cols, target.rows)
             self.object_points = chessboard_object_points(target.cols, target.rows, target.square_size_m)
         else:
-            self.board = charuco_board(target)
+            self.board = charuco_board(target, target.dictionary)
             self.charuco = cv2.aruco.CharucoDetector(self.board)
         self.markers_seen = 0  # ChArUco: views with markers but too few corners (for the hint)
         # ChArUco: the pre-OpenCV-4.6 layout, as the target says or found by trying it
@@ -433,7 +424,7 @@ class Detector:
         if n == 0 and n_markers >= 4 and not self.legacy and self.target.squares_y % 2 == 0:
             # Boards with an even number of rows made by OpenCV < 4.6 (or calib.io) put the
             # markers in the other squares: OpenCV then finds markers but no corners, silently.
-            legacy = charuco_board(self.target.model_copy(update={"legacy_pattern": True}))
+            legacy = charuco_board(self.target.model_copy(update={"legacy_pattern": True}), self.target.dictionary)
             legacy_detector = cv2.aruco.CharucoDetector(legacy)
             cc2, ci2, _mc2, _mi2 = legacy_detector.detectBoard(gray)
             if ci2 is not None and len(ci2) > 0:

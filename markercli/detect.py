@@ -44,7 +44,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from markercli import backends, dictionaries, frames
-from markercli.config import Camera, CharucoBoardSpec, GridBoardSpec, MarkersConfig, VehicleConfig
+from markercli.config import Camera, CharucoBoardSpec, GridBoardSpec, MarkersConfig, VehicleConfig, charuco_board
 
 _UP_NED = np.array([0.0, 0.0, -1.0])
 
@@ -212,11 +212,8 @@ def _board_of(spec: GridBoardSpec | CharucoBoardSpec, dictionary: cv2.aruco.Dict
         h = spec.markers_y * spec.marker_size_m + (spec.markers_y - 1) * spec.separation_m
         charuco = None
     else:
-        n = (spec.squares_x * spec.squares_y) // 2
-        ids = np.arange(spec.first_id, spec.first_id + n, dtype=np.int32)
-        board = cv2.aruco.CharucoBoard((spec.squares_x, spec.squares_y), spec.square_size_m, spec.marker_size_m,
-                                       dictionary, ids)
-        board.setLegacyPattern(bool(spec.legacy_pattern))
+        board = charuco_board(spec, dictionary, first_id=spec.first_id)
+        ids = np.asarray(board.getIds()).ravel()
         w, h = spec.squares_x * spec.square_size_m, spec.squares_y * spec.square_size_m
         charuco = cv2.aruco.CharucoDetector(board)
     if ids[-1] >= n_dict:

@@ -473,9 +473,10 @@ def chessboard_page(cols: int, rows: int, square_mm: float, page: str | None = N
                        square_mm, text, page, label)
 
 
-def charuco_board(squares_x: int, squares_y: int, square_mm: float, marker_mm: float, dictionary: str,
-                  legacy: bool = False) -> cv2.aruco.CharucoBoard:
-    """The OpenCV board (lengths in mm) after checking the values; InputError on bad ones."""
+def charuco_target(squares_x: int, squares_y: int, square_mm: float, marker_mm: float, dictionary: str,
+                   legacy: bool = False) -> config.CharucoTarget:
+    """The board's one description (target.yaml's ChArUco target, metres) after checking the
+    command-line values; InputError naming the option on bad ones."""
     dictionary = dictionaries.canonical_name(dictionary)
     square_mm = check_positive(square_mm, "--square-mm")
     marker_mm = check_positive(marker_mm, "--marker-mm")
@@ -490,10 +491,17 @@ def charuco_board(squares_x: int, squares_y: int, square_mm: float, marker_mm: f
     have = dictionaries.dictionary_size(dictionary)
     if need > have:
         raise InputError(f"a {squares_x} x {squares_y} ChArUco board needs {need} markers but {dictionary} has {have}")
-    board = cv2.aruco.CharucoBoard((int(squares_x), int(squares_y)), square_mm, marker_mm,
-                                   dictionaries.get_dictionary(dictionary))
-    board.setLegacyPattern(bool(legacy))
-    return board
+    return config.CharucoTarget(kind="charuco", squares_x=int(squares_x), squares_y=int(squares_y),
+                                square_size_m=float(square_mm) / 1000.0, marker_size_m=float(marker_mm) / 1000.0,
+                                dictionary=dictionary, legacy_pattern=bool(legacy))
+
+
+def charuco_board(squares_x: int, squares_y: int, square_mm: float, marker_mm: float, dictionary: str,
+                  legacy: bool = False) -> cv2.aruco.CharucoBoard:
+    """The OpenCV board of :func:`charuco_target`, lengths in mm (built by config.charuco_board,
+    as calibrate and detect build theirs)."""
+    target = charuco_target(squares_x, squares_y, square_mm, marker_mm, dictionary, legacy)
+    return config.charuco_board(target, target.dictionary, length_scale=1000.0)
 
 
 def charuco_page(squares_x: int, squares_y: int, square_mm: float, marker_mm: float, dictionary: str,
@@ -774,11 +782,12 @@ def gen_charuco(squares_x: int, squares_y: int, square_mm: float, marker_mm: flo
     dpi = check_positive(dpi, "--dpi")
     dictionary = dictionaries.canonical_name(dictionary)
     pg = charuco_page(squares_x, squares_y, square_mm, marker_mm, dictionary, page, label, legacy)
+    target = charuco_target(squares_x, squares_y, square_mm, marker_mm, dictionary, legacy)
     yaml_file = yaml_path_for(output)
-    data = {"target": {"kind": "charuco", "squares_x": int(squares_x), "squares_y": int(squares_y),
-                       "square_size_m": float(square_mm) / 1000.0, "marker_size_m": float(marker_mm) / 1000.0,
+    data = {"target": {"kind": "charuco", **target.model_dump(include={"squares_x", "squares_y", "square_size_m",
+                                                                         "marker_size_m"}),
                        "dictionary": _dictionary_for_yaml(dictionary, yaml_file)}}
-    if legacy:
+    if target.legacy_pattern:
         data["target"]["legacy_pattern"] = True
     text = config.dump_yaml(data, (
         f"{yaml_file.name} for {output.name} (a target file), written by `markercli gen charuco`.\n"

@@ -37,7 +37,7 @@ import math
 import numpy as np
 
 from markercli import frames, geodesy
-from markercli.config import WorldConfig
+from sim.config import WorldConfig
 from markercli.mavlink.protocol import (FORCE_MAGIC, CopterMode, MissionItem,
                                         mavlink)
 from sim.ap_types import (GUIDED_VEL_TIMEOUT_S, PRECLAND_TIMEOUT_S, Events, GuidedKind, GuidedState,  # noqa: F401

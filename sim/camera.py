@@ -33,7 +33,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from markercli import frames
-from markercli.config import Camera, VehicleConfig, WorldConfig, save_camera
+from markercli.config import Camera, VehicleConfig, save_camera
+from sim.config import WorldConfig
 from markercli.errors import InputError, MarkercliError
 from sim import render_fast
 from sim.render_fast import TexturedPlane

@@ -20,7 +20,7 @@ import math
 import numpy as np
 
 from markercli import frames
-from markercli.config import QuadSpec, SimSpec
+from sim.config import QuadSpec, SimSpec
 from sim.copter_params import CopterParams
 from sim.dynamics import GRAVITY_MPS2
 

@@ -23,7 +23,7 @@ import numpy as np
 import pybullet as p
 
 from markercli import frames
-from markercli.config import QuadSpec
+from sim.config import QuadSpec
 
 GRAVITY_MPS2 = 9.80665
 

@@ -22,7 +22,8 @@ import math
 from collections.abc import Iterator
 from typing import Any
 
-from markercli.config import VehicleConfig, WorldConfig
+from markercli.config import VehicleConfig
+from sim.config import WorldConfig
 from markercli.errors import LinkError, MissionError
 from markercli.mavlink_link import MIN_SENDS, VehicleLink, WaitInterrupted
 from sim.runner import Simulation

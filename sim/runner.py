@@ -26,7 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from markercli.config import Camera, HomeSpec, VehicleConfig, WorldConfig
+from markercli.config import Camera, VehicleConfig
+from sim.config import HomeSpec, WorldConfig
 from markercli.errors import InputError
 from sim.autopilot import Autopilot
 from sim.dynamics import QuadDynamics, Wind

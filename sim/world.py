@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from markercli import frames
-from markercli.config import Distractor, WorldConfig, WorldMarker
+from sim.config import Distractor, WorldConfig, WorldMarker
 from sim import textures
 from sim.render_fast import TexturedPlane
 

@@ -11,7 +11,7 @@ from enum import Enum, auto
 import numpy as np
 
 from markercli import frames
-from markercli.config import SimSpec
+from sim.config import SimSpec
 from markercli.mavlink.protocol import mavlink
 
 RATE_TIMEOUT_S = 3.0

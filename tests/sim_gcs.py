@@ -10,7 +10,7 @@ import socket
 from pymavlink import mavutil
 
 from markercli import geodesy
-from markercli.config import WorldConfig
+from sim.config import WorldConfig
 from markercli.mavlink.protocol import CopterMode
 from sim.runner import Simulation
 

@@ -70,8 +70,9 @@ def _fly_run(project, sitl, mission_p, world_p, camera_p, markers_p, vehicle_p, 
     from markercli import fly as flymod
     from markercli.sim_truth import SimTruth, markers_from_world
 
-    from markercli.config import (MissionConfig, VehicleConfig, WorldConfig, load_camera, load_markers,
-                                  load_mission, load_vehicle, load_world, parse_model)
+    from markercli.config import (MissionConfig, VehicleConfig, load_camera, load_markers, load_mission, load_vehicle,
+                                  parse_model)
+    from sim.config import WorldConfig, load_world
     from markercli.detect import MarkerDetector
     from markercli.flight_log import FlightLog, default_log_dir
     from markercli.mavlink_link import VehicleLink

@@ -118,8 +118,9 @@ PresetOpt = Annotated[Optional[str], typer.Option("--preset", help="Detector pre
 def world_of(project, flag: Optional[Path]):
     """The simulator's world: --world, else the project's or ./world.yaml, else the shipped thesis scenario.
 
-    Returns (markercli.config.WorldConfig, a short description of where it came from)."""
-    from markercli.config import WorldConfig, load_world, parse_model
+    Returns (sim.config.WorldConfig, a short description of where it came from)."""
+    from markercli.config import parse_model
+    from sim.config import WorldConfig, load_world
     from markercli.project_init import example_text
 
     path = project.path_for("world", flag)

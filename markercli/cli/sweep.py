@@ -36,9 +36,10 @@ def sweep_command(
 ) -> None:
     """Fly a Monte Carlo study: many seeded lockstep simulator missions; tables and pictures in --out."""
     from markercli.sweep import load_study, run_study
+    from sim.config import WorldConfig
 
     project = project_of(ctx)
-    st = load_study(study)
+    st = load_study(study, WorldConfig)
     folder = Path(out_dir) if out_dir is not None else project.root / "sweeps" / study.stem
     n = workers if workers is not None else (os.cpu_count() or 1)
     where = f"Ray ({ray})" if ray else f"{n} local worker{'s' if n > 1 else ''}"
@@ -153,7 +154,8 @@ def run_one(spec: dict) -> dict:
     """
     import time
 
-    from markercli.config import CameraFile, MissionConfig, VehicleConfig, WorldConfig, camera_from_file
+    from markercli.config import CameraFile, MissionConfig, VehicleConfig, camera_from_file
+    from sim.config import WorldConfig
 
     t0 = time.perf_counter()
     world = WorldConfig.model_validate(spec["world"])

@@ -35,15 +35,21 @@ from typing import Any
 
 import numpy as np
 import yaml
-from pydantic import Field, ValidationError, model_validator
+from pydantic import BaseModel, Field, ValidationError, model_validator
 
-from markercli.config import (MissionConfig, Strict, VehicleConfig, WorldConfig, camera_file_of,
-                              load_camera, parse_model, read_yaml, validation_problems)
+from markercli.config import (MissionConfig, Strict, VehicleConfig, camera_file_of, load_camera, parse_model,
+                              read_yaml, validation_problems)
 from markercli.errors import ConfigError
 from markercli.project_init import example_text
 
 KINDS = ("grid", "uniform", "normal", "choice")
-SECTIONS = {"world": WorldConfig, "mission": MissionConfig, "vehicle": VehicleConfig}
+SECTIONS = ("world", "mission", "vehicle")
+
+
+def section_schemas(world_schema: type[BaseModel]) -> dict[str, type[BaseModel]]:
+    """The schema of each section. The world's is the simulator's (sim.config.WorldConfig),
+    handed in by the CLI: the core never imports the simulator."""
+    return {"world": world_schema, "mission": MissionConfig, "vehicle": VehicleConfig}
 
 
 class Draw(Strict):
@@ -114,9 +120,8 @@ class Study:
         return list(self.file.vary)
 
 
-def _base_section(name: str, given, folder: Path, source: str) -> dict:
-    """The validated base world / mission / vehicle as a plain dict."""
-    model = SECTIONS[name]
+def _base_section(name: str, model: type[BaseModel], given, folder: Path, source: str) -> dict:
+    """The validated base world / mission / vehicle (schema `model`) as a plain dict."""
     shipped = yaml.safe_load(example_text(f"{name}.yaml")) or {}
     if given is None:
         data = shipped
@@ -192,8 +197,9 @@ def digest(obj) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def plan_runs(file: StudyFile, base: dict, source: str) -> list[RunSpec]:
-    """Every run of the study, validated; ConfigError with one line per problem (at most 10)."""
+def plan_runs(file: StudyFile, base: dict, source: str, schemas: dict[str, type[BaseModel]]) -> list[RunSpec]:
+    """Every run of the study, validated against `schemas` (:func:`section_schemas`);
+    ConfigError with one line per problem (at most 10)."""
     grid = [p for p, d in file.vary.items() if d.grid is not None]
     combos = list(itertools.product(*(file.vary[p].grid for p in grid)))
     base_key = digest(base)
@@ -210,7 +216,7 @@ def plan_runs(file: StudyFile, base: dict, source: str) -> list[RunSpec]:
                 section, keys = split_path(p)
                 _set(task[section], keys, v)
             run = k * len(combos) + g
-            problems += _run_problems(task, params, run, source)
+            problems += _run_problems(task, params, run, source, schemas)
             if len(problems) >= 10:
                 raise ConfigError(problems[:10] + ["(more runs have problems: fix these first)"])
             runs.append(RunSpec(run, seed_k, digest({"base": base_key, "params": params, "seed": seed_k}),
@@ -220,11 +226,11 @@ def plan_runs(file: StudyFile, base: dict, source: str) -> list[RunSpec]:
     return runs
 
 
-def _run_problems(task: dict, params: dict, run: int, source: str) -> list[str]:
+def _run_problems(task: dict, params: dict, run: int, source: str, schemas: dict[str, type[BaseModel]]) -> list[str]:
     """One line per field of this run's configs that the varied values make invalid."""
     out = []
     shown = ", ".join(f"{p} = {v!r}" for p, v in params.items())
-    for name, model in SECTIONS.items():
+    for name, model in schemas.items():
         try:
             model.model_validate(task[name])
         except ValidationError as exc:
@@ -233,8 +239,10 @@ def _run_problems(task: dict, params: dict, run: int, source: str) -> list[str]:
     return out
 
 
-def load_study(path: str | Path) -> Study:
-    """Read, validate and expand a study file; ConfigError with one line per problem."""
+def load_study(path: str | Path, world_schema: type[BaseModel]) -> Study:
+    """Read, validate and expand a study file; ConfigError with one line per problem.
+    world_schema: the simulator's world schema (sim.config.WorldConfig; the CLI passes it)."""
+    schemas = section_schemas(world_schema)
     p = Path(path)
     source = str(p)
     file = parse_model(StudyFile, read_yaml(p, "study"), source)
@@ -242,7 +250,7 @@ def load_study(path: str | Path) -> Study:
     problems, base = [], {}
     for name in SECTIONS:
         try:
-            base[name] = _base_section(name, getattr(file, name), folder, source)
+            base[name] = _base_section(name, schemas[name], getattr(file, name), folder, source)
         except ConfigError as exc:
             problems += exc.lines
     base["camera"] = None
@@ -259,4 +267,4 @@ def load_study(path: str | Path) -> Study:
             problems.append(f"{source}: vary.{vp}: {why}")
     if problems:
         raise ConfigError(problems)
-    return Study(source, file, base, plan_runs(file, base, source))
+    return Study(source, file, base, plan_runs(file, base, source, schemas))

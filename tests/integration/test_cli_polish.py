@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from markercli import config
+from sim.config import WorldConfig
 
 COMMANDS = [["init"], ["gen", "marker"], ["gen", "chessboard"], ["gen", "charuco"], ["calibrate", "run"],
             ["calibrate", "rescale"], ["geolocate"], ["sim"]]
@@ -106,7 +107,7 @@ def _sim_frame(tmp_path):
     import yaml
     from markercli import frames
 
-    world = config.parse_model(config.WorldConfig, yaml.safe_load(example_text("world.yaml")), "world")
+    world = config.parse_model(WorldConfig, yaml.safe_load(example_text("world.yaml")), "world")
     m = world.markers[0]
     cam = SimCamera(world)
     try:

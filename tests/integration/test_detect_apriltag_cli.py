@@ -121,7 +121,8 @@ def test_simulator_draws_apriltags_like_the_official_images(family):
     import numpy as np
 
     from markercli import frames
-    from markercli.config import MarkersConfig, load_world
+    from markercli.config import MarkersConfig
+    from sim.config import load_world
     from markercli.detect import MarkerDetector
     from sim.camera import SimCamera
     from sim.world import T_ned_marker

@@ -200,7 +200,8 @@ def _free_port() -> int:
 def _fly_through_relay(tmp_path, relay_action, deny_command=None):
     """Run the embedded sim behind a relay and `fly --sitl` in a thread; relay_action(sim, relay)
     runs in the test thread while the mission flies. Returns (rc, summary, sim truth at the end)."""
-    from markercli.config import VehicleConfig, load_world
+    from markercli.config import VehicleConfig
+    from sim.config import load_world
     from sim.runner import EmbeddedSim
 
     wp = relay_world_file(tmp_path)
@@ -308,7 +309,8 @@ def _mission_run(tmp_path, cover, mission_changes=None):
     """Fly FlyMission in-process against the embedded sim; cover(mission) -> True blanks a frame."""
     import numpy as np
 
-    from markercli.config import MissionConfig, VehicleConfig, load_world
+    from markercli.config import MissionConfig, VehicleConfig
+    from sim.config import load_world
     from markercli.detect import MarkerDetector
     from markercli.flight_log import FlightLog
     from markercli.fly import CallbackFrames, FlyMission

@@ -7,6 +7,7 @@ import pytest
 from markercli import __version__, config
 from markercli.project_init import example_names, example_text
 from markercli.outputs import RECORD_NAME
+from sim.config import load_world
 
 
 @pytest.fixture
@@ -162,7 +163,7 @@ def test_starter_markers_and_world_agree_on_the_marker_size(here, run_cli):
     """`init` then `fly`: the starter markers.yaml must not contradict the starter world (fly warned 'off by x2')."""
     assert run_cli("init").code == 0
     markers = config.load_markers(here / "markers.yaml")
-    world = config.load_world(here / "world.yaml")
+    world = load_world(here / "world.yaml")
     assert world.markers
     for wm in world.markers:
         if markers.is_wanted(wm.id):

@@ -11,7 +11,7 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
-from markercli.config import WorldConfig  # noqa: E402
+from sim.config import WorldConfig  # noqa: E402
 from markercli.errors import InputError  # noqa: E402
 from markercli.mavlink_router import MavlinkRouter  # noqa: E402
 from sim.runner import EmbeddedSim  # noqa: E402

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from markercli import frames, geodesy
-from markercli.config import WorldConfig
+from sim.config import WorldConfig
 from sim.runner import EmbeddedSim
 
 from sim_gcs import FAST, Client, Lockstep, M, free_port, square_mission, upload, world  # noqa: F401

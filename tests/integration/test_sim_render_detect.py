@@ -13,7 +13,8 @@ import pytest
 
 from markercli import frames
 from markercli.cli import main
-from markercli.config import MarkersConfig, WorldConfig, load_world
+from markercli.config import MarkersConfig
+from sim.config import WorldConfig, load_world
 from markercli.detect import MarkerDetector
 from markercli.fileio import atomic_path
 from sim.camera import SimCamera

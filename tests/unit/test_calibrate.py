@@ -13,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from markercli import calibrate as cal
-from markercli.config import CalibrationInfo, Camera, ChessboardTarget
+from markercli.config import CalibrationInfo, Camera, ChessboardTarget, charuco_board
 from markercli.errors import InputError
 
 import calib_synth  # noqa: E402
@@ -298,7 +298,7 @@ def test_legacy_charuco_layout_is_detected_by_trying_it():
     page = cv2.copyMakeBorder(old.generateImage((500, 400)), 40, 40, 40, 40, cv2.BORDER_CONSTANT, value=255)
     size_m = (page.shape[1] / 500 * 0.2, page.shape[0] / 400 * 0.16)
     img = calib_synth.plane_views(page, size_m, 1, seed=2, depth_m=(0.35, 0.4), max_tilt_deg=15)[0]
-    plain = cv2.aruco.CharucoDetector(cal.charuco_board(tgt)).detectBoard(img)
+    plain = cv2.aruco.CharucoDetector(charuco_board(tgt, tgt.dictionary)).detectBoard(img)
     assert plain[3] is not None and len(plain[3]) >= 4 and (plain[1] is None or len(plain[1]) == 0)
     det = cal.Detector(tgt)
     obj, pts = det.detect(img)

@@ -13,6 +13,7 @@ import yaml
 
 from markercli import config, frames
 from markercli.errors import ConfigError
+from sim.config import WorldConfig, load_world
 
 LOADERS = {
     "camera": config.load_camera,
@@ -20,10 +21,10 @@ LOADERS = {
     "markers": config.load_markers,
     "target": config.load_target,
     "vehicle": config.load_vehicle,
-    "world": config.load_world,
+    "world": load_world,
     "mission": getattr(config, "load_mission", None),
     "markercli": lambda p: config.load_project(p),
-    "study": lambda p: __import__("markercli.sweep", fromlist=["load_study"]).load_study(p),
+    "study": lambda p: __import__("markercli.sweep", fromlist=["load_study"]).load_study(p, WorldConfig),
 }
 
 EXAMPLES = sorted((Path(__file__).resolve().parents[2] / "examples").glob("*.yaml"))
@@ -229,7 +230,7 @@ def test_bad_camera_one_line_per_problem(tmp_path):
     (config.load_vehicle, "mount: {pitch_deg: -90}\nR_body_cam: [[1,0,0],[0,1,0],[0,0,1]]\n", "(top level)", ["not both"]),
     (config.load_vehicle, "R_body_cam: [[1,0,0],[0,1,0],[0,0,2]]\n", "(top level)", ["rotation"]),
     (config.load_vehicle, "mount: {pitch: -90}\n", "mount.pitch", ["unknown key"]),
-    (config.load_world, "markers:\n  - {id: 1, north_m: 1}\n", "markers[0].east_m", ["missing"]),
+    (load_world, "markers:\n  - {id: 1, north_m: 1}\n", "markers[0].east_m", ["missing"]),
 ])
 def test_bad_files_name_file_and_field(tmp_path, loader, text, field, words):
     p = write(tmp_path, "f.yaml", text)

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from markercli import frames
-from markercli.config import WorldConfig, parse_model
+from markercli.config import parse_model
+from sim.config import WorldConfig
 from markercli.flight_log import FlightLog
 from markercli.mission_controller import (
     Sighting, TargetTracker, heading_error_deg, horizontal_offset_fr, search_finished, visual_step,

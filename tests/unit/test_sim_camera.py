@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from markercli import frames
-from markercli.config import (MountAngles, VehicleConfig, WorldConfig, WorldMarker, load_camera, load_world,
-                              parse_model)
+from markercli.config import MountAngles, VehicleConfig, load_camera, parse_model
+from sim.config import WorldConfig, WorldMarker, load_world
 from markercli.errors import ConfigError, InputError
 from sim import textures
 from sim.camera import FrameRecorder, SimCamera, gl_projection_from_K, sim_camera_model

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from markercli import frames
-from markercli.config import WorldConfig, load_camera
+from markercli.config import load_camera
+from sim.config import WorldConfig
 from sim import textures
 from sim.camera import SimCamera
 from sim.render_fast import TexturedPlane

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from markercli import frames
-from markercli.config import WorldConfig
+from sim.config import WorldConfig
 from markercli.mavlink.protocol import CopterMode
 from sim.runner import Simulation
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from markercli import frames
-from markercli.config import QuadSpec, SimSpec, WorldConfig
+from sim.config import QuadSpec, SimSpec, WorldConfig
 from markercli.errors import ConfigError
 from markercli.config import parse_model
 from sim.dynamics import GRAVITY_MPS2, QuadDynamics, Wind

@@ -11,7 +11,14 @@ import pytest
 from markercli.errors import ConfigError, InputError
 from markercli.sweep.execute import call_safely, run_local
 from markercli.sweep.results import OutputDir
-from markercli.sweep.study import load_study, split_path
+from markercli.sweep.study import load_study as load_study_with, split_path
+from sim.config import WorldConfig
+
+
+def load_study(path):
+    """The study with the simulator's world schema, as the CLI loads it."""
+    return load_study_with(path, WorldConfig)
+
 
 ISSUE_STUDY = """\
 # study.yaml

@@ -1,0 +1,166 @@
+"""world.yaml: the simulator's world (home, markers, distractors, wind, camera, the vehicle's
+airframe and ArduCopter-like behaviour). The simulator owns this schema: the core
+(markercli/ outside markercli/cli/) never imports it; the CLI loads a world with
+:func:`load_world` and hands it to the simulator. Loading errors are the core's:
+one line per problem naming the file and the field.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated, Literal
+
+from pydantic import ConfigDict, Field, field_validator, model_validator
+
+from markercli import dictionaries
+from markercli.config.base import PositiveFloat, Strict, dictionary_name, load_model, parse_model
+
+class HomeSpec(Strict):
+    lat_deg: float = Field(-35.363261, ge=-90, le=90)
+    lon_deg: float = Field(149.165230, ge=-180, le=180)
+    alt_m: float = Field(584.0, ge=-500, le=9000)
+    heading_deg: float = Field(0.0, ge=-360, le=360)
+
+
+class WorldMarker(Strict):
+    """A marker placed in the world. yaw_deg: direction of its +X axis,
+    clockwise from north. on_box_m: side of a box it sits on (0 = on the ground)."""
+
+    id: int = Field(ge=0)
+    dictionary: str = "DICT_6X6_250"
+    size_m: PositiveFloat = 0.2
+    north_m: float
+    east_m: float
+    yaw_deg: float = 0.0
+    on_box_m: float = Field(0.0, ge=0)
+
+    _check_dictionary = field_validator("dictionary")(lambda cls, v: dictionary_name(v))
+
+    @model_validator(mode="after")
+    def _id_in_dictionary(self) -> WorldMarker:
+        if self.dictionary in dictionaries.DICTIONARY_NAMES:
+            n = dictionaries.dictionary_size(self.dictionary)
+            if not self.id < n:
+                raise ValueError(f"id {self.id} is not in {self.dictionary} (valid ids 0 to {n - 1})")
+        return self
+
+
+class Distractor(Strict):
+    """A box in the world that is not a marker: a size and a place."""
+
+    north_m: float
+    east_m: float
+    size_m: list[PositiveFloat] = Field([1.0, 1.0, 1.0], min_length=3, max_length=3)
+    yaw_deg: float = 0.0
+    color_rgb: list[Annotated[float, Field(ge=0, le=1)]] = Field([0.6, 0.6, 0.6], min_length=3, max_length=3)
+
+
+class WindSpec(Strict):
+    speed_mps: float = Field(0.0, ge=0, le=30)
+    from_deg: float = 0.0
+    gust_mps: float = Field(0.0, ge=0, le=30)
+
+
+class QuadSpec(Strict):
+    """The simulated quadcopter's airframe (X configuration, FRD body).
+
+    Defaults are a 1.5 kg, 0.46 m (motor to motor) quad like ArduPilot's SITL
+    Iris: thrust/weight about 2.2, so it can climb, tilt 30 deg and hold.
+    """
+
+    mass_kg: PositiveFloat = 1.5
+    inertia_kgm2: list[PositiveFloat] = Field([0.021, 0.021, 0.037], min_length=3, max_length=3)
+    arm_length_m: PositiveFloat = 0.23
+    max_thrust_per_motor_n: PositiveFloat = 8.0
+    motor_time_constant_s: float = Field(0.03, gt=0, le=0.5)
+    yaw_torque_per_thrust_m: PositiveFloat = 0.016
+    drag_n_per_mps: float = Field(0.25, ge=0)
+    size_m: list[PositiveFloat] = Field([0.35, 0.35, 0.1], min_length=3, max_length=3)
+
+    @model_validator(mode="after")
+    def _can_hover(self) -> QuadSpec:
+        if 4 * self.max_thrust_per_motor_n < 1.2 * self.mass_kg * 9.80665:
+            raise ValueError("4 x max_thrust_per_motor_n must be at least 1.2 x the weight (mass_kg x 9.81) to fly")
+        return self
+
+
+class SimSpec(Strict):
+    """How the embedded simulator behaves (ArduCopter-like timing and parameters).
+
+    boot_s: sim seconds before the vehicle accepts mode changes and arming
+    (GPS 3D fix, home set). ekf_ready_s: when the EKF starts using GPS; a
+    take-off before it FAILs like ArduCopter's. WPNAV-like speeds in m/s,
+    acceleration m/s^2, radius m. rtl_alt_m: RTL climbs to this height above
+    home first (RTL_ALT). fs_gcs_enable: 0 off, 1 RTL (FS_GCS_ENABLE) after
+    fs_gcs_timeout_s without a ground-station HEARTBEAT.
+    """
+
+    boot_s: float = Field(20.0, ge=0, le=600)
+    ekf_ready_s: float = Field(40.0, ge=0, le=600)
+    physics_hz: float = Field(240.0, ge=100, le=1000)
+    sysid: int = Field(1, ge=1, le=255)
+    wpnav_speed_mps: float = Field(5.0, gt=0, le=20)
+    wpnav_speed_up_mps: float = Field(2.5, gt=0, le=10)
+    wpnav_speed_dn_mps: float = Field(1.5, gt=0, le=10)
+    wpnav_accel_mps2: float = Field(2.5, gt=0, le=10)
+    wpnav_radius_m: float = Field(2.0, gt=0, le=100)
+    angle_max_deg: float = Field(30.0, ge=10, le=80)
+    yaw_rate_deg_s: float = Field(60.0, gt=0, le=360)
+    land_speed_mps: float = Field(0.5, gt=0, le=5)
+    land_alt_low_m: float = Field(10.0, ge=0, le=100)
+    rtl_alt_m: float = Field(15.0, ge=0, le=300)
+    rtl_loiter_s: float = Field(5.0, ge=0, le=300)
+    disarm_delay_s: float = Field(10.0, ge=0, le=127)
+    fs_gcs_enable: Literal[0, 1] = 0
+    fs_gcs_timeout_s: float = Field(5.0, gt=0, le=120)
+    wp_yaw_behavior: Literal[0, 1, 2, 3] = 2
+    precland_enabled: bool = True
+    quad: QuadSpec = QuadSpec()
+
+    @model_validator(mode="after")
+    def _order(self) -> SimSpec:
+        if self.ekf_ready_s < self.boot_s:
+            raise ValueError("ekf_ready_s must not be earlier than boot_s")
+        return self
+
+
+class WorldConfig(Strict):
+    home: HomeSpec = HomeSpec()
+    markers: list[WorldMarker] = []
+    distractors: list[Distractor] = []
+    wind: WindSpec = WindSpec()
+    gps_noise_m: float = Field(0.0, ge=0, le=20)
+    seed: int = Field(0, ge=0)
+    ground_texture: Literal["grass", "checker", "plain"] = "grass"
+    renderer: Literal["fast", "tiny"] = "fast"
+    camera_hfov_deg: float = Field(60.0, gt=1, lt=179)
+    camera_width: int = Field(640, gt=0, le=8192)   # rendered every frame: 8K is plenty
+    camera_height: int = Field(480, gt=0, le=8192)
+    camera_rate_hz: float = Field(10.0, gt=0, le=120)
+    camera_distortion: list[float] = [0.0, 0.0, 0.0, 0.0, 0.0]
+    sim: SimSpec = SimSpec()
+
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+    @field_validator("camera_distortion")
+    @classmethod
+    def _distortion(cls, v: list[float]) -> list[float]:
+        if len(v) not in (4, 5, 8):
+            raise ValueError(f"expected 4, 5 or 8 OpenCV coefficients (k1 k2 p1 p2 [k3 [k4 k5 k6]]), got {len(v)}")
+        if not all(math.isfinite(x) for x in v):
+            raise ValueError("coefficients must be finite numbers")
+        return v
+
+
+def load_world(path: str | Path) -> WorldConfig:
+    return load_model(WorldConfig, path, "world")
+
+
+def shipped_world(source: str = "shipped examples/world.yaml") -> WorldConfig:
+    """The shipped thesis scenario (examples/world.yaml)."""
+    import yaml
+
+    from markercli.project_init import example_text
+
+    return parse_model(WorldConfig, yaml.safe_load(example_text("world.yaml")), source)
