@@ -2,7 +2,7 @@
 
 The graph is read from the code (grimp, the import graph library behind import-linter), so the
 picture cannot drift from the code: re-run this after moving modules. Packages of many small
-modules (markercli.cli, markercli.mavlink, markercli.sweep) are drawn as one box each; the
+modules (markercli.cli, markercli.config, markercli.mavlink, markercli.sweep) are drawn as one box each; the
 helpers everything uses (errors, fileio, outputs, frames, geodesy) are left out to keep the
 arrows readable and named in the caption instead. Needs Graphviz's `dot` on the PATH.
 
@@ -20,7 +20,7 @@ import grimp
 
 ROOT = Path(__file__).resolve().parent.parent
 OUT = ROOT / "docs" / "architecture.png"
-GROUPED = ("markercli.cli", "markercli.mavlink", "markercli.sweep")
+GROUPED = ("markercli.cli", "markercli.config", "markercli.mavlink", "markercli.sweep")
 EVERYWHERE = ("markercli.errors", "markercli.fileio", "markercli.outputs", "markercli.frames",
               "markercli.geodesy", "markercli", "sim", "markercli.examples")
 LAYERS = {  # box colour by layer
@@ -29,8 +29,10 @@ LAYERS = {  # box colour by layer
 }
 
 
-#: the simulator's modules drawn as three boxes: the harness the CLI calls, the camera, the vehicle
-SIM_GROUPS = {"sim.runner": "sim harness (runner, lockstep)", "sim.lockstep": "sim harness (runner, lockstep)",
+#: the simulator's modules drawn as four boxes: its world.yaml schema, the harness the CLI calls, the camera,
+#: the vehicle
+SIM_GROUPS = {"sim.config": "sim.config (world.yaml schema)",
+              "sim.runner": "sim harness (runner, lockstep)", "sim.lockstep": "sim harness (runner, lockstep)",
               "sim.camera": "sim camera (camera, world, render)", "sim.world": "sim camera (camera, world, render)",
               "sim.render_fast": "sim camera (camera, world, render)", "sim.textures": "sim camera (camera, world, render)"}
 SIM_VEHICLE = "sim vehicle (autopilot, control, dynamics, MAVLink endpoint)"

@@ -263,6 +263,10 @@ def test_custom_dictionary_is_relative_to_the_markers_file(tmp_path, data_dir):
     shutil.copy(data_dir / "config" / "tutorial_dict.yml", tmp_path / "sub" / "d.yml")
     m = config.load_markers(write(tmp_path / "sub", "markers.yaml", "dictionary: d.yml\n"))
     assert Path(m.dictionary) == tmp_path / "sub" / "d.yml"
+    # validated, not patched in: a later assignment is checked too, and the folder comes only from the file
+    with pytest.raises(ValueError, match="unknown dictionary"):
+        m.dictionary = "DICT_NOPE"
+    assert config.parse_model(config.MarkersConfig, {"dictionary": "d.yml"}, "inline").dictionary == "d.yml"
 
 
 def test_vehicle_mount_forms_agree(tmp_path):
@@ -342,3 +346,59 @@ def test_target_keys_at_top_level_get_a_hint(tmp_path):
         config.load_target(p)
     assert exc.value.problems == [f"{p}: the pattern's keys (kind, cols, rows, square_size_m) must sit under "
                                   "'target:' (see examples/target.yaml)"]
+
+
+def test_mission_settle_s_is_retired_with_one_line(tmp_path):
+    """settle_s was documented and never read (issue 12): a file that still has it gets one line
+    naming the file and the key, and the shipped example no longer has it."""
+    p = write(tmp_path, "mission.yaml", "altitude_m: 4.0\nsettle_s: 1.5\n")
+    with pytest.raises(ConfigError) as e:
+        config.load_mission(p)
+    lines = problems(e)
+    assert len(lines) == 1 and lines[0].startswith(f"{p}: ") and "settle_s" in lines[0], lines
+    assert "settle_s" not in config.MissionConfig.model_fields
+    examples = Path(__file__).resolve().parents[2] / "examples"
+    assert "settle_s" not in (examples / "mission.yaml").read_text()
+
+
+def test_config_split_keeps_core_names_and_leaves_the_world_to_sim():
+    """markercli.config re-exports every core kind from its module; the world schema is sim's."""
+    from markercli.config import camera, markers, mission, project, target, vehicle
+
+    assert config.Camera is camera.Camera and config.MarkersConfig is markers.MarkersConfig
+    assert config.MissionConfig is mission.MissionConfig and config.Project is project.Project
+    assert config.CharucoTarget is target.CharucoTarget and config.VehicleConfig is vehicle.VehicleConfig
+    assert not hasattr(config, "WorldConfig") and not hasattr(config, "load_world")
+    assert WorldConfig.__module__ == "sim.config"
+
+
+def test_one_charuco_description_for_target_board_and_print():
+    """calibrate's target, detect's pooled board and gen's print are one CharucoLayout, built by
+    one function: the same layout gives the same OpenCV board (corners, marker corners, ids)."""
+    import cv2
+
+    from markercli import dictionaries, gen_markers
+
+    layout = dict(squares_x=5, squares_y=4, square_size_m=0.04, marker_size_m=0.03, legacy_pattern=True)
+    tgt = config.CharucoTarget(kind="charuco", dictionary="DICT_5X5_100", **layout)
+    spec = config.CharucoBoardSpec(kind="charuco", **layout)
+    assert isinstance(tgt, config.CharucoLayout) and isinstance(spec, config.CharucoLayout)
+    d = dictionaries.get_dictionary("DICT_5X5_100")
+    boards = [config.charuco_board(tgt, tgt.dictionary), config.charuco_board(spec, d),
+              gen_markers.charuco_board(5, 4, 40.0, 30.0, "DICT_5X5_100", legacy=True)]
+    scale = [1.0, 1.0, 1e-3]
+    ref = cv2.aruco.CharucoBoard((5, 4), 0.04, 0.03, d)
+    ref.setLegacyPattern(True)
+    for b, k in zip(boards, scale):
+        assert b.getLegacyPattern()
+        np.testing.assert_allclose(b.getChessboardCorners() * k, ref.getChessboardCorners(), atol=1e-6)
+        np.testing.assert_allclose(np.asarray(b.getObjPoints()) * k, np.asarray(ref.getObjPoints()), atol=1e-6)
+        assert list(b.getIds().ravel()) == list(ref.getIds().ravel())
+    shifted = config.charuco_board(spec.model_copy(update={"legacy_pattern": False}), d, first_id=20)
+    assert list(shifted.getIds().ravel()) == list(range(20, 30)) and not shifted.getLegacyPattern()
+    # one rule for the layout's geometry, whichever file it is in
+    for bad in (dict(layout, marker_size_m=0.05),):
+        with pytest.raises(ValueError, match="smaller than square_size_m"):
+            config.CharucoBoardSpec(kind="charuco", **bad)
+        with pytest.raises(ValueError, match="smaller than square_size_m"):
+            config.CharucoTarget(kind="charuco", **bad)
