@@ -119,18 +119,12 @@ def world_of(project, flag: Optional[Path]):
     """The simulator's world: --world, else the project's or ./world.yaml, else the shipped thesis scenario.
 
     Returns (sim.config.WorldConfig, a short description of where it came from)."""
-    from markercli.config import parse_model
-    from sim.config import WorldConfig, load_world
-    from markercli.project_init import example_text
+    from sim.config import load_world, shipped_world
 
     path = project.path_for("world", flag)
     if path is not None:
         return load_world(project.require("world", flag)), str(path)
-    import yaml
-
-    text = example_text("world.yaml")
-    return parse_model(WorldConfig, yaml.safe_load(text), "shipped examples/world.yaml"), \
-        "the shipped thesis scenario (examples/world.yaml; --world FILE for another)"
+    return shipped_world(), "the shipped thesis scenario (examples/world.yaml; --world FILE for another)"
 
 
 # ---------------------------------------------------------------------------------------------------------------
