@@ -47,7 +47,8 @@ from rich.table import Table
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from markercli.config import MarkersConfig, WorldConfig, load_world  # noqa: E402
+from markercli.config import MarkersConfig  # noqa: E402
+from sim.config import WorldConfig, load_world  # noqa: E402
 
 RESULTS = ROOT / "bench" / "results"
 console = Console(width=150)
@@ -153,7 +154,7 @@ import json, sys
 root = sys.argv[1]
 sys.path[:0] = [root, root + "/bench"]
 import markercli, sim_speed
-from markercli.config import load_world
+from sim.config import load_world
 assert markercli.__file__.startswith(root), markercli.__file__
 w = load_world(root + "/examples/world.yaml")
 if sys.argv[2] == "quick":

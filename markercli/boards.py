@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from markercli.config import CharucoBoardSpec, GridBoardSpec
+from markercli.config import CharucoBoardSpec, GridBoardSpec, charuco_board
 from markercli.detection import Detection
 from markercli.errors import ConfigError
 from markercli.pose import FrameContext, PoseSolver
@@ -39,11 +39,8 @@ def _opencv_board(spec: GridBoardSpec | CharucoBoardSpec, dictionary: cv2.aruco.
         w = spec.markers_x * spec.marker_size_m + (spec.markers_x - 1) * spec.separation_m
         h = spec.markers_y * spec.marker_size_m + (spec.markers_y - 1) * spec.separation_m
         return board, ids, w, h, None
-    n = (spec.squares_x * spec.squares_y) // 2
-    ids = np.arange(spec.first_id, spec.first_id + n, dtype=np.int32)
-    board = cv2.aruco.CharucoBoard((spec.squares_x, spec.squares_y), spec.square_size_m, spec.marker_size_m,
-                                   dictionary, ids)
-    board.setLegacyPattern(bool(spec.legacy_pattern))
+    board = charuco_board(spec, dictionary, first_id=spec.first_id)
+    ids = np.asarray(board.getIds()).ravel()
     w, h = spec.squares_x * spec.square_size_m, spec.squares_y * spec.square_size_m
     return board, ids, w, h, cv2.aruco.CharucoDetector(board)
 

@@ -23,7 +23,7 @@ import numpy as np
 import pybullet as p
 
 from markercli import frames
-from markercli.config import QuadSpec
+from sim.config import QuadSpec
 from sim.wind import Wind  # noqa: F401  (re-exported: sim.dynamics.Wind)
 
 GRAVITY_MPS2 = 9.80665

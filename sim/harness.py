@@ -19,7 +19,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from markercli.config import MarkersConfig, VehicleConfig, WorldConfig
+from markercli.config import MarkersConfig, VehicleConfig
+from sim.config import WorldConfig
 from markercli.sim_truth import SimTruth, markers_from_world
 
 #: where the client link listens for the embedded simulator: loopback, a port the OS picks

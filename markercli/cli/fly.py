@@ -86,8 +86,8 @@ def _load_configs(project, mission_p, vehicle_p, world_p):
     """(MissionConfig, VehicleConfig, WorldConfig): the files found, else the defaults and the shipped world."""
     import yaml
 
-    from markercli.config import (MissionConfig, VehicleConfig, WorldConfig, load_mission, load_vehicle,
-                                  load_world, parse_model)
+    from markercli.config import MissionConfig, VehicleConfig, load_mission, load_vehicle, parse_model
+    from sim.config import WorldConfig, load_world
     from markercli.project_init import example_text
 
     mp = project.path_for("mission", mission_p)

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from markercli.config import VehicleConfig, WorldConfig
+from markercli.config import VehicleConfig
+from sim.config import WorldConfig
 from markercli.mavlink_link import VehicleLink
 from markercli.sim_truth import SimTruth
 from sim.harness import EmbeddedVehicle, SimVehicle, listening_port

@@ -97,7 +97,7 @@ def test_nearer_plane_hides_farther_one():
 def test_undistorted_fast_path_draws_the_pixels_of_the_general_path():
     """Bounded planes of a distortion-free camera go through one warpPerspective per plane;
     a camera with a negligible distortion takes the per-pixel ray path: same image."""
-    from markercli.config import WorldConfig
+    from sim.config import WorldConfig
     from sim.camera import SimCamera
 
     world = WorldConfig(markers=[{"id": 7, "north_m": 0.5, "east_m": -0.3, "yaw_deg": 30.0, "on_box_m": 0.2}],

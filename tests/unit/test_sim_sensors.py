@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 import yaml
 
-from markercli.config import GpsSpec, WorldConfig, parse_model
+from markercli.config import parse_model
+from sim.config import GpsSpec, WorldConfig
 from markercli.project_init import example_text
 from sim.sensors import GpsReceiver, alpha_beta_gains
 from sim.wind import Wind, dryden_scales
