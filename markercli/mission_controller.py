@@ -1204,7 +1204,9 @@ class _VisualLoop:
         if len(recent) >= 3 and c._settled() and still_yaw:
             step = visual_step([x.offset_fr_m for x in recent], goal, c.m.max_step_m, tel.rel_alt_m, self.target_alt)
             if step.done:
-                c._event({"state": str(self.state), "converged": step.reason})
+                aim = "" if goal == c.m.tolerance_m else \
+                    f" (aiming at half the configured tolerance_m {c.m.tolerance_m:g} m for the first {TIGHT_STEPS} corrections)"
+                c._event({"state": str(self.state), "converged": step.reason + aim, "tolerance_m": c.m.tolerance_m})
                 c.converged = recent
                 return True
         return False
