@@ -22,6 +22,8 @@ from an optional ``truth`` object the caller passes in (see :class:`FlightTruth`
 
 from __future__ import annotations
 
+import dataclasses
+
 import math
 import threading
 import time
@@ -323,8 +325,7 @@ class FlyMission:
         tel = link.telemetry()
         vs = None
         if tel is not None:
-            vs = VehicleState(tel.time_s, tel.lat_deg, tel.lon_deg, tel.alt_amsl_m, tel.rel_alt_m, tuple(tel.v_ned_mps),
-                              tel.roll_rad, tel.pitch_rad, tel.yaw_rad, tel.mode, tel.armed, link.yaw_rate_rps())
+            vs = dataclasses.replace(tel, v_ned_mps=tuple(tel.v_ned_mps), yaw_rate_rps=link.yaw_rate_rps())
         fixes = None
         if self.ctl.home is not None and tel is not None:
             try:

@@ -28,11 +28,11 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
 from markercli import frames
+from markercli.vehicle_state import VehicleState
 from markercli.errors import LinkError, MissionError
 from markercli.mavlink import protocol as proto
 from markercli.mavlink.commands import STREAMS_HZ, CommandsMixin
@@ -60,29 +60,8 @@ class WaitInterrupted(Exception):
     """A wait ended early because `VehicleLink.interrupt` was set (Ctrl-C, SIGTERM)."""
 
 
-@dataclass(frozen=True)
-class Telemetry:
-    """The newest vehicle state. Angles radians, lat/lon degrees, altitudes metres.
-
-    rel_alt_m: above home (GLOBAL_POSITION_INT.relative_alt). v_ned_mps: (3,)
-    ground velocity. time_s: vehicle time (s since boot) of the position.
-    """
-
-    time_s: float
-    lat_deg: float
-    lon_deg: float
-    alt_amsl_m: float
-    rel_alt_m: float
-    v_ned_mps: tuple[float, float, float]
-    roll_rad: float
-    pitch_rad: float
-    yaw_rad: float
-    mode: str
-    armed: bool
-
-    @property
-    def ground_speed_mps(self) -> float:
-        return math.hypot(self.v_ned_mps[0], self.v_ned_mps[1])
+#: the link's telemetry is the state the mission reads (markercli.vehicle_state)
+Telemetry = VehicleState
 
 
 # long: the connection, its clock and the telemetry accessors belong together; commands and the mission protocol are mixins

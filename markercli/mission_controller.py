@@ -53,6 +53,7 @@ import numpy as np
 
 from markercli import frames, geodesy
 from markercli.config import Camera, MissionConfig
+from markercli.vehicle_state import VehicleState  # noqa: F401  (part of the controller's interface)
 from markercli.missions import (
     Waypoint,
     WplItem,
@@ -115,32 +116,6 @@ class State(str, enum.Enum):
 # ---------------------------------------------------------------------------
 # Observations
 # ---------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class VehicleState:
-    """The newest vehicle state. Angles radians, lat/lon degrees, altitudes metres.
-
-    rel_alt_m: above home. v_ned_mps: (3,) ground velocity. yaw_rate_rps: body
-    yaw rate (ATTITUDE.yawspeed), None when unknown. time_s: vehicle time of the position.
-    """
-
-    time_s: float
-    lat_deg: float
-    lon_deg: float
-    alt_amsl_m: float
-    rel_alt_m: float
-    v_ned_mps: tuple[float, float, float]
-    roll_rad: float
-    pitch_rad: float
-    yaw_rad: float
-    mode: str
-    armed: bool
-    yaw_rate_rps: float | None = None
-
-    @property
-    def ground_speed_mps(self) -> float:
-        return math.hypot(self.v_ned_mps[0], self.v_ned_mps[1])
 
 
 @dataclass(frozen=True)
