@@ -53,11 +53,12 @@ def _layer(node: str) -> str:
     name = node.split(".", 1)[1] if "." in node else node
     if name.startswith("cli"):
         return "cli"
-    if name in ("fly", "mission_controller", "missions", "flight_log", "flight_plot", "sim_truth", "sweep"):
+    if name in ("fly", "mission_controller", "missions", "flight_log", "flight_plot", "sim_truth", "sweep",
+                "vehicle_state"):
         return "mission"
     if name.startswith("mavlink"):
         return "mavlink"
-    if name in ("detect", "backends", "apriltag_lib", "dictionaries", "annotate", "sources", "calibrate",
+    if name in ("detect", "backends", "pose", "ippe", "boards", "detection", "apriltag_lib", "dictionaries", "annotate", "sources", "calibrate",
                 "calib_report", "gen_markers", "geolocate"):
         return "vision"
     return "data"
