@@ -126,9 +126,10 @@ def test_ray_gives_identical_rows(serial, run_cli, local_ray):
 
 
 def test_interrupted_study_resumes_without_repeating_runs(serial, tmp_path, run_cli):
-    """The first 2 draws of the serial study (its runs 0-3, the same keys): Ctrl-C after 1 run."""
+    """The serial study itself (its 8 runs, the same keys): Ctrl-C after the first run has finished, with
+    at least 7 runs still to fly (a quiet machine flies a run in ~2 s: 2 draws could end before the signal)."""
     out = tmp_path / "out"
-    study = study_file(tmp_path, runs=2)
+    study = study_file(tmp_path)
     cmd = [sys.executable, "-m", "markercli.cli", "sweep", str(study), "--out", str(out), "--workers", "1"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -137,7 +138,11 @@ def test_interrupted_study_resumes_without_repeating_runs(serial, tmp_path, run_
             assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
             time.sleep(0.1)
         proc.send_signal(signal.SIGINT)  # Ctrl-C
-        _, err = proc.communicate(timeout=60)
+        try:
+            _, err = proc.communicate(timeout=20)
+        except subprocess.TimeoutExpired:  # not yet seen (e.g. still starting its worker): once more
+            proc.send_signal(signal.SIGINT)
+            _, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -145,23 +150,23 @@ def test_interrupted_study_resumes_without_repeating_runs(serial, tmp_path, run_
     assert "run the same command again" in err
     first = (out / "runs.jsonl").read_text()
     done = journal(out)
-    assert 1 <= len(done) < 4
+    assert 1 <= len(done) < 8
     assert len((out / "results.csv").read_text().splitlines()) == len(done) + 1  # what finished is kept
     r = run_cli("sweep", study, "--out", out, "--workers", "2")
     assert r.code == 0, r.err
-    assert f"({len(done)} from before)" in r.out and f"{4 - len(done)} to fly" in r.err
+    assert f"({len(done)} from before)" in r.out and f"{8 - len(done)} to fly" in r.err
     again = journal(out)
     assert (out / "runs.jsonl").read_text().startswith(first)
-    assert len(again) == 4 and len({j["key"] for j in again}) == 4  # nothing flown twice
-    assert rows_of(out) == rows_of(serial / "w1")[:4]
+    assert len(again) == 8 and len({j["key"] for j in again}) == 8  # nothing flown twice
+    assert rows_of(out) == rows_of(serial / "w1")
     r = run_cli("sweep", study, "--out", out)  # all done: nothing to fly
-    assert r.code == 0 and "(4 from before)" in r.out and len(journal(out)) == 4
+    assert r.code == 0 and "(8 from before)" in r.out and len(journal(out)) == 8
     (out / "summary.json").write_text("{}")  # the user's edit: kept, unless --force
     r = run_cli("sweep", study, "--out", out)
     assert r.code == 2 and "summary.json: was changed since `markercli sweep` wrote it" in r.err_lines[-1]
     assert (out / "summary.json").read_text() == "{}"
     assert run_cli("sweep", study, "--out", out, "--force").code == 0
-    assert json.loads((out / "summary.json").read_text())["runs"] == 4
+    assert json.loads((out / "summary.json").read_text())["runs"] == 8
 
 
 def test_a_file_the_user_owns_is_never_overwritten(tmp_path, run_cli):
