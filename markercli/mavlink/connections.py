@@ -13,6 +13,9 @@ Accepted forms (:data:`ACCEPTED_FORMS`)::
 
 from __future__ import annotations
 
+import contextlib
+import io
+
 import errno
 import os
 import socket
@@ -175,8 +178,11 @@ def open_connection(connection: str, *, baud: int | None = None, source_system: 
     if spec.kind == "udpin" and spec.port != 0:
         check_udp_port_free(spec, connection)
     try:
-        conn = mavutil.mavlink_connection(spec.pymavlink_device, baud=spec.baud, source_system=source_system,
-                                          source_component=source_component, autoreconnect=True)
+        # pymavlink prints its TCP retries ("[Errno 111] Connection refused sleeping") on stdout,
+        # which is the results stream: the refusal below is the one line the user gets
+        with contextlib.redirect_stdout(io.StringIO()):
+            conn = mavutil.mavlink_connection(spec.pymavlink_device, baud=spec.baud, source_system=source_system,
+                                              source_component=source_component, autoreconnect=True)
     except Exception as exc:  # pymavlink raises bare OSError / serial errors / ValueError
         raise InputError(f"cannot open MAVLink connection '{connection}': {exc}") from exc
     use_mavlink2(conn, source_system, source_component)

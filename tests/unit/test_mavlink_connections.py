@@ -150,3 +150,16 @@ def test_serial_link_over_a_pseudo_terminal(form):
         link.close()
         os.close(master)
         os.close(slave)
+
+
+def test_a_refused_tcp_connection_is_one_line_and_prints_nothing_on_stdout(capsys):
+    """pymavlink prints its TCP retries on stdout; the results stream stays clean (issue 15)."""
+    import pytest
+
+    from markercli.errors import InputError
+    from markercli.mavlink.connections import open_connection
+
+    with pytest.raises(InputError) as exc:
+        open_connection("tcp:127.0.0.1:1")
+    assert "Connection refused" in str(exc.value) and "\n" not in str(exc.value)
+    assert capsys.readouterr().out == ""
