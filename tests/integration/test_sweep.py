@@ -131,7 +131,10 @@ def test_interrupted_study_resumes_without_repeating_runs(serial, tmp_path, run_
     out = tmp_path / "out"
     study = study_file(tmp_path)
     cmd = [sys.executable, "-m", "markercli.cli", "sweep", str(study), "--out", str(out), "--workers", "1"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # a test run started in the background (nohup, CI) inherits SIGINT ignored, and Python keeps it so:
+    # give the child the default action back, as a terminal's Ctrl-C would find it
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 300
         while not ((out / "runs.jsonl").exists() and len(journal(out)) >= 1):
