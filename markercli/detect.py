@@ -45,7 +45,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from markercli import backends, dictionaries, frames
+from markercli import backends, dictionaries, frames, pyramid
 from markercli import boards as boards_mod
 from markercli.config import Camera, MarkersConfig, VehicleConfig
 from markercli.detection import Detection
@@ -71,7 +71,9 @@ class MarkerDetector:
     aruco3: OpenCV's ArUco3 candidate search on a downscaled image
     (useAruco3Detection); markers shorter than `aruco3_min_ratio` of the
     image's larger side are then missed. params: OpenCV DetectorParameters
-    to use as they are (OpenCV backend).
+    to use as they are (OpenCV backend). min_marker_side_px: the smallest
+    marker side (pixels) a full-frame search must find; it allows a reduced
+    candidate search (:mod:`markercli.pyramid`); None: markers.detector's.
     pose_prior: "auto", "flat" or "lowest_error" (see the module docstring).
     With the flat prior, the flat solution is still dropped when its
     reprojection error exceeds both `flat_reject_ratio` times the other's
@@ -100,6 +102,7 @@ class MarkerDetector:
         flat_reject_ratio: float = 4.0,
         flat_reject_px: float = 0.5,
         params: cv2.aruco.DetectorParameters | None = None,
+        min_marker_side_px: float | None = None,
     ):
         from markercli.errors import InputError
 
@@ -119,6 +122,9 @@ class MarkerDetector:
         self.dictionary_name = dictionaries.canonical_name(markers.dictionary)
         self.backend = self._make_backend(markers, backend, preset, refine_subpix, aruco3, aruco3_min_ratio, params)
         self.backend_name = self.backend.name
+        side = markers.detector.min_marker_side_px if min_marker_side_px is None else min_marker_side_px
+        self.min_marker_side_px = side
+        self.search = pyramid.search_for(self.backend, self.dictionary_name, side)
         # OpenCV's dictionary and parameters (boards, benches); None with the AprilTag backend
         self.dictionary = getattr(self.backend, "aruco_dictionary", None)
         self.params = getattr(self.backend, "params", None)
@@ -190,7 +196,7 @@ class MarkerDetector:
                 self._remember(found.corners, image.shape)
                 self.last_found = found
                 return found
-        found = self.backend.detect(image)
+        found = self.search.detect(image)
         self.stats["full_searches"] += 1
         self._since_full = 0
         if self.tracking:

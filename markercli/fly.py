@@ -488,6 +488,9 @@ class FlyMission:
         if ctl.home is not None:
             summary["home_source"] = "the vehicle's HOME_POSITION"
         summary.update(self.info)
+        summary["detector"] = {"backend": self.detector.backend_name,
+                               "min_marker_side_px": self.detector.min_marker_side_px,
+                               "search_scale": 1.0 / (1 << getattr(self.detector.search, "level", 0))}
         truth_ne = None
         if self.truth is not None and ctl.connected:
             summary["truth"] = self.truth.summary(ctl.tracker.confirmed_id, est)

@@ -245,7 +245,7 @@ def _fly_run(plan: _FlyPlan):
 def _fly(plan: _FlyPlan, flight: _Flight, term):
     from markercli import fly as flymod
     from markercli.cli.terminal import StopOnSignal
-    from markercli.detect import MarkerDetector
+    from markercli import search_scale
     from markercli.flight_log import FlightLog
 
     cam, cam_used = _camera(plan)
@@ -253,13 +253,14 @@ def _fly(plan: _FlyPlan, flight: _Flight, term):
         from sim.harness import TelemetryCamera
 
         flight.render_camera = TelemetryCamera(plan.world, plan.vehicle)
-    det = MarkerDetector(plan.markers, cam, plan.vehicle)
+    det = search_scale.mission_detector(plan.markers, cam, plan.vehicle, plan.mission.altitude_m)
     if plan.source not in SIMULATED:
         # opened (and its frame size checked) before anything is written or bound
         flight.frames = flymod.VideoFrames(plan.source, cam, flight.now)
     flight.log = FlightLog(plan.folder)
     # said once the log folder is accepted: a refused folder is the one line the user sees
     term.note(f"camera: {cam_used}")
+    term.note(search_scale.describe(det))
     truth = _open_vehicle(plan, flight, cam)
 
     def on_stop() -> None:

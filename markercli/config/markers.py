@@ -62,6 +62,12 @@ class DetectorConfig(Strict):
     preset: Literal["default", "small", "fast"] = "default"
     opencv: OpenCVDetectorParams = OpenCVDetectorParams()
     apriltag: AprilTagDetectorParams = AprilTagDetectorParams()
+    #: the smallest marker side, in pixels, a full-frame search must find. Set, a frame is
+    #: searched at 1/2, 1/4 or 1/8 scale (a marker of this side still 10 px there) and every
+    #: candidate again at full resolution (markercli/pyramid.py): 20 px makes a 1080p frame with
+    #: no marker about 4x cheaper. Unset: full resolution (detect); fly derives it from the
+    #: marker size, the search altitude and the camera. ArUco and tag16h5/25h9/36h10/36h11 only.
+    min_marker_side_px: float | None = Field(None, ge=1)
 
 
 class MarkersConfig(Strict):
