@@ -6,9 +6,9 @@ side the search must find, ``min_side_px`` (markers.yaml
 ``detector.min_marker_side_px``; ``fly`` derives it from the marker size, the
 search altitude and the camera, :mod:`markercli.search_scale`), a frame is
 
-1. shrunk by 2^k (``cv2.resize`` INTER_AREA, whose integer factors take
-   OpenCV's fast path), the largest k that keeps a ``min_side_px`` marker at
-   least :data:`SMALL_SIDE_PX` pixels long;
+1. halved (``cv2.resize`` INTER_AREA, whose integer factors take OpenCV's
+   fast path) when a ``min_side_px`` marker stays at least
+   :data:`SMALL_SIDE_PX` pixels long, i.e. from 20 px (:data:`MAX_LEVEL`);
 2. searched there for dark quadrilaterals with a light surround: OpenCV's
    ArUco candidate stage (contours of the adaptive threshold), decoded or not
    (a marker of 10 px has too few pixels per module to decode, and need not);
@@ -24,7 +24,8 @@ equation 2 of Romero-Ramirez et al. 2018) comes with a contour filter of
 (``_findMarkerContours``), and on rendered 1080p flights it found 10-35 of
 38 markers of 20-150 px whatever the two were set to. Why not AprilTag's
 ``quad_decimate``: on the Duckietown photos, decimation 2 finds 44 of the 50
-tags of 20 px or more (1.5: 47). Both measured by bench/detect_speed.py.
+tags of 20 px or more (1.5: 47). Measured by bench/search_frames.py and
+its exploration.
 
 AprilTag's Standard, Circle and Custom families have no outer black square
 for the candidate stage to find: they are always searched at full resolution.
@@ -42,17 +43,20 @@ from markercli import dictionaries
 
 #: side, in pixels of the reduced image, of the smallest marker the candidate
 #: stage must see: at 10 px every marker of 20 px or more on the rendered
-#: 1080p flights was a candidate at scale 1/2 (bench/detect_speed.py)
+#: 1080p flights and the real photos was a candidate at scale 1/2 (bench/search_frames.py)
 SMALL_SIDE_PX = 10.0
-#: at most 1/8: below that the candidate stage costs less than resizing
-MAX_LEVEL = 3
+#: at most 1/2: at 1/4 and 1/8 (markers of 40 and 80 px at 10 px) the candidate stage
+#: missed 2 of the 21 and 1 of the 10 Duckietown tags that wide (oblique, soft); at 1/2 it
+#: misses none of 20 px or more (bench/search_frames.py)
+MAX_LEVEL = 1
 #: the candidate stage's contour filter: perimeters down to this share of a
-#: SMALL_SIDE_PX square's; its adaptive threshold: windows 3, 5 and 7 px of the
-#: reduced frame, constant 5 (OpenCV's defaults, 0.9 / 3..23 / 7, missed 5 of the 46
-#: Duckietown tags at least 20 px across, oblique and soft; these miss none, nor any
-#: of the 59 rendered ones, bench/detect_speed.py)
+#: SMALL_SIDE_PX square's; its adaptive threshold: windows 3 and 7 px of the reduced
+#: frame, constant 5 (OpenCV's defaults, 0.9 / 3, 13, 23 / 7, missed 5 of the 46 Duckietown
+#: tags at least 20 px across, oblique and soft; these miss none, nor any rendered one;
+#: bench/search_frames.py). Two windows, not three: contours of grass at window 5 cost
+#: as much as the rest of the stage, and found nothing more
 SMALL_PERIMETER_SHARE = 0.7
-SMALL_WINDOWS_PX = (3, 7, 2)
+SMALL_WINDOWS_PX = (3, 7, 4)
 SMALL_THRESHOLD_CONSTANT = 5.0
 #: the candidate boxes cover more than this share of the frame: a full search
 #: is as cheap as the boxes, and finds the same

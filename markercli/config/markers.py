@@ -62,11 +62,11 @@ class DetectorConfig(Strict):
     preset: Literal["default", "small", "fast"] = "default"
     opencv: OpenCVDetectorParams = OpenCVDetectorParams()
     apriltag: AprilTagDetectorParams = AprilTagDetectorParams()
-    #: the smallest marker side, in pixels, a full-frame search must find. Set, a frame is
-    #: searched at 1/2, 1/4 or 1/8 scale (a marker of this side still 10 px there) and every
-    #: candidate again at full resolution (markercli/pyramid.py): 20 px makes a 1080p frame with
-    #: no marker about 4x cheaper. Unset: full resolution (detect); fly derives it from the
-    #: marker size, the search altitude and the camera. ArUco and tag16h5/25h9/36h10/36h11 only.
+    #: the smallest marker side, in pixels (its narrowest extent in the image), a full-frame
+    #: search must find. From 20 px, candidates are searched at half scale and every one again
+    #: at full resolution (markercli/pyramid.py): a 1080p frame with no marker costs about a
+    #: quarter. Unset: full resolution (detect); fly derives it from the marker size, the search
+    #: altitude and the camera. ArUco and tag16h5/25h9/36h10/36h11 (other families: no effect).
     min_marker_side_px: float | None = Field(None, ge=1)
 
 

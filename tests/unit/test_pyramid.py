@@ -48,9 +48,7 @@ def test_level_keeps_the_guaranteed_side_at_ten_pixels():
     assert pyramid.level_for(None) == 0
     assert pyramid.level_for(19.9) == 0
     assert pyramid.level_for(20) == 1
-    assert pyramid.level_for(39) == 1
-    assert pyramid.level_for(40) == 2
-    assert pyramid.level_for(1000) == pyramid.MAX_LEVEL
+    assert pyramid.level_for(1000) == pyramid.MAX_LEVEL == 1
 
 
 def test_candidate_boxes_are_grown_clipped_and_merged():
@@ -72,7 +70,7 @@ def test_real_aruco_photos():
     assert _check_same_as_full(MarkersConfig(dictionary="DICT_6X6_250"), images, 20.0) >= 15
 
 
-@pytest.mark.parametrize("min_side_px", [20.0, 40.0, 80.0])
+@pytest.mark.parametrize("min_side_px", [20.0, 60.0])
 def test_rendered_1080p_frames(min_side_px):
     cam = distorted_camera(1920, 1080, 70.0)
     rng = np.random.default_rng(13)
@@ -98,7 +96,7 @@ def test_frames_without_markers_are_searched_at_the_reduced_scale_only():
 def test_families_without_an_outer_black_square_keep_the_full_search():
     det = MarkerDetector(MarkersConfig(dictionary="tagStandard41h12"), min_marker_side_px=40)
     assert det.search is det.backend
-    assert MarkerDetector(MarkersConfig(dictionary="tag36h11"), min_marker_side_px=40).search.level == 2
+    assert MarkerDetector(MarkersConfig(dictionary="tag36h11"), min_marker_side_px=40).search.level == 1
 
 
 def test_markers_yaml_sets_the_side():
