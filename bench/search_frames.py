@@ -45,6 +45,7 @@ from rich.table import Table
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT / "bench"))
 
 from marker_scenes import SceneMarker, distorted_camera, flight_path, marker_planes, render_scene  # noqa: E402
 
@@ -173,6 +174,52 @@ def _sized_1080p(side_px: float, n: int) -> list[np.ndarray]:
     return out
 
 
+def fly_missions(seeds: range, progress: Progress) -> dict:
+    """Lockstep `fly` missions (bench/approach_accuracy.py's worlds: the simulator's 640x480
+    camera, the thesis's 4 m search) whose detector runs today's full search beside fly's
+    reduced one on every frame: markers the full search finds that the reduced one misses."""
+    from approach_accuracy import scenario
+
+    from markercli import search_scale
+    from markercli.cli.sweep import fly_lockstep
+    from markercli.config import MissionConfig, VehicleConfig
+    from sim.config import WorldConfig
+
+    st = {"missions": 0, "succeeded": 0, "frames": 0, "markers": 0, "found": 0, "wrong_ids": 0,
+          "least_width_px": None, "guaranteed_side_px": None}
+    made = search_scale.mission_detector
+
+    def beside(markers, camera, vehicle, altitude_m):
+        det, full = made(markers, camera, vehicle, altitude_m), MarkerDetector(markers, camera, vehicle)
+        reduced = det.find
+        st["guaranteed_side_px"] = det.min_marker_side_px
+
+        def find(img):
+            a, b = full.find(img), reduced(img)
+            st["frames"] += 1
+            for i, c in zip(a.ids, a.corners):
+                st["markers"] += 1
+                w = width_px(c)
+                st["least_width_px"] = w if st["least_width_px"] is None else min(st["least_width_px"], w)
+                st["found"] += any(j == i and np.abs(d - c).max() < 3 for j, d in zip(b.ids, b.corners))
+            st["wrong_ids"] += sum(1 for j in b.ids if j not in a.ids)
+            return b
+        det.find = find
+        return det
+
+    task = progress.add_task("fly missions", total=len(seeds))
+    search_scale.mission_detector = beside
+    try:
+        for seed in seeds:
+            s = fly_lockstep(WorldConfig.model_validate(scenario(seed)), MissionConfig(), VehicleConfig())
+            st["missions"] += 1
+            st["succeeded"] += bool(s.get("success"))
+            progress.advance(task)
+    finally:
+        search_scale.mission_detector = made
+    return st
+
+
 def recall(n_flight: int, n_sized: int, progress: Progress) -> list[dict]:
     duck = [cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) for p in sorted((SHARED / "duckietown_apriltag").glob("*.png"))]
     aruco = [cv2.imread(str(SHARED / "opencv_aruco" / n), cv2.IMREAD_GRAYSCALE) for n in
@@ -210,6 +257,14 @@ def _goal(sp: list[dict], rc: list[dict]) -> str:
             f"{sum(r['found'] for r in at20)}/{n} markers of 20 px or more found: {'met' if met else 'NOT met'}.")
 
 
+def _fly_line(fm: dict) -> str:
+    return (f"`fly` in lockstep, {fm['missions']} missions of bench/approach_accuracy.py (seeds 0-{fm['missions'] - 1}; "
+            f"{fm['succeeded']} succeeded), the full search beside fly's reduced one on all {fm['frames']} frames: "
+            f"{fm['found']} of the {fm['markers']} markers the full search found were found by the reduced one, "
+            f"{fm['wrong_ids']} wrong ids (guaranteed side {fm['guaranteed_side_px']:.1f} px; the narrowest marker "
+            f"seen {fm['least_width_px'] or 0:.1f} px).")
+
+
 def _tables(sp: list[dict], rc: list[dict]) -> list[str]:
     md = ["| size | family | input | " + " | ".join(dict.fromkeys(r["mode"] for r in sp)) + " |"]
     modes = list(dict.fromkeys(r["mode"] for r in sp))
@@ -232,11 +287,12 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="fewer frames and repeats")
     args = ap.parse_args()
     cv2.setNumThreads(1)  # one core, as on a companion computer's detection thread
-    n_frames, repeats, n_flight, n_sized = (3, 3, 20, 10) if args.quick else (8, 10, 80, 40)
+    n_frames, repeats, n_flight, n_sized, n_fly = (3, 3, 20, 10, 1) if args.quick else (8, 10, 80, 40, 4)
     load0 = os.getloadavg()[0]
     with Progress(console=console) as progress:
         sp = speed(n_frames, repeats, progress)
         rc = recall(n_flight, n_sized, progress)
+        fm = fly_missions(range(n_fly), progress)
     load1 = os.getloadavg()[0]
     when = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     head = [f"# Search frames (`bench/search_frames.py`)", "",
@@ -244,7 +300,7 @@ def main() -> None:
             f"{load1:.2f}). Median ms per frame with no marker in view; in brackets the speed-up over today's "
             "full-resolution search, measured on the same frames in the same run. Then recall against the full "
             "search.", ""]
-    md = head + _tables(sp, rc) + ["", _goal(sp, rc), ""]
+    md = head + _tables(sp, rc) + ["", _fly_line(fm), "", _goal(sp, rc), ""]
     table = Table(title="search frames")
     for col in ("size", "family", "input", "mode", "ms", "speed-up"):
         table.add_column(col)
@@ -253,11 +309,12 @@ def main() -> None:
     console.print(table)
     for line in _tables(sp, rc)[-len(rc) - 2:]:
         console.print(line, markup=False)
+    console.print(_fly_line(fm), markup=False)
     console.print(_goal(sp, rc), markup=False)
     RESULTS.mkdir(parents=True, exist_ok=True)
     meta = {"when": when, "opencv": cv2.__version__, "python": platform.python_version(), "quick": args.quick,
             "load_before": load0, "load_after": load1}
-    atomic_write_text(RESULTS / "search_frames.json", json.dumps({"meta": meta, "speed": sp, "recall": rc},
+    atomic_write_text(RESULTS / "search_frames.json", json.dumps({"meta": meta, "speed": sp, "recall": rc, "fly": fm},
                                                                  indent=1) + "\n")
     atomic_write_text(RESULTS / "search_frames.md", "\n".join(md))
     console.print(f"wrote {RESULTS / 'search_frames.json'} and .md")
