@@ -40,6 +40,13 @@ detector:
   # error correction, AprilTag more decode sharpening); fast (AprilTag:
   # quad_decimate 2). CLI: --preset.
   preset: default
+  # The smallest marker, in pixels across, a frame must be searched for. From 20 px, frames
+  # are searched for candidates at half scale and each candidate again at full resolution:
+  # the same markers and corners as the full search, a 1080p frame with no marker about 4x
+  # cheaper (bench/search_frames.py). Unset: full resolution. `fly` derives it from size_m,
+  # the search altitude and the camera (printed as "search: markers down to N px across").
+  # ArUco dictionaries and tag16h5/25h9/36h10/36h11; no effect on the other families.
+  # min_marker_side_px: 20
   # explicit values override the preset's (bench/real_photos.py measures them)
   opencv: {}
   #   adaptive_thresh_win_size_min: 3
