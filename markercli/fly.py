@@ -259,12 +259,7 @@ class FlyMission:
                  markers: MarkersConfig, land: bool | None = None, truth: FlightTruth | None = None,
                  status: Callable[[str], None] | None = None, note: Callable[[str], None] | None = None,
                  stop: threading.Event | None = None, connect_timeout_s: float | None = None,
-                 info: dict | None = None, truth_markers: list | None = None):
-        if truth_markers is not None:
-            # transitional: the old API passed the simulator's truth callable and its markers
-            from markercli.sim_truth import SimTruth
-
-            truth = SimTruth(truth, truth_markers)
+                 info: dict | None = None):
         self.link = link
         self.frames = frames_src
         self.detector = detector
@@ -510,11 +505,3 @@ def _mission_item(it) -> MissionItem:
     return MissionItem(it.command, it.lat_deg, it.lon_deg, it.alt_m, frame=frame, param1=it.params[0],
                        param2=it.params[1], param3=it.params[2], param4=it.params[3])
 
-
-def __getattr__(name: str):
-    """Transitional: markers_from_world / truth_markers_of moved to markercli.sim_truth."""
-    if name in ("markers_from_world", "truth_markers_of"):
-        from markercli import sim_truth
-
-        return getattr(sim_truth, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
