@@ -62,6 +62,12 @@ class DetectorConfig(Strict):
     preset: Literal["default", "small", "fast"] = "default"
     opencv: OpenCVDetectorParams = OpenCVDetectorParams()
     apriltag: AprilTagDetectorParams = AprilTagDetectorParams()
+    #: the smallest marker side, in pixels (its narrowest extent in the image), a full-frame
+    #: search must find. From 20 px, candidates are searched at half scale and every one again
+    #: at full resolution (markercli/pyramid.py): a 1080p frame with no marker costs about a
+    #: quarter. Unset: full resolution (detect); fly derives it from the marker size, the search
+    #: altitude and the camera. ArUco and tag16h5/25h9/36h10/36h11 (other families: no effect).
+    min_marker_side_px: float | None = Field(None, ge=1)
 
 
 class MarkersConfig(Strict):
