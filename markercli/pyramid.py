@@ -58,9 +58,11 @@ MAX_LEVEL = 1
 SMALL_PERIMETER_SHARE = 0.7
 SMALL_WINDOWS_PX = (3, 7, 4)
 SMALL_THRESHOLD_CONSTANT = 5.0
-#: the candidate boxes cover more than this share of the frame: a full search
-#: is as cheap as the boxes, and finds the same
+#: the candidate boxes cover more than this share of the frame, or there are more
+#: candidates than MAX_CANDIDATES (a textured scene: the real photos have at most 40):
+#: a full search is as cheap as the boxes, and finds the same
 MAX_BOX_SHARE = 0.5
+MAX_CANDIDATES = 100
 
 
 def level_for(min_side_px: float | None) -> int:
@@ -90,19 +92,20 @@ def candidate_boxes(quads_px: NDArray[np.float64], shape: tuple[int, ...], margi
         (x0, y0), (x1, y1) = q.min(axis=0), q.max(axis=0)
         m = max(0.6 * max(x1 - x0, y1 - y0), margin_px)
         boxes.append([max(0, int(x0 - m)), max(0, int(y0 - m)), min(w, int(x1 + m) + 1), min(h, int(y1 + m) + 1)])
-    merged = True
-    while merged and len(boxes) > 1:
-        merged = False
-        for i in range(len(boxes)):
-            for j in range(i + 1, len(boxes)):
-                a, b = boxes[i], boxes[j]
-                if a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]:
-                    boxes[i] = [min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3])]
-                    del boxes[j]
-                    merged = True
+    # passes of "join the first box it overlaps, else keep it": each pass is n x (boxes kept),
+    # and a union that now overlaps another is joined on the next pass
+    changed = True
+    while changed:
+        changed, kept = False, []
+        for b in boxes:
+            for k in kept:
+                if b[0] < k[2] and k[0] < b[2] and b[1] < k[3] and k[1] < b[3]:
+                    k[:] = [min(b[0], k[0]), min(b[1], k[1]), max(b[2], k[2]), max(b[3], k[3])]
+                    changed = True
                     break
-            if merged:
-                break
+            else:
+                kept.append(b)
+        boxes = kept
     return [tuple(b) for b in boxes]
 
 
@@ -155,9 +158,10 @@ class PyramidSearch:
 
         self.stats["frames"] += 1
         gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-        boxes = candidate_boxes(self._candidates(gray), gray.shape, self.margin_px)
-        area = sum((x1 - x0) * (y1 - y0) for x0, y0, x1, y1 in boxes)
-        if area > MAX_BOX_SHARE * gray.shape[0] * gray.shape[1]:
+        quads = self._candidates(gray)
+        boxes = candidate_boxes(quads, gray.shape, self.margin_px) if len(quads) <= MAX_CANDIDATES else None
+        area = None if boxes is None else sum((x1 - x0) * (y1 - y0) for x0, y0, x1, y1 in boxes)
+        if area is None or area > MAX_BOX_SHARE * gray.shape[0] * gray.shape[1]:
             self.stats["full_searches"] += 1
             return self.backend.detect(gray)
         self.stats["boxes"] += len(boxes)

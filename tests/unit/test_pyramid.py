@@ -103,3 +103,25 @@ def test_markers_yaml_sets_the_side():
     mk = MarkersConfig.model_validate({"dictionary": "DICT_6X6_250", "detector": {"min_marker_side_px": 30}})
     det = MarkerDetector(mk)
     assert det.min_marker_side_px == 30 and det.search.level == 1
+
+
+def test_merged_boxes_never_overlap_and_cover_every_candidate():
+    rng = np.random.default_rng(5)
+    centres = rng.uniform(0, 600, (80, 2))
+    sides = rng.uniform(5, 40, 80)
+    quads = np.stack([c + s * np.array([[-.5, -.5], [.5, -.5], [.5, .5], [-.5, .5]]) for c, s in zip(centres, sides)])
+    boxes = pyramid.candidate_boxes(quads, (640, 640), margin_px=10)
+    for i, a in enumerate(boxes):
+        for b in boxes[i + 1:]:
+            assert not (a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3])
+    for q in quads:
+        (x0, y0), (x1, y1) = np.clip(q.min(axis=0), 0, 640), np.clip(q.max(axis=0), 0, 640)
+        assert any(b[0] <= x0 and b[1] <= y0 and x1 <= b[2] and y1 <= b[3] for b in boxes)
+
+
+def test_a_frame_full_of_candidates_gets_the_full_search():
+    # a chequerboard floor: hundreds of dark squares, none a marker
+    tile = np.kron((np.indices((60, 100)).sum(axis=0) % 2) * 200 + 30, np.ones((18, 18))).astype(np.uint8)
+    det = MarkerDetector(MarkersConfig(dictionary="DICT_6X6_250"), min_marker_side_px=20)
+    assert det.find(tile[:1080, :1800]).ids == []
+    assert det.search.stats["full_searches"] == 1
