@@ -18,30 +18,45 @@ and detect. Every loader raises :class:`~markercli.errors.ConfigError` with one 
 problem, naming the file, the field and what was expected. Unknown keys are errors (they are
 usually typos). Lengths are metres (``*_m``), angles degrees (``*_deg``) in files; loaders hand
 out radians only where a field says so.
+
+The names below are importable from this package (``from markercli.config import load_camera``), but
+each schema module is imported only when one of its names is first asked for: ``markercli detect``
+does not build the mission or target schemas, and ``--help`` builds none.
 """
 
-from markercli.config.base import (PositiveFloat, Strict, dictionary_name, dump_yaml, load_model, parse_model,
-                                   read_yaml, validation_problems)
-from markercli.config.camera import (CalibrationInfo, Camera, CameraFile, RejectedView, RosMatrix, camera_file_of,
-                                     camera_from_file, load_camera, save_camera)
-from markercli.config.charuco import CharucoLayout, charuco_board
-from markercli.config.markers import (AprilTagDetectorParams, CharucoBoardSpec, DetectorConfig, GridBoardSpec,
-                                      MarkersConfig, OpenCVDetectorParams, load_markers)
-from markercli.config.mission import MissionConfig, SafeAction, SearchArea, StateTimeouts, load_mission
-from markercli.config.project import FILE_KINDS, Project, ProjectConfig, load_project
-from markercli.config.target import CharucoTarget, ChessboardTarget, Target, TargetFile, load_target
-from markercli.config.vehicle import MountAngles, VehicleConfig, load_vehicle
+from __future__ import annotations
 
-__all__ = [
-    "PositiveFloat", "Strict", "dictionary_name", "dump_yaml", "load_model", "parse_model", "read_yaml",
-    "validation_problems",
-    "CalibrationInfo", "Camera", "CameraFile", "RejectedView", "RosMatrix", "camera_file_of", "camera_from_file",
-    "load_camera", "save_camera",
-    "CharucoLayout", "charuco_board",
-    "AprilTagDetectorParams", "CharucoBoardSpec", "DetectorConfig", "GridBoardSpec", "MarkersConfig",
-    "OpenCVDetectorParams", "load_markers",
-    "MissionConfig", "SafeAction", "SearchArea", "StateTimeouts", "load_mission",
-    "FILE_KINDS", "Project", "ProjectConfig", "load_project",
-    "CharucoTarget", "ChessboardTarget", "Target", "TargetFile", "load_target",
-    "MountAngles", "VehicleConfig", "load_vehicle",
-]
+import importlib
+
+#: where each public name lives: a schema module is imported (and its pydantic models built) only when
+#: one of its names is first used, so that a command pays for the file kinds it reads (issue 13)
+_HOMES: dict[str, tuple[str, ...]] = {
+    "base": ("PositiveFloat", "Strict", "dictionary_name", "dump_yaml", "load_model", "parse_model", "read_yaml",
+             "validation_problems"),
+    "camera": ("CalibrationInfo", "Camera", "CameraFile", "RejectedView", "RosMatrix", "camera_file_of",
+               "camera_from_file", "load_camera", "save_camera"),
+    "charuco": ("CharucoLayout", "charuco_board"),
+    "markers": ("AprilTagDetectorParams", "CharucoBoardSpec", "DetectorConfig", "GridBoardSpec", "MarkersConfig",
+                "OpenCVDetectorParams", "load_markers"),
+    "mission": ("MissionConfig", "SafeAction", "SearchArea", "StateTimeouts", "load_mission"),
+    "project": ("FILE_KINDS", "Project", "ProjectConfig", "load_project"),
+    "target": ("CharucoTarget", "ChessboardTarget", "Target", "TargetFile", "load_target"),
+    "vehicle": ("MountAngles", "VehicleConfig", "load_vehicle"),
+}
+_MODULE_OF = {name: module for module, names in _HOMES.items() for name in names}
+
+__all__ = [name for names in _HOMES.values() for name in names]
+
+
+def __getattr__(name: str):
+    """``markercli.config.X``: imported from its schema module on first use (PEP 562), then kept here."""
+    module = _MODULE_OF.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -11,10 +11,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Any, TypeVar
 
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from markercli import dictionaries
 from markercli.errors import ConfigError, InputError
 
 PositiveFloat = Annotated[float, Field(gt=0)]
@@ -37,6 +35,8 @@ M = TypeVar("M", bound=BaseModel)
 
 def read_yaml(path: str | Path, kind: str) -> Any:
     """Parse a YAML file; one clear error for a missing, unreadable or broken file."""
+    import yaml  # here, not at the top: a run that reads no file needs no YAML parser
+
     p = Path(path)
     if not p.exists():
         raise ConfigError(f"{p}: {kind} file not found")
@@ -105,6 +105,8 @@ def load_model(model: type[M], path: str | Path, kind: str) -> M:
 
 def dump_yaml(data: dict, header: str = "") -> str:
     """YAML text for `data`, keys in the given order, optional comment header."""
+    import yaml
+
     body = yaml.safe_dump(data, sort_keys=False, default_flow_style=None, allow_unicode=True)
     if header:
         body = "".join(f"# {line}\n" if line else "#\n" for line in header.splitlines()) + body
@@ -113,6 +115,8 @@ def dump_yaml(data: dict, header: str = "") -> str:
 
 def dictionary_name(v: str) -> str:
     """Field validator body: the canonical dictionary name (ValueError listing valid names)."""
+    from markercli import dictionaries
+
     try:
         return dictionaries.canonical_name(v)
     except InputError as exc:
