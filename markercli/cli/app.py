@@ -61,6 +61,16 @@ class _LazyConsole:
     def __getattr__(self, name):
         return getattr(self._get(), name)
 
+    def print(self, *objects, markup: bool | None = None, **kwargs) -> None:
+        """Console.print; plain text (``markup=False``, strings, no other option) is written as it is,
+        without rich: a `gen` or `detect --json` that prints a line need not import it (issue 13).
+        (Rich would also turn ``:smile:`` in a file name into an emoji and drop control characters.)"""
+        if markup is False and not kwargs and all(isinstance(o, str) for o in objects):
+            stream = sys.stderr if self._kwargs.get("stderr") else sys.stdout
+            stream.write(" ".join(objects) + "\n")
+            return
+        self._get().print(*objects, markup=markup, **kwargs)
+
     def _get(self):
         if self._console is None:
             from rich.console import Console
@@ -150,7 +160,7 @@ def _default_map(group, project) -> dict:
 
 def _version(value: bool) -> None:
     if value:
-        out.print(f"markercli {__version__}")
+        out.print(f"markercli {__version__}", markup=False)
         raise typer.Exit()
 
 
@@ -223,7 +233,7 @@ def main(argv: list[str] | None = None) -> int:
         err.print(_format_click_error(exc), markup=False)  # a bad value, a missing option, an unknown command
         return exc.exit_code
     except typer.Abort:
-        err.print("aborted")
+        err.print("aborted", markup=False)
         return 1
     except MarkercliError as exc:
         for line in exc.lines:
@@ -233,7 +243,7 @@ def main(argv: list[str] | None = None) -> int:
         code = exc.code
         return code if isinstance(code, int) else (0 if code is None else 1)
     except KeyboardInterrupt:
-        err.print("interrupted: stopped by Ctrl-C; nothing half-written was kept")
+        err.print("interrupted: stopped by Ctrl-C; nothing half-written was kept", markup=False)
         return 130
     except OSError as exc:
         where = f": {exc.filename}" if exc.filename else ""

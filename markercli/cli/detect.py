@@ -104,7 +104,8 @@ def detect(
     det = MarkerDetector(mk, cam, veh, refine_subpix=subpix, tracking=track, pose_prior=pose_prior)
     hints = _NothingFound(err)
     if cam is None:
-        err.print("note: no camera calibration (--camera): ids and corners only; pose needs a calibration")
+        err.print("note: no camera calibration (--camera): ids and corners only; pose needs a calibration",
+                  markup=False)
     n_frames = n_dets = 0
     last_source = None
     annotated: dict = {}  # output path -> input it was written for
@@ -125,7 +126,7 @@ def detect(
     if n_frames == 0:
         raise InputError("no readable images or video frames in the input")
     if not json_out:
-        err.print(f"{_n(n_frames, 'frame')}, {_n(n_dets, 'detection')}")
+        err.print(f"{_n(n_frames, 'frame')}, {_n(n_dets, 'detection')}", markup=False)
 
 
 def _open_inputs(ctx, inputs, max_frames, annotate, force, config_flags):

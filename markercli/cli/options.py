@@ -40,7 +40,8 @@ def detect_setup(ctx: typer.Context, camera: Optional[Path], markers: Optional[P
         mk = MarkersConfig()
         if dictionary is None or size_m is None:
             err.print(f"note: no markers.yaml: using {dictionary or mk.dictionary}"
-                      f"{'' if cam is None or size_m is None else f', marker size {size_m} m'} (give --markers FILE)")
+                      f"{'' if cam is None or size_m is None else f', marker size {size_m} m'} (give --markers FILE)",
+                      markup=False)
     if dictionary is not None:
         dictionaries.dictionary_size(dictionary)  # unknown name or file -> one clear line
         mk = mk.model_copy(update={"dictionary": dictionaries.canonical_name(dictionary)})
