@@ -258,8 +258,23 @@ def bits_rects(bits: np.ndarray, x_mm: float, y_mm: float, module_mm: float) -> 
     return rects
 
 
+#: Helvetica's advance widths (1/1000 em) of the printable ASCII characters " " to "~", as reportlab has them
+#: (its Helvetica AFM): a label is laid out without importing reportlab (~35 ms) for a .png or .svg
+HELVETICA_ASCII_WIDTHS: tuple[int, ...] = (
+    278, 278, 355, 556, 556, 889, 667, 191, 333, 333, 389, 584, 278, 333, 278, 278,
+    556, 556, 556, 556, 556, 556, 556, 556, 556, 556, 278, 278, 584, 584, 584, 556,
+    1015, 667, 667, 722, 722, 667, 611, 778, 722, 278, 500, 667, 556, 833, 722, 778,
+    667, 778, 722, 667, 611, 722, 667, 944, 667, 667, 611, 278, 278, 278, 469, 556,
+    333, 556, 556, 500, 556, 556, 278, 556, 556, 222, 222, 500, 222, 833, 556, 556,
+    556, 556, 333, 500, 278, 556, 500, 722, 500, 500, 500, 334, 260, 334, 584,
+)
+
+
 def text_width_mm(text: str, size_pt: float) -> float:
-    """Width of `text` in Helvetica (the PDF's label font) at `size_pt`, mm."""
+    """Width of `text` in Helvetica (the PDF's label font) at `size_pt`, mm: reportlab's stringWidth
+    (printable ASCII from :data:`HELVETICA_ASCII_WIDTHS`, other text from reportlab itself)."""
+    if text.isascii() and text.isprintable():
+        return sum(HELVETICA_ASCII_WIDTHS[ord(c) - 32] for c in text) * 0.001 * size_pt * PT_MM
     from reportlab.pdfbase.pdfmetrics import stringWidth
 
     return stringWidth(text, "Helvetica", size_pt) * PT_MM

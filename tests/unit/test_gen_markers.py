@@ -152,6 +152,16 @@ def test_tiny_marker_page_still_fits_its_label():
     assert gm.text_width_mm(lb.text, lb.size_pt) < pg.width_mm
 
 
+@pytest.mark.parametrize("text", ["DICT_6X6_250, id 7, 140 mm", "tagStandard41h12, id 586, 10 mm",
+                                  "".join(chr(c) for c in range(32, 127)), "", "étiquette µm", "tab\there"])
+@pytest.mark.parametrize("size_pt", [gm.LABEL_PT, 7.0, 6.0, 5.0, 6.5])
+def test_label_width_is_reportlabs_helvetica_without_reportlab(text, size_pt):
+    """The ASCII width table lays labels out exactly as the PDF's font measures them (other text asks reportlab)."""
+    from reportlab.pdfbase.pdfmetrics import stringWidth
+
+    assert gm.text_width_mm(text, size_pt) == stringWidth(text, "Helvetica", size_pt) * gm.PT_MM
+
+
 # ---------------------------------------------------------------------------
 # sheets (--ids with --page)
 # ---------------------------------------------------------------------------
