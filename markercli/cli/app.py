@@ -6,10 +6,11 @@ input, 1 for failures at run time). Each subcommand lives in its own module of
 this package and only parses, calls one library function and renders.
 
 Importing this package must stay cheap (``markercli --help`` in a shell loop):
-command modules import their libraries inside the command functions.
+command modules import their libraries inside the command functions. They also
+do without ``from __future__ import annotations``: Typer reads every command's
+signature at each start, and string annotations cost it an ``eval`` apiece
+(~15 ms over all the commands, for every run and every --help).
 """
-
-from __future__ import annotations
 
 import os
 import sys

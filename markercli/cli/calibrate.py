@@ -1,7 +1,5 @@
 """`markercli calibrate [run] INPUT...` and `markercli calibrate rescale`: camera intrinsics."""
 
-from __future__ import annotations
-
 from pathlib import Path
 from typing import Annotated, Optional
 

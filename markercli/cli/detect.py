@@ -1,7 +1,5 @@
 """`markercli detect`: markers in images, videos and streams; with a calibration, their pose."""
 
-from __future__ import annotations
-
 from pathlib import Path
 from typing import Annotated, Optional
 

@@ -1,7 +1,5 @@
 """`markercli fly`: the search-and-approach mission, against the embedded simulator or a vehicle."""
 
-from __future__ import annotations
-
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Optional

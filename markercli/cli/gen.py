@@ -1,7 +1,5 @@
 """`markercli gen marker|chessboard|charuco`: printable targets at exact size, each with its YAML."""
 
-from __future__ import annotations
-
 from pathlib import Path
 from typing import Annotated, Optional
 

@@ -1,7 +1,5 @@
 """`markercli geolocate`: the latitude and longitude of each marker in one image taken from a known pose."""
 
-from __future__ import annotations
-
 from pathlib import Path
 from typing import Annotated, Optional
 

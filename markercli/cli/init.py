@@ -1,7 +1,5 @@
 """`markercli init`: a commented starter project in a folder."""
 
-from __future__ import annotations
-
 from pathlib import Path
 from typing import Annotated
 

@@ -1,7 +1,5 @@
 """`markercli sim`: the embedded quadcopter as a MAVLink vehicle."""
 
-from __future__ import annotations
-
 from pathlib import Path
 from typing import Annotated, Optional
 

@@ -7,8 +7,6 @@ calls markercli.fly's API) over the lockstep simulator (sim.lockstep), plain
 dict in, plain dict row out. Heavy libraries load inside the functions.
 """
 
-from __future__ import annotations
-
 import os
 from pathlib import Path
 from typing import Annotated, Optional

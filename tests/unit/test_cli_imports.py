@@ -37,3 +37,27 @@ def test_help_loads_no_heavy_library(args):
     code, loaded = _probe(f"main({args!r})")
     assert code == 0
     assert loaded == []
+
+
+def _callbacks(typer_app):
+    """Every function Typer reads a signature from: commands, group callbacks, sub-apps'."""
+    if typer_app.registered_callback is not None:
+        yield typer_app.registered_callback.callback
+    for info in typer_app.registered_commands:
+        yield info.callback
+    for group in typer_app.registered_groups:
+        yield from _callbacks(group.typer_instance)
+
+
+def test_command_signatures_are_objects_not_strings():
+    """Typer resolves each command's annotations at every start: strings (``from __future__ import
+    annotations`` in a command module) cost an eval apiece, ~15 ms over the CLI (issue 13)."""
+    import inspect
+
+    from markercli.cli import app
+
+    callbacks = list(_callbacks(app))
+    assert len(callbacks) > 10
+    for cb in callbacks:
+        strings = [name for name, ann in inspect.get_annotations(cb).items() if isinstance(ann, str)]
+        assert strings == [], f"{cb.__module__}.{cb.__name__}: string annotations {strings}"
