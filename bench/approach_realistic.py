@@ -9,8 +9,9 @@ seed. Condition sets, all measured in this one run:
 - **realistic** (issue 13): a u-blox M8/M9-like receiver (bias 0.3-1.0 m, 60 s correlation,
   jitter 0.03-0.10 m per fix, 5 Hz fixes 100 ms old; see examples/world.yaml), wind 0-5 m/s
   from anywhere with Dryden-like gusts of a third of it, camera latency 50-100 ms;
-- **realistic, untuned**: the first `--subset` realistic worlds flown with the approach's
-  settings before issue 13 (TIGHT_STEPS 6, still below 0.25 m/s), monkeypatched back;
+- **before (main REF)**: the same realistic worlds flown by the code of an earlier commit
+  (`--before`, default 89e8284: main before issue 13 part 3), exported with `git archive` to a
+  temporary folder and run there as a subprocess, in this same run;
 - **where the error comes from**: the first `--subset` realistic worlds again with one source
   switched off (no GPS error / no wind / no camera latency) and with all three off (what is
   left: control settling and the camera's pose noise).
@@ -22,6 +23,7 @@ Goals (issue 13, realistic set): 100 % success, horizontal error median <= 0.05 
 p95 <= 0.10 m, |yaw error| p95 <= 2 deg.
 
     .venv/bin/python bench/approach_realistic.py [--runs 100] [--today-runs 30] [--subset 30] [--speedup 20]
+        [--before 89e8284] [--before-runs 100] [--no-write]
 
 Writes bench/results/approach_realistic.json and .md.
 """
@@ -32,10 +34,10 @@ import argparse
 import json
 import os
 import platform
+import subprocess
 import sys
 import tempfile
 import time
-from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -76,7 +78,7 @@ def variant(name: str):
         if name == "today":
             return today.scenario(seed)
         w = realistic(seed)
-        if name in ("no GPS error", "none of the three"):  # "realistic, untuned": the realistic world
+        if name in ("no GPS error", "none of the three"):
             w["gps"].update(NO_GPS)
         if name in ("no wind", "none of the three"):
             w["wind"] = {"speed_mps": 0.0, "from_deg": 0.0, "gust_mps": 0.0}
@@ -86,18 +88,25 @@ def variant(name: str):
     return build
 
 
-@contextmanager
-def untuned(active: bool):
-    """The approach's settings before issue 13, for the side-by-side set."""
-    import markercli.mission_controller as mc
-
-    saved = (mc.TIGHT_STEPS, mc.SETTLED_MPS)
-    if active:
-        mc.TIGHT_STEPS, mc.SETTLED_MPS = 6, 0.25
-    try:
-        yield
-    finally:
-        mc.TIGHT_STEPS, mc.SETTLED_MPS = saved
+def fly_before(ref: str, runs: int, seed: int, speedup: float, log) -> list[dict]:
+    """The realistic worlds seed .. seed+runs-1 flown by the code of commit `ref`: its tree is
+    exported (git archive, nothing in the repository changes) and its own bench flies them in a
+    subprocess; returns its per-run rows."""
+    with tempfile.TemporaryDirectory() as tmp:
+        arch = subprocess.run(["git", "-C", str(ROOT), "archive", "--format=tar", ref],
+                              check=True, capture_output=True).stdout
+        subprocess.run(["tar", "-x", "-C", tmp], input=arch, check=True)
+        env = dict(os.environ, PYTHONPATH=tmp)
+        cmd = [sys.executable, str(Path(tmp) / "bench" / "approach_realistic.py"), "--runs", str(runs),
+               "--today-runs", "0", "--subset", "0", "--seed", str(seed), "--speedup", str(speedup)]
+        p = subprocess.run(cmd, cwd=tmp, env=env, capture_output=True, text=True)
+        for line in p.stdout.splitlines():
+            if " seed " in line and ("ok" in line or "FAIL" in line):
+                log(f"before ({ref}) {line.strip()}")
+        if p.returncode != 0:
+            raise RuntimeError(f"the bench of {ref} failed: {p.stderr[-2000:]}")
+        res = json.loads((Path(tmp) / "bench" / "results" / "approach_realistic.json").read_text())
+        return res["per_run"]["realistic"]
 
 
 def fly(build, seed: int, speedup: float, folder: Path) -> dict:
@@ -165,13 +174,21 @@ def main(argv=None) -> int:
     ap.add_argument("--speedup", type=float, default=20.0)
     ap.add_argument("--seed", type=int, default=0, help="first seed")
     ap.add_argument("--keep", type=Path, default=None, help="keep the flights' logs in this folder")
+    ap.add_argument("--before", default="89e8284", help="commit whose code re-flies the realistic worlds")
+    ap.add_argument("--before-runs", type=int, default=None, help="realistic worlds it flies (default --runs; 0: none)")
+    ap.add_argument("--no-write", action="store_true", help="do not write bench/results (trials)")
     args = ap.parse_args(argv)
     con = Console(width=150)
     plan = [("today", args.today_runs), ("realistic", args.runs)]
-    plan += [(n, min(args.subset, args.runs)) for n in ("realistic, untuned", "no GPS error", "no wind",
+    plan += [(n, min(args.subset, args.runs)) for n in ("no GPS error", "no wind",
                                                         "no camera latency", "none of the three")]
     load0 = os.getloadavg()[0]
     results: dict[str, list[dict]] = {}
+    n_before = args.runs if args.before_runs is None else args.before_runs
+    before_name = f"before (main {args.before})"
+    if n_before > 0:
+        con.print(f"flying {n_before} realistic worlds with the code of {args.before} ...")
+        results[before_name] = fly_before(args.before, n_before, args.seed, args.speedup, con.print)
     with tempfile.TemporaryDirectory() as tmp, Progress(console=con) as prog:
         task = prog.add_task("flights", total=sum(n for _, n in plan))
         for name, n in plan:
@@ -180,14 +197,15 @@ def main(argv=None) -> int:
             folder = (args.keep or Path(tmp)) / name.replace(" ", "_")
             folder.mkdir(parents=True, exist_ok=True)
             for k in range(n):
-                with untuned(name == "realistic, untuned"):
-                    r = fly(build, args.seed + k, args.speedup, folder)
+                r = fly(build, args.seed + k, args.speedup, folder)
                 rows.append(r)
                 prog.console.print(f"{name:<18} seed {r['seed']:3d}: {'ok ' if r.get('success') else 'FAIL'} "
                                    f"h {r.get('horizontal_error_m') or float('nan'):.3f} m "
                                    f"yaw {r.get('yaw_error_deg') or float('nan'):+.2f} deg wall {r['wall_s']:.1f} s "
                                    f"{'' if r.get('success') else r.get('reason', '')}")
                 prog.advance(task)
+    order = ["today", before_name, "realistic"]  # the before/after pair side by side
+    results = {k: results[k] for k in order if k in results} | results
     summary = {name: stats(rows) for name, rows in results.items()}
     table = Table(title="markercli fly approach: today's bench beside realistic conditions (one run)")
     for c in COLS:
@@ -198,8 +216,11 @@ def main(argv=None) -> int:
     met = goals_met(summary["realistic"])
     con.print(f"goals (realistic): {met}")
     meta = {"python": platform.python_version(), "cpus": os.cpu_count(), "speedup": args.speedup,
+            "before": args.before,
             "loadavg_1m_before_after": [round(load0, 2), round(os.getloadavg()[0], 2)],
             "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime())}
+    if args.no_write:
+        return 0
     out = ROOT / "bench" / "results"
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "approach_realistic.json", json.dumps(

@@ -343,6 +343,7 @@ class FlyMission:
             ekf_ready=link.ekf_ready(), link_lost=link.link_lost(), link_timeout_s=link.link_timeout_s,
             heartbeats=link.heartbeats, interrupted=self.stop.is_set(), mission_current=link.mission_current(),
             mission_reached=frozenset(link.reached_items()), rc_throttle_us=link.rc_throttle_us(),
+            gps_h_acc_m=_gps_h_acc_m(link),
             fixes=fixes, ack=ack, error=error)
 
     def _place_world(self, home: tuple[float, float, float]) -> None:
@@ -500,6 +501,13 @@ class FlyMission:
             summary["plot_error"] = str(exc)
         self.log.write_summary(summary)
         return FlyResult(ctl.success, self.state, ctl.reason, summary, str(self.log.dir))
+
+
+def _gps_h_acc_m(link) -> float | None:
+    """GPS_RAW_INT h_acc (mm, MAVLink 2; 0: unknown) in metres, or None (the search's GPS error budget)."""
+    g = getattr(link, "latest", {}).get("GPS_RAW_INT")
+    h = getattr(g, "h_acc", 0) if g is not None else 0
+    return h / 1000.0 if h else None
 
 
 def _mission_item(it) -> MissionItem:

@@ -58,20 +58,30 @@ from markercli.missions import (
     Waypoint,
     WplItem,
     fence_problem,
+    gps_error_budget_m,
     plan_fence_problem,
     plan_for,
+    research_plan,
     wpl_items,
 )
 
-#: visual corrections aimed at half the tolerance before the full tolerance is accepted: the
-#: offset the camera accepts is the final error, and a GPS-only hover wanders (bench/approach_realistic.py)
-TIGHT_STEPS = 12
+#: the final centring (DESCEND, the hover that ends the mission) aims at this fraction of
+#: tolerance_m: the offset the camera accepts is the final error, and a GPS-only hover wanders
+#: (GPS drift, gusts: bench/approach_realistic.py), so the accepted offset must leave room for it
+FINAL_AIM = 0.4
+#: vehicle seconds of the final centring spent aiming at FINAL_AIM x tolerance_m before the full
+#: tolerance_m is accepted (the state's own timeout still ends it): accuracy bought with mission time
+TIGHT_S = 30.0
+#: fresh frames (taken after the last correction, vehicle still) whose median offset must be
+#: within the goal for convergence
+CONVERGE_FRAMES = 3
 #: ground speed (m/s) under which the vehicle counts as still for convergence: at 0.25 m/s it
 #: moves 2.5 cm during a 100 ms camera latency
 SETTLED_MPS = 0.1
 #: shortest time between two visual corrections (vehicle s)
 SERVO_PERIOD_S = 0.3
-#: a new visual target is sent when the marker's estimated place moved more than this (m)
+#: a new visual target is sent when the marker's estimated place moved more than this (m), or
+#: half the current goal if that is smaller (a deadband as wide as the goal could stall the loop)
 DEADBAND_M = 0.04
 #: an unchanged visual target is sent again after this long (vehicle s): packets get lost
 RESEND_S = 1.5
@@ -163,6 +173,7 @@ class Observation:
     time_s: vehicle seconds. vehicle: None until position and attitude arrive.
     armed/mode: from HEARTBEAT. fixes: the wanted markers of a new camera frame
     (None: no new frame this tick). rc_throttle_us: RC_CHANNELS throttle (None: no RC seen).
+    gps_h_acc_m: the receiver's reported horizontal accuracy (GPS_RAW_INT h_acc; None: unknown).
     error: an error of the runner's own work this tick (ends the mission safely).
     """
 
@@ -182,6 +193,7 @@ class Observation:
     fixes: tuple[MarkerFix, ...] | None = None
     ack: Ack | None = None
     error: str | None = None
+    gps_h_acc_m: float | None = None
 
 
 # ---------------------------------------------------------------------------
@@ -783,24 +795,47 @@ class MissionController:
             self._note(f"mission upload: {ack.error}; uploading again")
 
     def _search(self) -> Gen:
-        items = tuple(wpl_items(self.home[0], self.home[1], self.home[2], self.plan, self.m.speed_mps))
+        """The planned search; when it ends without the marker, a second pass with the tracks
+        shifted by the GPS error budget (missions.research_plan), then give up (False)."""
+        if (yield from self._search_pass(self.plan, "")):
+            return True
+        tel = self._tel()
+        budget = gps_error_budget_m(self.obs.gps_h_acc_m)
+        plan2 = research_plan(self.m, self.home[0], self.home[1], self.camera, budget,
+                              self.ne_of(tel.lat_deg, tel.lon_deg))
+        why = plan_fence_problem(plan2, self.m.max_distance_m, self.m.min_altitude_m, self.m.max_altitude_m)
+        if why:
+            self._note(f"no second search pass: it would leave the geofence ({why})")
+            return False
+        src = "reported GPS accuracy" if self.obs.gps_h_acc_m else "assumed GPS error"
+        self._event({"state": "SEARCH", "second_pass": len(plan2), "gps_error_budget_m": budget})
+        self._note(f"marker not seen in the first pass: searching again with the tracks shifted by the "
+                   f"{src} {budget:.2f} m ({len(plan2)} waypoints)")
+        yield from self._set_mode("GUIDED")  # stop and hold while the new plan goes up
+        yield from self._tick([self._hold_here_cmd()])
+        return (yield from self._search_pass(plan2, " (second pass)"))
+
+    def _search_pass(self, plan: list[Waypoint], what: str) -> Gen:
+        """Fly one search plan in AUTO until the marker is confirmed (True) or the plan is over (False)."""
+        items = tuple(wpl_items(self.home[0], self.home[1], self.home[2], plan, self.m.speed_mps))
         yield from self._upload(items)
-        self._note(f"search plan: {len(self.plan)} waypoints uploaded ({self.m.pattern})")
+        self._note(f"search plan{what}: {len(plan)} waypoints uploaded ({self.m.pattern})")
         self.expected_mode = None
         yield from self._call(StartMission())
         self.expected_mode = "AUTO"
         last = len(items) - 1
+        reached_before = set(self.obs.mission_reached)  # MISSION_ITEM_REACHED of an earlier pass
         while True:
             yield from self._tick()
             if self.tracker.confirmed:
                 est = self.tracker.estimate_ne()
                 self._transition(State.APPROACH_GPS, f"marker {self.tracker.confirmed_id} confirmed in "
-                                 f"{self.m.confirm_frames} frames at {est[0]:.2f} N, {est[1]:.2f} E of home")
+                                 f"{self.m.confirm_frames} frames at {est[0]:.2f} N, {est[1]:.2f} E of home{what}")
                 return True
-            tel, lw = self._tel(), self.plan[-1]
+            tel, lw = self._tel(), plan[-1]
             n, e = self.ne_of(tel.lat_deg, tel.lon_deg)
             near = math.hypot(n - lw.north_m, e - lw.east_m) < 0.7 and tel.ground_speed_mps < 0.5
-            if search_finished(set(self.obs.mission_reached), self.obs.mission_current, last, near):
+            if search_finished(set(self.obs.mission_reached) - reached_before, self.obs.mission_current, last, near):
                 # one more moment for a streak in progress
                 yield from self._wait_until_or(lambda: self.tracker.confirmed, 1.0)
                 if self.tracker.confirmed:
@@ -1158,30 +1193,44 @@ class MissionController:
 
 class _VisualLoop:
     """One closed visual approach (APPROACH_VISUAL or DESCEND): takes each accepted sighting
-    and says True (converged), a command to send, or None (nothing to do yet)."""
+    and says True (converged), a command to send, or None (nothing to do yet).
+
+    The goal: tolerance_m, except in the final centring (DESCEND), which aims at
+    FINAL_AIM x tolerance_m for its first TIGHT_S seconds. APPROACH_VISUAL only brings the
+    marker under the camera for the yaw turn; DESCEND re-centres anyway, and its offset is the
+    mission's final error."""
 
     def __init__(self, ctl: MissionController, target_alt: float, state: State):
         self.c = ctl
         self.target_alt = target_alt
         self.state = state
+        self.t0 = ctl.now
         self.t_cmd = -math.inf
         self.steps = 0
         self.window: deque = deque(maxlen=5)
         self.last_target: tuple[float, float, float] | None = None
         self.alt_cmd: float | None = None
 
+    def goal_m(self) -> float:
+        """The horizontal offset accepted now (m)."""
+        tol = self.c.m.tolerance_m
+        if self.state is State.DESCEND and self.c.now - self.t0 < TIGHT_S:
+            return tol * FINAL_AIM
+        return tol
+
     def _converged(self, tel: VehicleState, goal: float) -> bool:
         c = self.c
-        recent = [x for x in self.window if x.time_s > self.t_cmd][-3:]
+        recent = [x for x in self.window if x.time_s > self.t_cmd][-CONVERGE_FRAMES:]
         # the final hover (DESCEND) must also hold its heading: a swinging yaw is a yaw error
-        yaw_rate_max = math.radians(1.5 if self.steps < TIGHT_STEPS else 3.0)
+        yaw_rate_max = math.radians(1.5 if goal < c.m.tolerance_m else 3.0)
         still_yaw = self.state is not State.DESCEND or tel.yaw_rate_rps is None or abs(tel.yaw_rate_rps) < yaw_rate_max
-        if len(recent) >= 3 and c._settled() and still_yaw:
+        if len(recent) >= CONVERGE_FRAMES and c._settled() and still_yaw:
             step = visual_step([x.offset_fr_m for x in recent], goal, c.m.max_step_m, tel.rel_alt_m, self.target_alt)
             if step.done:
                 aim = "" if goal == c.m.tolerance_m else \
-                    f" (aiming at half the configured tolerance_m {c.m.tolerance_m:g} m for the first {TIGHT_STEPS} corrections)"
-                c._event({"state": str(self.state), "converged": step.reason + aim, "tolerance_m": c.m.tolerance_m})
+                    f" (aiming at {FINAL_AIM:g} x tolerance_m {c.m.tolerance_m:g} m for the first {TIGHT_S:g} s)"
+                c._event({"state": str(self.state), "converged": step.reason + aim, "tolerance_m": c.m.tolerance_m,
+                          "goal_m": goal, "corrections": self.steps, "centring_s": c.now - self.t0})
                 c.converged = recent
                 return True
         return False
@@ -1190,7 +1239,7 @@ class _VisualLoop:
         c, m = self.c, self.c.m
         self.window.append(s)
         tel = c._tel()
-        goal = m.tolerance_m * (0.5 if self.steps < TIGHT_STEPS else 1.0)
+        goal = self.goal_m()
         if self._converged(tel, goal):
             return True
         if len(self.window) < 3 or c.now - self.t_cmd < SERVO_PERIOD_S:

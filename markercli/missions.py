@@ -109,6 +109,52 @@ def plan_for(mission: MissionConfig, home_lat_deg: float, home_lon_deg: float, c
     return lawnmower_plan(home_lat_deg, home_lon_deg, mission.altitude_m, mission.area, spacing, start_ne_m)
 
 
+#: the GPS horizontal error the search assumes when the vehicle does not report one (m)
+ASSUMED_GPS_ERROR_M = 1.0
+#: floor of a reported accuracy (m): EK3_POSNE_M_NSE, what ArduCopter's EKF itself assumes at least
+MIN_GPS_ERROR_M = 0.5
+
+
+def gps_error_budget_m(h_acc_m: float | None) -> float:
+    """The horizontal position error (m) the search allows for: the receiver's reported
+    accuracy (GPS_RAW_INT h_acc) floored at MIN_GPS_ERROR_M, or ASSUMED_GPS_ERROR_M unknown."""
+    if h_acc_m is None or not math.isfinite(h_acc_m) or h_acc_m <= 0:
+        return ASSUMED_GPS_ERROR_M
+    return max(float(h_acc_m), MIN_GPS_ERROR_M)
+
+
+def research_plan(mission: MissionConfig, home_lat_deg: float, home_lon_deg: float, camera: Camera,
+                  gps_error_m: float, start_ne_m: tuple[float, float] = (0.0, 0.0)) -> list[Waypoint]:
+    """The second search pass, flown when the first ends without the marker.
+
+    The first pass sees a strip of about the narrower footprint side around the track it
+    *thinks* it flies; a GPS error of `gps_error_m` moves the real track by that much, and a
+    marker near the strip's edge on the wrong side is never in view (bench/approach_realistic.py,
+    a 0.8 m drift on a 1.2 m strip). The second pass flies the tracks again shifted to both sides:
+
+    - square: the square shrunk and grown by d = min(gps_error_m, line spacing / 2) on every
+      side (side - 2d, then side + 2d; the inner one is left out if nothing is left of it);
+    - lawnmower: the lines half a spacing from the first pass's (between them and on both
+      east/west edges of the area), the lines d longer at both ends.
+
+    Together with the first pass a marker anywhere within half a line spacing of the first
+    pass's track (the strip the plan promises) is within d of a track flown, whatever the drift
+    up to about the budget."""
+    spacing = line_spacing_m(camera, mission.altitude_m, mission.footprint_overlap)
+    d = min(max(gps_error_m, 0.0), spacing / 2.0)
+    alt = mission.altitude_m
+    if mission.pattern == "square":
+        side = mission.square_side_m
+        plan = square_plan(home_lat_deg, home_lon_deg, alt, side - 2 * d) if side - 2 * d > 0.5 else []
+        return plan + square_plan(home_lat_deg, home_lon_deg, alt, side + 2 * d)
+    a = mission.area
+    width = a.east_max_m - a.east_min_m
+    step = width / max(1, math.ceil(width / spacing))
+    shifted = SearchArea(north_min_m=a.north_min_m - d, north_max_m=a.north_max_m + d,
+                         east_min_m=a.east_min_m - step / 2, east_max_m=a.east_max_m + step / 2)
+    return lawnmower_plan(home_lat_deg, home_lon_deg, alt, shifted, step * (1 + 1e-9), start_ne_m)
+
+
 # ---------------------------------------------------------------------------
 # QGC WPL 110
 # ---------------------------------------------------------------------------
