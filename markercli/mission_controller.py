@@ -73,8 +73,10 @@ FINAL_AIM = 0.4
 #: tolerance_m is accepted (the state's own timeout still ends it): accuracy bought with mission time
 TIGHT_S = 30.0
 #: fresh frames (taken after the last correction, vehicle still) whose median offset must be
-#: within the goal for convergence
-CONVERGE_FRAMES = 3
+#: within the goal for convergence; the same frames must show the marker still in the image
+#: (below SETTLED_MPS): the vehicle's own velocity comes from the EKF, which moves with the GPS
+#: drift it follows, so a vehicle "still" by telemetry can be sliding over the ground
+CONVERGE_FRAMES = 4
 #: ground speed (m/s) under which the vehicle counts as still for convergence: at 0.25 m/s it
 #: moves 2.5 cm during a 100 ms camera latency
 SETTLED_MPS = 0.1
@@ -437,6 +439,23 @@ def visual_step(offsets_fr_m: list[tuple[float, float]], tolerance_m: float, max
     if h > max_step_m:
         f, r = f * max_step_m / h, r * max_step_m / h
     return VisualStep(False, f, r, dz, reason=f"horizontal offset {h:.3f} m, altitude error {dz:+.2f} m")
+
+
+def offset_rate_mps(sightings: list[Sighting]) -> float:
+    """How fast the marker moves in the (levelled) camera offsets of `sightings` (m/s): the
+    least-squares slope of forward and right offset over frame time, its magnitude. That is the
+    vehicle's true motion over the marker, which no GPS drift hides. 0 for fewer than 2 frames
+    or no time between them."""
+    if len(sightings) < 2:
+        return 0.0
+    t = np.array([s.time_s for s in sightings], dtype=float)
+    t = t - t.mean()
+    den = float(t @ t)
+    if den <= 0:
+        return 0.0
+    o = np.array([s.offset_fr_m for s in sightings], dtype=float)
+    v = (t @ (o - o.mean(axis=0))) / den
+    return float(math.hypot(v[0], v[1]))
 
 
 def search_finished(reached: set[int], current_seq: int | None, last_seq: int, near_last: bool) -> bool:
@@ -1226,7 +1245,7 @@ class _VisualLoop:
         still_yaw = self.state is not State.DESCEND or tel.yaw_rate_rps is None or abs(tel.yaw_rate_rps) < yaw_rate_max
         if len(recent) >= CONVERGE_FRAMES and c._settled() and still_yaw:
             step = visual_step([x.offset_fr_m for x in recent], goal, c.m.max_step_m, tel.rel_alt_m, self.target_alt)
-            if step.done:
+            if step.done and offset_rate_mps(recent) < SETTLED_MPS:
                 aim = "" if goal == c.m.tolerance_m else \
                     f" (aiming at {FINAL_AIM:g} x tolerance_m {c.m.tolerance_m:g} m for the first {TIGHT_S:g} s)"
                 c._event({"state": str(self.state), "converged": step.reason + aim, "tolerance_m": c.m.tolerance_m,
