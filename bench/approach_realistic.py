@@ -99,7 +99,7 @@ def fly_before(ref: str, runs: int, seed: int, speedup: float, log) -> list[dict
         env = dict(os.environ, PYTHONPATH=tmp)
         cmd = [sys.executable, str(Path(tmp) / "bench" / "approach_realistic.py"), "--runs", str(runs),
                "--today-runs", "0", "--subset", "0", "--seed", str(seed), "--speedup", str(speedup)]
-        p = subprocess.run(cmd, cwd=tmp, env=env, capture_output=True, text=True)
+        p = subprocess.run(cmd, cwd=tmp, env=env, capture_output=True, text=True, check=False)
         for line in p.stdout.splitlines():
             if " seed " in line and ("ok" in line or "FAIL" in line):
                 log(f"before ({ref}) {line.strip()}")
@@ -124,6 +124,14 @@ def fly(build, seed: int, speedup: float, folder: Path) -> dict:
     if sp.exists():
         s = json.loads(sp.read_text())
         row["measured_offset_m"] = (s.get("final_offset") or {}).get("horizontal_m")
+    ep = folder / f"flight_{seed}" / "events.jsonl"
+    if ep.exists():
+        ev = [json.loads(x) for x in ep.read_text().splitlines() if x.strip()]
+        row["second_search_pass"] = any("second_pass" in e for e in ev)
+        fin = [e for e in ev if e.get("state") == "DESCEND" and "converged" in e]
+        if fin:
+            row["final_centring_s"] = fin[-1].get("centring_s")
+            row["final_goal_m"] = fin[-1].get("goal_m")
     return row
 
 
@@ -141,7 +149,10 @@ def stats(rows: list[dict]) -> dict:
             "h_median_m": pct(h, 50), "h_p95_m": pct(h, 95), "h_max_m": max(h) if h else None,
             "yaw_median_deg": pct(y, 50), "yaw_p95_deg": pct(y, 95), "yaw_max_deg": max(y) if y else None,
             "measured_median_m": pct(m, 50), "measured_p95_m": pct(m, 95),
-            "mission_median_s": pct(mt, 50), "wall_total_s": sum(r["wall_s"] for r in rows),
+            "mission_median_s": pct(mt, 50), "mission_p95_s": pct(mt, 95),
+            "wall_total_s": sum(r["wall_s"] for r in rows),
+            "second_search_passes": (sum(bool(r.get("second_search_pass")) for r in rows)
+                                     if any("second_search_pass" in r for r in rows) else None),
             "failures": [f"seed {r['seed']}: {r.get('reason', '')}" for r in rows if not r.get("success")]}
 
 
@@ -157,13 +168,14 @@ def f(v, nd=3):
 
 
 COLS = ("set", "runs", "success", "h median (m)", "h p95 (m)", "h max (m)", "|yaw| p95 (deg)",
-        "camera-measured median / p95 (m)", "mission median (s)")
+        "camera-measured median / p95 (m)", "mission median / p95 (s)", "2nd search passes")
 
 
 def row_cells(name: str, s: dict) -> list[str]:
     return [name, str(s["runs"]), f"{s['successes']}/{s['runs']}", f(s["h_median_m"]), f(s["h_p95_m"]),
             f(s["h_max_m"]), f(s["yaw_p95_deg"], 2), f"{f(s['measured_median_m'])} / {f(s['measured_p95_m'])}",
-            f(s["mission_median_s"], 1)]
+            f"{f(s['mission_median_s'], 1)} / {f(s.get('mission_p95_s'), 1)}",
+            "-" if s.get("second_search_passes") is None else str(s["second_search_passes"])]
 
 
 def main(argv=None) -> int:
@@ -239,7 +251,9 @@ def markdown(summary: dict, met: dict, meta: dict) -> str:
           "**today**: bench/approach_accuracy.py's worlds (wind 0-3 m/s, older GPS error 0-1 m, no latency). "
           "**realistic**: u-blox M8/M9-like GPS (bias 0.3-1.0 m over 60 s, jitter 0.03-0.10 m, 5 Hz, 100 ms lag), "
           "wind 0-5 m/s with Dryden-like gusts, camera latency 50-100 ms. The last four rows re-fly the first "
-          "realistic worlds with one error source (or all three) switched off.", "",
+          "realistic worlds with one error source (or all three) switched off. "
+          f"**before (main {meta.get('before')})**: the realistic worlds flown by that commit's code (exported with "
+          "`git archive`, run as a subprocess in this same run): the approach before issue 13 part 3.", "",
           "| " + " | ".join(COLS) + " |", "|" + "---|" * len(COLS)]
     for name, s in summary.items():
         md.append("| " + " | ".join(row_cells(name, s)) + " |")
@@ -248,7 +262,18 @@ def markdown(summary: dict, met: dict, meta: dict) -> str:
            f"p95 <= 0.10 m {'met' if met['h_p95_le_0.10'] else 'NOT met'}; "
            f"|yaw| p95 <= 2 deg {'met' if met['yaw_p95_le_2'] else 'NOT met'}.", "",
            "\"camera-measured\" is the horizontal offset the camera saw in the frames that ended the approach "
-           "(what fly knows); the true error is taken from the simulator when fly finishes.", ""]
+           "(what fly knows); the true error is taken from the simulator when fly finishes. \"2nd search passes\": "
+           "missions whose first search pass ended without the marker.", "",
+           "What changed since main (markercli/mission_controller.py, markercli/missions.py):", "",
+           "- search: when the planned pass ends without the marker, a second pass flies the tracks shifted to "
+           "both sides by the GPS error budget (GPS_RAW_INT h_acc, at least 0.5 m; 1 m when unknown; capped at "
+           "half the line spacing) before returning to launch;",
+           "- final centring (DESCEND): aims at 0.4 x tolerance_m (0.04 m) for 30 s, then the goal rises evenly "
+           "to tolerance_m; APPROACH_VISUAL (before the yaw turn) takes tolerance_m;",
+           "- convergence: the median offset of 4 fresh frames within the goal, and the marker still in those "
+           "frames (< 0.1 m/s: the EKF's velocity follows the GPS drift, the camera does not); within 15 s of "
+           "the state's timeout the older rule (3 frames, telemetry still) accepts tolerance_m.", "",
+           "The price is mission time: the median and p95 mission times of the before and realistic rows.", ""]
     for name, s in summary.items():
         if s["failures"]:
             md += [f"Failed runs ({name}):", ""] + [f"- {x}" for x in s["failures"]] + [""]

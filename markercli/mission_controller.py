@@ -77,6 +77,10 @@ TIGHT_S = 30.0
 #: (below SETTLED_MPS): the vehicle's own velocity comes from the EKF, which moves with the GPS
 #: drift it follows, so a vehicle "still" by telemetry can be sliding over the ground
 CONVERGE_FRAMES = 4
+#: in the last this many seconds before a visual state's timeout, convergence takes the old,
+#: looser rule (3 fresh frames, no stillness check in the image): tolerance_m met late is a
+#: success, a timeout is a return to launch
+LAST_CHANCE_S = 15.0
 #: ground speed (m/s) under which the vehicle counts as still for convergence: at 0.25 m/s it
 #: moves 2.5 cm during a 100 ms camera latency
 SETTLED_MPS = 0.1
@@ -971,7 +975,7 @@ class MissionController:
         the altitude within 0.15 m, and the vehicle has stopped.
         """
         lim = self.m.timeouts.approach_visual_s if state is State.APPROACH_VISUAL else self.m.timeouts.descend_s
-        loop = _VisualLoop(self, target_alt, state)
+        loop = _VisualLoop(self, target_alt, state, lim)
         t0 = self.now
         cmds: list = []
         while True:
@@ -1219,37 +1223,58 @@ class _VisualLoop:
     marker under the camera for the yaw turn; DESCEND re-centres anyway, and its offset is the
     mission's final error."""
 
-    def __init__(self, ctl: MissionController, target_alt: float, state: State):
+    def __init__(self, ctl: MissionController, target_alt: float, state: State, limit_s: float = math.inf):
         self.c = ctl
         self.target_alt = target_alt
         self.state = state
         self.t0 = ctl.now
+        self.limit_s = limit_s
         self.t_cmd = -math.inf
         self.steps = 0
         self.window: deque = deque(maxlen=5)
         self.last_target: tuple[float, float, float] | None = None
         self.alt_cmd: float | None = None
 
+    def _last_chance(self) -> bool:
+        """Within LAST_CHANCE_S (at most a quarter of the state's time) of the state's timeout."""
+        return self.c.now - self.t0 > self.limit_s - min(LAST_CHANCE_S, 0.25 * self.limit_s)
+
     def goal_m(self) -> float:
-        """The horizontal offset accepted now (m)."""
+        """The horizontal offset accepted now (m). The final centring (DESCEND) aims at
+        FINAL_AIM x tolerance_m for its first TIGHT_S (at most half the state's time), then
+        the goal rises evenly to tolerance_m, reached where the last chance starts (a hover that
+        cannot hold the aim takes the best moment it gets, not the first under tolerance_m);
+        APPROACH_VISUAL takes tolerance_m."""
         tol = self.c.m.tolerance_m
-        if self.state is State.DESCEND and self.c.now - self.t0 < TIGHT_S:
+        if self.state is not State.DESCEND:
+            return tol
+        t = self.c.now - self.t0
+        t_aim = min(TIGHT_S, 0.5 * self.limit_s)
+        t_full = self.limit_s - min(LAST_CHANCE_S, 0.25 * self.limit_s)
+        if t < t_aim:
             return tol * FINAL_AIM
-        return tol
+        if t >= t_full or t_full <= t_aim:
+            return tol
+        return tol * (FINAL_AIM + (1.0 - FINAL_AIM) * (t - t_aim) / (t_full - t_aim))
 
     def _converged(self, tel: VehicleState, goal: float) -> bool:
         c = self.c
-        recent = [x for x in self.window if x.time_s > self.t_cmd][-CONVERGE_FRAMES:]
+        last_chance = self._last_chance()
+        n_frames = 3 if last_chance else CONVERGE_FRAMES
+        recent = [x for x in self.window if x.time_s > self.t_cmd][-n_frames:]
         # the final hover (DESCEND) must also hold its heading: a swinging yaw is a yaw error
         yaw_rate_max = math.radians(1.5 if goal < c.m.tolerance_m else 3.0)
         still_yaw = self.state is not State.DESCEND or tel.yaw_rate_rps is None or abs(tel.yaw_rate_rps) < yaw_rate_max
-        if len(recent) >= CONVERGE_FRAMES and c._settled() and still_yaw:
+        if len(recent) >= n_frames and c._settled() and still_yaw:
             step = visual_step([x.offset_fr_m for x in recent], goal, c.m.max_step_m, tel.rel_alt_m, self.target_alt)
-            if step.done and offset_rate_mps(recent) < SETTLED_MPS:
+            if step.done and (last_chance or offset_rate_mps(recent) < SETTLED_MPS):
                 aim = "" if goal == c.m.tolerance_m else \
-                    f" (aiming at {FINAL_AIM:g} x tolerance_m {c.m.tolerance_m:g} m for the first {TIGHT_S:g} s)"
+                    f" (aiming at {FINAL_AIM:g} x tolerance_m {c.m.tolerance_m:g} m for the first {TIGHT_S:g} s, then rising)"
+                if last_chance:
+                    aim += f" (within {LAST_CHANCE_S:g} s of the timeout: 3 frames, no stillness check)"
                 c._event({"state": str(self.state), "converged": step.reason + aim, "tolerance_m": c.m.tolerance_m,
-                          "goal_m": goal, "corrections": self.steps, "centring_s": c.now - self.t0})
+                          "goal_m": goal, "corrections": self.steps, "centring_s": c.now - self.t0,
+                          "last_chance": last_chance})
                 c.converged = recent
                 return True
         return False

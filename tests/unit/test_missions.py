@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -13,8 +14,21 @@ from markercli import geodesy
 from markercli.config import Camera, MissionConfig, SearchArea
 from markercli.errors import InputError
 from markercli.missions import (
-    camera_footprint_m, fence_problem, lawnmower_plan, line_spacing_m, plan_fence_problem, plan_for, plan_ne,
-    read_wpl, square_plan, wpl_items, write_wpl,
+    ASSUMED_GPS_ERROR_M,
+    MIN_GPS_ERROR_M,
+    camera_footprint_m,
+    fence_problem,
+    gps_error_budget_m,
+    lawnmower_plan,
+    line_spacing_m,
+    plan_fence_problem,
+    plan_for,
+    plan_ne,
+    read_wpl,
+    research_plan,
+    square_plan,
+    wpl_items,
+    write_wpl,
 )
 
 HOME = (-35.363261, 149.165230, 584.0)
@@ -147,3 +161,34 @@ def test_lawnmower_starts_at_the_nearest_corner():
         assert ne[0, 0] == pytest.approx(first[0])
         assert (ne[0, 1] < 5) == (first[1] == "w")
         assert len(ne) == 8  # 4 lines, whatever the corner
+
+
+def test_gps_error_budget():
+    assert gps_error_budget_m(None) == ASSUMED_GPS_ERROR_M == gps_error_budget_m(0.0)
+    assert gps_error_budget_m(0.1) == MIN_GPS_ERROR_M
+    assert gps_error_budget_m(0.8) == 0.8
+
+
+def test_research_square_is_shrunk_and_grown_by_the_gps_budget():
+    cam = Camera.from_fov(640, 480, 60.0)
+    m = MissionConfig()
+    ne = plan_ne(research_plan(m, HOME[0], HOME[1], cam, 0.8))
+    assert len(ne) == 10
+    assert np.allclose(np.abs(ne[:5]), 4.0 - 0.8) and np.allclose(np.abs(ne[5:]), 4.0 + 0.8)
+    # a budget beyond half the line spacing is capped there (the strip the first pass promises)
+    half = line_spacing_m(cam, m.altitude_m, m.footprint_overlap) / 2
+    ne = plan_ne(research_plan(m, HOME[0], HOME[1], cam, 5.0))
+    assert np.allclose(np.abs(ne[5:]), 4.0 + half)
+
+
+def test_research_lawnmower_flies_between_the_first_pass_lines_and_on_the_edges():
+    cam = Camera.from_fov(640, 480, 60.0)
+    m = MissionConfig(pattern="lawnmower", area={"north_min_m": -5, "north_max_m": 5, "east_min_m": -5,
+                                                 "east_max_m": 5})
+    first = sorted(set(np.round(plan_ne(plan_for(m, HOME[0], HOME[1], cam))[:, 1], 6)))
+    ne = plan_ne(research_plan(m, HOME[0], HOME[1], cam, 0.8))
+    second = sorted(set(np.round(ne[:, 1], 6)))
+    assert len(second) == len(first) + 1 and second[0] == -5.0 and second[-1] == 5.0
+    mids = [(a + b) / 2 for a, b in itertools.pairwise(second)]
+    assert np.allclose(mids, first)
+    assert ne[:, 0].min() == pytest.approx(-5.8) and ne[:, 0].max() == pytest.approx(5.8)
