@@ -280,6 +280,7 @@ class FlyMission:
         self._next_tel_log = -math.inf
         self._next_status = 0.0
         self._home_placed = False
+        self._plans: list = []  # the search plans uploaded (items), for the log's plan files
 
     # ---- compatibility views of the controller's state -------------------------
 
@@ -433,7 +434,12 @@ class FlyMission:
         elif isinstance(c, Takeoff):
             link.takeoff(c.alt_m, timeout_s=c.timeout_s)
         elif isinstance(c, UploadMission):
-            write_wpl(self.log.plan_path, list(c.items))
+            # a second search pass is another plan: plan.waypoints keeps the first, plan_2.waypoints the next
+            plans = self._plans
+            if not plans or plans[-1] != c.items:  # (an upload retried is the same plan)
+                plans.append(c.items)
+            pp, k = self.log.plan_path, len(plans)
+            write_wpl(pp if k == 1 else pp.with_name(f"{pp.stem}_{k}{pp.suffix}"), list(c.items))
             # a sped-up simulator makes 20 vehicle s a fraction of a wall second; on a busy machine
             # the vehicle may not even be scheduled in that: give every upload a few wall seconds
             timeout_s = max(c.timeout_s, MIN_UPLOAD_WALL_S * getattr(link, "rate", 1.0))
