@@ -268,11 +268,13 @@ def markdown(summary: dict, met: dict, meta: dict) -> str:
            "- search: when the planned pass ends without the marker, a second pass flies the tracks shifted to "
            "both sides by the GPS error budget (GPS_RAW_INT h_acc, at least 0.5 m; 1 m when unknown; capped at "
            "half the line spacing) before returning to launch;",
-           "- final centring (DESCEND): aims at 0.4 x tolerance_m (0.04 m) for 30 s, then the goal rises evenly "
-           "to tolerance_m; APPROACH_VISUAL (before the yaw turn) takes tolerance_m;",
-           "- convergence: the median offset of 4 fresh frames within the goal, and the marker still in those "
-           "frames (< 0.1 m/s: the EKF's velocity follows the GPS drift, the camera does not); within 15 s of "
-           "the state's timeout the older rule (3 frames, telemetry still) accepts tolerance_m.", "",
+           "- final centring (DESCEND): aims at 0.4 x tolerance_m (0.04 m) for 20 s, then the goal rises evenly "
+           "to tolerance_m, reached 20 s before the state's timeout (descend_s 60); APPROACH_VISUAL (before the "
+           "yaw turn) takes tolerance_m;",
+           "- convergence: the median offset of 4 fresh frames within the goal, and so the offset they predict "
+           "0.3 s on from their motion in the image (the EKF's velocity follows the GPS drift, the camera does "
+           "not); in the last 20 s before the timeout the older rule (3 frames, telemetry still) accepts "
+           "tolerance_m.", "",
            "The price is mission time: the median and p95 mission times of the before and realistic rows.", ""]
     for name, s in summary.items():
         if s["failures"]:

@@ -71,16 +71,18 @@ from markercli.missions import (
 FINAL_AIM = 0.4
 #: vehicle seconds of the final centring spent aiming at FINAL_AIM x tolerance_m before the full
 #: tolerance_m is accepted (the state's own timeout still ends it): accuracy bought with mission time
-TIGHT_S = 30.0
+TIGHT_S = 20.0
 #: fresh frames (taken after the last correction, vehicle still) whose median offset must be
-#: within the goal for convergence; the same frames must show the marker still in the image
-#: (below SETTLED_MPS): the vehicle's own velocity comes from the EKF, which moves with the GPS
-#: drift it follows, so a vehicle "still" by telemetry can be sliding over the ground
+#: within the goal for convergence; the offset those frames predict ACCEPT_HORIZON_S after the
+#: newest of them (their median plus their rate in the image times that) must be within it too:
+#: the vehicle's own velocity comes from the EKF, which moves with the GPS drift it follows, so
+#: a vehicle "still" by telemetry can be sliding over the ground, and the camera sees it
 CONVERGE_FRAMES = 4
+ACCEPT_HORIZON_S = 0.3
 #: in the last this many seconds before a visual state's timeout, convergence takes the old,
-#: looser rule (3 fresh frames, no stillness check in the image): tolerance_m met late is a
+#: looser rule (3 fresh frames within tolerance_m, no prediction): tolerance_m met late is a
 #: success, a timeout is a return to launch
-LAST_CHANCE_S = 15.0
+LAST_CHANCE_S = 20.0
 #: ground speed (m/s) under which the vehicle counts as still for convergence: at 0.25 m/s it
 #: moves 2.5 cm during a 100 ms camera latency
 SETTLED_MPS = 0.1
@@ -445,21 +447,36 @@ def visual_step(offsets_fr_m: list[tuple[float, float]], tolerance_m: float, max
     return VisualStep(False, f, r, dz, reason=f"horizontal offset {h:.3f} m, altitude error {dz:+.2f} m")
 
 
-def offset_rate_mps(sightings: list[Sighting]) -> float:
-    """How fast the marker moves in the (levelled) camera offsets of `sightings` (m/s): the
-    least-squares slope of forward and right offset over frame time, its magnitude. That is the
-    vehicle's true motion over the marker, which no GPS drift hides. 0 for fewer than 2 frames
+def offset_velocity_fr(sightings: list[Sighting]) -> tuple[float, float]:
+    """How fast the marker moves in the (levelled) camera offsets of `sightings` (forward,
+    right m/s): the least-squares slope of each over frame time. That is the vehicle's true
+    motion over the marker (reversed), which no GPS drift hides. (0, 0) for fewer than 2 frames
     or no time between them."""
     if len(sightings) < 2:
-        return 0.0
+        return 0.0, 0.0
     t = np.array([s.time_s for s in sightings], dtype=float)
     t = t - t.mean()
     den = float(t @ t)
     if den <= 0:
-        return 0.0
+        return 0.0, 0.0
     o = np.array([s.offset_fr_m for s in sightings], dtype=float)
     v = (t @ (o - o.mean(axis=0))) / den
-    return float(math.hypot(v[0], v[1]))
+    return float(v[0]), float(v[1])
+
+
+def offset_rate_mps(sightings: list[Sighting]) -> float:
+    """The speed of :func:`offset_velocity_fr` (m/s)."""
+    return math.hypot(*offset_velocity_fr(sightings))
+
+
+def predicted_offset_m(sightings: list[Sighting], horizon_s: float) -> float:
+    """The horizontal offset `horizon_s` after the newest of `sightings`: their median offset
+    (at their median time) moved along their rate in the image."""
+    vf, vr = offset_velocity_fr(sightings)
+    f = statistics.median(s.offset_fr_m[0] for s in sightings)
+    r = statistics.median(s.offset_fr_m[1] for s in sightings)
+    dt = sightings[-1].time_s - statistics.median(s.time_s for s in sightings) + horizon_s
+    return math.hypot(f + vf * dt, r + vr * dt)
 
 
 def search_finished(reached: set[int], current_seq: int | None, last_seq: int, near_last: bool) -> bool:
@@ -1236,8 +1253,8 @@ class _VisualLoop:
         self.alt_cmd: float | None = None
 
     def _last_chance(self) -> bool:
-        """Within LAST_CHANCE_S (at most a quarter of the state's time) of the state's timeout."""
-        return self.c.now - self.t0 > self.limit_s - min(LAST_CHANCE_S, 0.25 * self.limit_s)
+        """Within LAST_CHANCE_S (at most a third of the state's time) of the state's timeout."""
+        return self.c.now - self.t0 > self.limit_s - min(LAST_CHANCE_S, self.limit_s / 3.0)
 
     def goal_m(self) -> float:
         """The horizontal offset accepted now (m). The final centring (DESCEND) aims at
@@ -1250,7 +1267,7 @@ class _VisualLoop:
             return tol
         t = self.c.now - self.t0
         t_aim = min(TIGHT_S, 0.5 * self.limit_s)
-        t_full = self.limit_s - min(LAST_CHANCE_S, 0.25 * self.limit_s)
+        t_full = self.limit_s - min(LAST_CHANCE_S, self.limit_s / 3.0)
         if t < t_aim:
             return tol * FINAL_AIM
         if t >= t_full or t_full <= t_aim:
@@ -1267,11 +1284,11 @@ class _VisualLoop:
         still_yaw = self.state is not State.DESCEND or tel.yaw_rate_rps is None or abs(tel.yaw_rate_rps) < yaw_rate_max
         if len(recent) >= n_frames and c._settled() and still_yaw:
             step = visual_step([x.offset_fr_m for x in recent], goal, c.m.max_step_m, tel.rel_alt_m, self.target_alt)
-            if step.done and (last_chance or offset_rate_mps(recent) < SETTLED_MPS):
+            if step.done and (last_chance or predicted_offset_m(recent, ACCEPT_HORIZON_S) <= goal):
                 aim = "" if goal == c.m.tolerance_m else \
                     f" (aiming at {FINAL_AIM:g} x tolerance_m {c.m.tolerance_m:g} m for the first {TIGHT_S:g} s, then rising)"
                 if last_chance:
-                    aim += f" (within {LAST_CHANCE_S:g} s of the timeout: 3 frames, no stillness check)"
+                    aim += f" (within {LAST_CHANCE_S:g} s of the timeout: 3 frames, no prediction)"
                 c._event({"state": str(self.state), "converged": step.reason + aim, "tolerance_m": c.m.tolerance_m,
                           "goal_m": goal, "corrections": self.steps, "centring_s": c.now - self.t0,
                           "last_chance": last_chance})

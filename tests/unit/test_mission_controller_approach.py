@@ -146,6 +146,13 @@ def test_offset_rate_is_the_slope_of_the_camera_offsets():
     assert mc.offset_rate_mps([mc.Sighting(1.0, 7, 0, 0, (0.01, 0.0), 2.0, 0.0)] * 3) == 0.0
 
 
+def test_predicted_offset_moves_the_median_along_the_rate():
+    rows = [mc.Sighting(0.1 * k, 7, 0, 0, (0.0, 0.01 * k), 2.0, 0.0) for k in range(5)]  # 0.1 m/s right
+    # median 0.02 m at t 0.2; newest at 0.4; 0.3 s on: 0.02 + 0.1 x 0.5
+    assert mc.predicted_offset_m(rows, 0.3) == pytest.approx(0.07)
+    assert mc.predicted_offset_m([mc.Sighting(0.0, 7, 0, 0, (0.03, 0.04), 2.0, 0.0)] * 4, 0.3) == pytest.approx(0.05)
+
+
 def test_a_vehicle_sliding_over_the_marker_is_not_converged_though_its_telemetry_is_still():
     # the camera sees the marker move at 0.2 m/s through the goal: the old rule (3 frames, EKF
     # velocity) accepted the moment the median passed under the goal
@@ -159,8 +166,8 @@ def test_a_vehicle_sliding_over_the_marker_is_not_converged_though_its_telemetry
 def test_near_the_timeout_the_looser_rule_accepts_the_tolerance():
     ctl, loop = _loop(limit_s=60.0)
     drifting = [(0.0, 0.07 + 0.015 * (k % 2)) for k in range(6)]  # within 0.10, jittering in the image
-    assert _feed(ctl, loop, 20.0, drifting) is not True          # tight goal: 0.04
-    assert _feed(ctl, loop, 50.0, drifting) is True               # last 15 s: tolerance_m, 3 frames
+    assert _feed(ctl, loop, 10.0, drifting) is not True          # tight goal: 0.04
+    assert _feed(ctl, loop, 50.0, drifting) is True               # last 20 s: tolerance_m, 3 frames
 
 
 def test_the_final_goal_holds_the_aim_then_rises_to_the_tolerance():
@@ -170,10 +177,10 @@ def test_the_final_goal_holds_the_aim_then_rises_to_the_tolerance():
     def goal_at(t):
         ctl.obs = mc.Observation(t, _still(t))
         return loop.goal_m()
-    assert goal_at(0.0) == goal_at(29.9) == pytest.approx(mc.FINAL_AIM * tol)
-    assert goal_at(37.5) == pytest.approx((mc.FINAL_AIM + 1.0) / 2 * tol)  # halfway to 45 s
-    assert goal_at(45.0) == goal_at(59.0) == pytest.approx(tol)
+    assert goal_at(0.0) == goal_at(19.9) == pytest.approx(mc.FINAL_AIM * tol)  # TIGHT_S 20
+    assert goal_at(30.0) == pytest.approx((mc.FINAL_AIM + 1.0) / 2 * tol)  # halfway to 40 s
+    assert goal_at(40.0) == goal_at(59.0) == pytest.approx(tol)  # the last LAST_CHANCE_S 20
     ctl, loop = _loop(state=mc.State.APPROACH_VISUAL)
     assert loop.goal_m() == tol
-    ctl, loop = _loop(limit_s=10.0)  # a short descend_s: the aim for half of it, the tolerance in the last quarter
+    ctl, loop = _loop(limit_s=10.0)  # a short descend_s: the aim for half of it, the tolerance in the last third
     assert goal_at(4.0) == pytest.approx(mc.FINAL_AIM * tol) and goal_at(8.0) == pytest.approx(tol)
