@@ -9,8 +9,9 @@ seed. Condition sets, all measured in this one run:
 - **realistic** (issue 13): a u-blox M8/M9-like receiver (bias 0.3-1.0 m, 60 s correlation,
   jitter 0.03-0.10 m per fix, 5 Hz fixes 100 ms old; see examples/world.yaml), wind 0-5 m/s
   from anywhere with Dryden-like gusts of a third of it, camera latency 50-100 ms;
-- **realistic, untuned**: the first `--subset` realistic worlds flown with the approach's
-  settings before issue 13 (TIGHT_STEPS 6, still below 0.25 m/s), monkeypatched back;
+- **before (main REF)**: the same realistic worlds flown by the code of an earlier commit
+  (`--before`, default 89e8284: main before issue 13 part 3), exported with `git archive` to a
+  temporary folder and run there as a subprocess, in this same run;
 - **where the error comes from**: the first `--subset` realistic worlds again with one source
   switched off (no GPS error / no wind / no camera latency) and with all three off (what is
   left: control settling and the camera's pose noise).
@@ -22,6 +23,7 @@ Goals (issue 13, realistic set): 100 % success, horizontal error median <= 0.05 
 p95 <= 0.10 m, |yaw error| p95 <= 2 deg.
 
     .venv/bin/python bench/approach_realistic.py [--runs 100] [--today-runs 30] [--subset 30] [--speedup 20]
+        [--before 89e8284] [--before-runs 100] [--no-write]
 
 Writes bench/results/approach_realistic.json and .md.
 """
@@ -32,10 +34,10 @@ import argparse
 import json
 import os
 import platform
+import subprocess
 import sys
 import tempfile
 import time
-from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -76,7 +78,7 @@ def variant(name: str):
         if name == "today":
             return today.scenario(seed)
         w = realistic(seed)
-        if name in ("no GPS error", "none of the three"):  # "realistic, untuned": the realistic world
+        if name in ("no GPS error", "none of the three"):
             w["gps"].update(NO_GPS)
         if name in ("no wind", "none of the three"):
             w["wind"] = {"speed_mps": 0.0, "from_deg": 0.0, "gust_mps": 0.0}
@@ -86,18 +88,25 @@ def variant(name: str):
     return build
 
 
-@contextmanager
-def untuned(active: bool):
-    """The approach's settings before issue 13, for the side-by-side set."""
-    import markercli.mission_controller as mc
-
-    saved = (mc.TIGHT_STEPS, mc.SETTLED_MPS)
-    if active:
-        mc.TIGHT_STEPS, mc.SETTLED_MPS = 6, 0.25
-    try:
-        yield
-    finally:
-        mc.TIGHT_STEPS, mc.SETTLED_MPS = saved
+def fly_before(ref: str, runs: int, seed: int, speedup: float, log) -> list[dict]:
+    """The realistic worlds seed .. seed+runs-1 flown by the code of commit `ref`: its tree is
+    exported (git archive, nothing in the repository changes) and its own bench flies them in a
+    subprocess; returns its per-run rows."""
+    with tempfile.TemporaryDirectory() as tmp:
+        arch = subprocess.run(["git", "-C", str(ROOT), "archive", "--format=tar", ref],
+                              check=True, capture_output=True).stdout
+        subprocess.run(["tar", "-x", "-C", tmp], input=arch, check=True)
+        env = dict(os.environ, PYTHONPATH=tmp)
+        cmd = [sys.executable, str(Path(tmp) / "bench" / "approach_realistic.py"), "--runs", str(runs),
+               "--today-runs", "0", "--subset", "0", "--seed", str(seed), "--speedup", str(speedup)]
+        p = subprocess.run(cmd, cwd=tmp, env=env, capture_output=True, text=True, check=False)
+        for line in p.stdout.splitlines():
+            if " seed " in line and ("ok" in line or "FAIL" in line):
+                log(f"before ({ref}) {line.strip()}")
+        if p.returncode != 0:
+            raise RuntimeError(f"the bench of {ref} failed: {p.stderr[-2000:]}")
+        res = json.loads((Path(tmp) / "bench" / "results" / "approach_realistic.json").read_text())
+        return res["per_run"]["realistic"]
 
 
 def fly(build, seed: int, speedup: float, folder: Path) -> dict:
@@ -115,6 +124,14 @@ def fly(build, seed: int, speedup: float, folder: Path) -> dict:
     if sp.exists():
         s = json.loads(sp.read_text())
         row["measured_offset_m"] = (s.get("final_offset") or {}).get("horizontal_m")
+    ep = folder / f"flight_{seed}" / "events.jsonl"
+    if ep.exists():
+        ev = [json.loads(x) for x in ep.read_text().splitlines() if x.strip()]
+        row["second_search_pass"] = any("second_pass" in e for e in ev)
+        fin = [e for e in ev if e.get("state") == "DESCEND" and "converged" in e]
+        if fin:
+            row["final_centring_s"] = fin[-1].get("centring_s")
+            row["final_goal_m"] = fin[-1].get("goal_m")
     return row
 
 
@@ -132,7 +149,10 @@ def stats(rows: list[dict]) -> dict:
             "h_median_m": pct(h, 50), "h_p95_m": pct(h, 95), "h_max_m": max(h) if h else None,
             "yaw_median_deg": pct(y, 50), "yaw_p95_deg": pct(y, 95), "yaw_max_deg": max(y) if y else None,
             "measured_median_m": pct(m, 50), "measured_p95_m": pct(m, 95),
-            "mission_median_s": pct(mt, 50), "wall_total_s": sum(r["wall_s"] for r in rows),
+            "mission_median_s": pct(mt, 50), "mission_p95_s": pct(mt, 95),
+            "wall_total_s": sum(r["wall_s"] for r in rows),
+            "second_search_passes": (sum(bool(r.get("second_search_pass")) for r in rows)
+                                     if any("second_search_pass" in r for r in rows) else None),
             "failures": [f"seed {r['seed']}: {r.get('reason', '')}" for r in rows if not r.get("success")]}
 
 
@@ -148,13 +168,14 @@ def f(v, nd=3):
 
 
 COLS = ("set", "runs", "success", "h median (m)", "h p95 (m)", "h max (m)", "|yaw| p95 (deg)",
-        "camera-measured median / p95 (m)", "mission median (s)")
+        "camera-measured median / p95 (m)", "mission median / p95 (s)", "2nd search passes")
 
 
 def row_cells(name: str, s: dict) -> list[str]:
     return [name, str(s["runs"]), f"{s['successes']}/{s['runs']}", f(s["h_median_m"]), f(s["h_p95_m"]),
             f(s["h_max_m"]), f(s["yaw_p95_deg"], 2), f"{f(s['measured_median_m'])} / {f(s['measured_p95_m'])}",
-            f(s["mission_median_s"], 1)]
+            f"{f(s['mission_median_s'], 1)} / {f(s.get('mission_p95_s'), 1)}",
+            "-" if s.get("second_search_passes") is None else str(s["second_search_passes"])]
 
 
 def main(argv=None) -> int:
@@ -165,13 +186,21 @@ def main(argv=None) -> int:
     ap.add_argument("--speedup", type=float, default=20.0)
     ap.add_argument("--seed", type=int, default=0, help="first seed")
     ap.add_argument("--keep", type=Path, default=None, help="keep the flights' logs in this folder")
+    ap.add_argument("--before", default="89e8284", help="commit whose code re-flies the realistic worlds")
+    ap.add_argument("--before-runs", type=int, default=None, help="realistic worlds it flies (default --runs; 0: none)")
+    ap.add_argument("--no-write", action="store_true", help="do not write bench/results (trials)")
     args = ap.parse_args(argv)
     con = Console(width=150)
     plan = [("today", args.today_runs), ("realistic", args.runs)]
-    plan += [(n, min(args.subset, args.runs)) for n in ("realistic, untuned", "no GPS error", "no wind",
+    plan += [(n, min(args.subset, args.runs)) for n in ("no GPS error", "no wind",
                                                         "no camera latency", "none of the three")]
     load0 = os.getloadavg()[0]
     results: dict[str, list[dict]] = {}
+    n_before = args.runs if args.before_runs is None else args.before_runs
+    before_name = f"before (main {args.before})"
+    if n_before > 0:
+        con.print(f"flying {n_before} realistic worlds with the code of {args.before} ...")
+        results[before_name] = fly_before(args.before, n_before, args.seed, args.speedup, con.print)
     with tempfile.TemporaryDirectory() as tmp, Progress(console=con) as prog:
         task = prog.add_task("flights", total=sum(n for _, n in plan))
         for name, n in plan:
@@ -180,14 +209,15 @@ def main(argv=None) -> int:
             folder = (args.keep or Path(tmp)) / name.replace(" ", "_")
             folder.mkdir(parents=True, exist_ok=True)
             for k in range(n):
-                with untuned(name == "realistic, untuned"):
-                    r = fly(build, args.seed + k, args.speedup, folder)
+                r = fly(build, args.seed + k, args.speedup, folder)
                 rows.append(r)
                 prog.console.print(f"{name:<18} seed {r['seed']:3d}: {'ok ' if r.get('success') else 'FAIL'} "
                                    f"h {r.get('horizontal_error_m') or float('nan'):.3f} m "
                                    f"yaw {r.get('yaw_error_deg') or float('nan'):+.2f} deg wall {r['wall_s']:.1f} s "
                                    f"{'' if r.get('success') else r.get('reason', '')}")
                 prog.advance(task)
+    order = ["today", before_name, "realistic"]  # the before/after pair side by side
+    results = {k: results[k] for k in order if k in results} | results
     summary = {name: stats(rows) for name, rows in results.items()}
     table = Table(title="markercli fly approach: today's bench beside realistic conditions (one run)")
     for c in COLS:
@@ -198,8 +228,11 @@ def main(argv=None) -> int:
     met = goals_met(summary["realistic"])
     con.print(f"goals (realistic): {met}")
     meta = {"python": platform.python_version(), "cpus": os.cpu_count(), "speedup": args.speedup,
+            "before": args.before,
             "loadavg_1m_before_after": [round(load0, 2), round(os.getloadavg()[0], 2)],
             "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime())}
+    if args.no_write:
+        return 0
     out = ROOT / "bench" / "results"
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "approach_realistic.json", json.dumps(
@@ -218,7 +251,9 @@ def markdown(summary: dict, met: dict, meta: dict) -> str:
           "**today**: bench/approach_accuracy.py's worlds (wind 0-3 m/s, older GPS error 0-1 m, no latency). "
           "**realistic**: u-blox M8/M9-like GPS (bias 0.3-1.0 m over 60 s, jitter 0.03-0.10 m, 5 Hz, 100 ms lag), "
           "wind 0-5 m/s with Dryden-like gusts, camera latency 50-100 ms. The last four rows re-fly the first "
-          "realistic worlds with one error source (or all three) switched off.", "",
+          "realistic worlds with one error source (or all three) switched off. "
+          f"**before (main {meta.get('before')})**: the realistic worlds flown by that commit's code (exported with "
+          "`git archive`, run as a subprocess in this same run): the approach before issue 13 part 3.", "",
           "| " + " | ".join(COLS) + " |", "|" + "---|" * len(COLS)]
     for name, s in summary.items():
         md.append("| " + " | ".join(row_cells(name, s)) + " |")
@@ -227,7 +262,20 @@ def markdown(summary: dict, met: dict, meta: dict) -> str:
            f"p95 <= 0.10 m {'met' if met['h_p95_le_0.10'] else 'NOT met'}; "
            f"|yaw| p95 <= 2 deg {'met' if met['yaw_p95_le_2'] else 'NOT met'}.", "",
            "\"camera-measured\" is the horizontal offset the camera saw in the frames that ended the approach "
-           "(what fly knows); the true error is taken from the simulator when fly finishes.", ""]
+           "(what fly knows); the true error is taken from the simulator when fly finishes. \"2nd search passes\": "
+           "missions whose first search pass ended without the marker.", "",
+           "What changed since main (markercli/mission_controller.py, markercli/missions.py):", "",
+           "- search: when the planned pass ends without the marker, a second pass flies the tracks shifted to "
+           "both sides by the GPS error budget (GPS_RAW_INT h_acc, at least 0.5 m; 1 m when unknown; capped at "
+           "half the line spacing) before returning to launch;",
+           "- final centring (DESCEND): aims at 0.4 x tolerance_m (0.04 m) for 20 s, then the goal rises evenly "
+           "to tolerance_m, reached 20 s before the state's timeout (descend_s 60); APPROACH_VISUAL (before the "
+           "yaw turn) takes tolerance_m;",
+           "- convergence: the median offset of 4 fresh frames within the goal, and so the offset they predict "
+           "0.3 s on from their motion in the image (the EKF's velocity follows the GPS drift, the camera does "
+           "not); in the last 20 s before the timeout the older rule (3 frames, telemetry still) accepts "
+           "tolerance_m.", "",
+           "The price is mission time: the median and p95 mission times of the before and realistic rows.", ""]
     for name, s in summary.items():
         if s["failures"]:
             md += [f"Failed runs ({name}):", ""] + [f"- {x}" for x in s["failures"]] + [""]

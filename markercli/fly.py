@@ -275,6 +275,7 @@ class FlyMission:
         self._next_tel_log = -math.inf
         self._next_status = 0.0
         self._home_placed = False
+        self._plans: list = []  # the search plans uploaded (items), for the log's plan files
 
     # ---- compatibility views of the controller's state -------------------------
 
@@ -338,6 +339,7 @@ class FlyMission:
             ekf_ready=link.ekf_ready(), link_lost=link.link_lost(), link_timeout_s=link.link_timeout_s,
             heartbeats=link.heartbeats, interrupted=self.stop.is_set(), mission_current=link.mission_current(),
             mission_reached=frozenset(link.reached_items()), rc_throttle_us=link.rc_throttle_us(),
+            gps_h_acc_m=_gps_h_acc_m(link),
             fixes=fixes, ack=ack, error=error)
 
     def _place_world(self, home: tuple[float, float, float]) -> None:
@@ -427,7 +429,12 @@ class FlyMission:
         elif isinstance(c, Takeoff):
             link.takeoff(c.alt_m, timeout_s=c.timeout_s)
         elif isinstance(c, UploadMission):
-            write_wpl(self.log.plan_path, list(c.items))
+            # a second search pass is another plan: plan.waypoints keeps the first, plan_2.waypoints the next
+            plans = self._plans
+            if not plans or plans[-1] != c.items:  # (an upload retried is the same plan)
+                plans.append(c.items)
+            pp, k = self.log.plan_path, len(plans)
+            write_wpl(pp if k == 1 else pp.with_name(f"{pp.stem}_{k}{pp.suffix}"), list(c.items))
             # a sped-up simulator makes 20 vehicle s a fraction of a wall second; on a busy machine
             # the vehicle may not even be scheduled in that: give every upload a few wall seconds
             timeout_s = max(c.timeout_s, MIN_UPLOAD_WALL_S * getattr(link, "rate", 1.0))
@@ -498,6 +505,13 @@ class FlyMission:
             summary["plot_error"] = str(exc)
         self.log.write_summary(summary)
         return FlyResult(ctl.success, self.state, ctl.reason, summary, str(self.log.dir))
+
+
+def _gps_h_acc_m(link) -> float | None:
+    """GPS_RAW_INT h_acc (mm, MAVLink 2; 0: unknown) in metres, or None (the search's GPS error budget)."""
+    g = getattr(link, "latest", {}).get("GPS_RAW_INT")
+    h = getattr(g, "h_acc", 0) if g is not None else 0
+    return h / 1000.0 if h else None
 
 
 def _mission_item(it) -> MissionItem:
