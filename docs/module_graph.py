@@ -58,8 +58,9 @@ def _layer(node: str) -> str:
         return "mission"
     if name.startswith("mavlink"):
         return "mavlink"
-    if name in ("detect", "backends", "pyramid", "search_scale", "pose", "ippe", "boards", "detection", "apriltag_lib", "dictionaries", "annotate", "sources", "calibrate",
-                "calib_report", "gen_markers", "geolocate"):
+    if name in ("detect", "backends", "pyramid", "search_scale", "pose", "ippe", "boards", "detection",
+                "apriltag_lib", "dictionaries", "annotate", "sources", "calibrate", "calib_report", "gen_markers",
+                "geolocate"):
         return "vision"
     return "data"
 
