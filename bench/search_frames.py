@@ -49,6 +49,7 @@ sys.path.insert(0, str(ROOT / "bench"))
 
 from marker_scenes import SceneMarker, distorted_camera, flight_path, marker_planes, render_scene  # noqa: E402
 
+from markercli import pyramid  # noqa: E402
 from markercli.config import MarkersConfig  # noqa: E402
 from markercli.detect import MarkerDetector  # noqa: E402
 from markercli.fileio import atomic_write_text  # noqa: E402
@@ -133,20 +134,14 @@ class _ArUco3:
 def _recall(markers: MarkersConfig, images, side_px: float, truth_ids=None, aruco3: bool = False) -> dict:
     full = MarkerDetector(markers)
     red = _ArUco3(side_px) if aruco3 else MarkerDetector(markers, min_marker_side_px=side_px)
-    want_n = found = extra = 0
-    diff = []
+    agree, extra = [], 0
     for img in images:
         a, b = full.find(img), red.find(img)
-        for i, c in zip(a.ids, a.corners):
-            if width_px(c) < side_px:
-                continue
-            want_n += 1
-            m = [d for j, d in zip(b.ids, b.corners) if j == i and np.abs(d - c).max() < 3]
-            if m:
-                found += 1
-                diff.append(float(np.abs(m[0] - c).max()))
+        agree += pyramid.agreement(a, b, side_px)
         ok = set(a.ids) if truth_ids is None else set(truth_ids)
         extra += sum(1 for j in b.ids if j not in ok)
+    diff = [d for d in agree if d is not None]
+    want_n, found = len(agree), len(diff)
     return {"markers": want_n, "found": found, "wrong_ids": extra, "corner_diff_max_px": max(diff) if diff else 0.0}
 
 
@@ -197,11 +192,11 @@ def fly_missions(seeds: range, progress: Progress) -> dict:
         def find(img):
             a, b = full.find(img), reduced(img)
             st["frames"] += 1
-            for i, c in zip(a.ids, a.corners):
-                st["markers"] += 1
-                w = width_px(c)
+            agree = pyramid.agreement(a, b, 0.0)  # every marker the full search finds
+            st["markers"] += len(agree)
+            st["found"] += sum(d is not None for d in agree)
+            for w in map(width_px, a.corners):
                 st["least_width_px"] = w if st["least_width_px"] is None else min(st["least_width_px"], w)
-                st["found"] += any(j == i and np.abs(d - c).max() < 3 for j, d in zip(b.ids, b.corners))
             st["wrong_ids"] += sum(1 for j in b.ids if j not in a.ids)
             return b
         det.find = find

@@ -183,3 +183,19 @@ def search_for(backend, dictionary: str, min_side_px: float | None):
         return backend
     win = getattr(getattr(backend, "params", None), "adaptiveThreshWinSizeMax", 23)
     return PyramidSearch(backend, level, margin_px=max(28.0, float(win) + 5.0))
+
+
+def agreement(full, reduced, min_side_px: float, match_px: float = 3.0) -> list[float | None]:
+    """How a reduced search's :class:`~markercli.backends.Found` agrees with the full
+    search's on one frame: for each marker of `full` at least `min_side_px` across
+    (:func:`markercli.search_scale.width_px`), the largest corner difference (pixels)
+    of the same id in `reduced` within `match_px`, or None where `reduced` missed it."""
+    from markercli.search_scale import width_px
+
+    out: list[float | None] = []
+    for marker_id, corners in zip(full.ids, full.corners):
+        if width_px(corners) < min_side_px:
+            continue
+        diffs = [float(np.abs(c - corners).max()) for i, c in zip(reduced.ids, reduced.corners) if i == marker_id]
+        out.append(min((d for d in diffs if d < match_px), default=None))
+    return out

@@ -13,7 +13,6 @@ import pytest
 from markercli import pyramid
 from markercli.config import MarkersConfig, load_markers
 from markercli.detect import MarkerDetector
-from markercli.search_scale import width_px
 from marker_scenes import SceneMarker, distorted_camera, render_scene
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "detect"
@@ -33,13 +32,10 @@ def _check_same_as_full(markers: MarkersConfig, images, min_side_px: float, trut
     covered = 0
     for img in images:
         want, got = full.find(img), reduced.find(img)
-        for marker_id, corners in zip(want.ids, want.corners):
-            if width_px(corners) < min_side_px:
-                continue
-            covered += 1
-            match = [c for i, c in zip(got.ids, got.corners) if i == marker_id and np.abs(c - corners).max() < 3]
-            assert match, f"marker {marker_id} ({width_px(corners):.1f} px across) missed"
-            assert np.abs(match[0] - corners).max() < 0.05
+        agree = pyramid.agreement(want, got, min_side_px)
+        assert None not in agree, f"missed: {agree}"
+        assert all(d < 0.05 for d in agree), agree
+        covered += len(agree)
         assert set(got.ids) <= (set(want.ids) if truth_ids is None else set(truth_ids))
     return covered
 
