@@ -16,16 +16,16 @@ search altitude and the camera, :mod:`markercli.search_scale`), a frame is
    around each candidate (:func:`candidate_boxes`), so ids, corners and their
    refinement are the full search's own.
 
-Why not OpenCV's ArUco3 (``useAruco3Detection``): in OpenCV 5.1 its scale
-``minSideLengthCanonicalImg / (minSideLengthCanonicalImg + L *
-minMarkerLengthRatioOriginalImg)`` (``ArucoDetectorImpl::detectMarkers``,
-equation 2 of Romero-Ramirez et al. 2018) comes with a contour filter of
-``4 * minSideLengthCanonicalImg`` pixels at the reduced scale
-(``_findMarkerContours``), and on rendered 1080p flights it found 10-35 of
-38 markers of 20-150 px whatever the two were set to. Why not AprilTag's
-``quad_decimate``: on the Duckietown photos, decimation 2 finds 44 of the 50
-tags of 20 px or more (1.5: 47). Measured by bench/search_frames.py and
-its exploration.
+Why not OpenCV's ArUco3 (``useAruco3Detection``): in OpenCV 5.1 its scale is
+c / (c + s), c = ``minSideLengthCanonicalImg``, s = the wanted side, L x
+``minMarkerLengthRatioOriginalImg`` (``ArucoDetectorImpl::detectMarkers``,
+equation 2 of Romero-Ramirez et al. 2018), and its contour filter at that
+scale is a perimeter of 4 c (``_findMarkerContours``): a marker of the wanted
+side becomes c s / (c + s) < c, below the filter, whatever the two are. Set
+for half scale it found 7 of 30 rendered 1080p markers of 20-80 px
+(bench/search_frames.py). Why not AprilTag's ``quad_decimate``: on the
+Duckietown photos, decimation 2 found 44 of the 50 tags whose shortest edge
+is 20 px or more (1.5: 47), measured while choosing this design.
 
 AprilTag's Standard, Circle and Custom families have no outer black square
 for the candidate stage to find: they are always searched at full resolution.
