@@ -70,6 +70,20 @@ class Bench:
         self.hooks = []  # callables (bench) run every tick
         self.camera_on = True
 
+    def cut_link(self, state: str, for_s: float, after_s: float = 0.0) -> dict:
+        """Lose the link for `for_s` seconds once `after_s` seconds into `state`; the
+        returned dict gets the time of the cut, "t"."""
+        cut = {}
+
+        def hook(bench):
+            if str(bench.ctl.state) == state and "t" not in cut and bench.ctl.now - bench.ctl.state_t0 >= after_s:
+                cut["t"] = bench.t
+                bench.link_lost = True
+            if "t" in cut and bench.t - cut["t"] > for_s:
+                bench.link_lost = False
+        self.hooks.append(hook)
+        return cut
+
     # ---- the vehicle --------------------------------------------------------------
     def lat_lon(self, n, e):
         return geodesy.offset_ned(HOME[0], HOME[1], n, e)
@@ -315,15 +329,7 @@ def test_no_vehicle_is_a_link_error():
 
 def test_link_lost_then_back_holds():
     b = Bench()
-    cut = {}
-
-    def hook(bench):
-        if str(bench.ctl.state) == "SEARCH" and "t" not in cut and bench.ctl.now - bench.ctl.state_t0 > 1.0:
-            cut["t"] = bench.t
-            bench.link_lost = True
-        if "t" in cut and bench.t - cut["t"] > 2.0:
-            bench.link_lost = False
-    b.hooks.append(hook)
+    cut = b.cut_link("SEARCH", for_s=2.0, after_s=1.0)
     ctl = b.run()
     assert ctl.link_was_lost and "link came back, vehicle holding position" in ctl.reason
     # nothing but the hold was sent while the link was down
@@ -332,15 +338,7 @@ def test_link_lost_then_back_holds():
 
 def test_link_lost_while_returning_keeps_returning():
     b = Bench(marker=None)
-    cut = {}
-
-    def hook(bench):
-        if str(bench.ctl.state) == "RTL" and "t" not in cut:
-            cut["t"] = bench.t
-            bench.link_lost = True
-        if "t" in cut and bench.t - cut["t"] > 1.0:
-            bench.link_lost = False
-    b.hooks.append(hook)
+    b.cut_link("RTL", for_s=1.0)
     ctl = b.run()
     assert "link came back, vehicle switched to RTL" in ctl.reason
 
@@ -442,15 +440,7 @@ def test_sightings_beyond_the_fence_are_discarded():
 
 def test_link_lost_on_the_ground_commands_nothing_when_it_returns():
     b = Bench()
-    cut = {}
-
-    def hook(bench):
-        if str(bench.ctl.state) == "TAKEOFF" and "t" not in cut:
-            cut["t"] = bench.t
-            bench.link_lost = True
-        if "t" in cut and bench.t - cut["t"] > 1.0:
-            bench.link_lost = False
-    b.hooks.append(hook)
+    cut = b.cut_link("TAKEOFF", for_s=1.0)
     ctl = b.run()
     assert "link came back, the vehicle is on the ground" in ctl.reason
     assert not [c for t, c in b.sent if t > cut["t"]] and not b.armed
