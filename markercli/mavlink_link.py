@@ -128,9 +128,14 @@ class VehicleLink(CommandsMixin, MissionTransferMixin):
             if self._tlog is not None:
                 self._tlog.close()
 
+    def _wall(self) -> float:
+        """The wall clock, seconds (LockstepLink's is the simulation's: its waits, link-loss
+        checks and vehicle-time extrapolation then run on simulation time)."""
+        return time.monotonic()
+
     def now(self) -> float:
         """Vehicle time in seconds (extrapolated between messages by wall time x time_scale)."""
-        wall = time.monotonic()
+        wall = self._wall()
         if self._vt is None:
             return (wall - self._wall0) * self.rate
         vt, w = self._vt
@@ -173,7 +178,7 @@ class VehicleLink(CommandsMixin, MissionTransferMixin):
             return
         if t == "HEARTBEAT" and msg.get_srcComponent() != self.target_component:
             return  # another component of the vehicle (gimbal, camera, companion): not the autopilot's mode
-        wall = time.monotonic()
+        wall = self._wall()
         self._last_rx_wall = wall
         if t == "HEARTBEAT":
             self._last_hb_wall = wall
@@ -235,7 +240,7 @@ class VehicleLink(CommandsMixin, MissionTransferMixin):
         A lost link raises LinkError when check_link.
         """
         t0 = self.now()
-        w0 = time.monotonic()
+        w0 = self._wall()
         wall_deadline = w0 + timeout_s / min(self.rate, self.time_scale) * 2.0 + 2.0
         next_send, next_send_wall = t0, w0
         sends = 0
@@ -246,7 +251,7 @@ class VehicleLink(CommandsMixin, MissionTransferMixin):
                 return v
             if self.interrupt is not None and self.interrupt.is_set():
                 raise WaitInterrupted(f"interrupted while waiting for {what}")
-            now, wall = self.now(), time.monotonic()
+            now, wall = self.now(), self._wall()
             if check_link and self.link_lost():
                 raise LinkError(f"link lost while waiting for {what} (no message for {self.link_timeout_s:g} s)")
             # a sped-up vehicle still needs real round trips: at least min_wait_wall_s of wall
@@ -275,7 +280,7 @@ class VehicleLink(CommandsMixin, MissionTransferMixin):
         """
         if self._last_rx_wall is None:
             return False
-        silent_wall = time.monotonic() - self._last_rx_wall
+        silent_wall = self._wall() - self._last_rx_wall
         return silent_wall * self.rate > self.link_timeout_s and silent_wall > min(self.min_wall_s, self.link_timeout_s)
 
     def connect(self, timeout_s: float = 30.0) -> None:
