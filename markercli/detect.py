@@ -125,6 +125,8 @@ class MarkerDetector:
         side = markers.detector.min_marker_side_px if min_marker_side_px is None else min_marker_side_px
         self.min_marker_side_px = side
         self.search = pyramid.search_for(self.backend, self.dictionary_name, side)
+        #: the scale full-frame searches look for candidates at (1.0: full resolution)
+        self.search_scale = getattr(self.search, "scale", 1.0)
         # OpenCV's dictionary and parameters (boards, benches); None with the AprilTag backend
         self.dictionary = getattr(self.backend, "aruco_dictionary", None)
         self.params = getattr(self.backend, "params", None)

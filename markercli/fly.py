@@ -492,7 +492,7 @@ class FlyMission:
         summary.update(self.info)
         summary["detector"] = {"backend": self.detector.backend_name,
                                "min_marker_side_px": self.detector.min_marker_side_px,
-                               "search_scale": 1.0 / (1 << getattr(self.detector.search, "level", 0))}
+                               "search_scale": self.detector.search_scale}
         truth_ne = None
         if self.truth is not None and ctl.connected:
             summary["truth"] = self.truth.summary(ctl.tracker.confirmed_id, est)

@@ -40,6 +40,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from markercli import dictionaries
+from markercli.backends import Found
 
 #: side, in pixels of the reduced image, of the smallest marker the candidate
 #: stage must see: at 10 px every marker of 20 px or more on the rendered
@@ -154,8 +155,6 @@ class PyramidSearch:
     def detect(self, image: NDArray[np.uint8]):
         """The backend's :class:`~markercli.backends.Found` for `image`, from
         the candidate boxes (or a full search where they cover most of it)."""
-        from markercli.backends import Found
-
         self.stats["frames"] += 1
         gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
         quads = self._candidates(gray)

@@ -39,13 +39,13 @@ def width_px(corners_px: NDArray[np.float64]) -> float:
     return best
 
 
-def _ground_point_ned(K, dist, R_ned_cam, p_cam_ned, uv) -> NDArray[np.float64] | None:
+def _ground_point_ned(K, dist, R_ned_cam, p_ned_cam, uv) -> NDArray[np.float64] | None:
     """Where the ray of pixel `uv` meets the ground (down = 0); None above the horizon."""
     xy = cv2.undistortPoints(np.array([[uv]], dtype=np.float64), K, dist).reshape(2)
     ray_ned = R_ned_cam @ np.array([xy[0], xy[1], 1.0])
     if ray_ned[2] <= 1e-6:
         return None
-    return p_cam_ned + ray_ned * (-p_cam_ned[2] / ray_ned[2])
+    return p_ned_cam + ray_ned * (-p_ned_cam[2] / ray_ned[2])
 
 
 def min_marker_side_px(camera, R_body_cam: NDArray[np.float64], size_m: float, altitude_m: float,
@@ -57,23 +57,23 @@ def min_marker_side_px(camera, R_body_cam: NDArray[np.float64], size_m: float, a
     R_body_cam: (3, 3), camera vectors into the FRD body frame."""
     K, dist = np.asarray(camera.K, float), np.asarray(camera.dist, float)
     w, h = camera.width, camera.height
-    half = frames.marker_object_points(size_m)
+    corners_marker_m = frames.marker_object_points(size_m)  # (4, 3), marker frame
     best = math.inf
     tilts = (-max_tilt_deg, 0.0, max_tilt_deg)
     for roll_deg in tilts:
         for pitch_deg in tilts:
             R_ned_body = frames.R_ned_body_from_attitude(math.radians(roll_deg), math.radians(pitch_deg), 0.0)
             R_ned_cam = R_ned_body @ R_body_cam
-            p_cam = np.array([0.0, 0.0, -float(altitude_m)])
+            p_ned_cam = np.array([0.0, 0.0, -float(altitude_m)])  # the camera, above the NED origin
             R_cam_ned = R_ned_cam.T
             for u in np.linspace(0, w - 1, grid):
                 for v in np.linspace(0, h - 1, grid):
-                    p = _ground_point_ned(K, dist, R_ned_cam, p_cam, (u, v))
+                    p = _ground_point_ned(K, dist, R_ned_cam, p_ned_cam, (u, v))
                     if p is None:
                         continue
                     for yaw_deg in (0.0, 45.0):
-                        pts_ned = half @ frames.R_ned_marker_flat(math.radians(yaw_deg)).T + p
-                        pts_cam = (pts_ned - p_cam) @ R_cam_ned.T
+                        pts_ned = corners_marker_m @ frames.R_ned_marker_flat(math.radians(yaw_deg)).T + p
+                        pts_cam = (pts_ned - p_ned_cam) @ R_cam_ned.T
                         if np.any(pts_cam[:, 2] <= 0):
                             continue
                         uv, _ = cv2.projectPoints(pts_cam, np.zeros(3), np.zeros(3), K, dist)
@@ -122,9 +122,8 @@ def mission_detector(markers, camera, vehicle, altitude_m: float):
 def describe(detector) -> str:
     """One line on the search scale of `detector` (for fly's notes)."""
     side = detector.min_marker_side_px
-    level = getattr(detector.search, "level", 0)
     if side is None:
         return "search: full resolution (no marker size to derive the smallest side from)"
-    if level == 0:
+    if detector.search_scale == 1.0:
         return f"search: full resolution (markers down to {side:.0f} px across must be found)"
-    return f"search: markers down to {side:.0f} px across, candidates at 1/{1 << level} scale"
+    return f"search: markers down to {side:.0f} px across, candidates at 1/{round(1 / detector.search_scale)} scale"
