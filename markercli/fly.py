@@ -10,8 +10,9 @@ what touches the world:
   geolocates the wanted markers in it (from the telemetry interpolated at the
   frame's time), hands all that to ``controller.step`` and carries out the
   answer (MAVLink commands, log rows, notes);
-- the frame sources (the embedded simulator's camera, frames rendered from
-  telemetry, a video device / file / stream);
+- the frame sources of the simulators (the embedded simulator's camera, frames rendered
+  from telemetry); the live ones (a video device, file, stream, pipeline) are in
+  :mod:`markercli.frame_sources`;
 - the logs (:class:`~markercli.flight_log.FlightLog`) and ``summary.json``.
 
 Time passes only through ``link.now()`` and ``link.sleep()`` (vehicle
@@ -26,7 +27,6 @@ import dataclasses
 
 import math
 import threading
-import time
 from dataclasses import dataclass
 from typing import Any, Callable, Protocol
 
@@ -34,8 +34,16 @@ import numpy as np
 
 from markercli import frames, geodesy
 from markercli.config import Camera, MarkersConfig, MissionConfig
-from markercli.errors import InputError, LinkError, MarkercliError, MissionError
+from markercli.errors import LinkError, MarkercliError, MissionError
 from markercli.flight_log import FlightLog
+from markercli.frame_sources import (  # noqa: F401  (the live sources, re-exported for callers)
+    DeviceFrames,
+    FileFrames,
+    Frame,
+    FrameSource,
+    PipeFrames,
+    open_frames,
+)
 from markercli.geolocate import geolocate_offset
 from markercli.mavlink_link import MissionItem, WaitInterrupted, mavlink
 from markercli.mission_controller import (  # noqa: F401  (the decisions, re-exported for callers)
@@ -51,6 +59,7 @@ from markercli.mission_controller import (  # noqa: F401  (the decisions, re-exp
     MissionController,
     MoveBody,
     Observation,
+    ReopenCamera,
     SetMode,
     Sighting,
     StartMission,
@@ -77,31 +86,6 @@ MIN_UPLOAD_WALL_S = 5.0
 # ---------------------------------------------------------------------------
 # Camera frames
 # ---------------------------------------------------------------------------
-
-
-@dataclass
-class Frame:
-    """A camera image: (H, W[, 3]) uint8, and its time (vehicle s).
-
-    Kept apart from :class:`markercli.sources.Frame` on purpose: the runner needs a
-    live frame stamped in the vehicle's clock (time_s, to pair it with telemetry),
-    not a file name, an index within a file and a time within a video."""
-
-    image: np.ndarray
-    time_s: float
-
-
-class FrameSource(Protocol):
-    """What the runner reads frames from. A source that renders a world may also have
-    ``on_home(vehicle_home) -> dict``: called once with the vehicle's HOME_POSITION
-    (lat, lon, alt_amsl) to place its world there; the dict goes into summary.json."""
-
-    camera: Camera
-
-    def read(self) -> Frame | None:
-        """The newest frame not handed out before, or None."""
-
-    def close(self) -> None: ...
 
 
 class CallbackFrames:
@@ -173,50 +157,6 @@ class TelemetryRenderFrames:
         pass
 
 
-class VideoFrames:
-    """Frames from cv2.VideoCapture: a device index, a video file or a stream URL.
-    A reader thread keeps only the newest frame (no stale queue)."""
-
-    def __init__(self, source: str, camera: Camera, clock: Callable[[], float]):
-        from markercli.sources import (
-            open_capture,  # OpenCV without its multi-line log noise
-        )
-
-        self.camera = camera
-        self.clock = clock
-        self.cap = open_capture(int(source) if source.isdigit() else source)
-        if not self.cap.isOpened():
-            raise InputError(f"camera source '{source}': OpenCV cannot open it")
-        ok, img = self.cap.read()
-        if not ok or img is None:
-            raise InputError(f"camera source '{source}': no frame could be read")
-        camera.check_image_size(img.shape[1], img.shape[0], f"camera source '{source}'")
-        self._lock = threading.Lock()
-        self._frame: Frame | None = Frame(img, clock())
-        self._stop = False
-        self._t = threading.Thread(target=self._run, daemon=True)
-        self._t.start()
-
-    def _run(self) -> None:
-        while not self._stop:
-            ok, img = self.cap.read()
-            if not ok:
-                time.sleep(0.05)
-                continue
-            with self._lock:
-                self._frame = Frame(img, self.clock())
-
-    def read(self) -> Frame | None:
-        with self._lock:
-            f, self._frame = self._frame, None
-        return f
-
-    def close(self) -> None:
-        self._stop = True
-        self._t.join(timeout=1.0)
-        self.cap.release()
-
-
 # ---------------------------------------------------------------------------
 # The runner
 # ---------------------------------------------------------------------------
@@ -276,6 +216,7 @@ class FlyMission:
         self._next_status = 0.0
         self._home_placed = False
         self._plans: list = []  # the search plans uploaded (items), for the log's plan files
+        self._frame_t: float | None = None  # capture time (vehicle s) of the newest frame read
 
     # ---- compatibility views of the controller's state -------------------------
 
@@ -328,19 +269,29 @@ class FlyMission:
                 if not self._home_placed:
                     self._place_world(self.ctl.home)
                 f = self.frames.read()
+                self._camera_events()
                 if f is not None:
+                    self._frame_t = f.time_s if self._frame_t is None else max(self._frame_t, f.time_s)
                     fixes = self._fixes(f)
             except MarkercliError as exc:
                 error = str(exc)
             except Exception as exc:  # noqa: BLE001 - a bug in the camera path still ends the flight safely
                 error = f"internal error: {type(exc).__name__}: {exc}"
+        now = link.now()
         return Observation(
-            time_s=link.now(), vehicle=vs, armed=link.armed, mode=link.mode, home=link.home(),
+            time_s=now, vehicle=vs, armed=link.armed, mode=link.mode, home=link.home(),
             ekf_ready=link.ekf_ready(), link_lost=link.link_lost(), link_timeout_s=link.link_timeout_s,
             heartbeats=link.heartbeats, interrupted=self.stop.is_set(), mission_current=link.mission_current(),
             mission_reached=frozenset(link.reached_items()), rc_throttle_us=link.rc_throttle_us(),
             gps_h_acc_m=_gps_h_acc_m(link),
-            fixes=fixes, ack=ack, error=error)
+            fixes=fixes, ack=ack, error=error,
+            frame_age_s=None if self._frame_t is None else now - self._frame_t)
+
+    def _camera_events(self) -> None:
+        """The live frame source's own events (stopped, reopened) into the event log."""
+        events = getattr(self.frames, "events", None)
+        while events:
+            self.log.event({"t_s": self.link.now(), **events.popleft()})
 
     def _place_world(self, home: tuple[float, float, float]) -> None:
         """Tell a frame source that renders a world where the vehicle's home is."""
@@ -407,8 +358,13 @@ class FlyMission:
             self.link.goto_global(c.lat_deg, c.lon_deg, c.rel_alt_m)
         elif isinstance(c, MoveBody):
             self.link.move_body_offset(c.forward_m, c.right_m, c.down_m)
-        elif isinstance(c, LandingTarget):
-            self.link.landing_target(c.angle_x_rad, c.angle_y_rad, c.distance_m, c.offset_frd_m)
+        elif isinstance(c, LandingTarget):  # from this tick's frame: stamped with its capture (vehicle us)
+            t_us = 0 if self._frame_t is None else max(0, int(round(self._frame_t * 1e6)))
+            self.link.landing_target(c.angle_x_rad, c.angle_y_rad, c.distance_m, c.offset_frd_m, time_usec=t_us)
+        elif isinstance(c, ReopenCamera):
+            reopen = getattr(self.frames, "reopen", None)
+            if reopen is not None:
+                reopen()
         else:
             raise TypeError(f"unknown command {c!r}")
 

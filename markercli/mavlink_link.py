@@ -41,6 +41,7 @@ from markercli.mavlink.mission_transfer import MissionTransferMixin
 from markercli.mavlink.protocol import (CopterMode, MissionItem, command_name, mavlink, mission_result_name,
                                         result_name)
 from markercli.mavlink.tlog import TlogWriter
+from markercli.vehicle_clock import VehicleClock
 
 #: ArduCopter flight modes (HEARTBEAT custom_mode), from protocol.CopterMode
 COPTER_MODES: dict[str, int] = {m.name: int(m) for m in CopterMode}
@@ -115,6 +116,7 @@ class VehicleLink(CommandsMixin, MissionTransferMixin):
         self.min_wait_wall_s = 0.15  # shortest wait for an answer / between re-sends (wall s)
         self._rate_ref: tuple[float, float] | None = None
         self._reached: set[int] = set()
+        self.clock = VehicleClock(self.time_scale)  # wall -> vehicle seconds (TIMESYNC), for camera frames
 
     # ---- low level ------------------------------------------------------
 
@@ -152,6 +154,8 @@ class VehicleLink(CommandsMixin, MissionTransferMixin):
             if now >= self._next_gcs_hb:
                 self._next_gcs_hb = now + 1.0
                 self._gcs_heartbeat()
+            if (ts1 := self.clock.request_due(self._wall())) is not None:
+                self.conn.mav.timesync_send(0, ts1)
         while True:
             try:
                 msg = self.conn.recv_match(blocking=False)
@@ -183,6 +187,7 @@ class VehicleLink(CommandsMixin, MissionTransferMixin):
         if t == "HEARTBEAT":
             self._last_hb_wall = wall
             self.heartbeats += 1
+        self.clock.on_message(msg, wall)
         tb = getattr(msg, "time_boot_ms", None)
         if tb is not None and t != "SET_POSITION_TARGET_GLOBAL_INT":
             vt = tb / 1000.0
@@ -212,6 +217,11 @@ class VehicleLink(CommandsMixin, MissionTransferMixin):
             if 0.01 < measured < 1000:
                 self.rate = 0.5 * self.rate + 0.5 * measured
             self._rate_ref = (vt, wall)
+
+    def vehicle_time_of(self, wall_s: float) -> float:
+        """Vehicle seconds at wall time `wall_s` of this link's clock (a camera frame's capture)."""
+        v = self.clock.vehicle_s(wall_s)
+        return self.now() - (self._wall() - wall_s) * self.rate if v is None else v
 
     def wall_s(self, vehicle_s: float) -> float:
         """Wall seconds that `vehicle_s` vehicle seconds take at the measured rate."""

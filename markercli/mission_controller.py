@@ -120,6 +120,7 @@ class State(str, enum.Enum):
     APPROACH_GPS = "APPROACH_GPS"
     APPROACH_VISUAL = "APPROACH_VISUAL"
     REACQUIRE = "REACQUIRE"
+    CAMERA_HOLD = "CAMERA_HOLD"
     ALIGN = "ALIGN"
     DESCEND = "DESCEND"
     LAND = "LAND"
@@ -130,6 +131,9 @@ class State(str, enum.Enum):
     def __str__(self) -> str:
         return self.value
 
+
+#: the states that fly on the camera: a stale frame there holds the vehicle (the camera watchdog)
+CAMERA_STATES = frozenset({State.APPROACH_VISUAL, State.ALIGN, State.DESCEND, State.LAND})
 
 # ---------------------------------------------------------------------------
 # Observations
@@ -202,6 +206,8 @@ class Observation:
     ack: Ack | None = None
     error: str | None = None
     gps_h_acc_m: float | None = None
+    #: vehicle seconds since the newest frame's capture (None: no frame yet); the camera watchdog's input
+    frame_age_s: float | None = None
 
 
 # ---------------------------------------------------------------------------
@@ -278,6 +284,13 @@ class MoveBody:
     forward_m: float
     right_m: float
     down_m: float
+    needs_ack = False
+
+
+@dataclass(frozen=True)
+class ReopenCamera:
+    """Close and reopen the camera source (its frames stopped); no answer."""
+
     needs_ack = False
 
 
@@ -532,6 +545,10 @@ class LinkLost(Exception):
     pass
 
 
+class CameraStale(Exception):
+    """The newest frame is older than the camera's max_frame_age_s while the mission flies on it."""
+
+
 class StateTimeout(Exception):
     pass
 
@@ -653,6 +670,7 @@ class MissionController:
         if tel is not None and self.expected_mode is not None and tel.mode != self.expected_mode:
             raise PilotOverride(f"the vehicle switched to {tel.mode} in {self.state} (expected "
                                 f"{self.expected_mode}): the pilot or a vehicle failsafe has control")
+        self._watch_camera(obs)
         if obs.fixes is not None and self.home is not None:
             self._take_frame(obs.fixes)
 
@@ -735,7 +753,7 @@ class MissionController:
                 yield from self._rtl("marker not found during the search")
                 reason = "marker not found: returned to launch"
             else:
-                reason = yield from self._approach()
+                reason = yield from self._approach_watched()
                 success = True
                 self._transition(State.DONE, reason)
         except Interrupted:
@@ -1116,6 +1134,48 @@ class MissionController:
         self._event({"state": "RTL", "note": f"still returning after {lim:g} s"})
 
     # ---- failures ----------------------------------------------------------------
+
+    def _watch_camera(self, obs: Observation) -> None:
+        """The camera watchdog: CameraStale when the newest frame is older than the camera's
+        max_frame_age_s in a state that flies on the camera (not while stopping or holding)."""
+        bound = self.camera.capture.max_frame_age_s
+        if (self.state in CAMERA_STATES and not self._stopping and obs.frame_age_s is not None
+                and obs.frame_age_s > bound):
+            raise CameraStale(f"camera: no new frame for {obs.frame_age_s:.1f} s in {self.state} "
+                              f"(max_frame_age_s {bound:g})")
+
+    def _approach_watched(self) -> Gen:
+        """The approach under the camera watchdog: a stale camera holds the vehicle at once;
+        frames back within reopen_timeout_s resume the approach from APPROACH_GPS (the marker's
+        estimate is kept), else the mission aborts (MissionAbort: on_abort)."""
+        while True:
+            try:
+                return (yield from self._approach())
+            except CameraStale as exc:
+                yield from self._camera_hold(str(exc))
+
+    def _camera_hold(self, why: str) -> Gen:
+        """Hold (BRAKE, then GUIDED at the stop) and reopen the camera; return once frames flow again."""
+        cap = self.camera.capture
+        t0, age0 = self.now, self.obs.frame_age_s or 0.0
+        self._transition(State.CAMERA_HOLD, f"{why}: holding, reopening the camera")
+        self._event({"camera": "stale", "frame_age_s": round(age0, 3)})
+        self.expected_mode = None  # BRAKE is ours, not the pilot's
+        yield from self._tick([ReopenCamera()])
+        yield from self._hold()
+        self.expected_mode = "GUIDED"
+        while True:
+            age = self.obs.frame_age_s
+            if age is not None and age <= cap.max_frame_age_s and self.now - age > t0 - age0:
+                self._event({"camera": "back", "after_s": round(self.now - t0, 3)})
+                self._transition(State.APPROACH_GPS, f"camera back after {self.now - t0:.1f} s: "
+                                 f"resuming the approach")
+                return
+            if self.now - t0 > cap.reopen_timeout_s:
+                self._event({"camera": "gave_up", "after_s": round(self.now - t0, 3)})
+                raise MissionAbort(f"{why}; no frame within reopen_timeout_s {cap.reopen_timeout_s:g} s "
+                                   f"of holding")
+            yield from self._tick()
 
     def _timed_out(self, reason: str) -> Gen:
         """A state over its timeout: RTL when flying (the vehicle returns on its own)."""

@@ -189,6 +189,8 @@ class MavlinkEndpoint:
             self.missions.handle(msg, t)
         elif t == "REQUEST_DATA_STREAM":
             self._request_data_stream(msg)
+        elif t == "TIMESYNC" and msg.tc1 == 0:  # GCS_MAVLINK::handle_timesync: boot clock (ns) at reception
+            self.mav.timesync_send(int(ap.time_s * 1e9), msg.ts1)
         elif t in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
             self.params.handle(msg, t)
 

@@ -1,5 +1,7 @@
 """`markercli fly`: the search-and-approach mission, against the embedded simulator or a vehicle."""
 
+import dataclasses
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Optional
@@ -21,8 +23,17 @@ def fly(
     markers: Annotated[Optional[Path], typer.Option("--markers", help="markers.yaml (default: ./markers.yaml, or the world's markers in the simulator).", dir_okay=False)] = None,
     vehicle: Annotated[Optional[Path], typer.Option("--vehicle", help="vehicle.yaml: the camera mount (default: the thesis's down-looking camera).", dir_okay=False)] = None,
     camera_source: Annotated[Optional[str], typer.Option("--camera-source", metavar="SOURCE",
-        help="'sim': render the world from the vehicle's telemetry; a video device index; a video file; "
-             "a stream URL. Default: the embedded simulator's camera (without --sitl), else 'sim'.")] = None,
+        help="'sim': render the world from the vehicle's telemetry; a video device index or /dev/videoN; "
+             "a video file (played at its own frame rate); a stream URL; 'pipe:COMMAND' reading raw frames "
+             "from a GStreamer or libcamera command. Default: the embedded simulator's camera (without "
+             "--sitl), else camera.yaml's source: device, else 'sim'.")] = None,
+    camera_size: Annotated[Optional[str], typer.Option("--camera-size", metavar="WxH",
+        help="Frame size to ask of the camera (pixels, e.g. 1280x720; a pipe's raw frame size). "
+             "Default: camera.yaml's source: block, else what the device opens in.")] = None,
+    camera_rate_hz: Annotated[Optional[float], typer.Option("--camera-rate-hz", metavar="HZ", min=0.1, max=1000,
+        help="Frame rate to ask of the camera, frames per second (default: source: block, else the device's).")] = None,
+    camera_fourcc: Annotated[Optional[str], typer.Option("--camera-fourcc", metavar="FOURCC",
+        help="Pixel format to ask of the camera, four letters such as MJPG or YUYV (default: source: block).")] = None,
     log_dir: Annotated[Optional[Path], typer.Option("--log-dir", help="Output folder (default: ./flights/<timestamp>).", file_okay=False)] = None,
     speedup: Annotated[Optional[float], typer.Option("--speedup", min=0.05, max=200,
         help="The embedded simulator runs N x real time (default 4); with --sitl: the SITL's speedup (default 1).")] = None,
@@ -43,6 +54,7 @@ def fly(
     plan = _plan(project_of(ctx), sitl, mission, world, camera, markers, vehicle, camera_source, log_dir,
                  speedup, land, packet_loss)
     plan.gcs = list(gcs or [])
+    _camera_settings(plan, camera_size, camera_rate_hz, camera_fourcc)
     result = _fly_run(plan)
     _print_result(result)
     if not result.success:
@@ -108,6 +120,13 @@ def _source_of(sitl, camera_source, packet_loss) -> str:
     return "embedded" if embedded else (camera_source or "sim")
 
 
+def _device_of(camera_path) -> str | None:
+    """camera.yaml's ``source: device:`` (None: no file, an OpenCV calibration, or no device named)."""
+    from markercli.config import load_camera
+
+    return load_camera(camera_path).capture.device if camera_path is not None else None
+
+
 def _markers_for(project, markers_p, source: str, wcfg):
     """The markers to fly to: the markers file, else (simulated camera) the world's."""
     from markercli.config import load_markers
@@ -138,6 +157,8 @@ def _plan(project, sitl, mission_p, world_p, camera_p, markers_p, vehicle_p, cam
 
     mcfg, vcfg, wcfg = _load_configs(project, mission_p, vehicle_p, world_p)
     source = _source_of(sitl, camera_source, packet_loss)
+    if sitl is not None and camera_source is None:  # camera.yaml's source: device, when it names one
+        source = _device_of(project.path_for("camera", camera_p)) or source
     scale = speedup if speedup is not None else (4.0 if sitl is None else 1.0)
     mk = _markers_for(project, markers_p, source, wcfg)
     if land:
@@ -157,6 +178,29 @@ def _plan(project, sitl, mission_p, world_p, camera_p, markers_p, vehicle_p, cam
 # ---------------------------------------------------------------------------------------------------------------
 
 
+def _camera_settings(plan: _FlyPlan, size: str | None, rate_hz: float | None, fourcc: str | None) -> None:
+    """The camera's source: settings with the command line's on top (camera.yaml's source: block
+    below them); the options need a real camera source."""
+    if size is None and rate_hz is None and fourcc is None:
+        return
+    if plan.source in SIMULATED:
+        raise InputError("--camera-size, --camera-rate-hz and --camera-fourcc are for a real camera "
+                         "(--camera-source DEVICE, URL or pipe:COMMAND)")
+    from markercli.calibrate import parse_size
+    from markercli.config import CameraSource
+
+    cam = plan.given_camera
+    update = {"rate_hz": rate_hz, "fourcc": fourcc}
+    if size is not None:
+        update["width"], update["height"] = parse_size(size, "--camera-size", "WxH in pixels such as 1280x720")
+    data = {**cam.capture.model_dump(), **{k: v for k, v in update.items() if v is not None}}
+    try:
+        capture = CameraSource(**data)
+    except ValueError as exc:
+        raise InputError(f"--camera-fourcc: {exc.errors()[0]['msg'].removeprefix('Value error, ')}") from None
+    plan.given_camera = dataclasses.replace(cam, capture=capture)
+
+
 class _Flight:
     """What one fly run holds open; :meth:`close` closes it all in a safe order (any may be None)."""
 
@@ -165,8 +209,15 @@ class _Flight:
         self.router = None
 
     def now(self) -> float:
-        """The vehicle's clock (0 before the link opens): video frames are stamped with it."""
+        """The vehicle's clock (0 before the link opens): a video file's frames are paced by it."""
         return self.link.now() if self.link is not None else 0.0
+
+    def vehicle_time_of(self, wall_s: float) -> float:
+        """Vehicle seconds at `wall_s` of time.monotonic() (a live frame's capture; the link's clock
+        estimate, TIMESYNC, once it is open)."""
+        if self.link is not None:
+            return self.link.vehicle_time_of(wall_s)
+        return wall_s - time.monotonic()
 
     def close(self) -> None:
         if self.frames is not None:
@@ -254,7 +305,7 @@ def _fly(plan: _FlyPlan, flight: _Flight, term):
     det = search_scale.mission_detector(plan.markers, cam, plan.vehicle, plan.mission.altitude_m)
     if plan.source not in SIMULATED:
         # opened (and its frame size checked) before anything is written or bound
-        flight.frames = flymod.VideoFrames(plan.source, cam, flight.now)
+        flight.frames = flymod.open_frames(plan.source, cam, flight)
     flight.log = FlightLog(plan.folder)
     # said once the log folder is accepted: a refused folder is the one line the user sees
     term.note(f"camera: {cam_used}")

@@ -33,7 +33,7 @@ import importlib
 _HOMES: dict[str, tuple[str, ...]] = {
     "base": ("PositiveFloat", "Strict", "dictionary_name", "dump_yaml", "load_model", "parse_model", "read_yaml",
              "validation_problems"),
-    "camera": ("CalibrationInfo", "Camera", "CameraFile", "RejectedView", "RosMatrix", "camera_file_of",
+    "camera": ("CalibrationInfo", "Camera", "CameraFile", "CameraSource", "RejectedView", "RosMatrix", "camera_file_of",
                "camera_from_file", "load_camera", "save_camera"),
     "charuco": ("CharucoLayout", "charuco_board"),
     "markers": ("AprilTagDetectorParams", "CharucoBoardSpec", "DetectorConfig", "GridBoardSpec", "MarkersConfig",

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
@@ -59,6 +59,36 @@ class CalibrationInfo(Strict):
     rescaled_from: list[int] | None = None
 
 
+class CameraSource(Strict):
+    """camera.yaml ``source:``: how ``fly`` opens the camera and how long it may go without a frame.
+
+    device: what ``--camera-source`` would say (a device index, /dev/video0, a video file, a
+    stream URL, or ``pipe:COMMAND`` whose standard output is raw frames). width, height
+    (pixels), rate_hz (frames per second), fourcc (e.g. MJPG): asked of the device (a device
+    that cannot give them is refused in one line); for a pipe, width and height are the raw
+    frames' size (default: the calibration's) and pixel_format their layout.
+    max_frame_age_s: newest frame older than this (vehicle s) while the mission flies on the
+    camera -> the vehicle holds. reopen_timeout_s: how long it then waits for frames again
+    (the source is reopened meanwhile) before the mission aborts.
+    """
+
+    device: str | None = None
+    width: int | None = Field(None, gt=0)
+    height: int | None = Field(None, gt=0)
+    rate_hz: float | None = Field(None, gt=0, le=1000)
+    fourcc: str | None = None
+    pixel_format: Literal["bgr24", "gray", "i420"] = "bgr24"
+    max_frame_age_s: float = Field(1.0, gt=0, le=60)
+    reopen_timeout_s: float = Field(10.0, gt=0, le=600)
+
+    @field_validator("fourcc")
+    @classmethod
+    def _fourcc(cls, v: str | None) -> str | None:
+        if v is not None and (len(v) != 4 or not v.isascii()):
+            raise ValueError(f"a FOURCC is 4 ASCII characters (MJPG, YUYV), got '{v}'")
+        return v
+
+
 class CameraFile(Strict):
     """The ROS camera_info YAML layout, plus an optional `calibration` record."""
 
@@ -71,6 +101,9 @@ class CameraFile(Strict):
     rectification_matrix: RosMatrix | None = None
     projection_matrix: RosMatrix | None = None
     calibration: CalibrationInfo | None = None
+    #: seconds from the exposure to the time markercli stamps the frame with (README: measuring it)
+    latency_s: float | None = Field(None, ge=0, le=2)
+    source: CameraSource | None = None
 
     @field_validator("camera_matrix")
     @classmethod
@@ -102,6 +135,10 @@ class Camera:
     distortion_model: str = "plumb_bob"
     calibration: CalibrationInfo | None = None
     source: str = ""
+    #: seconds from the exposure to the frame's stamp (camera.yaml latency_s)
+    latency_s: float = 0.0
+    #: camera.yaml's ``source:`` (how fly opens and watches the camera)
+    capture: CameraSource = field(default_factory=CameraSource)
 
     @property
     def fx(self) -> float:
@@ -159,6 +196,8 @@ def camera_from_file(cf: CameraFile, source: str = "") -> Camera:
         distortion_model=cf.distortion_model,
         calibration=cf.calibration,
         source=source,
+        latency_s=cf.latency_s or 0.0,
+        capture=cf.source or CameraSource(),
     )
 
 
@@ -216,6 +255,8 @@ def camera_file_of(cam: Camera) -> CameraFile:
         rectification_matrix=RosMatrix.of(np.eye(3)),
         projection_matrix=RosMatrix.of(P),
         calibration=cam.calibration,
+        latency_s=cam.latency_s or None,
+        source=cam.capture if cam.capture != CameraSource() else None,
     )
 
 
