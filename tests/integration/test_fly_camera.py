@@ -1,0 +1,111 @@
+"""The camera's timing and watchdog in a real flight: FlyMission against the embedded simulator
+over MAVLink on 127.0.0.1 (as tests/integration/test_fly_sim.py), with a camera that stops.
+
+The hold is measured on what the vehicle itself reports in the .tlog: its first HEARTBEAT in
+BRAKE, at the vehicle time of the newest time_boot_ms before it."""
+
+from __future__ import annotations
+
+import math
+
+import markercli.mavlink_link  # noqa: F401  (MAVLink 2 before pymavlink loads)
+from tests.integration.test_fly_sim import SPEEDUP, _free_port, states_of, world_file
+
+BRAKE = 17
+
+
+def _fly(tmp_path, stop_s: float, mission_changes=None):
+    """Fly with a camera that stops 0.5 s into APPROACH_VISUAL for `stop_s` vehicle seconds
+    (inf: for good); (FlyResult, the vehicle time of the last frame before the stop, the link's clock)."""
+    from markercli.config import MissionConfig, VehicleConfig
+    from markercli.detect import MarkerDetector
+    from markercli.flight_log import FlightLog
+    from markercli.fly import CallbackFrames, FlyMission
+    from markercli.mavlink_link import VehicleLink
+    from markercli.sim_truth import SimTruth, markers_from_world
+    from sim.config import load_world
+    from sim.runner import EmbeddedSim
+
+    world = load_world(world_file(tmp_path))
+    port = _free_port()
+    scale = float(SPEEDUP)
+    sim = EmbeddedSim(world, VehicleConfig(), connection=f"udpout:127.0.0.1:{port}", speedup=scale, camera=True)
+    log = FlightLog(tmp_path / "log")
+    link = VehicleLink(f"udpin:127.0.0.1:{port}", tlog_path=log.tlog_part, time_scale=scale)
+    mk = markers_from_world(world)
+    cam = sim.camera_model()
+    holder: dict = {"reopened": 0}
+
+    class Stopping(CallbackFrames):
+        def read(self):
+            m, now = holder["m"], link.now()
+            if "stop" not in holder and m.state == "APPROACH_VISUAL" and now - m.ctl.state_t0 > 0.5:
+                holder["stop"] = now
+                holder["last_frame"] = m._frame_t
+            if "stop" in holder and now - holder["stop"] < stop_s:
+                super().read()  # the frames are lost
+                return None
+            return super().read()
+
+        def reopen(self):
+            holder["reopened"] += 1
+
+    mission = FlyMission(link, Stopping(sim.latest_frame, cam), MarkerDetector(mk, cam, VehicleConfig()),
+                         MissionConfig(**(mission_changes or {})), log, markers=mk,
+                         truth=SimTruth.of_world(sim.truth, world))
+    holder["m"] = mission
+    sim.start()
+    try:
+        result = mission.run()
+    finally:
+        link.close()
+        sim.stop()
+    return result, holder, link
+
+
+def _vehicle_brake_time(tlog) -> float | None:
+    """Vehicle time (s) at which the vehicle accepted BRAKE, from the .tlog: its COMMAND_ACK of
+    the first DO_SET_MODE to BRAKE, at the newest time_boot_ms before it (its HEARTBEAT, 1 Hz,
+    shows the mode up to a second later)."""
+    from pymavlink import mavutil
+
+    mlog = mavutil.mavlink_connection(str(tlog))
+    t_boot, asked = None, False
+    while (msg := mlog.recv_match()) is not None:
+        t = msg.get_type()
+        if t == "COMMAND_LONG" and msg.command == mavutil.mavlink.MAV_CMD_DO_SET_MODE:
+            asked = int(msg.param2) == BRAKE
+        if msg.get_srcSystem() != 1 or msg.get_srcComponent() != 1:
+            continue  # our own messages
+        if getattr(msg, "time_boot_ms", None) is not None:
+            t_boot = msg.time_boot_ms / 1000.0
+        if (asked and t == "COMMAND_ACK" and msg.command == mavutil.mavlink.MAV_CMD_DO_SET_MODE
+                and msg.result == mavutil.mavlink.MAV_RESULT_ACCEPTED):
+            return t_boot
+        if t == "HEARTBEAT" and msg.custom_mode == BRAKE:
+            return t_boot
+    return None
+
+
+def test_a_camera_stopped_mid_approach_holds_within_1_5_s_and_resumes(tmp_path):
+    r, holder, link = _fly(tmp_path, stop_s=4.0)
+    assert "stop" in holder, "the approach never started"
+    brake_t = _vehicle_brake_time(tmp_path / "log" / "flight.tlog")
+    assert brake_t is not None
+    assert brake_t - holder["last_frame"] <= 1.5  # vehicle time from the last frame to the vehicle's BRAKE
+    st = states_of(r.summary)
+    i = st.index("CAMERA_HOLD")
+    assert st[i - 1] == "APPROACH_VISUAL" and st[i + 1] == "APPROACH_GPS"
+    assert r.success, r.reason
+    assert holder["reopened"] == 1
+    # the link's clock came from TIMESYNC, which the simulator answers like ArduPilot
+    assert link.clock.source == "TIMESYNC"
+
+
+def test_a_camera_stopped_for_good_aborts_after_the_reopen_timeout(tmp_path):
+    r, holder, _link = _fly(tmp_path, stop_s=math.inf)
+    st = states_of(r.summary)
+    assert "CAMERA_HOLD" in st and st[-1] == "ABORTED" and not r.success
+    assert "reopen_timeout_s 10" in r.reason and "holding position in GUIDED" in r.reason
+    hold_t = next(s["t_s"] for s in r.summary["states"] if s["state"] == "CAMERA_HOLD")
+    assert hold_t - holder["last_frame"] <= 1.5
