@@ -91,7 +91,7 @@ def open_frames(source: str, camera: Camera, clock: VehicleTime, settings: Camer
     p = Path(source)
     if not source.isdigit() and not source.startswith(STREAM_PREFIXES) and not source.startswith("/dev/"):
         if not p.exists():
-            raise InputError(f"camera source '{source}': no such file, device index or stream URL")
+            raise InputError(f"camera source '{source}': OpenCV cannot open it (no such file, device index or stream URL)")
         return FileFrames(p, camera, clock)
     return DeviceFrames(source, camera, clock, settings)
 
@@ -276,14 +276,19 @@ class FileFrames:
     the first :meth:`read`, frame k when the file's timestamp of k has passed since then, each
     stamped (vehicle s) at that start plus its timestamp. A reader that falls behind gets
     the newest due frame (older ones are skipped, as a live camera drops them). After the
-    last frame: None (the camera watchdog then sees the frames age)."""
+    last frame: None (the camera watchdog then sees the frames age).
 
-    def __init__(self, path: Path, camera: Camera, clock: VehicleTime):
+    capture_times_s: a recorded flight's capture times (vehicle s, one per frame) instead:
+    frame k is due once the clock reaches them and is stamped with them (a replay)."""
+
+    def __init__(self, path: Path, camera: Camera, clock: VehicleTime, capture_times_s=None):
         from markercli.sources import open_capture
 
         self.name = str(path)
         self.camera = camera
         self.clock = clock
+        self.times = None if capture_times_s is None else [float(t) for t in capture_times_s]
+        self._k = 0
         self.cap = open_capture(str(path))
         if not self.cap.isOpened():
             raise InputError(f"camera source '{path}': OpenCV cannot open it as a video")
@@ -298,14 +303,17 @@ class FileFrames:
 
     def _next(self) -> tuple[np.ndarray, float] | None:
         ok, img = self.cap.read()
-        if not ok or img is None:
+        if not ok or img is None or (self.times is not None and self._k >= len(self.times)):
             return None
+        self._k += 1
+        if self.times is not None:
+            return img, self.times[self._k - 1]
         return img, self.cap.get(cv2.CAP_PROP_POS_MSEC) / 1000.0  # after read: this frame's timestamp
 
     def read(self) -> Frame | None:
         now = self.clock.now()
         if self._t0 is None and self._pending is not None:
-            self._t0 = now - self._pending[1]
+            self._t0 = 0.0 if self.times is not None else now - self._pending[1]
         due = None
         while self._pending is not None and self._t0 + self._pending[1] <= now:
             due = self._pending

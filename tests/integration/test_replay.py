@@ -1,0 +1,143 @@
+"""A recorded flight replayed through fly's perception path (tests/data/replay, made by
+tests/make_replay_data.py from the embedded simulator: frames with their capture times, and
+the flight's .tlog).
+
+The vehicle flies past the marker turning at 60 deg/s. Each frame reaches the runner late
+(after newer ATTITUDE and GLOBAL_POSITION_INT messages, as a real camera's frames do); the
+runner geolocates the marker from the pose interpolated at the frame's capture time, which
+puts it where the world has it, while the newest pose (what a frame stamped when it was read
+got) puts it off by the motion in between. A frame that arrives too late is not a fresh one:
+its age goes to the camera watchdog, which holds in a camera state.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+from pathlib import Path
+
+import pytest
+
+import markercli.mavlink_link  # noqa: F401  (MAVLink 2 before pymavlink loads)
+from markercli import geodesy
+from markercli.config import Camera, MarkersConfig, MissionConfig, VehicleConfig
+from markercli.frame_sources import FileFrames, Frame
+from markercli.mavlink_link import VehicleLink
+from markercli.mission_controller import CameraStale, State
+
+DATA = Path(__file__).resolve().parents[1] / "data" / "replay"
+
+
+class ReplayLink(VehicleLink):
+    """A VehicleLink fed from a .tlog instead of its socket: :meth:`advance` hands it the
+    vehicle's messages sent up to a vehicle time; its wall clock is that time (vehicle s)."""
+
+    def __init__(self, tlog: Path):
+        from pymavlink import mavutil
+
+        super().__init__("udpin:127.0.0.1:0", time_scale=1.0)
+        self.t = 0.0
+        self._msgs, t_boot = [], 0.0
+        mlog = mavutil.mavlink_connection(str(tlog))
+        while (msg := mlog.recv_match()) is not None:
+            if msg.get_srcSystem() != 1:
+                continue  # what fly sent
+            if getattr(msg, "time_boot_ms", None) is not None:
+                t_boot = msg.time_boot_ms / 1000.0
+            self._msgs.append((t_boot, msg))
+        self._i = 0
+
+    def _wall(self) -> float:
+        return self.t
+
+    def advance(self, t: float) -> None:
+        self.t = t
+        while self._i < len(self._msgs) and self._msgs[self._i][0] <= t:
+            self._handle(self._msgs[self._i][1])
+            self._i += 1
+
+
+class LateClock:
+    """The frame source's view of time: frames become available `delay_s` after capture."""
+
+    def __init__(self, link: ReplayLink, delay_s: float):
+        self.link, self.delay_s = link, delay_s
+
+    def now(self) -> float:
+        return self.link.t - self.delay_s
+
+    def vehicle_time_of(self, wall_s: float) -> float:
+        return wall_s
+
+
+@pytest.fixture
+def recorded():
+    return json.loads((DATA / "capture.json").read_text())
+
+
+def _mission(tmp_path, rec, delay_s):
+    from markercli.detect import MarkerDetector
+    from markercli.flight_log import FlightLog
+    from markercli.fly import FlyMission
+
+    c, m = rec["camera"], rec["marker"]
+    cam = Camera.from_fov(c["width"], c["height"], c["hfov_deg"])
+    mk = MarkersConfig(dictionary=m["dictionary"], size_m=m["size_m"], target_ids=[m["id"]])
+    link = ReplayLink(DATA / "flight.tlog")
+    frames = FileFrames(DATA / "frames.avi", cam, LateClock(link, delay_s), capture_times_s=rec["capture_time_s"])
+    mission = FlyMission(link, frames, MarkerDetector(mk, cam, VehicleConfig()), MissionConfig(),
+                         FlightLog(tmp_path / "log"), markers=mk)
+    return link, frames, mission
+
+
+def _marker_error_m(fix, rec) -> float:
+    """Horizontal distance (m) from a fix's marker to the world's marker."""
+    home, m = rec["home"], rec["marker"]
+    vn, ve, _ = geodesy.ned_from_geodetic(fix.vehicle_lat_deg, fix.vehicle_lon_deg, home[2], *home)
+    return float(((vn + fix.offset_ne_m[0] - m["north_m"]) ** 2 + (ve + fix.offset_ne_m[1] - m["east_m"]) ** 2) ** 0.5)
+
+
+def test_a_late_frame_is_geolocated_with_the_pose_at_its_capture_time(tmp_path, recorded):
+    delay_s = 0.25  # the frames reach the runner this late: 5 ATTITUDE messages later
+    link, frames, mission = _mission(tmp_path, recorded, delay_s)
+    times = recorded["capture_time_s"]
+    at_capture, at_read, lags = [], [], []
+    t = times[0]
+    while t < times[-1] + delay_s + 0.05:
+        link.advance(t)
+        f = frames.read()
+        if f is not None:
+            lags.append(link.now() - f.time_s)
+            at_capture += [_marker_error_m(x, recorded) for x in mission._fixes(f)]
+            # the same image stamped when it was read (what fly did before): the newest pose
+            at_read += [_marker_error_m(x, recorded) for x in mission._fixes(Frame(f.image, link.now()))]
+        t += 0.01
+    assert len(at_capture) >= 0.8 * len(times), "the marker should be found in most frames"
+    assert min(lags) > delay_s - 0.02  # every frame was read after newer telemetry had come
+    med_capture, med_read = statistics.median(at_capture), statistics.median(at_read)
+    print(f"median marker error: pose at capture {med_capture:.3f} m, newest pose {med_read:.3f} m, {len(at_capture)} fixes")
+    assert med_capture < 0.06, at_capture
+    assert med_read > 2.0 * med_capture + 0.03, (med_read, med_capture)
+
+
+def test_a_late_frame_is_not_a_fresh_one(tmp_path, recorded):
+    times = recorded["capture_time_s"]
+    for delay_s, stale in ((0.3, False), (1.5, True)):
+        link, frames, mission = _mission(tmp_path / str(delay_s), recorded, delay_s)
+        link.advance(times[0])
+        mission.ctl.home = link.home()
+        mission.ctl.state = State.APPROACH_VISUAL
+        t, obs = times[0], None
+        while obs is None or obs.fixes is None:
+            link.advance(t)
+            obs = mission._observation(None)
+            t += 0.01
+        # the frame's age is counted from its capture, not from when it was read
+        assert obs.frame_age_s == pytest.approx(delay_s, abs=0.02)
+        if stale:
+            with pytest.raises(CameraStale, match="no new frame for 1.5 s in APPROACH_VISUAL"):
+                mission.ctl._watch_camera(obs)
+        else:
+            mission.ctl._watch_camera(obs)
+        link.close()
+        frames.close()
