@@ -7,11 +7,16 @@ BRAKE, at the vehicle time of the newest time_boot_ms before it."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
+
+import pytest
 
 import markercli.mavlink_link  # noqa: F401  (MAVLink 2 before pymavlink loads)
 from tests.integration.test_fly_sim import SPEEDUP, _free_port, states_of, world_file
 
 BRAKE = 17
+#: the video test's speed-up: low enough that the runner, detecting in every frame, keeps up with 10 frames/s
+VIDEO_SPEEDUP = "5"
 
 
 def _fly(tmp_path, stop_s: float, mission_changes=None):
@@ -109,3 +114,41 @@ def test_a_camera_stopped_for_good_aborts_after_the_reopen_timeout(tmp_path):
     assert "reopen_timeout_s 10" in r.reason and "holding position in GUIDED" in r.reason
     hold_t = next(s["t_s"] for s in r.summary["states"] if s["state"] == "CAMERA_HOLD")
     assert hold_t - holder["last_frame"] <= 1.5
+
+
+def test_fly_plays_a_video_file_at_its_own_rate(tmp_path, capsys):
+    """`fly --sitl ... --camera-source FILE`: the recorded frames (10 per second) reach the mission
+    10 per vehicle second, stamped with the file's timestamps (detections.jsonl), not as fast as
+    they decode."""
+    import json
+
+    from markercli.cli import main
+    from markercli.config import Camera, VehicleConfig, save_camera
+    from sim.config import load_world
+    from sim.runner import EmbeddedSim
+
+    data = Path(__file__).resolve().parents[1] / "data" / "replay"
+    rec = json.loads((data / "capture.json").read_text())
+    cam = save_camera(Camera.from_fov(rec["camera"]["width"], rec["camera"]["height"], rec["camera"]["hfov_deg"]),
+                      tmp_path / "camera.yaml")
+    (tmp_path / "markers.yaml").write_text("dictionary: DICT_6X6_250\nsize_m: 0.4\ntarget_ids: [7]\n")
+    port = _free_port()
+    sim = EmbeddedSim(load_world(world_file(tmp_path)), VehicleConfig(), connection=f"udpout:127.0.0.1:{port}",
+                      speedup=float(VIDEO_SPEEDUP), camera=False)
+    sim.start()
+    try:
+        rc = main(["fly", "--sitl", f"udpin:127.0.0.1:{port}", "--speedup", VIDEO_SPEEDUP, "--camera-source",
+                   str(data / "frames.avi"), "--camera", str(cam), "--markers", str(tmp_path / "markers.yaml"),
+                   "--log-dir", str(tmp_path / "log")])
+    finally:
+        sim.stop()
+    assert rc in (0, 1), capsys.readouterr().err
+    rows = [json.loads(x) for x in (tmp_path / "log" / "detections.jsonl").read_text().splitlines()]
+    t = sorted({r["t_s"] for r in rows})
+    assert len(t) >= 5, t
+    gaps = [b - a for a, b in zip(t, t[1:])]
+    # stamped with the file's timestamps (0.1 s apart; a frame skipped or without the marker leaves
+    # a longer gap), and spread over the file's duration in vehicle time (read as fast as they
+    # decode, the frames would all have gone within a few ticks)
+    assert all(abs(g / 0.1 - round(g / 0.1)) < 0.05 and g > 0.05 for g in gaps), gaps
+    assert t[-1] - t[0] >= 0.8
