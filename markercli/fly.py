@@ -446,6 +446,7 @@ class FlyMission:
         if ctl.home is not None:
             summary["home_source"] = "the vehicle's HOME_POSITION"
         summary.update(self.info)
+        summary["camera_timing"] = _camera_timing_of(self.frames, self.link)
         summary["detector"] = {"backend": self.detector.backend_name,
                                "min_marker_side_px": self.detector.min_marker_side_px,
                                "search_scale": self.detector.search_scale}
@@ -461,6 +462,19 @@ class FlyMission:
             summary["plot_error"] = str(exc)
         self.log.write_summary(summary)
         return FlyResult(ctl.success, self.state, ctl.reason, summary, str(self.log.dir))
+
+
+def _camera_timing_of(frames_src, link) -> dict:
+    """summary.json's camera_timing: how frames were stamped (the source's stamp, latency_s), the
+    vehicle clock they were put on (TIMESYNC, message stamps) and the watchdog's bound."""
+    cam = frames_src.camera
+    out = {"latency_s": cam.latency_s, "max_frame_age_s": cam.capture.max_frame_age_s,
+           "stamp": getattr(frames_src, "stamp", "the simulator's capture time")}
+    clock = getattr(link, "clock", None)
+    if clock is not None:
+        out["vehicle_clock"] = clock.source
+        out["timesync_round_trip_s"] = clock.round_trip_s
+    return out
 
 
 def _gps_h_acc_m(link) -> float | None:

@@ -105,6 +105,8 @@ class LiveFrames:
     """
 
     what = "camera source"
+    #: what the capture time is taken from (summary.json's camera_timing)
+    stamp = "read time"
 
     def __init__(self, name: str, camera: Camera, clock: VehicleTime):
         self.name = name
@@ -115,6 +117,7 @@ class LiveFrames:
         self.reopens = 0
         self._lock = threading.Lock()
         self._stop = threading.Event()
+        self._reopen = threading.Event()
         self._handle = self._open()
         first = self._grab(self._handle)
         if first is None:
@@ -135,16 +138,23 @@ class LiveFrames:
     def _run(self) -> None:
         handle, attempt = self._handle, 0
         while not self._stop.is_set():
+            if self._reopen.is_set() and handle is not None:
+                self._reopen.clear()
+                self._release(handle)
+                handle = None
+                self.events.append({"camera": "closed", "why": "asked to reopen (frames too old)"})
             if handle is None:
                 if self._stop.wait(BACKOFF_S[min(attempt, len(BACKOFF_S) - 1)]):
                     break
                 attempt += 1
+                self._reopen.clear()  # whatever stopped it, this is the reopening asked for
                 try:
                     handle = self._open()
                 except InputError as exc:
                     self.events.append({"camera": "reopen_failed", "attempt": attempt, "why": str(exc)})
                     continue
                 self.reopens += 1
+                self._handle = handle
                 self.events.append({"camera": "reopened", "attempt": attempt})
             got = self._grab(handle)
             if got is None:
@@ -157,6 +167,11 @@ class LiveFrames:
                 self._newest = got
         if handle is not None:
             self._release(handle)
+
+    def reopen(self) -> None:
+        """Close and reopen the source (the watchdog found its frames too old): done by the
+        reader thread once its current read returns."""
+        self._reopen.set()
 
     def read(self) -> Frame | None:
         """The newest frame not handed out before (capture time in vehicle s), or None."""
@@ -177,8 +192,7 @@ class DeviceFrames(LiveFrames):
     the size, rate and FOURCC of `settings` asked for and one frame of driver buffering."""
 
     def __init__(self, source: str, camera: Camera, clock: VehicleTime, settings: CameraSource):
-        self.settings = settings
-        self.stamp = "read time"  # or "V4L2 buffer time", once the backend gives a usable one
+        self.settings = settings  # stamp: "V4L2 buffer time" once the backend gives a usable one
         super().__init__(source, camera, clock)
 
     def _open(self):
@@ -260,6 +274,13 @@ class PipeFrames(LiveFrames):
             return raw.reshape(self.height, self.width), wall
         return cv2.cvtColor(raw.reshape(self.height * 3 // 2, self.width), cv2.COLOR_YUV2BGR_I420), wall
 
+    def reopen(self) -> None:
+        """As LiveFrames.reopen; the running command is stopped too, so a hung read returns."""
+        super().reopen()
+        proc = self._handle
+        if proc is not None and proc.poll() is None:
+            proc.terminate()
+
     def _release(self, proc: subprocess.Popen) -> None:
         if proc.poll() is None:
             proc.terminate()
@@ -288,6 +309,7 @@ class FileFrames:
         self.camera = camera
         self.clock = clock
         self.times = None if capture_times_s is None else [float(t) for t in capture_times_s]
+        self.stamp = "the file's timestamps" if self.times is None else "recorded capture times"
         self._k = 0
         self.cap = open_capture(str(path))
         if not self.cap.isOpened():

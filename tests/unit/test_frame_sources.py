@@ -138,6 +138,35 @@ def test_a_pipeline_is_stamped_at_capture_and_restarted_when_it_exits(tmp_path):
     assert src._thread is not None and not src._thread.is_alive()
 
 
+HUNG = textwrap.dedent("""
+    import sys, time
+    w, h = int(sys.argv[1]), int(sys.argv[2])
+    for i in range(2):
+        sys.stdout.buffer.write(bytes([100]) * (w * h * 3))
+        sys.stdout.buffer.flush()
+    time.sleep(600)  # hung: no frame, no exit
+""")
+
+
+def test_a_hung_pipeline_is_restarted_when_the_watchdog_asks(tmp_path):
+    script = tmp_path / "hung.py"
+    script.write_text(HUNG)
+    src = open_frames(f"pipe:{sys.executable} {script} {W} {H}", Camera.from_fov(W, H, 60.0), FakeClock())
+    try:
+        _wait_frame(src)
+        time.sleep(0.3)
+        src.read()  # the second frame, if it came after the first read
+        time.sleep(0.3)
+        assert src.read() is None and src.reopens == 0  # hung: nothing new, nothing noticed by the source
+        src.reopen()
+        _wait_frame(src)
+        time.sleep(0.5)
+        kinds = [e["camera"] for e in src.events]
+        assert src.reopens == 1 and "reopened" in kinds and kinds[0] in ("closed", "stopped"), kinds
+    finally:
+        src.close()
+
+
 def test_a_pipeline_that_cannot_start_is_one_line(tmp_path):
     with pytest.raises(InputError, match="cannot start it"):
         open_frames(f"pipe:{tmp_path / 'no-such-program'}", Camera.from_fov(W, H, 60.0), FakeClock())
