@@ -54,9 +54,9 @@ def _layer(node: str) -> str:
     if name.startswith("cli"):
         return "cli"
     if name in ("fly", "mission_controller", "missions", "flight_log", "flight_plot", "sim_truth", "sweep",
-                "vehicle_state"):
+                "vehicle_state", "frame_sources"):
         return "mission"
-    if name.startswith("mavlink"):
+    if name.startswith("mavlink") or name == "vehicle_clock":
         return "mavlink"
     if name in ("detect", "backends", "pyramid", "search_scale", "pose", "ippe", "boards", "detection",
                 "apriltag_lib", "dictionaries", "annotate", "sources", "calibrate", "calib_report", "gen_markers",
