@@ -183,9 +183,9 @@ def _camera_settings(plan: _FlyPlan, size: str | None, rate_hz: float | None, fo
     below them); the options need a real camera source."""
     if size is None and rate_hz is None and fourcc is None:
         return
-    if plan.source in SIMULATED:
-        raise InputError("--camera-size, --camera-rate-hz and --camera-fourcc are for a real camera "
-                         "(--camera-source DEVICE, URL or pipe:COMMAND)")
+    if plan.source in SIMULATED or Path(plan.source).is_file():
+        raise InputError("--camera-size, --camera-rate-hz and --camera-fourcc are for a camera "
+                         "(--camera-source DEVICE, URL or pipe:COMMAND), not a simulated camera or a video file")
     from markercli.calibrate import parse_size
     from markercli.config import CameraSource
 

@@ -152,3 +152,46 @@ def test_fly_plays_a_video_file_at_its_own_rate(tmp_path, capsys):
     # decode, the frames would all have gone within a few ticks)
     assert all(abs(g / 0.1 - round(g / 0.1)) < 0.05 and g > 0.05 for g in gaps), gaps
     assert t[-1] - t[0] >= 0.8
+
+
+def test_camera_options_are_checked_before_anything_opens(tmp_path, capsys):
+    from markercli.cli import main
+    from markercli.config import Camera, save_camera
+
+    cam = save_camera(Camera.from_fov(640, 480, 60.0), tmp_path / "camera.yaml")
+    mk = tmp_path / "markers.yaml"
+    mk.write_text("dictionary: DICT_6X6_250\nsize_m: 0.4\n")
+    port = _free_port()
+    base = ["fly", "--sitl", f"udpin:127.0.0.1:{port}", "--camera", str(cam), "--markers", str(mk)]
+    cases = [
+        (["fly", "--camera-size", "640x480"], "are for a camera"),
+        (base + ["--camera-source", str(cam), "--camera-rate-hz", "30"], "not a simulated camera or a video file"),
+        (base + ["--camera-source", "/dev/video97", "--camera-fourcc", "MJPEG"], "a FOURCC is 4 ASCII characters"),
+        (base + ["--camera-source", "/dev/video97", "--camera-size", "640by480"], "--camera-size: expected WxH"),
+        (base + ["--camera-source", "pipe:"], "give the command after 'pipe:'"),
+    ]
+    for i, (args, why) in enumerate(cases):
+        rc = main(args + ["--log-dir", str(tmp_path / f"l{i}")])
+        e = capsys.readouterr().err
+        assert rc == 2 and why in e and len(e.strip().splitlines()) == 1, (args, e)
+    assert not any((tmp_path / f"l{i}").exists() for i in range(len(cases)))
+
+
+def test_camera_yaml_names_the_device(tmp_path, capsys):
+    """camera.yaml's source: device is the camera source when --camera-source is not given."""
+    from markercli.cli import main
+    from markercli.config import Camera, save_camera
+
+    cam = save_camera(Camera.from_fov(640, 480, 60.0), tmp_path / "camera.yaml")
+    cam.write_text(cam.read_text() + "latency_s: 0.05\nsource:\n  device: /dev/video97\n  max_frame_age_s: 0.5\n")
+    mk = tmp_path / "markers.yaml"
+    mk.write_text("dictionary: DICT_6X6_250\nsize_m: 0.4\n")
+    rc = main(["fly", "--sitl", f"udpin:127.0.0.1:{_free_port()}", "--camera", str(cam), "--markers", str(mk),
+               "--log-dir", str(tmp_path / "l")])
+    e = capsys.readouterr().err
+    assert rc == 2 and "camera source '/dev/video97': OpenCV cannot open it" in e
+    cam.write_text(cam.read_text().replace("max_frame_age_s: 0.5", "max_frame_age_s: -1"))
+    rc = main(["fly", "--sitl", f"udpin:127.0.0.1:{_free_port()}", "--camera", str(cam), "--markers", str(mk),
+               "--log-dir", str(tmp_path / "l")])
+    e = capsys.readouterr().err
+    assert rc == 2 and "max_frame_age_s" in e and len(e.strip().splitlines()) == 1, e
