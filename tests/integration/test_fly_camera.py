@@ -12,38 +12,24 @@ from pathlib import Path
 import pytest
 
 import markercli.mavlink_link  # noqa: F401  (MAVLink 2 before pymavlink loads)
-from tests.integration.test_fly_sim import SPEEDUP, _free_port, states_of, world_file
+from tests.integration.test_fly_sim import SPEEDUP, _free_port, _mission_run, states_of, world_file
 
 BRAKE = 17
 #: the video test's speed-up: low enough that the runner, detecting in every frame, keeps up with 10 frames/s
 VIDEO_SPEEDUP = "5"
 
 
-def _fly(tmp_path, stop_s: float, mission_changes=None):
+def _fly(tmp_path, stop_s: float):
     """Fly with a camera that stops 0.5 s into APPROACH_VISUAL for `stop_s` vehicle seconds
-    (inf: for good); (FlyResult, the vehicle time of the last frame before the stop, the link's clock)."""
-    from markercli.config import MissionConfig, VehicleConfig
-    from markercli.detect import MarkerDetector
-    from markercli.flight_log import FlightLog
-    from markercli.fly import CallbackFrames, FlyMission
-    from markercli.mavlink_link import VehicleLink
-    from markercli.sim_truth import SimTruth, markers_from_world
-    from sim.config import load_world
-    from sim.runner import EmbeddedSim
+    (inf: for good); (FlyResult, holder: the vehicle time of the last frame before the stop
+    "last_frame", reopen calls "reopened"; the link)."""
+    from markercli.fly import CallbackFrames
 
-    world = load_world(world_file(tmp_path))
-    port = _free_port()
-    scale = float(SPEEDUP)
-    sim = EmbeddedSim(world, VehicleConfig(), connection=f"udpout:127.0.0.1:{port}", speedup=scale, camera=True)
-    log = FlightLog(tmp_path / "log")
-    link = VehicleLink(f"udpin:127.0.0.1:{port}", tlog_path=log.tlog_part, time_scale=scale)
-    mk = markers_from_world(world)
-    cam = sim.camera_model()
     holder: dict = {"reopened": 0}
 
     class Stopping(CallbackFrames):
         def read(self):
-            m, now = holder["m"], link.now()
+            m, now = holder["m"], holder["link"].now()
             if "stop" not in holder and m.state == "APPROACH_VISUAL" and now - m.ctl.state_t0 > 0.5:
                 holder["stop"] = now
                 holder["last_frame"] = m._frame_t
@@ -55,17 +41,8 @@ def _fly(tmp_path, stop_s: float, mission_changes=None):
         def reopen(self):
             holder["reopened"] += 1
 
-    mission = FlyMission(link, Stopping(sim.latest_frame, cam), MarkerDetector(mk, cam, VehicleConfig()),
-                         MissionConfig(**(mission_changes or {})), log, markers=mk,
-                         truth=SimTruth.of_world(sim.truth, world))
-    holder["m"] = mission
-    sim.start()
-    try:
-        result = mission.run()
-    finally:
-        link.close()
-        sim.stop()
-    return result, holder, link
+    result = _mission_run(tmp_path, None, frames_class=Stopping, holder=holder)
+    return result, holder, holder["link"]
 
 
 def _vehicle_brake_time(tlog) -> float | None:

@@ -307,8 +307,9 @@ def test_ctrl_c_holds_and_reports(tmp_path):
 # ---------------------------------------------------------------------------
 
 
-def _mission_run(tmp_path, cover, mission_changes=None):
-    """Fly FlyMission in-process against the embedded sim; cover(mission) -> True blanks a frame."""
+def _mission_run(tmp_path, cover, mission_changes=None, frames_class=None, holder=None):
+    """Fly FlyMission in-process against the embedded sim; cover(mission) -> True blanks a frame.
+    frames_class: another CallbackFrames subclass instead; holder: gets the mission ("m") and the link."""
     import numpy as np
 
     from markercli.config import MissionConfig, VehicleConfig
@@ -328,7 +329,8 @@ def _mission_run(tmp_path, cover, mission_changes=None):
     link = VehicleLink(f"udpin:127.0.0.1:{port}", tlog_path=log.tlog_part, time_scale=scale)
     mk = markers_from_world(world)
     cam = sim.camera_model()
-    holder = {}
+    holder = {} if holder is None else holder
+    holder["link"] = link
 
     class Covered(CallbackFrames):
         def read(self):
@@ -337,7 +339,7 @@ def _mission_run(tmp_path, cover, mission_changes=None):
                 f.image = np.full_like(f.image, 90)
             return f
 
-    mission = FlyMission(link, Covered(sim.latest_frame, cam), MarkerDetector(mk, cam, VehicleConfig()),
+    mission = FlyMission(link, (frames_class or Covered)(sim.latest_frame, cam), MarkerDetector(mk, cam, VehicleConfig()),
                          MissionConfig(**(mission_changes or {})), log, markers=mk,
                          truth=SimTruth.of_world(sim.truth, world))
     holder["m"] = mission

@@ -13,28 +13,20 @@ import math
 import pytest
 
 from markercli.config import Camera, CameraSource, MissionConfig
-from markercli.mission_controller import MissionController, ReopenCamera, SetMode
-from tests.unit.test_mission_controller import Bench, states
+from markercli.mission_controller import ReopenCamera, SetMode
+from tests.unit.test_mission_controller import states
+from tests.unit.test_mission_controller_approach import EventsBench
 
 
-class CameraBench(Bench):
+class CameraBench(EventsBench):
     """Bench whose camera stops `after_s` into `state` for `for_s` seconds (inf: for good)."""
 
     def __init__(self, *args, state="APPROACH_VISUAL", after_s=0.5, for_s=math.inf, capture=None, **kw):
         super().__init__(*args, **kw)
-        if capture is not None:
-            cam = dataclasses.replace(self.ctl.camera, capture=capture)
-            self.ctl = MissionController(self.m, cam, land=kw.get("land"))
+        if capture is not None:  # camera.yaml's source: block
+            self.ctl.camera = dataclasses.replace(self.ctl.camera, capture=capture)
         self.last_frame_t: float | None = None
         self.stopped_at: float | None = None
-        self.events: list[dict] = []
-        step = self.ctl.step
-
-        def recording_step(obs):
-            dec = step(obs)
-            self.events.extend(dec.events)
-            return dec
-        self.ctl.step = recording_step
 
         def hook(bench):
             if (bench.stopped_at is None and str(bench.ctl.state) == state
