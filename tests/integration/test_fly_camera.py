@@ -12,15 +12,15 @@ from pathlib import Path
 import pytest
 
 import markercli.mavlink_link  # noqa: F401  (MAVLink 2 before pymavlink loads)
-from tests.integration.test_fly_sim import SPEEDUP, _free_port, _mission_run, states_of, world_file
+from tests.integration.test_fly_sim import _free_port, _mission_run, states_of, world_file
 
 BRAKE = 17
 #: the video test's speed-up: low enough that the runner, detecting in every frame, keeps up with 10 frames/s
 VIDEO_SPEEDUP = "5"
 
 
-def _fly(tmp_path, stop_s: float):
-    """Fly with a camera that stops 0.5 s into APPROACH_VISUAL for `stop_s` vehicle seconds
+def _fly(tmp_path, stop_s: float, after_s: float = 0.5, speedup: str = "10"):
+    """Fly with a camera that stops `after_s` into APPROACH_VISUAL for `stop_s` vehicle seconds
     (inf: for good); (FlyResult, holder: the vehicle time of the last frame before the stop
     "last_frame", reopen calls "reopened"; the link)."""
     from markercli.fly import CallbackFrames
@@ -30,7 +30,7 @@ def _fly(tmp_path, stop_s: float):
     class Stopping(CallbackFrames):
         def read(self):
             m, now = holder["m"], holder["link"].now()
-            if "stop" not in holder and m.state == "APPROACH_VISUAL" and now - m.ctl.state_t0 > 0.5:
+            if "stop" not in holder and m.state == "APPROACH_VISUAL" and now - m.ctl.state_t0 > after_s:
                 holder["stop"] = now
                 holder["last_frame"] = m._frame_t
             if "stop" in holder and now - holder["stop"] < stop_s:
@@ -41,7 +41,8 @@ def _fly(tmp_path, stop_s: float):
         def reopen(self):
             holder["reopened"] += 1
 
-    result = _mission_run(tmp_path, None, frames_class=Stopping, holder=holder)
+    # x10, not x25: a detection tick of 20 ms wall would be half a vehicle second of reaction
+    result = _mission_run(tmp_path, None, frames_class=Stopping, holder=holder, speedup=speedup)
     return result, holder, holder["link"]
 
 

@@ -307,7 +307,7 @@ def test_ctrl_c_holds_and_reports(tmp_path):
 # ---------------------------------------------------------------------------
 
 
-def _mission_run(tmp_path, cover, mission_changes=None, frames_class=None, holder=None):
+def _mission_run(tmp_path, cover, mission_changes=None, frames_class=None, holder=None, speedup=SPEEDUP):
     """Fly FlyMission in-process against the embedded sim; cover(mission) -> True blanks a frame.
     frames_class: another CallbackFrames subclass instead; holder: gets the mission ("m") and the link."""
     import numpy as np
@@ -323,7 +323,7 @@ def _mission_run(tmp_path, cover, mission_changes=None, frames_class=None, holde
 
     world = load_world(world_file(tmp_path))
     port = _free_port()
-    scale = float(SPEEDUP)
+    scale = float(speedup)
     sim = EmbeddedSim(world, VehicleConfig(), connection=f"udpout:127.0.0.1:{port}", speedup=scale, camera=True)
     log = FlightLog(tmp_path / "log")
     link = VehicleLink(f"udpin:127.0.0.1:{port}", tlog_path=log.tlog_part, time_scale=scale)

@@ -97,10 +97,12 @@ def _marker_error_m(fix, rec) -> float:
     return float(((vn + fix.offset_ne_m[0] - m["north_m"]) ** 2 + (ve + fix.offset_ne_m[1] - m["east_m"]) ** 2) ** 0.5)
 
 
-def test_a_late_frame_is_geolocated_with_the_pose_at_its_capture_time(tmp_path, recorded):
-    delay_s = 0.25  # the frames reach the runner this late: 5 ATTITUDE messages later
-    link, frames, mission = _mission(tmp_path, recorded, delay_s)
-    times = recorded["capture_time_s"]
+def replay_errors(tmp_path, rec, delay_s: float) -> tuple[list[float], list[float], list[float]]:
+    """Replay the flight with every frame `delay_s` late: the marker's geolocation error (m) of each
+    fix from the pose at capture and from the newest pose (the frame stamped when read), and
+    how late each frame was read (vehicle s)."""
+    link, frames, mission = _mission(tmp_path, rec, delay_s)
+    times = rec["capture_time_s"]
     at_capture, at_read, lags = [], [], []
     t = times[0]
     while t < times[-1] + delay_s + 0.05:
@@ -108,14 +110,21 @@ def test_a_late_frame_is_geolocated_with_the_pose_at_its_capture_time(tmp_path, 
         f = frames.read()
         if f is not None:
             lags.append(link.now() - f.time_s)
-            at_capture += [_marker_error_m(x, recorded) for x in mission._fixes(f)]
+            at_capture += [_marker_error_m(x, rec) for x in mission._fixes(f)]
             # the same image stamped when it was read (what fly did before): the newest pose
-            at_read += [_marker_error_m(x, recorded) for x in mission._fixes(Frame(f.image, link.now()))]
+            at_read += [_marker_error_m(x, rec) for x in mission._fixes(Frame(f.image, link.now()))]
         t += 0.01
-    assert len(at_capture) >= 0.8 * len(times), "the marker should be found in most frames"
+    link.close()
+    frames.close()
+    return at_capture, at_read, lags
+
+
+def test_a_late_frame_is_geolocated_with_the_pose_at_its_capture_time(tmp_path, recorded):
+    delay_s = 0.25  # the frames reach the runner this late: 5 ATTITUDE messages later
+    at_capture, at_read, lags = replay_errors(tmp_path, recorded, delay_s)
+    assert len(at_capture) >= 0.8 * len(recorded["capture_time_s"]), "the marker should be found in most frames"
     assert min(lags) > delay_s - 0.02  # every frame was read after newer telemetry had come
     med_capture, med_read = statistics.median(at_capture), statistics.median(at_read)
-    print(f"median marker error: pose at capture {med_capture:.3f} m, newest pose {med_read:.3f} m, {len(at_capture)} fixes")
     assert med_capture < 0.06, at_capture
     assert med_read > 2.0 * med_capture + 0.03, (med_read, med_capture)
 
