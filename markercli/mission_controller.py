@@ -29,7 +29,11 @@ Safety rules (all here):
 - geofence: nothing beyond ``max_distance_m`` of home, below ``min_altitude_m``
   or above ``max_altitude_m`` is ever commanded, and a search plan that
   the fence cannot hold is refused before arming;
-- someone else changes the mode (the pilot, a vehicle failsafe): no further commands.
+- someone else changes the mode (the pilot, a vehicle failsafe): no further commands;
+- the camera watchdog: a newest frame older than the camera's ``max_frame_age_s`` (1 s) in a
+  state that flies on the camera (CAMERA_STATES) holds at once (CAMERA_HOLD) and asks the
+  runner to reopen the source; frames back within ``reopen_timeout_s`` resume the approach,
+  else ``on_abort``.
 
 ``hold`` needs no pilot: BRAKE (ArduCopter ``ModeBrake::init`` targets the
 stopping point and the current altitude; ``ModeBrake::run`` holds them with

@@ -128,3 +128,16 @@ def test_camera_source_settings_are_checked():
     with pytest.raises(ValueError):
         CameraSource(max_frame_age_s=0)
     assert Camera.from_fov(640, 480, 60.0).capture.max_frame_age_s == 1.0
+
+
+def test_camera_yaml_keeps_latency_and_source_and_adds_nothing_by_default(tmp_path):
+    from markercli.config import load_camera, save_camera
+
+    plain = save_camera(Camera.from_fov(640, 480, 60.0), tmp_path / "plain.yaml")
+    text = plain.read_text()
+    assert "latency_s" not in text and "source" not in text  # calibrate's output is unchanged
+    cam = dataclasses.replace(Camera.from_fov(640, 480, 60.0), latency_s=0.08,
+                              capture=CameraSource(device="/dev/video0", width=640, height=480, fourcc="MJPG"))
+    back = load_camera(save_camera(cam, tmp_path / "cam.yaml"))
+    assert back.latency_s == 0.08 and back.capture == cam.capture
+    assert load_camera(plain).latency_s == 0.0 and load_camera(plain).capture == CameraSource()
