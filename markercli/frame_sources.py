@@ -119,7 +119,7 @@ class LiveFrames:
         self._stop = threading.Event()
         self._reopen = threading.Event()
         self._handle = self._open()
-        first = self._grab(self._handle)
+        first = self._first_frame()
         if first is None:
             self._release(self._handle)
             raise InputError(f"{self.what} '{name}': no frame could be read")
@@ -128,6 +128,9 @@ class LiveFrames:
         self._newest: tuple[np.ndarray, float] | None = first
         self._thread = threading.Thread(target=self._run, daemon=True, name=f"frames {name}")
         self._thread.start()
+
+    def _first_frame(self) -> tuple[np.ndarray, float] | None:
+        return self._grab(self._handle)
 
     def _open(self) -> Any: ...
 
@@ -274,12 +277,33 @@ class PipeFrames(LiveFrames):
             return raw.reshape(self.height, self.width), wall
         return cv2.cvtColor(raw.reshape(self.height * 3 // 2, self.width), cv2.COLOR_YUV2BGR_I420), wall
 
+    def _first_frame(self) -> tuple[np.ndarray, float] | None:
+        """The first frame, waited for at most PIPE_FIRST_FRAME_S (a command that neither writes
+        nor exits is stopped: InputError, not a start that hangs)."""
+        got: list = []
+        t = threading.Thread(target=lambda: got.append(self._grab(self._handle)), daemon=True)
+        t.start()
+        t.join(PIPE_FIRST_FRAME_S)
+        if t.is_alive():
+            self._release(self._handle)
+            t.join(2.0)
+            raise InputError(f"camera pipeline '{self.name}': no frame within {PIPE_FIRST_FRAME_S:g} s")
+        return got[0] if got else None
+
     def reopen(self) -> None:
         """As LiveFrames.reopen; the running command is stopped too, so a hung read returns."""
         super().reopen()
+        self._terminate()
+
+    def _terminate(self) -> None:
         proc = self._handle
         if proc is not None and proc.poll() is None:
             proc.terminate()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._terminate()  # a hung command would keep the reader thread in its read
+        super().close()
 
     def _release(self, proc: subprocess.Popen) -> None:
         if proc.poll() is None:

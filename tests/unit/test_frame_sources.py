@@ -167,6 +167,17 @@ def test_a_hung_pipeline_is_restarted_when_the_watchdog_asks(tmp_path):
         src.close()
 
 
+def test_a_pipeline_silent_from_the_start_is_refused_not_waited_for(tmp_path, monkeypatch):
+    import markercli.frame_sources as fs
+
+    monkeypatch.setattr(fs, "PIPE_FIRST_FRAME_S", 0.5)
+    t0 = time.monotonic()
+    with pytest.raises(InputError, match="no frame within 0.5 s"):
+        open_frames(f"pipe:{sys.executable} -c 'import time; time.sleep(600)'", Camera.from_fov(W, H, 60.0),
+                    FakeClock())
+    assert time.monotonic() - t0 < 60.0  # stopped, not waited out (the command sleeps 600 s)
+
+
 def test_a_pipeline_that_cannot_start_is_one_line(tmp_path):
     with pytest.raises(InputError, match="cannot start it"):
         open_frames(f"pipe:{tmp_path / 'no-such-program'}", Camera.from_fov(W, H, 60.0), FakeClock())
