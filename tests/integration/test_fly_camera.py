@@ -173,3 +173,35 @@ def test_camera_yaml_names_the_device(tmp_path, capsys):
                "--log-dir", str(tmp_path / "l")])
     e = capsys.readouterr().err
     assert rc == 2 and "max_frame_age_s" in e and len(e.strip().splitlines()) == 1, e
+
+
+def test_arducopter_sitl_answers_timesync_in_its_boot_clock():
+    """Against ArduCopter SITL (skipped without ARDUPILOT_SITL): the link's clock comes from TIMESYNC
+    and agrees with the vehicle's own time_boot_ms stamps to within their delay."""
+    import time
+
+    import yaml
+
+    from markercli.mavlink_link import VehicleLink
+    from markercli.project_init import example_text
+    from tests.integration import test_fly_ardupilot as ap
+
+    if not ap.pytestmark.args or ap.pytestmark.args[0]:
+        pytest.skip(ap.pytestmark.kwargs["reason"])
+    port = ap._free_udp_port()
+    sitl = ap.Sitl(yaml.safe_load(example_text("world.yaml")), port)
+    link = VehicleLink(f"udpin:127.0.0.1:{port}", time_scale=float(ap.SPEEDUP))
+    try:
+        link.connect(60.0)
+        link.request_streams()
+        t_end = time.monotonic() + 30.0
+        while time.monotonic() < t_end and (link.clock.source != "TIMESYNC" or len(link.clock._sync) < 5):
+            link.sleep(0.1)
+        assert link.clock.source == "TIMESYNC"
+        att = link.latest["ATTITUDE"]
+        # the newest ATTITUDE was stamped before it arrived, and not long before
+        lag = link.vehicle_time_of(link._last_rx_wall) - att.time_boot_ms / 1000.0
+        assert -0.01 <= lag < 0.5, lag
+    finally:
+        link.close()
+        sitl.close()
