@@ -205,3 +205,30 @@ def test_arducopter_sitl_answers_timesync_in_its_boot_clock():
     finally:
         link.close()
         sitl.close()
+
+
+def test_landing_target_carries_the_frames_capture_time(tmp_path):
+    """LANDING_TARGET's time_usec is the capture time (vehicle us) of the frame it comes from."""
+    from pymavlink import mavutil
+
+    from markercli.config import Camera, MarkersConfig, MissionConfig, VehicleConfig
+    from markercli.detect import MarkerDetector
+    from markercli.flight_log import FlightLog
+    from markercli.fly import CallbackFrames, FlyMission, LandingTarget
+    from markercli.mavlink_link import VehicleLink
+
+    port = _free_port()
+    listener = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=1)
+    link = VehicleLink(f"udpout:127.0.0.1:{port}")
+    cam = Camera.from_fov(640, 480, 60.0)
+    mk = MarkersConfig(size_m=0.4)
+    mission = FlyMission(link, CallbackFrames(lambda: None, cam), MarkerDetector(mk, cam, VehicleConfig()),
+                         MissionConfig(), FlightLog(tmp_path / "log"), markers=mk)
+    try:
+        mission._frame_t = 123.4567
+        mission._execute([LandingTarget(0.1, -0.05, 3.0, (0.3, 0.15, 3.0))])
+        msg = listener.recv_match(type="LANDING_TARGET", blocking=True, timeout=10)
+        assert msg is not None and msg.time_usec == 123_456_700
+    finally:
+        link.close()
+        listener.close()
