@@ -159,11 +159,14 @@ class LiveFrames:
                 self.reopens += 1
                 self._handle = handle
                 self.events.append({"camera": "reopened", "attempt": attempt})
-            got = self._grab(handle)
+            try:
+                got, why = self._grab(handle), "no frame could be read"
+            except (OSError, ValueError, cv2.error) as exc:  # a device or pipe torn down mid-read
+                got, why = None, f"{type(exc).__name__}: {exc}"
             if got is None:
                 self._release(handle)
                 handle = None
-                self.events.append({"camera": "stopped", "why": "no frame could be read: reopening"})
+                self.events.append({"camera": "stopped", "why": f"{why}: reopening"})
                 continue
             attempt = 0
             with self._lock:
