@@ -33,28 +33,105 @@ M = TypeVar("M", bound=BaseModel)
 # ---------------------------------------------------------------------------
 
 
+#: Largest config file read (YAML or an OpenCV FileStorage calibration): 1 MiB. The largest real one
+#: (a calibration listing hundreds of views) is under 100 kB; a bigger file is a mistake (a video or a
+#: disk image named as a config) and is refused before it is read, not read into memory.
+MAX_CONFIG_BYTES = 1 << 20
+
+#: file kinds whose empty file is refused: a world, mission or study that sets nothing would fly a whole
+#: run on every default without a word (an empty markers, vehicle or project file stays "the defaults",
+#: as the README says; an empty camera or target file lacks its required keys)
+EMPTY_REFUSED = frozenset({"world", "mission", "study"})
+
+
+def check_config_file(path: str | Path, kind: str) -> int:
+    """The size in bytes of the config file `path`; ConfigError (one line) if it is missing, a folder,
+    not a regular file (a named pipe would block the read forever, a device never ends) or over
+    :data:`MAX_CONFIG_BYTES`. Looks only at the file's metadata: nothing is opened."""
+    import os
+    import stat
+
+    p = Path(path)
+    try:
+        st = os.stat(p)
+    except FileNotFoundError:
+        raise ConfigError(f"{p}: {kind} file not found") from None
+    except OSError as exc:
+        raise ConfigError(f"{p}: cannot read {kind} file ({exc.strerror or exc})") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise ConfigError(f"{p}: is a folder, expected a {kind} YAML file")
+    if not stat.S_ISREG(st.st_mode):
+        what = ("a named pipe" if stat.S_ISFIFO(st.st_mode) else "a device" if stat.S_ISCHR(st.st_mode)
+                or stat.S_ISBLK(st.st_mode) else "a socket" if stat.S_ISSOCK(st.st_mode) else "a special file")
+        raise ConfigError(f"{p}: not a regular file ({what}), expected a {kind} YAML file")
+    if st.st_size > MAX_CONFIG_BYTES:
+        raise ConfigError(f"{p}: {st.st_size / 2**20:.1f} MiB is too large for a {kind} file (at most "
+                          f"{MAX_CONFIG_BYTES // 2**20} MiB): not a config file?")
+    return st.st_size
+
+
+def read_config_bytes(path: str | Path, kind: str) -> bytes:
+    """The bytes of a config file, checked by :func:`check_config_file` first, read at most
+    :data:`MAX_CONFIG_BYTES` + 1 (a file that grows meanwhile is refused, not read on)."""
+    p = Path(path)
+    check_config_file(p, kind)
+    try:
+        with open(p, "rb") as f:
+            data = f.read(MAX_CONFIG_BYTES + 1)
+    except OSError as exc:
+        raise ConfigError(f"{p}: cannot read {kind} file ({exc.strerror or exc})") from exc
+    if len(data) > MAX_CONFIG_BYTES:
+        raise ConfigError(f"{p}: too large for a {kind} file (at most {MAX_CONFIG_BYTES // 2**20} MiB)")
+    return data
+
+
+def _unique_key_loader():
+    """yaml.SafeLoader that refuses a key given twice in one mapping (PyYAML keeps the last one silently)."""
+    import yaml
+
+    class UniqueKeyLoader(yaml.SafeLoader):
+        def construct_mapping(self, node, deep=False):
+            seen: dict = {}
+            for key_node, _ in node.value:
+                key = self.construct_object(key_node, deep=True)
+                line = key_node.start_mark.line + 1
+                try:
+                    if key in seen:
+                        raise yaml.constructor.ConstructorError(
+                            None, None, f"key '{key}' given twice (lines {seen[key]} and {line})",
+                            key_node.start_mark)
+                    seen[key] = line
+                except TypeError:
+                    continue  # an unhashable key: construct_mapping says so itself
+            return super().construct_mapping(node, deep=deep)
+
+    return UniqueKeyLoader
+
+
 def read_yaml(path: str | Path, kind: str) -> Any:
-    """Parse a YAML file; one clear error for a missing, unreadable or broken file."""
+    """Parse a YAML file; one clear error for a missing, unreadable, special (pipe, device), oversized,
+    binary, broken or (kinds in :data:`EMPTY_REFUSED`) empty file, or a key given twice."""
     import yaml  # here, not at the top: a run that reads no file needs no YAML parser
 
     p = Path(path)
-    if not p.exists():
-        raise ConfigError(f"{p}: {kind} file not found")
-    if p.is_dir():
-        raise ConfigError(f"{p}: is a folder, expected a {kind} YAML file")
+    data = read_config_bytes(p, kind)
+    if b"\0" in data:
+        raise ConfigError(f"{p}: not a {kind} YAML file (binary data)")
     try:
-        text = p.read_text(encoding="utf-8")
+        text = data.decode("utf-8")
     except UnicodeDecodeError:
         raise ConfigError(f"{p}: not a {kind} YAML file (binary data, not UTF-8 text)") from None
-    except OSError as exc:
-        raise ConfigError(f"{p}: cannot read {kind} file ({exc.strerror or exc})") from exc
     try:
-        return yaml.safe_load(text)
+        doc = yaml.load(text, Loader=_unique_key_loader())  # noqa: S506 - a SafeLoader subclass
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
         problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
         raise ConfigError(f"{p}: not valid YAML{where}: {problem}") from exc
+    if doc is None and kind in EMPTY_REFUSED:
+        raise ConfigError(f"{p}: the {kind} file is empty (no keys; an empty file is refused rather than run "
+                          "as every default)")
+    return doc
 
 
 def _loc(loc: tuple) -> str:

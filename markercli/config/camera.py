@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 from pydantic import Field, field_validator, model_validator
 
-from markercli.config.base import Strict, dump_yaml, load_model
+from markercli.config.base import Strict, dump_yaml, load_model, read_config_bytes
 from markercli.errors import ConfigError, InputError
 from markercli.fileio import atomic_write_text
 
@@ -37,6 +37,21 @@ class RosMatrix(Strict):
     def of(cls, a: np.ndarray) -> RosMatrix:
         a = np.atleast_2d(np.asarray(a, dtype=float))
         return cls(rows=a.shape[0], cols=a.shape[1], data=[float(x) for x in a.ravel()])
+
+
+#: the distortion vector lengths OpenCV's projectPoints / undistortPoints / solvePnP take:
+#: k1 k2 p1 p2 [k3 [k4 k5 k6 [s1 s2 s3 s4 [tx ty]]]]
+OPENCV_DISTORTION_LENGTHS = (4, 5, 8, 12, 14)
+
+
+def distortion_problem(n: int, model: str = "plumb_bob") -> str | None:
+    """Why `n` distortion coefficients cannot be used with `model`, or None if they can."""
+    if model == "equidistant":
+        return None if n == 4 else f"has {n} numbers: the equidistant (fisheye) model takes 4 (k1 k2 k3 k4)"
+    if n not in OPENCV_DISTORTION_LENGTHS:
+        return (f"has {n} numbers: OpenCV takes 4, 5, 8, 12 or 14 (plumb_bob: k1 k2 p1 p2 k3; "
+                "rational_polynomial: k1 k2 p1 p2 k3 k4 k5 k6)")
+    return None
 
 
 class RejectedView(Strict):
@@ -71,6 +86,16 @@ class CameraFile(Strict):
     rectification_matrix: RosMatrix | None = None
     projection_matrix: RosMatrix | None = None
     calibration: CalibrationInfo | None = None
+
+    @model_validator(mode="after")
+    def _distortion(self) -> CameraFile:
+        d = self.distortion_coefficients
+        if min(d.rows, d.cols) != 1:
+            raise ValueError(f"distortion_coefficients: must be one row (or one column), got {d.rows} x {d.cols}")
+        problem = distortion_problem(len(d.data), self.distortion_model)
+        if problem:
+            raise ValueError(f"distortion_coefficients: {problem}")
+        return self
 
     @field_validator("camera_matrix")
     @classmethod
@@ -163,6 +188,7 @@ def camera_from_file(cf: CameraFile, source: str = "") -> Camera:
 
 
 def _load_opencv_camera(path: Path) -> Camera:
+    """A camera from an OpenCV FileStorage YAML/XML file (checked by load_camera: a regular, small file)."""
     fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
     try:
         if not fs.isOpened():
@@ -186,6 +212,11 @@ def _load_opencv_camera(path: Path) -> Camera:
         dist = np.asarray(dist, dtype=float).ravel()
         if width <= 0 or height <= 0 or K[0, 0] <= 0 or K[1, 1] <= 0:
             raise ConfigError(f"{path}: image size and focal lengths must be positive")
+        if not (np.isfinite(K).all() and np.isfinite(dist).all()):
+            raise ConfigError(f"{path}: camera_matrix and distortion_coefficients must be finite numbers")
+        problem = distortion_problem(dist.size)
+        if problem:
+            raise ConfigError(f"{path}: distortion_coefficients: {problem}")
         return Camera(K=np.asarray(K, dtype=float), dist=dist, width=width, height=height,
                       name=path.stem, distortion_model=_model_from_ncoeffs(dist.size), source=str(path))
     finally:
@@ -195,9 +226,7 @@ def _load_opencv_camera(path: Path) -> Camera:
 def load_camera(path: str | Path) -> Camera:
     """Load a camera calibration: ROS camera_info YAML, or OpenCV FileStorage YAML/XML."""
     p = Path(path)
-    if not p.exists():
-        raise ConfigError(f"{p}: camera file not found")
-    head = p.read_bytes()[:64].lstrip()
+    head = read_config_bytes(p, "camera")[:64].lstrip()  # a regular file of at most MAX_CONFIG_BYTES
     if p.suffix.lower() == ".xml" or head.startswith(b"%YAML") or head.startswith(b"<?xml"):
         return _load_opencv_camera(p)
     return camera_from_file(load_model(CameraFile, p, "camera"), str(p))
