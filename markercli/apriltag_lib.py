@@ -32,6 +32,12 @@ FAMILIES: tuple[str, ...] = (
 )
 
 
+#: Fewest pixels a side an image must have, at the library's decimated resolution, to be searched:
+#: the smallest family (tag16h5) is 8 modules across with its white ring, and its quads are found
+#: at the decimated resolution, so a smaller image holds no tag the library can find
+MIN_SIDE_PX = 8
+
+
 class _Family(ctypes.Structure):
     _fields_ = [
         ("ncodes", ctypes.c_uint32),
@@ -240,8 +246,13 @@ class Detector:
         self.nquads = 0
 
     def detect(self, gray: np.ndarray) -> list[RawDetection]:
-        """Tags in `gray` ((H, W) uint8)."""
+        """Tags in `gray` ((H, W) uint8). An image less than :data:`MIN_SIDE_PX` pixels a side once
+        decimated holds no tag the library can find, and is not handed to it: the library reads out of
+        bounds on images 2 rows high (4 with quad_decimate 2) and crashes the process."""
         a = np.ascontiguousarray(gray, dtype=np.uint8)
+        if min(a.shape[:2]) / max(1.0, float(self._td.contents.quad_decimate)) < MIN_SIDE_PX:
+            self.nquads = 0
+            return []
         im = _ImageU8(a.shape[1], a.shape[0], a.strides[0], a.ctypes.data_as(ctypes.POINTER(ctypes.c_uint8)))
         za = self._lib.apriltag_detector_detect(self._td, ctypes.byref(im))
         try:

@@ -15,10 +15,12 @@ in a folder or through a glob that cannot be read are skipped and listed in
 read is an InputError.
 
 :func:`read_image` is the one image reader of detect, calibrate and geolocate:
-it checks the size in the file's header (Pillow reads headers without
-decoding) before OpenCV decodes anything, so a "decompression bomb" (a small
-file whose header claims 100000 x 100000 pixels) is one clear line, not an
-OpenCV assertion or a machine out of memory.
+it checks the size in the file's header (:func:`header_size`: read by the
+file's signature as OpenCV's decoders read it, else by Pillow) before OpenCV
+decodes anything or the file is read whole, so a "decompression bomb" (a
+small file whose header claims 100000 x 100000 pixels), a file whose size
+cannot be read from its header, or a 4 GB file behind a small header is one
+clear line, not an OpenCV assertion or a machine out of memory.
 """
 
 from __future__ import annotations
@@ -120,27 +122,76 @@ def _pixels_over(text: str) -> str:
     return f"{int(m.group(1)) / 1e6:.0f} MP" if m else "too many pixels"
 
 
-def header_size(path: str | os.PathLike) -> tuple[int, int] | None:
-    """(width, height) from the image file's header without decoding it (PNG, JPEG, TIFF, BMP, WebP and
-    the other formats Pillow identifies), or None if Pillow does not know the format.
-    UnreadableImage if the header claims more than MAX_IMAGE_PIXELS or a side over MAX_IMAGE_SIDE."""
+#: bytes an image file may hold per pixel its header claims (4 channels of 32-bit floats), plus room for
+#: metadata (camera JPEGs carry previews and depth maps of a few MB): a file larger than that is not the
+#: image its header says, and is refused before it is read into memory
+MAX_BYTES_PER_PIXEL = 16
+METADATA_SLACK_BYTES = 64 * 2**20
+
+
+def _too_big(path: str, w: int, h: int) -> UnreadableImage:
+    return UnreadableImage(path, f"header claims {w}x{h} pixels, more than is safe to decode "
+                           f"({MAX_IMAGE_PIXELS / 1e6:.0f} MP, {MAX_IMAGE_SIDE} px a side): a decompression "
+                           "bomb or a damaged file")
+
+
+def _pillow_size(path: str) -> tuple[int, int] | None:
+    """(width, height) from Pillow's header parsers (TIFF, JPEG 2000, PAM ...), None if it cannot tell."""
     from PIL import Image
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", Image.DecompressionBombWarning)
         try:
             with Image.open(path) as im:
-                w, h = im.size
+                return im.size
         except Image.DecompressionBombError as exc:
-            raise UnreadableImage(str(path), f"header claims {_pixels_over(str(exc))}, more than the "
+            raise UnreadableImage(path, f"header claims {_pixels_over(str(exc))}, more than the "
                                   f"{MAX_IMAGE_PIXELS / 1e6:.0f} MP that are safe to decode (a decompression "
                                   "bomb or a damaged file)") from None
-        except Exception:  # noqa: BLE001 - not a format Pillow knows (or damaged): OpenCV decides
+        except Exception:  # noqa: BLE001 - not a format Pillow knows, or damaged
             return None
+
+
+def header_size(path: str | os.PathLike) -> tuple[int, int]:
+    """(width, height) that the image file's header claims, read without decoding anything: by the
+    file's signature as OpenCV's decoders read it (:mod:`markercli.image_header`: PNG, JPEG, BMP, WebP,
+    GIF, Radiance HDR, PFM, PNM, Sun raster), else by Pillow (TIFF, JPEG 2000, ...).
+
+    UnreadableImage (one line) if the file is not a regular file, if no size can be read from its header
+    (the file is refused undecoded: what cannot be sized is not decoded), if the header claims more than
+    MAX_IMAGE_PIXELS or a side over MAX_IMAGE_SIDE, or if the file is far larger than such an image can
+    be (a 2 GB file with a small image's header is refused, not read)."""
+    import stat
+
+    from markercli.image_header import read_size
+
+    name = str(path)
+    try:
+        st = os.stat(path)
+    except OSError as exc:
+        raise UnreadableImage(name, link_problem(path) or f"cannot read ({exc.strerror})") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise UnreadableImage(name, "is a folder")
+    if not stat.S_ISREG(st.st_mode):
+        raise UnreadableImage(name, "not a regular file (a pipe or a device)")
+    try:
+        with open(path, "rb") as f:
+            size = read_size(f)
+    except OSError as exc:
+        raise UnreadableImage(name, f"cannot read ({exc.strerror})") from None
+    if size is None:
+        size = _pillow_size(name)
+    if size is None:
+        raise UnreadableImage(name, "not a readable image (no image size in its header: empty, damaged, or "
+                              "a format whose size markercli cannot read before decoding)")
+    w, h = size
+    if w <= 0 or h <= 0:
+        raise UnreadableImage(name, f"not a readable image (its header claims {w}x{h} pixels)")
     if w * h > MAX_IMAGE_PIXELS or max(w, h) > MAX_IMAGE_SIDE:
-        raise UnreadableImage(str(path), f"header claims {w}x{h} pixels, more than is safe to decode "
-                              f"({MAX_IMAGE_PIXELS / 1e6:.0f} MP, {MAX_IMAGE_SIDE} px a side): a decompression "
-                              "bomb or a damaged file")
+        raise _too_big(name, w, h)
+    if st.st_size > MAX_BYTES_PER_PIXEL * w * h + METADATA_SLACK_BYTES:
+        raise UnreadableImage(name, f"the file is {st.st_size / 2**20:.0f} MiB, far more than the {w}x{h} "
+                              "image its header claims can hold: damaged or not an image (not read)")
     return w, h
 
 
@@ -152,9 +203,7 @@ def read_image(path: str | os.PathLike, flags: int = cv2.IMREAD_COLOR) -> np.nda
     problem = link_problem(path)
     if problem is not None:
         raise UnreadableImage(name, problem)
-    if os.path.isdir(path):
-        raise UnreadableImage(name, "is a folder")
-    header_size(path)
+    header_size(path)  # before a byte is decoded or the whole file read
     try:
         data = np.fromfile(name, dtype=np.uint8)
     except OSError as exc:
