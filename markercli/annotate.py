@@ -11,7 +11,6 @@ import numpy as np
 from markercli.config import Camera
 from markercli.detect import Detection
 from markercli.errors import InputError
-from markercli.fileio import atomic_path
 
 _GREEN = (0, 220, 0)
 _RED = (0, 0, 255)
@@ -46,13 +45,32 @@ def draw_detections(image: np.ndarray, detections: Sequence[Detection], camera: 
     return out
 
 
-def write_image(path: str | Path, image: np.ndarray) -> Path:
-    """Write `image` atomically; the suffix picks the format."""
+def encode_image(path: str | Path, image: np.ndarray) -> bytes:
+    """The bytes of `image` in the format `path`'s suffix names (cv2.imencode); InputError naming
+    `path` if OpenCV has no encoder for it."""
     p = Path(path)
-    with atomic_path(p) as tmp:
-        if not cv2.imwrite(str(tmp), image):
-            raise InputError(f"{p}: OpenCV cannot write this image format (use .png or .jpg)")
-    return p
+    try:
+        ok, buf = cv2.imencode(p.suffix.lower() or ".png", image)
+    except cv2.error:
+        ok = False
+    if not ok:
+        raise InputError(f"{p}: OpenCV cannot write this image format (use .png or .jpg)")
+    return buf.tobytes()
+
+
+def write_image(path: str | Path, image: np.ndarray, shown_as: str | Path | None = None) -> Path:
+    """Write `image` to `path`, the format by the suffix of `shown_as` (default `path`): encoded in
+    memory first, so that a full disk is reported as such (``cannot write out/a.png: No space left on
+    device``), naming `shown_as` (the user's file, when `path` is the hidden temporary file an atomic
+    writer renames into place), not as a format OpenCV cannot write."""
+    shown = Path(shown_as if shown_as is not None else path)
+    data = encode_image(shown, image)
+    try:
+        with open(path, "wb") as f:
+            f.write(data)
+    except OSError as exc:
+        raise InputError(f"cannot write {shown}: {exc.strerror or exc}") from None
+    return Path(path)
 
 
 def annotation_path(out: str | Path, source: str, index: int, single: bool, video: bool,

@@ -113,11 +113,16 @@ class Detection:
         """The CLI's JSON object for this detection (field names are a contract;
         pose fields are null without a camera calibration)."""
 
+        # a number that is not finite is null: JSON has no Infinity or NaN (the inputs are bounded so that
+        # none arises; this keeps every line parseable if one ever does)
         def vec(a, nd=6):
-            return None if a is None else [round(x, nd) for x in np.asarray(a, dtype=float).ravel().tolist()]
+            if a is None:
+                return None
+            v = np.asarray(a, dtype=float).ravel()
+            return [round(x, nd) for x in v.tolist()] if np.isfinite(v).all() else None
 
         def num(x, nd=4):
-            return None if x is None else round(float(x), nd)
+            return None if x is None or not math.isfinite(float(x)) else round(float(x), nd)
 
         d: dict[str, Any] = {
             "id": int(self.id),

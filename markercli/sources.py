@@ -25,6 +25,7 @@ clear line, not an OpenCV assertion or a machine out of memory.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import glob as _glob
 import os
@@ -51,6 +52,38 @@ IMAGE_SUFFIXES = frozenset({".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".
 #: ... and what its VideoCapture (FFmpeg) reads frame by frame; an animated .gif is a video
 VIDEO_SUFFIXES = frozenset({".mp4", ".avi", ".mkv", ".mov", ".m4v", ".webm", ".mpg", ".mpeg", ".wmv", ".flv",
                             ".ogv", ".3gp", ".ts", ".mjpeg", ".mjpg", ".gif"})
+
+
+def quiet_opencv() -> None:
+    """OpenCV's own log lines off (``libpng error: ...``, ``[ WARN:0@0.1] global loadsave.cpp ...``):
+    markercli reports every failed read or write in one line of its own. Setting OPENCV_LOG_LEVEL
+    brings them back."""
+    if "OPENCV_LOG_LEVEL" not in os.environ:
+        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+
+
+quiet_opencv()  # on import: every command that reads images or videos imports this module
+
+
+@contextlib.contextmanager
+def _native_stderr_silenced() -> Iterator[None]:
+    """File descriptor 2 pointed at /dev/null for the block: libpng and libtiff print their own errors
+    (``libpng error: PNG input buffer is incomplete``) there, past OpenCV's log level; the caller says
+    what failed in one line."""
+    try:
+        saved = os.dup(2)
+    except OSError:  # no stderr at all
+        yield
+        return
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), 2)
+            try:
+                yield
+            finally:
+                os.dup2(saved, 2)
+    finally:
+        os.close(saved)
 
 
 @dataclass
@@ -140,7 +173,7 @@ def _pillow_size(path: str) -> tuple[int, int] | None:
     from PIL import Image
 
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+        warnings.simplefilter("ignore")  # DecompressionBombWarning, "Truncated File Read": refused below
         try:
             with Image.open(path) as im:
                 return im.size
@@ -209,7 +242,8 @@ def read_image(path: str | os.PathLike, flags: int = cv2.IMREAD_COLOR) -> np.nda
     except OSError as exc:
         raise UnreadableImage(name, f"cannot read ({exc.strerror})") from None
     try:
-        image = cv2.imdecode(data, flags) if data.size else None
+        with _native_stderr_silenced():
+            image = cv2.imdecode(data, flags) if data.size else None
     except cv2.error:
         image = None
     if image is None:

@@ -6,7 +6,7 @@ from typing import Annotated, Optional
 import typer
 
 from markercli.cli.app import app, err, out, project_of
-from markercli.cli.options import ForceOpt, PlainCommand, length_mm
+from markercli.cli.options import ForceOpt, PlainCommand, length_mm, output_file
 from markercli.errors import InputError
 
 def _refuse_misspelt_subcommand(word: str, names: list[str]) -> None:
@@ -102,8 +102,8 @@ def calibrate_run(
     ctx: typer.Context,
     inputs: Annotated[list[str], typer.Argument(help="Image files, folders, globs (quote them) or video files.",
                                                 show_default=False, metavar="INPUT")],
-    output: Annotated[Path, typer.Option("--output", "-o", help="Camera file to write (ROS camera_info YAML).",
-                                         dir_okay=False)] = Path("camera.yaml"),
+    output: Annotated[str, typer.Option("--output", "-o", metavar="FILE",
+                                        help="Camera file to write (ROS camera_info YAML).")] = "camera.yaml",
     target: Annotated[Optional[Path], typer.Option("--target", help="Target YAML (`markercli gen` writes one). "
                                                    "Default: the project's target file.", dir_okay=False)] = None,
     chessboard: Annotated[Optional[str], typer.Option("--chessboard", metavar="COLSxROWS",
@@ -140,8 +140,8 @@ def calibrate_run(
     outlier_ratio: Annotated[float, typer.Option("--outlier-ratio", min=0.0, metavar="FACTOR", help="Drop views whose RMS exceeds "
                                                  "this x the median RMS, then solve again (0 = keep all).")] = 3.0,
     min_views: Annotated[int, typer.Option("--min-views", min=3, metavar="N", help="Fewest usable views to accept.")] = 5,
-    report: Annotated[Optional[Path], typer.Option("--report", help="Write a report PNG (coverage, per-view "
-                                                   "errors, distortion field).", dir_okay=False)] = None,
+    report: Annotated[Optional[str], typer.Option("--report", metavar="FILE", help="Write a report PNG (coverage, "
+                                                  "per-view errors, distortion field).")] = None,
     undistort_preview: Annotated[Optional[Path], typer.Option("--undistort-preview", metavar="DIR",
                                                               help="Write original|undistorted copies of a few "
                                                               "views into DIR.", file_okay=False)] = None,
@@ -161,6 +161,7 @@ def calibrate_run(
     from markercli import calibrate as cal
     from markercli.config import save_camera
 
+    output, report = output_file(output, "-o"), output_file(report, "--report")
     tgt = _calibration_target(ctx, target, chessboard, charuco, square_mm, marker_mm, dictionary, square_m, marker_m)
     if report is not None and report.suffix.lower() not in (".png", ".pdf", ".svg", ".jpg", ".jpeg"):
         raise InputError(f"--report {report}: use a .png, .pdf, .svg or .jpg file name")
@@ -294,9 +295,8 @@ def _print_notes(run, tgt) -> None:
 def calibrate_rescale(
     camera: Annotated[Path, typer.Argument(help="Camera file to rescale.", dir_okay=False, metavar="CAMERA")],
     size: Annotated[str, typer.Option("--size", metavar="WxH", help="New image size in pixels, e.g. 1280x720.")],
-    output: Annotated[Optional[Path], typer.Option("--output", "-o", help="Camera file to write. Default: "
-                                                   "<CAMERA stem>_<W>x<H>.yaml beside CAMERA.",
-                                                   dir_okay=False)] = None,
+    output: Annotated[Optional[str], typer.Option("--output", "-o", metavar="FILE", help="Camera file to write. "
+                                                  "Default: <CAMERA stem>_<W>x<H>.yaml beside CAMERA.")] = None,
     allow_crop: Annotated[bool, typer.Option("--allow-crop", help="Allow an aspect-ratio change, assuming the new "
                                              "mode is a centred crop of the calibrated frame.")] = False,
     force: ForceOpt = False,
@@ -305,6 +305,7 @@ def calibrate_rescale(
     from markercli.calibrate import parse_size, rescale_camera
     from markercli.config import load_camera, save_camera
 
+    output = output_file(output, "-o")
     w, h = parse_size(size, "--size", "WxH in pixels such as 1280x960")
     cam = load_camera(camera)
     if output is None:

@@ -164,9 +164,9 @@ def _annotate(guard, annotate: Path, frame, dets, cam, single: bool, annotated: 
     """Write the frame with its detections drawn (a temporary file, then renamed)."""
     from markercli.annotate import annotation_path, draw_detections, write_image
 
-    with guard.writing(annotation_path(annotate, frame.source, frame.index, single, frame.t_s is not None,
-                                       annotated), "--annotate") as tmp:
-        write_image(tmp, draw_detections(frame.image, dets, cam))
+    target = annotation_path(annotate, frame.source, frame.index, single, frame.t_s is not None, annotated)
+    with guard.writing(target, "--annotate") as tmp:
+        write_image(tmp, draw_detections(frame.image, dets, cam), shown_as=target)
 
 
 def _print_frame(frame, dets, cam, json_out: bool) -> None:

@@ -8,7 +8,7 @@ import typer
 from markercli.cli.app import app, err, out
 from markercli.cli.options import (DetectorOpt, DictOpt, ForceOpt, MarkersOpt, PlainCommand, PresetOpt, SizeMmOpt,
                                    SizeOpt, VehicleOpt, check_detector_opts, config_inputs, detect_setup, length_m,
-                                   note_sim_camera, run_outputs)
+                                   note_sim_camera, output_file, run_outputs)
 from markercli.errors import InputError
 
 
@@ -32,7 +32,7 @@ def geolocate(
     size_m: SizeOpt = None,
     size_mm: SizeMmOpt = None,
     json_out: Annotated[bool, typer.Option("--json", help="One JSON object on stdout.")] = False,
-    geojson_out: Annotated[Optional[Path], typer.Option("--geojson", help="Write the markers (and the vehicle) as GeoJSON.", dir_okay=False)] = None,
+    geojson_out: Annotated[Optional[str], typer.Option("--geojson", metavar="FILE", help="Write the markers (and the vehicle) as GeoJSON.")] = None,
     detector: DetectorOpt = None,
     preset: PresetOpt = None,
     force: ForceOpt = False,
@@ -41,6 +41,7 @@ def geolocate(
     import json
 
     _check_pose(lat, lon, alt_m, heading_deg, pitch_deg, roll_deg)
+    geojson_out = output_file(geojson_out, "--geojson")
     size_m = length_m(ctx, size_mm, size_m, "size_mm", "size_m", "the marker size")
     check_detector_opts(detector, preset)
     cam, mk, veh = detect_setup(ctx, camera, markers, vehicle, dictionary, size_m, require_camera=True,
@@ -64,6 +65,11 @@ def geolocate(
         err.print(f"wrote {geojson_out}")
 
 
+#: highest (and lowest) vehicle altitude geolocate takes, metres: 100 km, far above any drone; 1e308 made
+#: every position inf
+MAX_ALT_M = 100_000.0
+
+
 def _check_pose(lat, lon, alt_m, heading_deg, pitch_deg, roll_deg) -> None:
     """The vehicle's position and attitude are numbers in range (degrees, metres)."""
     import math
@@ -74,6 +80,10 @@ def _check_pose(lat, lon, alt_m, heading_deg, pitch_deg, roll_deg) -> None:
     for name, v in (("--alt-m", alt_m), ("--heading-deg", heading_deg), ("--pitch-deg", pitch_deg), ("--roll-deg", roll_deg)):
         if not math.isfinite(v):
             raise InputError(f"{name} must be a finite number, got {v}")
+    if not -MAX_ALT_M <= alt_m <= MAX_ALT_M:
+        raise InputError(f"--alt-m {alt_m:g} is out of range: expected -{MAX_ALT_M:g} to {MAX_ALT_M:g} metres")
+    if not -360.0 <= heading_deg <= 360.0:
+        raise InputError(f"--heading-deg {heading_deg:g} is out of range: expected -360 to 360 degrees")
     if not -90.0 <= pitch_deg <= 90.0:
         raise InputError(f"--pitch-deg {pitch_deg} is out of range: expected -90 to 90 degrees")
     if not -180.0 <= roll_deg <= 180.0:

@@ -74,6 +74,18 @@ def check_detector_opts(detector: Optional[str], preset: Optional[str]) -> None:
         raise InputError(f"--preset {preset}: expected one of {', '.join(DETECTOR_PRESETS)}")
 
 
+def output_file(value: Optional[str], flag: str) -> Optional[Path]:
+    """The file an output option names (None stays None). InputError if the name ends in a slash: it
+    names a folder, and a Path would drop the slash and write the file `x.txt` for `x.txt/`."""
+    import os
+
+    if value is None:
+        return None
+    if value.endswith(("/", os.sep)) or (os.altsep and value.endswith(os.altsep)):
+        raise InputError(f"{flag} {value}: ends in '/', so names a folder: give a file name")
+    return Path(value)
+
+
 #: --force of every command that writes files (markercli never overwrites a file it did not make)
 ForceOpt = Annotated[bool, typer.Option("--force", help="Replace output files that exist and were not made by "
                                         "this command (never an input).")]
@@ -190,6 +202,19 @@ def _plain_extras(help_text: str) -> str:
     return help_text[:m.start()] + f"[{extra}]"
 
 
+def refuse_non_finite(ctx) -> None:
+    """InputError naming the first number option given as inf or nan: no option of markercli means
+    "forever" or "unbounded" by inf (`sim --duration-s inf` overflowed a timer, `calibrate
+    --blur-ratio inf` dropped every frame)."""
+    import math
+
+    for p in ctx.command.params:
+        v = ctx.params.get(p.name)
+        if isinstance(v, float) and not math.isfinite(v):
+            flag = max((o for o in p.opts if o.startswith("--")), key=len, default=p.name)
+            raise InputError(f"{flag} must be a finite number, got {v}")
+
+
 class PlainCommand(typer.core.TyperCommand):
     """A command whose help reads like a person wrote it, and that says so when Ctrl-C stops it (exit 130).
 
@@ -206,6 +231,7 @@ class PlainCommand(typer.core.TyperCommand):
                 p.metavar = _default_metavar(p)
 
     def invoke(self, ctx):
+        refuse_non_finite(ctx)
         # Typer turns Ctrl-C into a silent exit 130 before markercli.cli.app.main sees it: say what happened
         try:
             return super().invoke(ctx)
@@ -238,12 +264,18 @@ class PlainCommand(typer.core.TyperCommand):
                 formatter.write_dl(opts)
 
 
+#: longest marker, square or board side a command takes, metres (a larger one is a slip of the unit, and
+#: 1e308 m overflowed every distance to inf, then into --json as bare Infinity)
+MAX_LENGTH_M = 1000.0
+
+
 def length_m(ctx: typer.Context, mm: Optional[float], m: Optional[float], mm_param: str, m_param: str,
              what: str) -> Optional[float]:
     """One length given in millimetres (--X-mm) or metres (--X-m), in metres (None if neither).
 
     Both on the command line is an error; one from markercli.yaml `defaults:` and the other on the command
-    line: the command line wins. Non-positive or non-finite values are refused, naming the flag."""
+    line: the command line wins. Non-positive, non-finite or over MAX_LENGTH_M values are refused, naming
+    the flag."""
     import math
 
     flag_mm, flag_m = f"--{mm_param.replace('_', '-')}", f"--{m_param.replace('_', '-')}"
@@ -258,9 +290,11 @@ def length_m(ctx: typer.Context, mm: Optional[float], m: Optional[float], mm_par
             m = None
         else:
             raise InputError(f"give {what} once: {flag_mm} (millimetres) or {flag_m} (metres), not both")
-    for flag, v, unit in ((flag_mm, mm, "millimetres"), (flag_m, m, "metres")):
+    for flag, v, unit, scale in ((flag_mm, mm, "millimetres", 1000.0), (flag_m, m, "metres", 1.0)):
         if v is not None and not (math.isfinite(v) and v > 0):
             raise InputError(f"{flag} must be a positive number of {unit}, got {v:g}")
+        if v is not None and v > MAX_LENGTH_M * scale:
+            raise InputError(f"{flag} {v:g} is out of range: at most {MAX_LENGTH_M * scale:g} {unit}")
     if mm is not None:
         return round(mm / 1000.0, 12)
     return m

@@ -31,7 +31,7 @@ import importlib
 #: where each public name lives: a schema module is imported (and its pydantic models built) only when
 #: one of its names is first used, so that a command pays for the file kinds it reads (issue 13)
 _HOMES: dict[str, tuple[str, ...]] = {
-    "base": ("PositiveFloat", "Strict", "dictionary_name", "dump_yaml", "load_model", "parse_model", "read_yaml",
+    "base": ("MarkerSizeM", "PositiveFloat", "Strict", "dictionary_name", "dump_yaml", "load_model", "parse_model", "read_yaml",
              "validation_problems"),
     "camera": ("CalibrationInfo", "Camera", "CameraFile", "RejectedView", "RosMatrix", "camera_file_of",
                "camera_from_file", "load_camera", "save_camera"),

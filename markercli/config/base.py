@@ -16,6 +16,9 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from markercli.errors import ConfigError, InputError
 
 PositiveFloat = Annotated[float, Field(gt=0)]
+#: a marker's side, metres: positive and at most 1 km (a larger one is a slip of the unit, and 1e308
+#: overflowed every distance to inf)
+MarkerSizeM = Annotated[float, Field(gt=0, le=1000.0)]
 
 
 class Strict(BaseModel):

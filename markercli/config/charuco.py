@@ -20,8 +20,8 @@ class CharucoLayout(Strict):
     """A ChArUco board's geometry: squares_x x squares_y squares (OpenCV's (x, y) size),
     markers in the white squares, lengths in metres."""
 
-    squares_x: int = Field(ge=2)
-    squares_y: int = Field(ge=2)
+    squares_x: int = Field(ge=2, le=250)  # as config.target.MAX_BOARD_SIDE
+    squares_y: int = Field(ge=2, le=250)
     square_size_m: PositiveFloat
     marker_size_m: PositiveFloat
     #: True: the pre-OpenCV-4.6 layout of boards with an even number of rows (OpenCV < 4.6,

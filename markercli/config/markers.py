@@ -8,7 +8,7 @@ from typing import Annotated, Literal
 from pydantic import Field, ValidationInfo, field_validator, model_validator
 
 from markercli import dictionaries
-from markercli.config.base import PositiveFloat, Strict, dictionary_name, load_model
+from markercli.config.base import MarkerSizeM, Strict, dictionary_name, load_model
 from markercli.config.charuco import CharucoLayout
 
 class GridBoardSpec(Strict):
@@ -18,7 +18,7 @@ class GridBoardSpec(Strict):
     name: str = "grid"
     markers_x: int = Field(gt=0)
     markers_y: int = Field(gt=0)
-    marker_size_m: PositiveFloat
+    marker_size_m: MarkerSizeM
     separation_m: float = Field(ge=0)
     first_id: int = Field(0, ge=0)
 
@@ -86,8 +86,8 @@ class MarkersConfig(Strict):
     """
 
     dictionary: str = "DICT_6X6_250"
-    size_m: PositiveFloat | None = None
-    sizes_m: dict[int, PositiveFloat] = {}
+    size_m: MarkerSizeM | None = None
+    sizes_m: dict[int, MarkerSizeM] = {}
     target_ids: list[int] = []
     on_ground: bool = True
     detector: DetectorConfig = DetectorConfig()

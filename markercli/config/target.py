@@ -12,12 +12,18 @@ from markercli.config.base import PositiveFloat, Strict, dictionary_name, parse_
 from markercli.config.charuco import CharucoLayout
 from markercli.errors import ConfigError
 
+#: most inner corners (chessboard) or squares (ChArUco) a side: an A0 sheet at 5 mm squares is 237 x 168;
+#: OpenCV's corner finder and the object-point arrays grow with the square of it (100000 x 100000 asked
+#: for 112 GiB)
+MAX_BOARD_SIDE = 250
+
+
 class ChessboardTarget(Strict):
     """A chessboard; cols x rows count INNER corners, as OpenCV does."""
 
     kind: Literal["chessboard"]
-    cols: int = Field(ge=2)
-    rows: int = Field(ge=2)
+    cols: int = Field(ge=2, le=MAX_BOARD_SIDE)
+    rows: int = Field(ge=2, le=MAX_BOARD_SIDE)
     square_size_m: PositiveFloat
 
 

@@ -168,13 +168,15 @@ def open_connection(connection: str, *, baud: int | None = None, source_system: 
                     source_component: int = mavlink.MAV_COMP_ID_MISSIONPLANNER):
     """A pymavlink connection for any accepted form, speaking MAVLink 2.
 
-    InputError: a string that does not parse, a serial device that does not exist, a UDP port
-    another listener holds. LinkError: anything else the OS refuses."""
+    InputError: a string that does not parse, a host name that does not resolve, a serial device
+    that does not exist, a UDP port another listener holds. LinkError: anything else the OS refuses."""
     from pymavlink import mavutil
 
     spec = parse_connection(connection, baud)
     if spec.kind == "serial" and not os.path.exists(spec.device) and not spec.device.upper().startswith("COM"):
         raise InputError(f"connection {connection!r}: no serial device {spec.device}")
+    if spec.kind != "serial":
+        resolve_ipv4(spec, connection)  # an unknown host is refused as the simulator refuses it, in one line
     if spec.kind == "udpin" and spec.port != 0:
         check_udp_port_free(spec, connection)
     try:
