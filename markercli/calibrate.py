@@ -208,6 +208,12 @@ def _video_frames(path: Path, every: int, blur_ratio: float, min_sharpness: floa
             on_frame(name)
         yield Rejection(name, "skipped: not an image or video file" if unknown else "skipped: unreadable video")
         return
+    if (too_big := sources.capture_size_problem(cap)) is not None:
+        cap.release()
+        if on_frame:
+            on_frame(name)
+        yield Rejection(name, f"skipped: {too_big}")
+        return
     recent: deque[float] = deque(maxlen=25)
     last_thumb: np.ndarray | None = None
     index, got_any = -1, False
@@ -871,9 +877,10 @@ def write_undistort_previews(views: list[View], camera: Camera, folder: str | Pa
         for text, x in (("original", 10), ("undistorted", img.shape[1] + 10)):
             cv2.putText(both, text, (x, 30), cv2.FONT_HERSHEY_SIMPLEX, 0.9, (0, 0, 0), 4, cv2.LINE_AA)
             cv2.putText(both, text, (x, 30), cv2.FONT_HERSHEY_SIMPLEX, 0.9, (0, 255, 255), 2, cv2.LINE_AA)
+        from markercli.annotate import write_image  # encoded first: a full disk is named as such
+
         with outputs.writing(out, "--undistort-preview") as tmp:
-            if not cv2.imwrite(str(tmp), both):
-                raise MarkercliError(f"could not write {out}")
+            write_image(tmp, both, shown_as=out)
         written.append(out)
     return written
 

@@ -317,6 +317,10 @@ class FrameSource:
                           }.get(item.kind, "not an image or video that OpenCV can read")
                 self._fail(item, reason)
                 return
+            too_big = capture_size_problem(cap)
+            if too_big is not None:
+                self._fail(item, too_big)
+                return
             fps = cap.get(cv2.CAP_PROP_FPS) or 0.0
             index = 0
             while self.max_frames is None or index < self.max_frames:
@@ -334,6 +338,16 @@ class FrameSource:
                 self._fail(item, "no frames could be read")
         finally:
             cap.release()
+
+
+def capture_size_problem(cap: cv2.VideoCapture) -> str | None:
+    """Why the frames of an opened capture are too large to decode (the stream's own width and height,
+    as for a still image's header), or None."""
+    w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH) or 0), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT) or 0)
+    if w * h > MAX_IMAGE_PIXELS or max(w, h) > MAX_IMAGE_SIDE:
+        return (f"its frames are {w}x{h} pixels, more than is safe to decode ({MAX_IMAGE_PIXELS / 1e6:.0f} MP, "
+                f"{MAX_IMAGE_SIDE} px a side)")
+    return None
 
 
 def open_capture(target: int | str) -> cv2.VideoCapture:

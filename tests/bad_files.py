@@ -45,3 +45,30 @@ def webp_header(w: int, h: int) -> bytes:
     body = b"WEBP" + b"VP8X" + struct.pack("<I", 10) + b"\0" * 4 + (w - 1).to_bytes(3, "little") + \
         (h - 1).to_bytes(3, "little")
     return b"RIFF" + struct.pack("<I", len(body)) + body
+
+
+def png_bad_ancillary_crc(width: int = 15_000, height: int = 15_000) -> bytes:
+    """A PNG that libpng (OpenCV) decodes but Pillow refuses: its tEXt chunk's CRC is wrong. Its rows
+    are all zero, so the file is a few kB however large the header says it is."""
+    def chunk(kind: bytes, data: bytes, crc_ok: bool = True) -> bytes:
+        crc = zlib.crc32(kind + data) & 0xFFFFFFFF
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", crc if crc_ok else crc ^ 1)
+
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0)
+    idat = zlib.compress(b"\0" * (width + 1) * 8, 9)
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"tEXt", b"k\0v", crc_ok=False) + \
+        chunk(b"IDAT", idat) + chunk(b"IEND", b"")
+
+
+def radiance_hdr(width: int, height: int) -> bytes:
+    """A Radiance RGBE (.hdr) header for width x height pixels (a format Pillow does not read), with a
+    few flat pixels after it."""
+    return b"#?RADIANCE\nFORMAT=32-bit_rle_rgbe\n\n" + f"-Y {height} +X {width}\n".encode() + \
+        b"\x80\x80\x80\x80" * min(width * height, 64)
+
+
+def sparse_file(path, size: int, head: bytes = b"") -> None:
+    """A file of `size` bytes that takes no disk space past `head` (a hole): a 4 GB input in a test."""
+    with open(path, "wb") as f:
+        f.write(head)
+        f.truncate(size)
