@@ -62,6 +62,8 @@ detector:
   #   decode_sharpening: 0.25
   #   nthreads: 1
   #   max_hamming: 2                    # bit errors corrected (1 for the big Standard52/Circle49/Custom48 tables)
+  #   min_white_black_diff: 5           # grey levels between a quad's inside and outside (lower: faint prints)
+  #   min_white_black_diff: 5           # grey levels between a quad's inside and outside (lower: faint prints)
 
 # Boards give one pooled pose for many markers (optional; OpenCV detector).
 # boards:

@@ -10,6 +10,11 @@ the C structs. The wheel ships the full ``libapriltag.so``, so we use that
 library directly for those, with the struct layouts of upstream's
 ``apriltag.h`` (only the leading, stable fields are declared).
 
+The library is loaded by the path of the file apriltag-python's extension links, without importing the
+extension (so another libapriltag loaded first, e.g. pupil-apriltags' 3.1.0 under the same soname, cannot
+stand in for it), and a fresh detector's defaults are read back through these layouts before anything
+is written into one: a library with other layouts is refused with the real cause.
+
 Everything here is the library's own code; we neither copy nor rebuild it.
 """
 
@@ -109,20 +114,62 @@ class _ImageU8(ctypes.Structure):
                 ("buf", ctypes.POINTER(ctypes.c_uint8))]
 
 
-@lru_cache(maxsize=1)
-def _lib() -> ctypes.CDLL:
-    try:
-        import apriltag  # the apriltag-python wheel
-    except ImportError:
-        raise InputError("the AprilTag backend needs the apriltag-python package: pip install apriltag-python") from None
-    folder = Path(apriltag.__file__).parent
-    for pattern in ("libapriltag.so*", "libapriltag*.dylib", "apriltag*.dll"):
-        found = sorted(folder.glob(pattern))
-        if found:
-            break
-    else:
+#: the apriltag-python release whose library these struct layouts were written for (pyproject pins it)
+PINNED_VERSION = "3.4.5"
+
+#: a fresh ``apriltag_detector_create()``'s fields in AprilTag 3.4.5 (apriltag.c): read back through the
+#: layouts above at load, so that a library with other layouts is refused, not written into
+_FRESH_DETECTOR = {"nthreads": 1, "quad_decimate": 2.0, "quad_sigma": 0.0, "refine_edges": 1,
+                   "decode_sharpening": 0.25, "debug": 0}
+_FRESH_QTP = {"min_cluster_pixels": 5, "max_nmaxima": 10, "max_line_fit_mse": 10.0, "min_white_black_diff": 5,
+              "deglitch": 0}
+
+
+def _linked_library() -> Path:
+    """The libapriltag file the apriltag-python extension links (its NEEDED entry, found beside it
+    through its RUNPATH $ORIGIN), located without importing the extension: a process that loaded
+    another libapriltag first (pupil-apriltags ships 3.1.0 under the same soname) would make that
+    import fail on a missing symbol, or bind the extension to the other library."""
+    import importlib.util
+    import re
+
+    spec = importlib.util.find_spec("apriltag")
+    if spec is None or not spec.submodule_search_locations:
+        raise InputError("the AprilTag backend needs the apriltag-python package: "
+                         f"pip install apriltag-python=={PINNED_VERSION}")
+    folder = Path(next(iter(spec.submodule_search_locations)))
+    for ext in sorted(folder.glob("apriltag*.so")) + sorted(folder.glob("apriltag*.pyd")):
+        m = re.search(rb"(libapriltag[\w.-]*\.(?:so[\d.]*|dylib|dll))\0", ext.read_bytes())
+        if m and (folder / m.group(1).decode()).exists():
+            return folder / m.group(1).decode()
+    found = sorted(folder.glob("libapriltag*.so*")) + sorted(folder.glob("libapriltag*.dylib"))
+    if not found:
         raise InputError(f"apriltag-python at {folder} has no libapriltag library")
-    lib = ctypes.CDLL(str(found[0]))
+    return found[0]
+
+
+def _other_apriltag_libraries(ours: Path) -> list[str]:
+    """Other libapriltag files already mapped into this process (Linux /proc/self/maps), e.g. pupil-apriltags'."""
+    try:
+        maps = Path("/proc/self/maps").read_text()
+    except OSError:
+        return []
+    paths = {line.split(None, 5)[-1] for line in maps.splitlines() if "libapriltag" in line}
+    return sorted(p for p in paths if Path(p).resolve() != ours.resolve())
+
+
+def _layout_problem(td) -> str | None:
+    """Why the detector struct `td` (an _Detector read through our layouts) is not a fresh 3.4.5 one."""
+    got = {k: getattr(td, k) for k in _FRESH_DETECTOR} | {k: getattr(td.qtp, k) for k in _FRESH_QTP}
+    want = _FRESH_DETECTOR | _FRESH_QTP
+    wrong = [f"{k} {got[k]!r} (expected {v!r})" for k, v in want.items() if abs(float(got[k]) - float(v)) > 1e-6]
+    if abs(td.qtp.cos_critical_rad - 0.98480775) > 1e-6:
+        wrong.append(f"qtp.cos_critical_rad {td.qtp.cos_critical_rad!r} (expected cos 10 deg)")
+    return ", ".join(wrong) or None
+
+
+def _declare(lib: ctypes.CDLL) -> None:
+    """Argument and result types of the functions used (AttributeError for one the library lacks)."""
     lib.apriltag_detector_create.restype = ctypes.POINTER(_Detector)
     lib.apriltag_detector_add_family_bits.argtypes = [ctypes.POINTER(_Detector), ctypes.POINTER(_Family), ctypes.c_int]
     lib.apriltag_detector_destroy.argtypes = [ctypes.POINTER(_Detector)]
@@ -135,6 +182,33 @@ def _lib() -> ctypes.CDLL:
     for name in FAMILIES:
         getattr(lib, f"{name}_create").restype = ctypes.POINTER(_Family)
         getattr(lib, f"{name}_destroy").argtypes = [ctypes.POINTER(_Family)]
+
+
+@lru_cache(maxsize=1)
+def _lib() -> ctypes.CDLL:
+    """The AprilTag library apriltag-python ships, loaded by its path, its layouts checked.
+
+    InputError with the real cause: apriltag-python missing, its library unloadable or lacking a
+    function, or a fresh detector that does not read back as AprilTag 3.4.5's (another libapriltag
+    bound first: the other copies mapped in the process are named)."""
+    path = _linked_library()
+    others = _other_apriltag_libraries(path)
+    also = f"; another libapriltag is loaded in this process first: {', '.join(others)} (pupil-apriltags or " \
+        "dt-apriltags ship AprilTag 3.1)" if others else ""
+    try:
+        lib = ctypes.CDLL(str(path))
+        _declare(lib)
+    except (OSError, AttributeError) as exc:
+        raise InputError(f"cannot use the AprilTag library {path}: {exc}{also}") from None
+    td = lib.apriltag_detector_create()
+    try:
+        problem = _layout_problem(td.contents)
+    finally:
+        lib.apriltag_detector_destroy(td)
+    if problem:
+        raise InputError(f"the AprilTag library {path} is not the AprilTag {PINNED_VERSION} markercli was written "
+                         f"for (a fresh detector reads back {problem}): pip install "
+                         f"apriltag-python=={PINNED_VERSION}{also}")
     return lib
 
 

@@ -49,11 +49,11 @@ OPENCV_PRESETS: dict[str, dict] = {
 #: max_hamming None: 2 where the family's decode table is small, else 1 (see _max_hamming).
 APRILTAG_PRESETS: dict[str, dict] = {
     "default": dict(quad_decimate=1.0, quad_sigma=0.0, refine_edges=True, decode_sharpening=0.25, nthreads=1,
-                    max_hamming=None),
+                    max_hamming=None, min_white_black_diff=5),
     "small": dict(quad_decimate=1.0, quad_sigma=0.0, refine_edges=True, decode_sharpening=0.5, nthreads=1,
-                  max_hamming=None),
+                  max_hamming=None, min_white_black_diff=5),
     "fast": dict(quad_decimate=2.0, quad_sigma=0.0, refine_edges=True, decode_sharpening=0.25, nthreads=1,
-                 max_hamming=1),
+                 max_hamming=1, min_white_black_diff=5),
 }
 
 _REFINE = {"none": cv2.aruco.CORNER_REFINE_NONE, "subpix": cv2.aruco.CORNER_REFINE_SUBPIX,
@@ -213,7 +213,8 @@ class AprilTagBackend:
             dictionary, nthreads=int(params["nthreads"]), quad_decimate=float(params["quad_decimate"]),
             quad_sigma=float(params["quad_sigma"]), refine_edges=bool(params["refine_edges"]),
             decode_sharpening=float(params["decode_sharpening"]),
-            max_hamming=_max_hamming(dictionary) if mh is None else int(mh))
+            max_hamming=_max_hamming(dictionary) if mh is None else int(mh),
+            min_white_black_diff=int(params["min_white_black_diff"]))
         self._refined = bool(params["refine_edges"])
 
     def detect(self, image: NDArray[np.uint8]) -> Found:

@@ -52,6 +52,8 @@ class AprilTagDetectorParams(Strict):
     decode_sharpening: float | None = Field(None, ge=0)
     nthreads: int | None = Field(None, ge=1, le=64)
     max_hamming: int | None = Field(None, ge=0, le=2)
+    #: grey levels a quad's inside and outside must differ by (qtp.min_white_black_diff; library default 5)
+    min_white_black_diff: int | None = Field(None, ge=0, le=255)
 
 
 class DetectorConfig(Strict):

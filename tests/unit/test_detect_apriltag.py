@@ -243,3 +243,53 @@ def test_presets_on_real_photos(name):
     fast = {d.id for d in MarkerDetector(MarkersConfig(dictionary="tag36h11"), preset="fast").detect(img)}
     assert small == best
     assert fast == default and fast <= best
+
+
+# ---------------------------------------------------------------------------
+# Loading the library (issue 23 items 8, 9)
+# ---------------------------------------------------------------------------
+
+
+def test_the_library_the_extension_links_is_loaded_by_path_without_importing_the_extension():
+    import subprocess
+    import sys
+
+    code = ("import sys; from pathlib import Path; from markercli import apriltag_lib as a; a._lib(); "
+            "maps = Path('/proc/self/maps').read_text(); "
+            "print(a._linked_library().name, 'apriltag.apriltag' in sys.modules, str(a._linked_library()) in maps)")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    # the extension's NEEDED entry is libapriltag.so.3 (found beside it through RUNPATH $ORIGIN); another
+    # library under that soname loaded first (pupil-apriltags) made `import apriltag` fail before
+    assert p.stdout.split() == ["libapriltag.so.3", "False", "True"]
+
+
+def test_a_detector_whose_defaults_do_not_read_back_is_refused_naming_the_field():
+    lib = apriltag_lib._lib()
+    td = lib.apriltag_detector_create()
+    try:
+        assert apriltag_lib._layout_problem(td.contents) is None
+    finally:
+        lib.apriltag_detector_destroy(td)
+    shifted = apriltag_lib._Detector(nthreads=1, quad_decimate=2.0, quad_sigma=0.0, refine_edges=1,
+                                     decode_sharpening=0.0, debug=0)  # as if a field had moved
+    shifted.qtp.min_cluster_pixels, shifted.qtp.max_nmaxima, shifted.qtp.max_line_fit_mse = 5, 10, 10.0
+    shifted.qtp.min_white_black_diff, shifted.qtp.cos_critical_rad = 5, 0.98480775
+    assert apriltag_lib._layout_problem(shifted) == "decode_sharpening 0.0 (expected 0.25)"
+
+
+def test_min_white_black_diff_reaches_the_library():
+    """A faint print (20 grey levels between black and white) is found at the default 5 and not at 40."""
+    tag = apriltag_lib.library_image("tag36h11", 7)
+    faint = np.where(cv2.resize(tag, None, fx=12, fy=12, interpolation=cv2.INTER_NEAREST) > 0, 140, 120)
+    img = np.full((240, 240), 140, np.uint8)
+    img[24:24 + faint.shape[0], 24:24 + faint.shape[1]] = faint
+    default = backends.make_backend("tag36h11", "apriltag")
+    strict = backends.make_backend("tag36h11", "apriltag", overrides={"min_white_black_diff": 40})
+    assert default.detector._td.contents.qtp.min_white_black_diff == 5
+    assert strict.detector._td.contents.qtp.min_white_black_diff == 40
+    assert default.detect(img).ids == [7]
+    assert strict.detect(img).ids == []
+    cfg = parse_model(MarkersConfig, {"dictionary": "tag36h11", "detector": {"apriltag": {"min_white_black_diff": 40}}},
+                      "markers.yaml")
+    assert MarkerDetector(cfg).detect(img) == []
