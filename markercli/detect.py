@@ -27,7 +27,9 @@ holds: the vehicle's (roll, pitch) is given and the markers lie flat
 (markers.yaml ``on_ground``, the default); it then takes the solution whose
 marker +Z is closest to the world's up. Otherwise (no attitude, or markers
 on walls and stands) it takes the solution with the lower reprojection
-error. ``"flat"`` forces the flat prior (the body's up axis without an
+error; with no attitude and flat markers, ``yaw_to_align_deg`` (which
+assumes a level vehicle) is then read from the solution the flat prior picks
+for a level vehicle, the same assumption, not from the lower-error one. ``"flat"`` forces the flat prior (the body's up axis without an
 attitude). ``ambiguity`` is the ratio of the lower to the higher
 reprojection error of the two, in [0, 1]; ``pose_ambiguous`` is set when it
 is at least :data:`AMBIGUOUS_RATIO` and the prior could not decide (near 1

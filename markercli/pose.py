@@ -45,12 +45,18 @@ def angle_deg(Ra, Rb) -> float:
 class FrameContext:
     """Per-frame constants: "up" in the camera frame (3,), R_level_cam (3, 3)
     (camera -> heading-aligned level frame) for yaw_to_align, the first two rows
-    of R_level_cam as 6 plain floats for the fast path, and whether the flat prior applies."""
+    of R_level_cam as 6 plain floats for the fast path, and whether the flat prior applies.
+
+    yaw_flat: no attitude is known, so yaw_to_align assumes a level vehicle; the markers lie flat
+    and the pose is the lower-error solution: yaw_to_align is then read from the solution a flat
+    marker under a level vehicle gives (the flat prior), the one consistent with its own assumption
+    (issue 23: the lower-error solution's yaw was up to 12 deg off on clean renders)."""
 
     up_cam: NDArray[np.float64]
     R_level_cam: NDArray[np.float64]
     R_level_cam_top6: list[float]
     flat: bool
+    yaw_flat: bool = False
 
 
 def polish_normalised(c8: list[float], R, t) -> tuple[tuple[float, ...], tuple[float, float, float], float]:
@@ -84,7 +90,9 @@ class PoseSolver:
         # the camera's view of "up" for a level vehicle; attitude-dependent otherwise
         up_level = self.R_body_cam.T @ _UP_NED
         self._ctx_level = FrameContext(up_level, self.R_body_cam.copy(), self.R_body_cam[:2].ravel().tolist(),
-                                       pose_prior == "flat")
+                                       pose_prior == "flat", yaw_flat=pose_prior == "auto" and on_ground)
+        self._ctx_level_flat = FrameContext(up_level, self._ctx_level.R_level_cam, self._ctx_level.R_level_cam_top6,
+                                            True)
         self._Rb = self.R_body_cam.ravel().tolist()
         self._ob = self.cam_offset_frd_m.tolist()
         self.K = np.ascontiguousarray(camera.K, dtype=np.float64)
@@ -133,7 +141,7 @@ class PoseSolver:
         sols = ippe_square(c8)
         first, ambiguity = self._fast_choice(sols, ctx)
         R, t, e = sols[0] if first else sols[1]
-        ambiguous = False
+        chosen_first, ambiguous = first, False
         if not ctx.flat:
             # IPPE is a closed form, not the least-squares pose: with no prior to pick the
             # solution, polish it (real upright tags, bench/real_photos.py: turn error near
@@ -146,7 +154,10 @@ class PoseSolver:
             if angle_deg(R, R2) > 2.0 and min(e, e2) >= AMBIGUOUS_RATIO * max(e, e2):
                 ambiguous = True
                 if e2 < e:
-                    R, t, e = R2, t2, e2
+                    R, t, e, chosen_first = R2, t2, e2, not first
+        R_yaw = R
+        if ctx.yaw_flat and self._fast_choice(sols, self._ctx_level_flat)[0] != chosen_first:
+            R_yaw = (sols[1] if chosen_first else sols[0])[0]  # the flat solution's, as a level vehicle sees it
         size = det.size_m
         tx, ty, tz = t[0] * size, t[1] * size, t[2] * size
         f0, f1, f2 = frames.offset_frd_floats(self._Rb, self._ob, (tx, ty, tz))
@@ -155,7 +166,8 @@ class PoseSolver:
         det.distance_m = math.sqrt(tx * tx + ty * ty + tz * tz)
         det.marker_offset_frd_m = np.array((f0, f1, f2))
         det.bearing_deg = math.degrees(math.atan2(f1, f0))
-        det.yaw_to_align_deg = frames.wrap_180(math.degrees(frames.level_heading_rad_of_x(ctx.R_level_cam_top6, R)))
+        det.yaw_to_align_deg = frames.wrap_180(math.degrees(frames.level_heading_rad_of_x(ctx.R_level_cam_top6,
+                                                                                          R_yaw)))
         det.ambiguity = ambiguity
         det.pose_ambiguous = ambiguous
         det.R_cam_marker = np.array(R).reshape(3, 3)
@@ -197,20 +209,25 @@ class PoseSolver:
             return r.ravel(), t.ravel(), float(np.sqrt(np.mean((proj.reshape(-1, 2) - c) ** 2)))
 
         rvec, tvec, err = polish(i) if not ctx.flat else (rvecs[i].ravel(), tvecs[i].ravel(), float(errs[i, 0]))
-        ambiguous = False
+        chosen, ambiguous = i, False
         if not ctx.flat and len(rvecs) > 1 and ambiguity >= AMBIGUOUS_RATIO:
             r2, t2, e2 = polish(1 - i)
             if (angle_deg(cv2.Rodrigues(rvec)[0], cv2.Rodrigues(r2)[0]) > 2.0
                     and min(err, e2) >= AMBIGUOUS_RATIO * max(err, e2)):
                 ambiguous = True
                 if e2 < err:
-                    rvec, tvec, err = r2, t2, e2
-        self.fill_pose(det, rvec, tvec, cv2.Rodrigues(rvec)[0], err, ambiguity, ctx)
+                    rvec, tvec, err, chosen = r2, t2, e2, 1 - i
+        R = cv2.Rodrigues(rvec)[0]
+        R_yaw = R
+        if ctx.yaw_flat and len(rvecs) > 1 and (i_flat := self.choose(rvecs, errs, self._ctx_level_flat)[0]) != chosen:
+            R_yaw = cv2.Rodrigues(rvecs[i_flat])[0]  # the flat solution's, as a level vehicle sees it
+        self.fill_pose(det, rvec, tvec, R, err, ambiguity, ctx, R_yaw)
         det.pose_ambiguous = ambiguous
 
     def fill_pose(self, det: Detection, rvec, tvec, R_cam_marker, err: float, ambiguity: float,
-                  ctx: FrameContext) -> None:
-        """Set `det`'s pose fields from an OpenCV pose (rvec, tvec (3,), metres) and its RMS error (px)."""
+                  ctx: FrameContext, R_yaw=None) -> None:
+        """Set `det`'s pose fields from an OpenCV pose (rvec, tvec (3,), metres) and its RMS error (px).
+        R_yaw (3, 3): the R_cam_marker yaw_to_align is read from (default R_cam_marker; see FrameContext)."""
         offset = self.R_body_cam @ tvec + self.cam_offset_frd_m
         det._rvec = rvec
         det.tvec = tvec
@@ -219,7 +236,7 @@ class PoseSolver:
         det.marker_offset_frd_m = offset
         det.bearing_deg = math.degrees(math.atan2(offset[1], offset[0]))
         # = frames.yaw_to_align_rad(R_body_marker, roll, pitch), with R_level_cam computed once per frame
-        x_level = ctx.R_level_cam @ R_cam_marker[:, 0]
+        x_level = ctx.R_level_cam @ (R_cam_marker if R_yaw is None else R_yaw)[:, 0]
         det.yaw_to_align_deg = frames.wrap_180(math.degrees(frames.heading_rad_of(x_level)))
         det.ambiguity = ambiguity
         det.pose_ambiguous = False

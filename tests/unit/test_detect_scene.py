@@ -131,3 +131,17 @@ def test_tracking_matches_full_frame_search_on_a_flight():
         seen += bool(a)
     assert seen >= 30
     assert tracked.stats["roi_hits"] >= 20
+
+
+@pytest.mark.parametrize("pose_backend", ["ippe", "opencv"])
+@pytest.mark.parametrize("marker_yaw_deg", [0.0, 15.0, -180.0])
+def test_without_an_attitude_yaw_to_align_comes_from_the_pose_a_level_vehicle_sees(pose_backend, marker_yaw_deg):
+    """Issue 23 item 7: yaw_to_align assumes a level vehicle, so it is read from the solution a flat marker
+    under a level vehicle gives. On these clean renders the lower-error solution's yaw was 11.8-12.6 deg
+    off; the pose reported (rvec, tvec) stays the lower-error one."""
+    scene = render_scene([SceneMarker(7, 0.2, 1.5, -1.0, yaw_deg=marker_yaw_deg)], CAM, (0.0, 0.0, -4.0))
+    det = MarkerDetector(MarkersConfig(size_m=0.2), CAM, pose_backend=pose_backend)
+    d = _only(det.detect(scene.image), 7)
+    assert abs(frames.wrap_180(d.yaw_to_align_deg - scene.truth[7].yaw_to_align_deg)) < 2.0
+    level = _only(det.detect(scene.image, (0.0, 0.0)), 7)
+    assert d.reprojection_error_px <= level.reprojection_error_px + 1e-9
