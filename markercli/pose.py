@@ -50,7 +50,7 @@ class FrameContext:
     yaw_flat: no attitude is known, so yaw_to_align assumes a level vehicle; the markers lie flat
     and the pose is the lower-error solution: yaw_to_align is then read from the solution a flat
     marker under a level vehicle gives (the flat prior), the one consistent with its own assumption
-    (issue 23: the lower-error solution's yaw was up to 12 deg off on clean renders)."""
+    (issue 23: on clean renders the lower-error solution's yaw was up to 12 deg off)."""
 
     up_cam: NDArray[np.float64]
     R_level_cam: NDArray[np.float64]
