@@ -23,17 +23,22 @@ Pose (rotation set): our distance against the library's own
 to each detector's own 0-degree pose (angle about the tag's vertical axis,
 its sign fitted once per detector) against the file's angle.
 
-Time: ms per image for ``MarkerDetector.detect`` without a camera (ids,
-corners, refinement: the detection; median over the images of the fastest
-of 11 runs, the least load-dependent figure on a shared machine); "x own":
-the median, over images and runs, of its time divided by that of the
-backend's own call at the same settings (apriltag-python's detect, or bare
-``ArucoDetector.detectMarkers``) run right after it; "pose ms": the median
-of what the pose adds per marker (with the camera).
+Corner agreement of a row that runs the same library at the same settings as the truth (markercli's
+AprilTag default and small presets: the library at decimate 1) is zero by construction, and is
+printed as such, not as a measured agreement.
 
-    .venv/bin/python bench/real_photos.py [--quick]
+Time: every row is measured the same way in one run (:func:`time_rows`): on each image, 11 rounds in
+which every row runs once, rows in turn; a row's ms per image is the median of its 11 runs, and its
+figure the median over the images. For markercli rows that is ``MarkerDetector.detect`` without a
+camera (ids, corners, refinement); "x own": the median, over images and runs, of its time divided by
+that of the backend's own call at the same settings (apriltag-python's detect, or bare
+``ArucoDetector.detectMarkers``) run right after it; "pose ms": the median of what the pose adds per
+marker (with the camera).
 
-Writes bench/results/real_photos.json and .md.
+    .venv/bin/python bench/real_photos.py [--quick] [--readme]
+
+Writes bench/results/real_photos.json and .md; --readme rewrites README.md's table between
+``<!-- bench:real_photos -->`` and ``<!-- /bench:real_photos -->`` from the same results.
 """
 
 from __future__ import annotations
@@ -66,6 +71,8 @@ if not DATA.is_dir():
 DUCK = DATA / "duckietown_apriltag"
 ARUCO = DATA / "opencv_aruco"
 OUT = ROOT / "bench" / "results"
+#: timing rounds per image: every row runs once per round, rows in turn
+ROUNDS = 11
 
 
 def _camera(t: dict) -> Camera:
@@ -97,13 +104,11 @@ def turn_deg(R0: np.ndarray, R: np.ndarray) -> float:
     return math.degrees(math.atan2(Rr[0, 2], Rr[0, 0]))
 
 
-def _median_ms(fn, img, runs=3) -> float:
-    ts = []
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        fn(img)
-        ts.append(time.perf_counter() - t0)
-    return 1000 * statistics.median(ts)
+def _ms(fn, img) -> float:
+    """One call's time, ms."""
+    t0 = time.perf_counter()
+    fn(img)
+    return 1000 * (time.perf_counter() - t0)
 
 
 def configs():
@@ -133,58 +138,93 @@ def own_call(det: MarkerDetector):
     return bare.detectMarkers
 
 
+def _timers(imgs, quick: bool) -> dict:
+    """label -> {"calls": [callable per image ...], ...}: what each row times on each image. The library
+    rows time apriltag-python's detect; a markercli row times MarkerDetector.detect without a camera
+    ("ms"), the backend's own call at the same settings right after it ("own"), and with the camera
+    ("pose")."""
+    rows = {}
+    for label, dec in (("AprilTag library, defaults (decimate 2)", 2.0), ("AprilTag library, decimate 1", 1.0)):
+        lib = library(dec)
+        rows[label] = {"ms": [lib.detect] * len(imgs)}
+    for label, backend, preset, ov in configs():
+        r = rows[label] = {"ms": [], "own": [], "pose": [], "det": []}
+        for img, cam in imgs:
+            det = MarkerDetector(_markers(0.065, ov), cam, backend=backend, preset=preset)
+            r["ms"].append(MarkerDetector(_markers(None, ov), backend=backend, preset=preset).detect)
+            r["own"].append(own_call(det))
+            r["pose"].append(det.detect)
+            r["det"].append(det)
+    return rows
+
+
+def time_rows(imgs, rounds: int) -> dict:
+    """label -> {"ms": per-image medians, "ratios": ms / own per run, "pose": pose ms per marker per run}.
+
+    Every row is measured the same way in one run: on each image, `rounds` rounds in which every row's
+    calls run once, rows in turn (interleaved, so that machine load hits all alike), and a row's figure
+    for the image is the median of its `rounds` runs (issue 23: the library rows were the median of 3,
+    markercli's the fastest of 11)."""
+    timers = _timers(imgs, rounds <= 1)
+    out = {k: {"ms": [], "ratios": [], "pose": []} for k in timers}
+    for i, (img, _) in enumerate(imgs):
+        n_dets = {k: len(t["det"][i].detect(img)) for k, t in timers.items() if "det" in t}
+        runs: dict = {k: [] for k in timers}
+        for r in range(rounds):
+            order = list(timers)[r % len(timers):] + list(timers)[:r % len(timers)]
+            for k in order:
+                t = timers[k]
+                a = _ms(t["ms"][i], img)
+                runs[k].append(a)
+                if "own" in t:
+                    out[k]["ratios"].append(a / _ms(t["own"][i], img))
+                    if n_dets[k]:
+                        out[k]["pose"].append((_ms(t["pose"][i], img) - a) / n_dets[k])
+        for k in timers:
+            out[k]["ms"].append(statistics.median(runs[k]))
+    return out
+
+
 def bench_multiple(multiple, truth, quick: bool, progress) -> dict:
+    """Recall, false ids and corners of each row against the truth, and its time (:func:`time_rows`)."""
     rows = {}
     imgs = [(cv2.imread(str(p), cv2.IMREAD_GRAYSCALE), cam) for p, cam in multiple]
     n_truth = sum(len(t) for t in truth)
-    task = progress.add_task("tag36h11 photos", total=2 + len(configs()))
+    task = progress.add_task("tag36h11 photos", total=3 + len(configs()))
+    times = time_rows(imgs, 1 if quick else ROUNDS)
+    progress.advance(task)
     for label, dec in (("AprilTag library, defaults (decimate 2)", 2.0), ("AprilTag library, decimate 1", 1.0)):
         lib = library(dec)
-        found = false = 0
-        errs, ms = [], []
-        for (img, _), t in zip(imgs, truth):
-            dets = lib.detect(img)
-            ms.append(_median_ms(lib.detect, img, 1 if quick else 3))
-            for d in dets:
-                if d["id"] in t:
-                    found += 1
-                    errs += np.linalg.norm(library_corners(d) - t[d["id"]], axis=1).tolist()
-                else:
-                    false += 1
-        rows[label] = dict(recall=found / n_truth, found=found, truth=n_truth, false_ids=false,
-                           corner_median_px=float(np.median(errs)), corner_max_px=float(np.max(errs)),
-                           ms=statistics.median(ms), x_own=None)
+        dets = [[(d["id"], library_corners(d)) for d in lib.detect(img)] for img, _ in imgs]
+        rows[label] = _accuracy(dets, truth, n_truth) | dict(ms=statistics.median(times[label]["ms"]), x_own=None)
         progress.advance(task)
     for label, backend, preset, ov in configs():
-        found = false = unrefined = 0
-        errs, ours_ms, ratios, pose_ms = [], [], [], []
-        for (img, cam), t in zip(imgs, truth):
-            det = MarkerDetector(_markers(0.065, ov), cam, backend=backend, preset=preset)
-            bare = MarkerDetector(_markers(None, ov), backend=backend, preset=preset)
-            own = own_call(det)
-            dets = det.detect(img)
-            ours_i = []
-            for _ in range(1 if quick else 11):  # alternately, so machine load hits all alike
-                a, b, c = (_median_ms(f, img, 1) for f in (bare.detect, own, det.detect))
-                ours_i.append(a)
-                ratios.append(a / b)
-                if dets:
-                    pose_ms.append((c - a) / len(dets))
-            ours_ms.append(min(ours_i))
-            for d in dets:
-                unrefined += d.refined is False
-                if d.id in t:
-                    found += 1
-                    errs += np.linalg.norm(d.corners_px - t[d.id], axis=1).tolist()
-                else:
-                    false += 1
-        rows[label] = dict(recall=found / n_truth, found=found, truth=n_truth, false_ids=false,
-                           unrefined=unrefined,
-                           corner_median_px=float(np.median(errs)), corner_max_px=float(np.max(errs)),
-                           ms=statistics.median(ours_ms), x_own=statistics.median(ratios),
-                           pose_ms_per_marker=statistics.median(pose_ms))
+        dets, unrefined = [], 0
+        for img, cam in imgs:
+            found = MarkerDetector(_markers(0.065, ov), cam, backend=backend, preset=preset).detect(img)
+            unrefined += sum(d.refined is False for d in found)
+            dets.append([(d.id, d.corners_px) for d in found])
+        t = times[label]
+        rows[label] = _accuracy(dets, truth, n_truth) | dict(
+            unrefined=unrefined, ms=statistics.median(t["ms"]), x_own=statistics.median(t["ratios"]),
+            pose_ms_per_marker=statistics.median(t["pose"]))
         progress.advance(task)
     return rows
+
+
+def _accuracy(dets: list, truth: list, n_truth: int) -> dict:
+    """Recall, false ids and corner distances of per-image [(id, (4, 2) corners)] against the truth."""
+    found = false = 0
+    errs = []
+    for image_dets, t in zip(dets, truth):
+        for mid, corners in image_dets:
+            if mid in t:
+                found += 1
+                errs += np.linalg.norm(corners - t[mid], axis=1).tolist()
+            else:
+                false += 1
+    return dict(recall=found / n_truth, found=found, truth=n_truth, false_ids=false,
+                corner_median_px=float(np.median(errs)), corner_max_px=float(np.max(errs)))
 
 
 def bench_rotation(rot, cam: Camera, tag_m: float, progress) -> dict:
@@ -242,7 +282,7 @@ def bench_aruco(progress) -> dict:
             truth = {int(k): np.array(v, float).reshape(4, 2) for k, v in gold[key]["markers"].items()}
             n += len(truth)
             det = MarkerDetector(MarkersConfig(dictionary="DICT_6X6_250"), preset=preset)
-            ms.append(_median_ms(det.detect, img))
+            ms.append(statistics.median(_ms(det.detect, img) for _ in range(ROUNDS)))
             for d in det.detect(img):
                 if d.id in truth:
                     found += 1
@@ -259,6 +299,7 @@ def bench_aruco(progress) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="one timing run per image")
+    ap.add_argument("--readme", action="store_true", help="rewrite README.md's real-photos table from the results")
     args = ap.parse_args()
     console = Console()
     multiple, rot, rot_cam, tag_m = load_sets()
@@ -270,12 +311,75 @@ def main() -> None:
         rotation = bench_rotation(rot, rot_cam, tag_m, progress)
         aruco = bench_aruco(progress)
     result = {"date": time.strftime("%Y-%m-%d"), "machine": f"{platform.machine()}, {platform.python_version()}, "
-              f"OpenCV {cv2.__version__}", "tag36h11_photos": photos, "rotation": rotation, "aruco_photos": aruco}
+              f"OpenCV {cv2.__version__}", "rounds": 1 if args.quick else ROUNDS, "tag36h11_photos": photos, "rotation": rotation, "aruco_photos": aruco}
     OUT.mkdir(parents=True, exist_ok=True)
     (OUT / "real_photos.json").write_text(json.dumps(result, indent=1) + "\n")
     md = _markdown(result)
     (OUT / "real_photos.md").write_text(md)
+    if args.readme:
+        update_readme(ROOT / "README.md", readme_table(result))
     _print(console, result)
+
+
+#: README rows: (results key, the name shown); the first markercli row is the default
+README_ROWS = (
+    ("AprilTag library, defaults (decimate 2)", "AprilTag library, its defaults (decimate 2)"),
+    ("AprilTag library, decimate 1", "AprilTag library, decimate 1"),
+    ("markercli apriltag default", "**markercli, auto = apriltag, default**"),
+    ("markercli apriltag small", "markercli apriltag small"),
+    ("markercli apriltag fast", "markercli apriltag fast"),
+    ("markercli opencv default", "markercli opencv default (sub-pixel)"),
+    ("markercli opencv small", "markercli opencv small"),
+    ("markercli opencv fast", "markercli opencv fast"),
+    ("markercli opencv default, corner_refinement contour", "opencv, `corner_refinement: contour`"),
+    ("markercli opencv default, corner_refinement apriltag", "opencv, `corner_refinement: apriltag`"),
+    ("markercli opencv default, corner_refinement none", "opencv, `corner_refinement: none`"),
+)
+
+
+def _corners(key: str, v: dict, unrefined: bool = True) -> str:
+    """A row's corner agreement in words: the truth itself, identical by construction, or measured."""
+    if key == "AprilTag library, decimate 1":
+        return "the truth"
+    if v["corner_max_px"] == 0.0:
+        return "identical: the same library and settings as the truth"
+    text = f"{v['corner_median_px']:.2f} / {v['corner_max_px']:.2f}"
+    if unrefined and key == "markercli opencv default" and v.get("unrefined"):
+        text += f" ({v['unrefined']} of {v['found']} unrefined, flagged)"
+    return text
+
+
+def readme_table(r: dict) -> str:
+    """README.md's real-photos table, from the results."""
+    lines = ["| detector (tag36h11) | recall | false ids | corners vs the truth, median / max px | rotation set: "
+             "distance vs library, max | turn error mean / max | ms / image, median of "
+             f"{r['rounds']} interleaved runs (x the backend's own) |", "|---|---|---|---|---|---|---|"]
+    lib_rot = r["rotation"]["AprilTag library (estimate_tag_pose)"]
+    for key, name in README_ROWS:
+        v = r["tag36h11_photos"][key]
+        rot = r["rotation"].get(key) or (lib_rot if key == "AprilTag library, decimate 1" else None)
+        if rot is None or "distance_m_median" not in rot:
+            dist = turn = "-"
+        elif key == "AprilTag library, decimate 1":
+            dist, turn = f"reference ({rot['distance_m_median']:.3f} m)", \
+                f"{rot['turn_err_deg_mean']:.2f} / {rot['turn_err_deg_max']:.2f} deg"
+        else:
+            dist, turn = f"{rot['distance_err_pct_max']:.2f} %", \
+                f"{rot['turn_err_deg_mean']:.2f} / {rot['turn_err_deg_max']:.2f} deg"
+        ms = f"{v['ms']:.3g}" + (f" ({v['x_own']:.2f}x)" if v["x_own"] is not None else "")
+        cells = [name, f"{v['recall']:.3f}", str(v["false_ids"]), _corners(key, v), dist, turn, ms]
+        if name.startswith("**"):
+            cells = [cells[0]] + [f"**{c}**" for c in cells[1:]]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def update_readme(readme: Path, table: str) -> None:
+    """Replace the table between the bench:real_photos markers of `readme`."""
+    text = readme.read_text(encoding="utf-8")
+    start, end = "<!-- bench:real_photos -->\n", "<!-- /bench:real_photos -->"
+    i, j = text.index(start) + len(start), text.index(end)
+    readme.write_text(text[:i] + table + text[j:], encoding="utf-8")
 
 
 def _fmt(v, f):
@@ -289,7 +393,7 @@ def _markdown(r: dict) -> str:
              "|---|---|---|---|---|---|---|---|"]
     for k, v in r["tag36h11_photos"].items():
         lines.append(f"| {k} | {v['recall']:.3f} ({v['found']}/{v['truth']}) | {v['false_ids']} | "
-                     f"{v.get('unrefined', '-')} | {v['corner_median_px']:.2f} / {v['corner_max_px']:.2f} | "
+                     f"{v.get('unrefined', '-')} | {_corners(k, v, unrefined=False)} | "
                      f"{v['ms']:.1f} | {_fmt(v['x_own'], '.2f')} | {_fmt(v.get('pose_ms_per_marker'), '.2f')} |")
     lines += ["", "## Rotation set (15 images, -70..70 deg; distance vs the library's estimate_tag_pose)", "",
               "| detector | found | distance m | distance err max % | turn err mean / max deg (worst at) | ambiguous at |",
