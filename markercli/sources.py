@@ -163,6 +163,10 @@ METADATA_SLACK_BYTES = 64 * 2**20
 
 
 def _too_big(path: str, w: int, h: int) -> UnreadableImage:
+    if w * h > MAX_IMAGE_PIXELS:
+        return UnreadableImage(path, f"header claims {w * h / 1e6:.0f} MP ({w}x{h} pixels), more than the "
+                               f"{MAX_IMAGE_PIXELS / 1e6:.0f} MP that are safe to decode (a decompression bomb "
+                               "or a damaged file)")
     return UnreadableImage(path, f"header claims {w}x{h} pixels, more than is safe to decode "
                            f"({MAX_IMAGE_PIXELS / 1e6:.0f} MP, {MAX_IMAGE_SIDE} px a side): a decompression "
                            "bomb or a damaged file")
@@ -394,7 +398,8 @@ def _expand_one(text: str) -> tuple[list[Input], str | None]:
             try:
                 header_size(p)  # a named image that claims too many pixels: refused before any work
             except UnreadableImage as exc:
-                return [], str(exc)
+                if "not a readable image" not in exc.reason:  # (an unreadable one is refused when read)
+                    return [], str(exc)
         return [Input(kind_of(p), target, "named")], None
     if p.exists():
         return [], f"{text}: not a regular file"

@@ -119,7 +119,7 @@ def read_yaml(path: str | Path, kind: str) -> Any:
     p = Path(path)
     data = read_config_bytes(p, kind)
     if b"\0" in data:
-        raise ConfigError(f"{p}: not a {kind} YAML file (binary data)")
+        raise ConfigError(f"{p}: not a {kind} YAML file (binary data, not UTF-8 text)")
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError:

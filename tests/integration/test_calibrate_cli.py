@@ -201,7 +201,7 @@ def test_charuco_wrong_dictionary_says_so(run_cli, tmp_path, monkeypatch):
      "millimetres smaller than --square-mm (40), got 50"),
     (["--charuco", "5x7", "--square-mm", "40", "--marker-mm", "0"], "--marker-mm must be a positive"),
     (["--chessboard", "9x6", "--square-mm", "-25"], "--square-mm must be a positive number of millimetres, got -25"),
-    (["--chessboard", "9x6", "--square-mm", "nan"], "--square-mm must be a positive"),
+    (["--chessboard", "9x6", "--square-mm", "nan"], "--square-mm must be a finite number, got nan"),
     (["--chessboard", "0x0", "--square-mm", "25"], "--chessboard: both numbers must be positive"),
     (["--chessboard", "9x6", "--square-mm", "25", "--model", "fisheye"], "--model"),
     (["--target", "missing.yaml"], "target file not found"),

@@ -54,8 +54,8 @@ def ws(tmp_path):
 
 IMAGE_CASES = [
     # (file name, how to make it, what the one line says)
-    ("crc.png", lambda p: p.write_bytes(png_bad_ancillary_crc()), "header claims 15000x15000 pixels"),
-    ("big.hdr", lambda p: p.write_bytes(radiance_hdr(13_500, 13_500)), "header claims 13500x13500 pixels"),
+    ("crc.png", lambda p: p.write_bytes(png_bad_ancillary_crc()), "header claims 225 MP (15000x15000 pixels)"),
+    ("big.hdr", lambda p: p.write_bytes(radiance_hdr(13_500, 13_500)), "header claims 182 MP (13500x13500 pixels)"),
     ("zeros2g.png", lambda p: sparse_file(p, 2 * GB), "no image size in its header"),
     ("zeros4g.jpg", lambda p: sparse_file(p, 4 * GB), "no image size in its header"),
     ("tail4g.jpg", lambda p: sparse_file(p, 4 * GB, (DATA / "detect" / "singlemarkersoriginal.jpg").read_bytes()),
