@@ -238,7 +238,8 @@ def test_opencvs_own_log_lines_stay_off_stderr(ws):
     import cv2
     import numpy as np
 
-    cv2.imwrite(str(ws / "full.png"), np.random.default_rng(0).integers(0, 255, (64, 64, 3), dtype=np.uint8))
+    # (cut in half, this one makes libpng print "libpng error: PNG input buffer is incomplete" itself)
+    cv2.imwrite(str(ws / "full.png"), (np.random.default_rng(0).random((200, 200, 3)) * 255).astype(np.uint8))
     data = (ws / "full.png").read_bytes()
     (ws / "cut.png").write_bytes(data[:len(data) // 2])
     p = cli(ws, "detect", "cut.png")
