@@ -168,6 +168,13 @@ def test_a_camera_file_with_a_distortion_length_opencv_refuses_is_refused(ws, n)
     assert_one_line_refusal(cli(ws, "calibrate", "rescale", cam, "--size", "320x240"), "has {n} numbers".format(n=n))
 
 
+def test_a_study_naming_such_a_camera_file_is_refused_before_any_run(ws):
+    cam = _camera_with(ws, 2)
+    (ws / "study.yaml").write_text(f"runs: 2\nseed: 7\ncamera: {cam}\nvary:\n  wind.speed_mps: {{choice: [0.0, 2.0]}}\n")
+    assert_one_line_refusal(cli(ws, "sweep", "study.yaml", "--out", "o"), "distortion_coefficients: has 2 numbers")
+    assert not (ws / "o").exists()
+
+
 @pytest.mark.parametrize("n", [4, 5, 8])
 def test_camera_files_with_opencvs_distortion_lengths_are_read(ws, n):
     p = cli(ws, "detect", "photo.jpg", "--camera", _camera_with(ws, n), "--size-m", "0.05", "--json")
