@@ -59,8 +59,8 @@ def _layer(node: str) -> str:
     if name.startswith("mavlink"):
         return "mavlink"
     if name in ("detect", "backends", "pyramid", "search_scale", "pose", "ippe", "boards", "detection",
-                "apriltag_lib", "dictionaries", "annotate", "sources", "calibrate", "calib_report", "gen_markers",
-                "geolocate"):
+                "apriltag_lib", "dictionaries", "annotate", "sources", "image_header", "calibrate", "calib_report",
+                "gen_markers", "geolocate"):
         return "vision"
     return "data"
 
