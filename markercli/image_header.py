@@ -97,16 +97,13 @@ def _sun(head: bytes, f: BinaryIO) -> tuple[int, int] | None:
 
 
 def _hdr(head: bytes, f: BinaryIO) -> tuple[int, int] | None:
-    """Radiance RGBE: text lines, a blank line, then the resolution string such as ``-Y 480 +X 640``."""
+    """Radiance RGBE: text lines, a blank line, then the resolution string ``-Y H +X W``, the only
+    orientation OpenCV's reader (Bruce Walter's rgbe.c) takes."""
     end = head.find(b"\n\n")
     if end < 0:
         return None
-    line = head[end + 2:].split(b"\n", 1)[0].decode("ascii", "replace")
-    m = re.fullmatch(r"\s*([-+])([XY])\s+(\d+)\s+([-+])([XY])\s+(\d+)\s*", line)
-    if m is None or m.group(2) == m.group(5):
-        return None
-    rows, cols = int(m.group(3)), int(m.group(6))  # the first axis is the slow one (scanlines)
-    return (cols, rows) if m.group(2) == "Y" else (rows, cols)
+    m = re.match(rb"-Y\s+(\d+)\s+\+X\s+(\d+)", head[end + 2:end + 64])
+    return (int(m.group(2)), int(m.group(1))) if m else None
 
 
 def _tokens(head: bytes, start: int, count: int) -> list[int] | None:
