@@ -95,18 +95,26 @@ LOG_FILES = ("telemetry.jsonl", "detections.jsonl", "events.jsonl", "flight.tlog
              "summary.json", "flight.png")
 
 
-def _lock_folder(folder: Path) -> int:
-    """Lock `folder` for this run (an flock on the folder, non-blocking) and check it holds no log files.
-    Returns the descriptor that holds the lock. InputError if another run holds it or files are there."""
+def lock_folder(folder: Path, busy: str) -> int:
+    """An exclusive, non-blocking lock on `folder` (an flock on the folder), held by the returned
+    descriptor until it is closed (the OS releases it if the process dies). InputError(busy) if
+    another process holds it. `markercli fly`'s --log-dir and `markercli sweep`'s --out use it."""
     fd = os.open(folder, os.O_RDONLY)
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
         os.close(fd)
-        raise InputError(f"{folder}: another markercli fly run is writing its logs there; give another "
-                         "--log-dir") from None
+        raise InputError(busy) from None
     except OSError:  # a file system without locks (some network mounts): go on unlocked
         pass
+    return fd
+
+
+def _lock_folder(folder: Path) -> int:
+    """Lock `folder` for this run (:func:`lock_folder`) and check it holds no log files.
+    Returns the descriptor that holds the lock. InputError if another run holds it or files are there."""
+    fd = lock_folder(folder, f"{folder}: another markercli fly run is writing its logs there; give another "
+                             "--log-dir")
     found = [n for name in LOG_FILES for n in (name, name + ".part") if os.path.lexists(folder / n)]
     if found:
         os.close(fd)

@@ -31,27 +31,34 @@ def sweep_command(
                                                     "(the optional extra: pip install 'markercli[ray]').")] = None,
     force: Annotated[bool, typer.Option("--force", help="Replace tables and pictures in --out that sweep did "
                                                         "not write, or that were edited since.")] = False,
+    max_runs: Annotated[Optional[int], typer.Option("--max-runs", min=1,
+                                                    help="Fly a study of more runs than the limit "
+                                                         "(default limit 100,000: the runs are counted first, "
+                                                         "and a bigger study is refused).")] = None,
 ) -> None:
     """Fly a Monte Carlo study: many seeded lockstep simulator missions; tables and pictures in --out."""
-    from markercli.sweep import load_study, run_study
+    from markercli.sweep import MAX_RUNS, load_study, run_study
     from sim.config import WorldConfig
 
     project = project_of(ctx)
     st = load_study(study, WorldConfig)
+    if st.count > 1000:  # checking every run takes a moment: say what is coming
+        err.print(f"sweep {study}: {st.count:,} runs", markup=False)
     folder = Path(out_dir) if out_dir is not None else project.root / "sweeps" / study.stem
     n = workers if workers is not None else (os.cpu_count() or 1)
     where = f"Ray ({ray})" if ray else f"{n} local worker{'s' if n > 1 else ''}"
 
     def announce(to_fly: int, before: int) -> None:
         again = f" ({before} done before)" if before else ""
-        err.print(f"sweep {study}: {len(st.runs)} runs{again}, {to_fly} to fly on {where}; results in {folder}",
+        err.print(f"sweep {study}: {st.count} runs{again}, {to_fly} to fly on {where}; results in {folder}",
                   markup=False)
 
     res = run_study(st, folder, run_one, workers=n if (ray is None or workers is not None) else None,
-                    ray=ray, console=err.console, announce=announce, force=force)
+                    ray=ray, console=err.console, announce=announce, force=force,
+                    max_runs=max_runs or MAX_RUNS, notice=lambda line: err.print(line, markup=False))
     _print_sweep(res, folder)
     if res.status == "interrupted":
-        err.print(f"interrupted: {len(res.rows)} of {len(st.runs)} runs are done and saved; "
+        err.print(f"interrupted: {len(res.rows)} of {st.count} runs are done and saved; "
                   "run the same command again to fly the rest", markup=False)
         raise typer.Exit(130)
 
@@ -108,10 +115,11 @@ def fly_adapter(link, sim, world, mission, vehicle, camera, log) -> dict:
     return result.summary
 
 
-def fly_lockstep(world, mission, vehicle=None, camera=None, log_dir: Path | None = None) -> dict:
+def fly_lockstep(world, mission, vehicle=None, camera=None, log_dir: Path | None = None,
+                 picture: bool = True) -> dict:
     """One lockstep mission (WorldConfig, MissionConfig, VehicleConfig, Camera or None); fly's summary
     dict, plus ``sim_time_s`` (simulated seconds flown). log_dir: keep the flight log there
-    (None: a temporary folder, deleted)."""
+    (None: a temporary folder, deleted); picture: draw its flight.png (a kept log only)."""
     import shutil
     import tempfile
 
@@ -120,7 +128,7 @@ def fly_lockstep(world, mission, vehicle=None, camera=None, log_dir: Path | None
     from sim.lockstep import lockstep_vehicle
 
     class QuietLog(FlightLog):
-        """The flight log without its picture (a sweep run's log is thrown away)."""
+        """The flight log without its picture (thrown away, or a sweep run's: most are deleted)."""
 
         def plot(self, *args, **kwargs) -> None:
             return None
@@ -129,7 +137,7 @@ def fly_lockstep(world, mission, vehicle=None, camera=None, log_dir: Path | None
     tmp = None
     if log_dir is None:
         tmp = Path(tempfile.mkdtemp(prefix="markercli-sweep-"))
-    log = (FlightLog if log_dir is not None else QuietLog)(log_dir or tmp / "flight")
+    log = (FlightLog if log_dir is not None and picture else QuietLog)(log_dir or tmp / "flight")
     try:
         with lockstep_vehicle(world, vehicle, mission.link_timeout_s) as (link, sim):
             summary = fly_adapter(link, sim, world, mission, vehicle, camera, log)
@@ -141,11 +149,27 @@ def fly_lockstep(world, mission, vehicle=None, camera=None, log_dir: Path | None
             shutil.rmtree(tmp, ignore_errors=True)
 
 
+def _fresh_log_dir(path: str | None) -> Path | None:
+    """`path` emptied for a new flight log (a try cut short before leaves one), or None if it cannot
+    be made here (a Ray worker on another machine): the run then flies without a kept log."""
+    import shutil
+
+    if not path:
+        return None
+    p = Path(path)
+    shutil.rmtree(p, ignore_errors=True)
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return None
+    return p
+
+
 def run_one(spec: dict) -> dict:
     """The per-run function of ``markercli sweep``: a run's spec in, its outcome out (plain dicts).
 
-    spec: {"world": dict, "mission": dict, "vehicle": dict, "camera": dict | None}
-    (validated here again: a worker trusts nothing). Returns success,
+    spec: {"world": dict, "mission": dict, "vehicle": dict, "camera": dict | None, "log_dir": str
+    (optional: the flight log goes there)} (validated here again: a worker trusts nothing). Returns success,
     final_state, reason, horizontal_error_m, yaw_error_deg, estimate_error_m,
     marker_north_m, marker_east_m, mission_time_s, sim_time_s, frames,
     wall_s (the only entry that is not reproducible).
@@ -161,7 +185,8 @@ def run_one(spec: dict) -> dict:
     vehicle = VehicleConfig.model_validate(spec.get("vehicle") or {})
     cam = spec.get("camera")
     camera = camera_from_file(CameraFile.model_validate(cam), "study camera") if cam else None
-    s = fly_lockstep(world, mission, vehicle, camera)
+    s = fly_lockstep(world, mission, vehicle, camera, _fresh_log_dir(spec.get("log_dir")),
+                     picture=False)
     tr = s.get("truth") or {}
     found = s.get("marker_id") is not None
     return {

@@ -16,12 +16,14 @@ from rich.console import Console
 from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
                            TimeRemainingColumn)
 
+from markercli import __version__
+from markercli.errors import InputError, MarkercliError
 from markercli.sweep.execute import RunFn, connect_ray, run_local, run_ray
 from markercli.sweep.plots import picture_names, write_pictures
 from markercli.sweep.results import JOURNAL, TABLES, OutputDir, columns, summary_of, write_csv, write_parquet
 from markercli.sweep.study import RunSpec, Study, load_study
 
-__all__ = ["SweepResult", "load_study", "run_study"]
+__all__ = ["MAX_RUNS", "SweepResult", "load_study", "run_study"]
 
 
 @dataclass
@@ -36,8 +38,14 @@ class SweepResult:
     outputs: list[Path]
 
 
+#: the most runs a study may make unless the user raises the limit (--max-runs): past it a typo in a
+#: grid is more likely than a real plan (100,000 runs are ~55 core-hours of the fast test study)
+MAX_RUNS = 100_000
+
+
 def _row(spec: RunSpec, outcome: dict) -> dict:
-    return {"run": spec.run, "seed": spec.seed, **spec.params, **outcome, "key": spec.key}
+    return {"run": spec.run, "seed": spec.seed, **spec.params, **outcome, "markercli_version": __version__,
+            "key": spec.key}
 
 
 def _progress(console: Console | None) -> Progress:
@@ -46,26 +54,74 @@ def _progress(console: Console | None) -> Progress:
                     disable=console is None)
 
 
+def check_size(study: Study, max_runs: int = MAX_RUNS) -> None:
+    """InputError if the study makes more than `max_runs` runs (counted, not made)."""
+    if study.count > max_runs:
+        g = study.count // study.file.runs
+        raise InputError(f"{study.source}: {study.count:,} runs ({study.file.runs:,} draws x {g:,} grid points) "
+                         f"is more than the limit of {max_runs:,}: give --max-runs {study.count} to fly them all")
+
+
+def other_versions(journal: dict[str, dict]) -> str | None:
+    """One line if the journal holds runs of another markercli version (they are not reused), else None."""
+    old: dict[str, int] = {}
+    for r in journal.values():
+        v = r.get("markercli_version")
+        if v != __version__:
+            old[v or "an earlier version"] = old.get(v or "an earlier version", 0) + 1
+    if not old:
+        return None
+    which = ", ".join(f"{n} of markercli {v}" if v[0].isdigit() else f"{n} of {v}" for v, n in sorted(old.items()))
+    return (f"note: {sum(old.values())} earlier runs here were flown by another version ({which}; this is "
+            f"{__version__}): they are not reused, and the tables hold this version's runs only")
+
+
 def run_study(study: Study, out_dir: str | Path, run_fn: RunFn, *, workers: int = 1, ray: str | None = None,
-              console: Console | None = None, announce=None, force: bool = False) -> SweepResult:
+              console: Console | None = None, announce=None, force: bool = False, max_runs: int = MAX_RUNS,
+              notice=None) -> SweepResult:
     """Run every run of `study` not already in `out_dir`, then write the tables and pictures there.
 
     run_fn(task) -> outcome dict (importable by name: it crosses process
-    boundaries). ray: None (local processes), "auto" or a cluster address.
-    Ctrl-C: stops the workers, writes what finished, returns status "interrupted".
-    announce(to_fly, done_before): called once the folder is checked, before any run.
-    force: replace tables and pictures in `out_dir` that sweep did not write (or that were edited).
+    boundaries); task["log_dir"]: where the run writes its flight log (kept
+    in out_dir/failed/run-N if the run fails). ray: None (local processes),
+    "auto" or a cluster address. Ctrl-C: stops the workers, writes what
+    finished, returns status "interrupted". announce(to_fly, done_before):
+    called once the folder and every run are checked, before any run.
+    notice(line): other things worth one line. force: replace tables and
+    pictures in `out_dir` that sweep did not write (or that were edited).
+    The runs are made one at a time as they are handed out; out_dir is locked throughout.
     """
+    check_size(study, max_runs)
     out = OutputDir(out_dir, force=force)
-    out.claim([JOURNAL, *TABLES, *picture_names(study.varied)])
-    done = out.finished()
-    rows = {s.key: done[s.key] for s in study.runs if s.key in done}
-    todo = [s for s in study.runs if s.key not in rows]
-    if announce is not None:
-        announce(len(todo), len(rows))
-    owned = connect_ray(ray, workers) if ray is not None and todo else False  # before the bar: a bad address
+    out.lock()
     try:
-        status = _fly(todo, run_fn, workers, ray, out, rows, len(study.runs), console)
+        return _run_locked(study, out, run_fn, workers, ray, console, announce, notice)
+    finally:
+        out.release()
+
+
+def _run_locked(study: Study, out: OutputDir, run_fn: RunFn, workers, ray, console, announce,
+                notice) -> SweepResult:
+    names = [JOURNAL, *TABLES, *picture_names(study.varied)]
+    out.claim(names, record=False)
+    if notice is not None and (line := other_versions(out.journal_rows())) is not None:
+        notice(line)
+    done = out.finished()
+    _check_runs(study, console)
+    before = sum(1 for k in study.keys() if k in done)
+    planned = study.count
+    if announce is not None:
+        announce(planned - before, before)
+    owned = False
+    if ray is not None and planned > before:
+        try:  # before the journal is claimed: a bad address leaves nothing behind
+            owned = connect_ray(ray, workers)
+        except BaseException:
+            out.unmake()
+            raise
+    out.claim(names)
+    try:
+        status = _fly(study, done, run_fn, workers, ray, out, before, console)
     finally:
         if owned:
             import ray as ray_mod
@@ -74,35 +130,48 @@ def run_study(study: Study, out_dir: str | Path, run_fn: RunFn, *, workers: int 
     # the tables come from the journal: a row is in them exactly when it is on disk (even if
     # Ctrl-C came between the journal and the bookkeeping here)
     journal = out.journal_rows()
-    ordered = [journal[s.key] for s in study.runs if s.key in journal]
-    summary = summary_of(ordered, len(study.runs), study.varied, study.source,
-                         complete=len(ordered) == len(study.runs))
+    ordered = [journal[k] for k in study.keys() if k in journal]
+    summary = summary_of(ordered, planned, study.varied, study.source, complete=len(ordered) == planned)
     outputs = write_outputs(out, ordered, study.varied, summary)
-    return SweepResult(status, len(ordered) - (len(study.runs) - len(todo)), len(study.runs) - len(todo),
-                       ordered, summary, outputs)
+    return SweepResult(status, len(ordered) - before, before, ordered, summary, outputs)
 
 
-def _fly(todo: list[RunSpec], run_fn: RunFn, workers: int | None, ray: str | None, out: OutputDir,
-         rows: dict, planned: int, console: Console | None) -> str:
-    """Fly the runs still to do, journal and collect each row as it lands; the executor's status."""
+def _check_runs(study: Study, console: Console | None) -> None:
+    """Every run's configs validated (ConfigError), with a bar when there are many."""
+    try:
+        with _progress(console if study.count > 1000 else None) as prog:
+            bar = prog.add_task(f"checking {study.count:,} runs", total=study.count)
+            study.check(tick=lambda n: prog.update(bar, completed=n))
+    except KeyboardInterrupt:
+        raise MarkercliError(f"interrupted (Ctrl-C) while checking the study's {study.count:,} runs: "
+                             "nothing was flown or written", exit_code=130) from None
+
+
+def _fly(study: Study, done: dict, run_fn: RunFn, workers: int | None, ray: str | None, out: OutputDir,
+         before: int, console: Console | None) -> str:
+    """Fly the runs not in `done`, made one at a time as the executor asks; journal each row as it
+    lands (and keep a failed run's flight log); the executor's status."""
+    flying: dict[int, RunSpec] = {}
+
+    def tasks():
+        for spec in study.plan():
+            if spec.key not in done:
+                flying[spec.run] = spec
+                yield spec.run, {**spec.task, "log_dir": str(out.flying_log(spec.run))}
+
     with _progress(console) as prog:
-        bar = prog.add_task("sweep", total=planned, completed=len(rows))
+        bar = prog.add_task("sweep", total=study.count, completed=before)
 
-        def on_row(index: int, outcome: dict) -> None:
-            row = _row(todo[index], outcome)
+        def on_row(run: int, outcome: dict) -> None:
+            kept = out.keep_log(run, bool(outcome.get("success")))
+            row = _row(flying.pop(run), {**outcome, "log_dir": kept})
             out.append(row)
-            rows[row["key"]] = row
             ok = "ok" if row.get("success") else ("crashed" if row.get("error") else "failed")
             prog.update(bar, advance=1, description=f"sweep: run {row['run']} {ok}")
 
-        tasks = [(i, s.task) for i, s in enumerate(todo)]
-        status = "done"
-        if tasks:
-            if ray is not None:
-                status = run_ray(run_fn, tasks, ray, on_row, num_cpus=workers)
-            else:
-                status = run_local(run_fn, tasks, workers or 1, on_row)
-    return status
+        if ray is not None:
+            return run_ray(run_fn, tasks(), ray, on_row, num_cpus=workers)
+        return run_local(run_fn, tasks(), workers or 1, on_row)
 
 
 def write_outputs(out: OutputDir, rows: list[dict], varied: list[str], summary: dict) -> list[Path]:

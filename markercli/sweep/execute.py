@@ -18,7 +18,7 @@ import signal
 import sys
 import traceback
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable
 from multiprocessing.connection import wait
 
 from markercli.errors import InputError
@@ -88,19 +88,41 @@ def _reply(slot: _Slot) -> tuple[int, dict] | None:
         return None
 
 
-def run_local(run_fn: RunFn, tasks: Sequence[tuple[int, dict]], workers: int, on_row: OnRow) -> str:
-    """Run (index, task) pairs on `workers` spawned processes; "done" or "interrupted"."""
+class Feed:
+    """The (index, task) pairs, taken one at a time from an iterable (a study's plan is made as it
+    is handed out, never all at once), with a look-ahead."""
+
+    def __init__(self, tasks: Iterable[tuple[int, dict]]):
+        self._it = iter(tasks)
+        self._buf: deque = deque()
+
+    def ahead(self, n: int) -> int:
+        """How many pairs are left, counting at most `n`."""
+        while len(self._buf) < n:
+            nxt = next(self._it, None)
+            if nxt is None:
+                break
+            self._buf.append(nxt)
+        return len(self._buf)
+
+    def take(self) -> tuple[int, dict] | None:
+        return self._buf.popleft() if self.ahead(1) else None
+
+
+def run_local(run_fn: RunFn, tasks: Iterable[tuple[int, dict]], workers: int, on_row: OnRow) -> str:
+    """Run (index, task) pairs on `workers` spawned processes; "done" or "interrupted".
+    `tasks` is read as workers become free (it may be a generator)."""
     if workers < 1:
         raise InputError(f"--workers must be at least 1, got {workers}")
     ctx = mp.get_context("spawn")  # no fork of a parent with threads (rich's progress bar)
-    todo = deque(tasks)
-    slots = [_Slot(ctx, run_fn) for _ in range(min(workers, len(todo)))]
+    todo = Feed(tasks)
+    slots = [_Slot(ctx, run_fn) for _ in range(todo.ahead(workers))]
     force = True
     try:
-        while todo or any(s.busy is not None for s in slots):
+        while todo.ahead(1) or any(s.busy is not None for s in slots):
             for s in slots:
-                if s.busy is None and todo:
-                    s.busy, task = todo.popleft()
+                if s.busy is None and (item := todo.take()) is not None:
+                    s.busy, task = item
                     s.conn.send((s.busy, task))
             busy = [s for s in slots if s.busy is not None]
             ready = wait([s.conn for s in busy] + [s.proc.sentinel for s in busy], timeout=1.0)
@@ -185,15 +207,20 @@ def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
         raise InputError(f"--ray {address}: no Ray head answers there ({exc.strerror or exc})") from None
 
 
-def run_ray(run_fn: RunFn, tasks: Sequence[tuple[int, dict]], address: str, on_row: OnRow,
+def run_ray(run_fn: RunFn, tasks: Iterable[tuple[int, dict]], address: str, on_row: OnRow,
             num_cpus: int | None = None) -> str:
-    """Run the tasks as Ray tasks (one CPU each); "done" or "interrupted"."""
+    """Run the tasks as Ray tasks (one CPU each); "done" or "interrupted". At most a few tasks per
+    CPU of the cluster are submitted at a time (`tasks` may be a generator of millions)."""
     ray = _ray(local_only=address == "auto")
     owned = connect_ray(address, num_cpus)
     remote = ray.remote(num_cpus=1, max_retries=0)(call_safely)
-    pending = {remote.remote(run_fn, task): index for index, task in tasks}
+    window = max(8, 4 * int(ray.cluster_resources().get("CPU", 1)))
+    todo = Feed(tasks)
+    pending: dict = {}
     try:
-        while pending:
+        while pending or todo.ahead(1):
+            while len(pending) < window and (item := todo.take()) is not None:
+                pending[remote.remote(run_fn, item[1])] = item[0]
             done, _ = ray.wait(list(pending), num_returns=min(len(pending), 8), timeout=1.0)
             for ref in done:
                 index = pending.pop(ref)

@@ -3,7 +3,10 @@
 DIR/runs.jsonl is appended (and flushed to disk) as each run finishes: it is
 what Ctrl-C or a crash leaves behind, and what a re-run reads to skip the
 runs already done (rows keyed by the run's parameters, seed and base
-scenario; rows that crashed with an ``error`` are tried again). Every other
+scenario and the markercli version; rows that crashed with an ``error`` are
+tried again). DIR/failed/run-N keeps the flight log of each run that failed
+or crashed (a run flown again replaces it). The folder is locked while a
+sweep runs in it (a second sweep there is refused). Every other
 file is written whole, atomically, from the journal. DIR/.markercli-sweep.json
 names the journal as sweep's. The tables and pictures follow the project's
 output rule (markercli.outputs: a file is replaced only if `markercli sweep`
@@ -18,21 +21,26 @@ import io
 import json
 import math
 import os
+import shutil
 from pathlib import Path
 
 import numpy as np
 
 from markercli.errors import InputError
 from markercli.fileio import atomic_write_text, check_writable
+from markercli.flight_log import lock_folder
 from markercli.outputs import Outputs
 
 JOURNAL = "runs.jsonl"
 MANIFEST = ".markercli-sweep.json"
+#: DIR/failed/run-N: the flight log of each failed run (fly's log folder: events, telemetry, tlog, summary)
+FAILED = "failed"
 TABLES = ("results.csv", "results.parquet", "summary.json")
 #: row columns before the varied parameters, and after them
 HEAD = ("run", "seed")
 TAIL = ("success", "final_state", "horizontal_error_m", "yaw_error_deg", "estimate_error_m", "mission_time_s",
-        "sim_time_s", "frames", "marker_north_m", "marker_east_m", "reason", "error", "wall_s", "key")
+        "sim_time_s", "frames", "marker_north_m", "marker_east_m", "reason", "error", "log_dir", "wall_s", "markercli_version",
+        "key")
 
 
 class OutputDir:
@@ -42,25 +50,66 @@ class OutputDir:
         self.dir = Path(folder)
         self.outputs = Outputs("sweep", force=force)
         self.outputs.check_folder(self.dir, "--out")
+        self.made_folder = not os.path.lexists(self.dir)  # removed again if the sweep never starts
         check_writable(self.dir, folder=True)
+        self._lock_fd: int | None = None
         m = self.dir / MANIFEST
         try:
             self.made = set(json.loads(m.read_text())["made"]) if m.exists() else set()
         except (ValueError, KeyError, TypeError, OSError):
             raise InputError(f"{m}: not a markercli sweep manifest (broken JSON): move it away") from None
 
-    def claim(self, names) -> None:
+    def lock(self) -> None:
+        """Hold the folder for this sweep until :meth:`release` (or the process ends): a second
+        sweep on the same --out is refused at once, instead of flying every run again."""
+        if self._lock_fd is None:
+            self._lock_fd = lock_folder(self.dir, f"{self.dir}: another markercli sweep is running there "
+                                                  "(it resumes into this folder); wait for it, or give another --out")
+
+    def release(self) -> None:
+        if self._lock_fd is not None:
+            os.close(self._lock_fd)
+            self._lock_fd = None
+
+    def claim(self, names, record: bool = True) -> None:
         """InputError if one of `names` may not be written here: the journal unless sweep made it
-        (its manifest), any other file by the output rule. Then record the journal as sweep's."""
+        (its manifest), any other file by the output rule. Then (`record`) record the journal as sweep's."""
         if JOURNAL in names and (self.dir / JOURNAL).exists() and JOURNAL not in self.made:
             raise InputError(f"{self.dir / JOURNAL} exists and markercli sweep did not write it: "
                              f"choose another --out folder or move it")
         for n in names:
             if n != JOURNAL:
                 self.outputs.check(self.dir / n)
-        if JOURNAL in names and JOURNAL not in self.made:
+        if record and JOURNAL in names and JOURNAL not in self.made:
             self.made.add(JOURNAL)
             atomic_write_text(self.dir / MANIFEST, json.dumps({"made": sorted(self.made)}, indent=1) + "\n")
+
+    def unmake(self) -> None:
+        """Remove the folder if this sweep created it and left it empty (it never started)."""
+        self.release()
+        if self.made_folder:
+            try:
+                self.dir.rmdir()
+            except OSError:
+                pass
+
+    # ---- failed runs' flight logs -------------------------------------------
+
+    def flying_log(self, run: int) -> Path:
+        """Where run `run` writes its flight log while it flies (kept only if it fails)."""
+        return self.dir / FAILED / f".run-{run}.flying"
+
+    def keep_log(self, run: int, success: bool) -> str | None:
+        """Delete a successful run's flight log; move a failed one's to failed/run-N (replacing the
+        log of an earlier failed try of that run). Returns the kept folder relative to --out, or None."""
+        tmp = self.flying_log(run)
+        if success or not tmp.is_dir():
+            shutil.rmtree(tmp, ignore_errors=True)
+            return None
+        final = self.dir / FAILED / f"run-{run}"
+        shutil.rmtree(final, ignore_errors=True)
+        os.replace(tmp, final)
+        return f"{FAILED}/run-{run}"
 
     def writing(self, name: str):
         """Context manager: a temporary path to write `name` to; renamed into place and recorded."""

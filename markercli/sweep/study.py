@@ -28,7 +28,9 @@ import copy
 import hashlib
 import itertools
 import json
+import math
 import zlib
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -39,6 +41,7 @@ from pydantic import BaseModel, Field, ValidationError, model_validator
 
 from markercli.config import (MissionConfig, Strict, VehicleConfig, camera_file_of, load_camera, parse_model,
                               read_yaml, validation_problems)
+from markercli import __version__
 from markercli.errors import ConfigError
 from markercli.project_init import example_text
 
@@ -108,16 +111,53 @@ class RunSpec:
 
 @dataclass
 class Study:
-    """A parsed study: the source name, the file's fields, the validated base dicts."""
+    """A parsed study: the source name, the file's fields, the validated base dicts and the
+    section schemas. Its runs are made one at a time (:meth:`plan`), never all at once: a
+    study may make millions. :meth:`check` validates every run before any is flown."""
 
     source: str
     file: StudyFile
     base: dict           # {"world": dict, "mission": dict, "vehicle": dict, "camera": dict | None}
-    runs: list[RunSpec]
+    schemas: dict[str, type[BaseModel]]
 
     @property
     def varied(self) -> list[str]:
         return list(self.file.vary)
+
+    @property
+    def count(self) -> int:
+        """The number of runs (random draws x grid points), known without making them."""
+        return count_runs(self.file)
+
+    @property
+    def base_key(self) -> str:
+        return digest(self.base)
+
+    def plan(self) -> Iterator[RunSpec]:
+        """Every run in order, made as it is asked for."""
+        base_key = self.base_key
+        for run, seed, params in run_points(self.file):
+            yield run_spec(self.base, base_key, run, seed, params)
+
+    def keys(self) -> Iterator[str]:
+        """The resume key of every run in order (cheaper than :meth:`plan`: no configs are made)."""
+        base_key = self.base_key
+        return (run_key(base_key, seed, params) for _, seed, params in run_points(self.file))
+
+    def check(self, tick: Callable[[int], None] | None = None) -> None:
+        """ConfigError with one line per problem (at most 10) if a run's varied values make its
+        configs invalid. tick(runs_checked) is called now and then (a progress bar)."""
+        touched = {split_path(p)[0] for p in self.file.vary}  # the other sections are the valid base
+        schemas = {n: m for n, m in self.schemas.items() if n in touched}
+        problems: list[str] = []
+        for i, spec in enumerate(self.plan()):
+            problems += _run_problems(spec.task, spec.params, spec.run, self.source, schemas)
+            if len(problems) >= 10:
+                raise ConfigError(problems[:10] + ["(more runs have problems: fix these first)"])
+            if tick is not None and i % 1000 == 999:
+                tick(i + 1)
+        if problems:
+            raise ConfigError(problems)
 
 
 def _base_section(name: str, model: type[BaseModel], given, folder: Path, source: str) -> dict:
@@ -197,33 +237,44 @@ def digest(obj) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def plan_runs(file: StudyFile, base: dict, source: str, schemas: dict[str, type[BaseModel]]) -> list[RunSpec]:
-    """Every run of the study, validated against `schemas` (:func:`section_schemas`);
-    ConfigError with one line per problem (at most 10)."""
+def _grids(file: StudyFile) -> tuple[list[str], list[list]]:
+    """The grid parameters (in the study's order) and their values."""
     grid = [p for p, d in file.vary.items() if d.grid is not None]
-    combos = list(itertools.product(*(file.vary[p].grid for p in grid)))
-    base_key = digest(base)
-    runs, problems = [], []
+    return grid, [file.vary[p].grid for p in grid]
+
+
+def count_runs(file: StudyFile) -> int:
+    """How many runs the study makes (random draws x grid points), without making them."""
+    return file.runs * math.prod(len(v) for v in _grids(file)[1])
+
+
+def run_points(file: StudyFile) -> Iterator[tuple[int, int, dict]]:
+    """(run, seed, params) of every run in order, one at a time: params = path -> value, in the
+    study's order. Run k * G + g is random draw k at grid point g (G grid points)."""
+    grid, values = _grids(file)
+    n_grid = math.prod(len(v) for v in values)
     for k in range(file.runs):
         seed_k = run_seed(file.seed, k)
         drawn = {p: draw_value(d, seed_k, p) for p, d in file.vary.items() if d.grid is None}
-        for g, combo in enumerate(combos):
-            values = {**dict(zip(grid, combo)), **drawn}
-            params = {p: values[p] for p in file.vary}  # in the study's order
-            task = copy.deepcopy(base)
-            task["world"]["seed"] = seed_k
-            for p, v in params.items():
-                section, keys = split_path(p)
-                _set(task[section], keys, v)
-            run = k * len(combos) + g
-            problems += _run_problems(task, params, run, source, schemas)
-            if len(problems) >= 10:
-                raise ConfigError(problems[:10] + ["(more runs have problems: fix these first)"])
-            runs.append(RunSpec(run, seed_k, digest({"base": base_key, "params": params, "seed": seed_k}),
-                                params, task))
-    if problems:
-        raise ConfigError(problems)
-    return runs
+        for g, combo in enumerate(itertools.product(*values)):
+            merged = {**dict(zip(grid, combo)), **drawn}
+            yield k * n_grid + g, seed_k, {p: merged[p] for p in file.vary}
+
+
+def run_key(base_key: str, seed: int, params: dict) -> str:
+    """The resume key of a run: its base scenario, seed, varied values and the markercli version
+    (a finished run is reused only by the same version)."""
+    return digest({"base": base_key, "params": params, "seed": seed, "markercli": __version__})
+
+
+def run_spec(base: dict, base_key: str, run: int, seed: int, params: dict) -> RunSpec:
+    """One run's RunSpec: the base with the varied values set and the world seeded."""
+    task = copy.deepcopy(base)
+    task["world"]["seed"] = seed
+    for p, v in params.items():
+        section, keys = split_path(p)
+        _set(task[section], keys, v)
+    return RunSpec(run, seed, run_key(base_key, seed, params), params, task)
 
 
 def _run_problems(task: dict, params: dict, run: int, source: str, schemas: dict[str, type[BaseModel]]) -> list[str]:
@@ -240,7 +291,8 @@ def _run_problems(task: dict, params: dict, run: int, source: str, schemas: dict
 
 
 def load_study(path: str | Path, world_schema: type[BaseModel]) -> Study:
-    """Read, validate and expand a study file; ConfigError with one line per problem.
+    """Read and validate a study file (its base scenario and the paths it varies; the runs
+    themselves: :meth:`Study.check`); ConfigError with one line per problem.
     world_schema: the simulator's world schema (sim.config.WorldConfig; the CLI passes it)."""
     schemas = section_schemas(world_schema)
     p = Path(path)
@@ -267,4 +319,4 @@ def load_study(path: str | Path, world_schema: type[BaseModel]) -> Study:
             problems.append(f"{source}: vary.{vp}: {why}")
     if problems:
         raise ConfigError(problems)
-    return Study(source, file, base, plan_runs(file, base, source, schemas))
+    return Study(source, file, base, schemas)

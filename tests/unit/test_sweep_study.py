@@ -16,8 +16,15 @@ from sim.config import WorldConfig
 
 
 def load_study(path):
-    """The study with the simulator's world schema, as the CLI loads it."""
-    return load_study_with(path, WorldConfig)
+    """The study with the simulator's world schema, as the CLI loads it, every run checked."""
+    st = load_study_with(path, WorldConfig)
+    st.check()
+    return st
+
+
+def runs_of(st):
+    """Every run of a (small) study, made at once."""
+    return list(st.plan())
 
 
 ISSUE_STUDY = """\
@@ -40,16 +47,16 @@ def write(folder: Path, text: str, name: str = "study.yaml") -> Path:
 
 def test_the_issue_study_makes_16_runs(tmp_path, examples_dir):
     st = load_study(write(tmp_path, ISSUE_STUDY))
-    assert len(st.runs) == 16 and [r.run for r in st.runs] == list(range(16))
+    assert len(runs_of(st)) == 16 and [r.run for r in runs_of(st)] == list(range(16))
     assert st.varied == ["marker.north_m", "marker.east_m", "wind.speed_mps", "mission.altitude_m"]
     for k in range(8):  # each random draw flown at both grid altitudes, same seed and values
-        a, b = st.runs[2 * k], st.runs[2 * k + 1]
+        a, b = runs_of(st)[2 * k], runs_of(st)[2 * k + 1]
         assert (a.params["mission.altitude_m"], b.params["mission.altitude_m"]) == (4.0, 5.0)
         assert a.seed == b.seed and a.key != b.key
         assert {p: v for p, v in a.params.items() if p != "mission.altitude_m"} == \
                {p: v for p, v in b.params.items() if p != "mission.altitude_m"}
-    assert len({r.seed for r in st.runs}) == 8
-    for r in st.runs:
+    assert len({r.seed for r in runs_of(st)}) == 8
+    for r in runs_of(st):
         w, m = r.task["world"], r.task["mission"]
         assert -3.6 <= r.params["marker.north_m"] <= -2.4 and 4.6 <= r.params["marker.east_m"] <= 5.4
         assert w["markers"][0]["north_m"] == r.params["marker.north_m"]
@@ -58,28 +65,28 @@ def test_the_issue_study_makes_16_runs(tmp_path, examples_dir):
         assert m["altitude_m"] == r.params["mission.altitude_m"]
         assert w["seed"] == r.seed
         assert w["markers"][0]["id"] == 7 and w["home"]["lat_deg"] == -35.363261  # the shipped scenario
-    assert {r.params["wind.speed_mps"] for r in st.runs} == {0.0, 2.0}
+    assert {r.params["wind.speed_mps"] for r in runs_of(st)} == {0.0, 2.0}
     # the shipped example is this study
     shipped = load_study(examples_dir / "study.yaml")
-    assert [r.params for r in shipped.runs] == [r.params for r in st.runs]
+    assert [r.params for r in runs_of(shipped)] == [r.params for r in runs_of(st)]
 
 
 def test_draws_are_reproducible_and_independent_per_parameter(tmp_path):
     a = load_study(write(tmp_path, ISSUE_STUDY, "a.yaml"))
     b = load_study(write(tmp_path, ISSUE_STUDY, "b.yaml"))
-    assert [(r.seed, r.key, r.params) for r in a.runs] == [(r.seed, r.key, r.params) for r in b.runs]
+    assert [(r.seed, r.key, r.params) for r in runs_of(a)] == [(r.seed, r.key, r.params) for r in runs_of(b)]
     more = load_study(write(tmp_path, ISSUE_STUDY + "  gps_noise_m: {uniform: [0.0, 1.0]}\n", "c.yaml"))
-    assert [r.params["marker.north_m"] for r in more.runs] == [r.params["marker.north_m"] for r in a.runs]
+    assert [r.params["marker.north_m"] for r in runs_of(more)] == [r.params["marker.north_m"] for r in runs_of(a)]
     other = load_study(write(tmp_path, ISSUE_STUDY.replace("seed: 7", "seed: 8"), "d.yaml"))
-    assert {r.seed for r in other.runs}.isdisjoint({r.seed for r in a.runs})
+    assert {r.seed for r in runs_of(other)}.isdisjoint({r.seed for r in runs_of(a)})
 
 
 def test_normal_draws_are_clipped_and_choice_keeps_its_values(tmp_path):
     st = load_study(write(tmp_path, "runs: 50\nvary:\n  gps_noise_m: {normal: [0.2, 0.5], min: 0.0, max: 0.6}\n"
                                     "  mission.pattern: {choice: [square, lawnmower]}\n"))
-    noise = [r.params["gps_noise_m"] for r in st.runs]
+    noise = [r.params["gps_noise_m"] for r in runs_of(st)]
     assert min(noise) == 0.0 and max(noise) == 0.6 and len(set(noise)) > 10
-    assert {r.task["mission"]["pattern"] for r in st.runs} == {"square", "lawnmower"}
+    assert {r.task["mission"]["pattern"] for r in runs_of(st)} == {"square", "lawnmower"}
 
 
 def test_paths_name_the_first_marker_mission_vehicle_or_world_fields(tmp_path):
@@ -89,22 +96,22 @@ def test_paths_name_the_first_marker_mission_vehicle_or_world_fields(tmp_path):
     assert split_path("camera_distortion.0") == ("world", ["camera_distortion", 0])
     st = load_study(write(tmp_path, "vary:\n  camera_distortion.0: {grid: [-0.1, 0.1]}\n"
                                     "  mission.timeouts.search_s: {grid: [100]}\n  sim.boot_s: {grid: [2.0]}\n"))
-    assert [r.task["world"]["camera_distortion"][:2] for r in st.runs] == [[-0.1, 0.0], [0.1, 0.0]]
-    assert st.runs[0].task["mission"]["timeouts"]["search_s"] == 100
-    assert st.runs[0].task["world"]["sim"]["boot_s"] == 2.0
+    assert [r.task["world"]["camera_distortion"][:2] for r in runs_of(st)] == [[-0.1, 0.0], [0.1, 0.0]]
+    assert runs_of(st)[0].task["mission"]["timeouts"]["search_s"] == 100
+    assert runs_of(st)[0].task["world"]["sim"]["boot_s"] == 2.0
 
 
 def test_the_base_is_the_shipped_scenario_changed_by_a_mapping_or_a_file(tmp_path):
     st = load_study(write(tmp_path, "world: {gps_noise_m: 0.5, wind: {speed_mps: 3.0}}\nmission: {speed_mps: 4.0}\n"))
-    w = st.runs[0].task["world"]
+    w = runs_of(st)[0].task["world"]
     assert w["gps_noise_m"] == 0.5 and w["wind"]["speed_mps"] == 3.0 and w["wind"]["from_deg"] == 0.0
-    assert w["markers"][0]["id"] == 7 and st.runs[0].task["mission"]["speed_mps"] == 4.0
+    assert w["markers"][0]["id"] == 7 and runs_of(st)[0].task["mission"]["speed_mps"] == 4.0
     (tmp_path / "sub").mkdir()
     write(tmp_path / "sub", "markers: [{id: 3, north_m: 1.0, east_m: 2.0}]\n", "w.yaml")
     st2 = load_study(write(tmp_path, "world: sub/w.yaml\n", "s2.yaml"))
-    assert st2.runs[0].task["world"]["markers"][0]["id"] == 3
+    assert runs_of(st2)[0].task["world"]["markers"][0]["id"] == 3
     # another base scenario: other keys (a finished run of the old base is not reused)
-    assert st2.runs[0].key != load_study(write(tmp_path, "runs: 1\n", "s3.yaml")).runs[0].key
+    assert runs_of(st2)[0].key != runs_of(load_study(write(tmp_path, "runs: 1\n", "s3.yaml")))[0].key
 
 
 @pytest.mark.parametrize("text, line", [
@@ -177,10 +184,69 @@ def test_a_camera_calibration_is_shipped_to_the_workers_as_plain_data(tmp_path, 
     from markercli.config import CameraFile, camera_from_file, load_camera
 
     st = load_study(write(tmp_path, f"camera: {examples_dir / 'sim_camera.yaml'}\nruns: 2\n"))
-    json.dumps(st.runs[0].task)  # plain data: what a process pool or a Ray cluster ships
-    cam = camera_from_file(CameraFile.model_validate(st.runs[1].task["camera"]))
+    json.dumps(runs_of(st)[0].task)  # plain data: what a process pool or a Ray cluster ships
+    cam = camera_from_file(CameraFile.model_validate(runs_of(st)[1].task["camera"]))
     ref = load_camera(examples_dir / "sim_camera.yaml")
     assert (cam.width, cam.height) == (ref.width, ref.height)
     assert (cam.K == ref.K).all() and (cam.dist == ref.dist).all()
     with pytest.raises(ConfigError, match="missing.yaml: camera file not found"):
         load_study(write(tmp_path, "camera: missing.yaml\n", "s2.yaml"))
+
+
+def test_a_huge_study_is_counted_not_made_and_refused_past_the_limit(tmp_path):
+    from markercli.sweep import check_size
+
+    grid = ", ".join(str(i) for i in range(1000))
+    p = write(tmp_path, f"runs: 1000\nvary:\n  gps_noise_m: {{uniform: [0, 1]}}\n  wind.speed_mps: {{grid: [{grid}]}}\n")
+    st = load_study_with(p, WorldConfig)  # made no run yet: a plan of 1,000,000
+    assert st.count == 1_000_000
+    with pytest.raises(InputError) as e:
+        check_size(st)
+    assert str(e.value) == (f"{p}: 1,000,000 runs (1,000 draws x 1,000 grid points) is more than the limit of "
+                            "100,000: give --max-runs 1000000 to fly them all")
+    check_size(st, max_runs=1_000_000)
+    plan = st.plan()
+    first = [next(plan) for _ in range(3)]  # made one at a time
+    assert [r.run for r in first] == [0, 1, 2] and first[1].params["wind.speed_mps"] == 1
+    keys = st.keys()
+    assert [next(keys) for _ in range(3)] == [r.key for r in first]
+
+
+def test_the_pool_takes_tasks_from_a_generator_as_workers_free_up():
+    pulled = []
+
+    def tasks():
+        for i in range(6):
+            pulled.append(i)
+            yield i, {"x": 0}
+
+    unfinished = []  # tasks made but not yet finished, as each row lands
+    status = run_local(crashy, tasks(), 2, lambda i, row: unfinished.append(len(pulled) - len(unfinished)))
+    assert status == "done" and pulled == list(range(6)) and len(unfinished) == 6
+    assert max(unfinished) <= 3  # never more than the two busy workers and one look-ahead
+
+
+def test_the_resume_key_holds_the_markercli_version(tmp_path, monkeypatch):
+    import markercli.sweep as sweep_mod
+    import markercli.sweep.study as study_mod
+
+    st = load_study(write(tmp_path, ISSUE_STUDY))
+    now = list(st.keys())
+    monkeypatch.setattr(study_mod, "__version__", "99.0.0")
+    assert set(st.keys()).isdisjoint(now)  # another version: no finished run is reused
+    assert sweep_mod.other_versions({"k": {"markercli_version": sweep_mod.__version__}}) is None
+    line = sweep_mod.other_versions({"a": {"markercli_version": "0.1.0"}, "b": {}})
+    assert line == (f"note: 2 earlier runs here were flown by another version (1 of markercli 0.1.0, 1 of an "
+                    f"earlier version; this is {sweep_mod.__version__}): they are not reused, and the tables hold "
+                    "this version's runs only")
+
+
+def test_a_second_sweep_on_the_same_folder_is_refused(tmp_path):
+    first = OutputDir(tmp_path / "o")
+    first.lock()
+    with pytest.raises(InputError, match="another markercli sweep is running there"):
+        OutputDir(tmp_path / "o").lock()
+    first.release()
+    second = OutputDir(tmp_path / "o")
+    second.lock()
+    second.release()
