@@ -1,14 +1,26 @@
-"""Share one vehicle's MAVLink link between `fly` and ground stations (like mavlink-router).
+"""Share one vehicle's MAVLink link between `fly` and ground stations (routing as mavlink-router does).
 
-Everything the vehicle sends goes to the mission's link and to every ground
-station; whatever the mission or a ground station sends goes to the vehicle.
+Three kinds of endpoint: the vehicle, the mission's link and any number of
+ground stations. Each endpoint's system and component ids are learnt from the
+packets it sends. A packet goes to every other endpoint, except
+
+- one the packet's own (sysid, compid) came from (no echo, no loops);
+- when it names a target: ``target_system`` 0 (or none) is a broadcast;
+  otherwise it goes only to endpoints that sent from that system (and, if
+  ``target_component`` is not 0, from that component).
+
 So QGroundControl, Mission Planner or MAVProxy can watch a flight on a map,
 see the uploaded mission, and take over: a mode change from a ground station
 reaches the vehicle, and the mission sees it in HEARTBEAT as a pilot taking
-over (it stops commanding).
+over (it stops commanding). The vehicle's answers to one station (COMMAND_ACK,
+MISSION_REQUEST, PARAM_VALUE to its ids) reach that station only.
 
-Packets are relayed whole, not re-encoded: over UDP each datagram as it came;
-from a stream (TCP, serial) each MAVLink packet as pymavlink framed it.
+A packet seen again within :data:`DEDUP_WINDOW_S` (the same sysid, compid,
+seq, msgid and bytes: the same packet over a second path) is dropped.
+
+Packets are relayed whole, not re-encoded (one per datagram): pymavlink frames
+them and checks their CRC; packets of a message the dialect does not know are
+relayed as broadcasts.
 
 Ground-station endpoints: ``udpout:HOST:PORT`` sends to a station listening
 there (QGroundControl listens on 14550), ``udpin:HOST:PORT`` waits for a
@@ -20,11 +32,90 @@ from __future__ import annotations
 import select
 import socket
 import threading
+import time
+from collections import deque
 from dataclasses import dataclass, field
 
 from markercli.errors import InputError
 
 _MAX_DATAGRAM = 65535
+#: how long a packet is remembered to drop its duplicates (a second path delivers within
+#: milliseconds; a source's seq wraps after 256 packets, seconds at telemetry rates)
+DEDUP_WINDOW_S = 0.25
+
+
+@dataclass(frozen=True)
+class Packet:
+    """One MAVLink packet as it came (`buf`) and the ids routing reads from it. target_system /
+    target_component: None when the message has no such field (or the dialect does not know it)."""
+
+    buf: bytes
+    sysid: int
+    compid: int
+    seq: int
+    msgid: int
+    target_system: int | None = None
+    target_component: int | None = None
+
+
+def packet_of(msg) -> Packet | None:
+    """The Packet of a message pymavlink parsed (None for BAD_DATA: a bad CRC or a torn packet)."""
+    if msg.get_type() == "BAD_DATA":
+        return None
+    buf = bytes(msg.get_msgbuf())
+    if len(buf) < 8:
+        return None
+    if buf[0] == 0xFD:  # MAVLink 2: magic, len, incompat, compat, seq, sys, comp, msgid (3 bytes)
+        seq, sysid, compid, msgid = buf[4], buf[5], buf[6], int.from_bytes(buf[7:10], "little")
+    else:  # MAVLink 1: magic, len, seq, sys, comp, msgid
+        seq, sysid, compid, msgid = buf[2], buf[3], buf[4], buf[5]
+    return Packet(buf, sysid, compid, seq, msgid, getattr(msg, "target_system", None),
+                  getattr(msg, "target_component", None))
+
+
+class Routes:
+    """The (sysid, compid) pairs one endpoint has sent from, and whether a packet goes to it."""
+
+    def __init__(self) -> None:
+        self.pairs: set[tuple[int, int]] = set()
+        self.systems: set[int] = set()
+
+    def learn(self, p: Packet) -> None:
+        self.pairs.add((p.sysid, p.compid))
+        self.systems.add(p.sysid)
+
+    def accepts(self, p: Packet) -> bool:
+        if (p.sysid, p.compid) in self.pairs:
+            return False  # it came from there
+        if not p.target_system:
+            return True  # no target, or 0: a broadcast
+        if p.target_component:
+            return (p.target_system, p.target_component) in self.pairs
+        return p.target_system in self.systems
+
+
+class Dedup:
+    """Remembers packets for `window_s` seconds (clock: seconds) to drop their duplicates."""
+
+    def __init__(self, window_s: float = DEDUP_WINDOW_S, clock=time.monotonic):
+        self.window_s = window_s
+        self._clock = clock
+        self._order: deque[tuple[float, tuple]] = deque()
+        self._keys: set[tuple] = set()
+        self.dropped = 0
+
+    def seen(self, p: Packet) -> bool:
+        """True (and counted) if the same packet came within the window; else remember it."""
+        now = self._clock()
+        while self._order and self._order[0][0] < now - self.window_s:
+            self._keys.discard(self._order.popleft()[1])
+        key = (p.sysid, p.compid, p.seq, p.msgid, hash(p.buf))
+        if key in self._keys:
+            self.dropped += 1
+            return True
+        self._keys.add(key)
+        self._order.append((now, key))
+        return False
 
 
 def _host_port(text: str, what: str) -> tuple[str, int]:
@@ -37,6 +128,15 @@ def _host_port(text: str, what: str) -> tuple[str, int]:
         raise InputError(f"{what} '{text}': host {host!r} does not resolve ({exc})") from None
 
 
+def _parser():
+    """A pymavlink parser (MAVLink 1 and 2, ardupilotmega dialect) that frames packets and checks CRCs."""
+    from markercli.mavlink.protocol import mavlink
+
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    return parser
+
+
 @dataclass
 class _UdpEnd:
     """One UDP endpoint: a socket and the address datagrams go to (None until a peer has sent)."""
@@ -46,6 +146,8 @@ class _UdpEnd:
     name: str
     fixed_peer: bool = False
     sent: int = field(default=0)
+    routes: Routes = field(default_factory=Routes)
+    parser: object = field(default_factory=lambda: _parser())
 
     def send(self, data: bytes) -> None:
         if self.peer is None:
@@ -68,6 +170,18 @@ class _UdpEnd:
             if not self.fixed_peer:
                 self.peer = addr
             got.append(data)
+
+
+def _packets(end: _UdpEnd) -> list[Packet]:
+    """The MAVLink packets that have come to `end` (bad CRCs and torn packets dropped)."""
+    out = []
+    for data in end.receive():
+        try:
+            msgs = end.parser.parse_buffer(data) or []
+        except Exception:  # noqa: BLE001 - pymavlink raises on some garbage even when robust
+            continue
+        out += [p for p in map(packet_of, msgs) if p is not None]
+    return out
 
 
 def open_udp_end(connection: str, what: str) -> _UdpEnd:
@@ -109,6 +223,8 @@ class MavlinkRouter:
             self._vehicle_udp = open_udp_end(f"{spec.kind}:{spec.host}:{spec.port}", "--sitl")
         else:
             self._vehicle_stream = open_connection(vehicle, baud=baud)
+        self._vehicle_routes = self._vehicle_udp.routes if self._vehicle_udp is not None else Routes()
+        self.dedup = Dedup()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="mavlink-router", daemon=True)
         self.error: BaseException | None = None
@@ -151,13 +267,13 @@ class MavlinkRouter:
 
     # ---- the relay ---------------------------------------------------------
 
-    def _from_vehicle(self) -> list[bytes]:
+    def _from_vehicle(self) -> list[Packet]:
         if self._vehicle_udp is not None:
-            return self._vehicle_udp.receive()
+            return _packets(self._vehicle_udp)
         got = []
         while (msg := self._vehicle_stream.recv_msg()) is not None:
-            if msg.get_type() != "BAD_DATA":
-                got.append(msg.get_msgbuf())
+            if (p := packet_of(msg)) is not None:
+                got.append(p)
         return got
 
     def _to_vehicle(self, data: bytes) -> None:
@@ -176,16 +292,24 @@ class MavlinkRouter:
                 socks.append(fd)
         select.select(socks, [], [], 0.005)
 
+    def _route(self, src_routes: Routes, packets: list[Packet]) -> None:
+        """Send each new packet from the endpoint with `src_routes` to every endpoint that accepts it."""
+        ends = [(self._vehicle_routes, self._to_vehicle), (self._client.routes, self._client.send),
+                *((g.routes, g.send) for g in self._gcs)]
+        for p in packets:
+            if self.dedup.seen(p):
+                continue
+            src_routes.learn(p)
+            for routes, send in ends:
+                if routes is not src_routes and routes.accepts(p):
+                    send(p.buf)
+
     def _run(self) -> None:
         try:
             while not self._stop.is_set():
                 self._wait()
-                for data in self._from_vehicle():
-                    self._client.send(data)
-                    for g in self._gcs:
-                        g.send(data)
+                self._route(self._vehicle_routes, self._from_vehicle())
                 for end in (self._client, *self._gcs):
-                    for data in end.receive():
-                        self._to_vehicle(data)
+                    self._route(end.routes, _packets(end))
         except BaseException as exc:  # reported by the owner; a dead router looks like a lost link
             self.error = exc
