@@ -69,11 +69,11 @@ class LockstepLink(VehicleLink):
 
 
 @contextlib.contextmanager
-def lockstep_vehicle(world: WorldConfig, vehicle: VehicleConfig | None = None,
-                     link_timeout_s: float = 3.0) -> Iterator[tuple[LockstepLink, Simulation]]:
+def lockstep_vehicle(world: WorldConfig, vehicle: VehicleConfig | None = None, link_timeout_s: float = 3.0,
+                     tlog_path=None) -> Iterator[tuple[LockstepLink, Simulation]]:
     """(link, sim): a LockstepLink listening on an OS-chosen 127.0.0.1 port and a camera-rendering
-    Simulation whose MAVLink endpoint sends to it; both closed on exit."""
-    link = LockstepLink(link_timeout_s=link_timeout_s)
+    Simulation whose MAVLink endpoint sends to it; both closed on exit. tlog_path: the link's .tlog."""
+    link = LockstepLink(link_timeout_s=link_timeout_s, tlog_path=tlog_path)
     sim = None
     try:
         sim = Simulation(world, vehicle or VehicleConfig(), connection=f"udpout:127.0.0.1:{link.port}", camera=True)

@@ -14,7 +14,8 @@ from typing import Annotated, Optional
 import typer
 
 from markercli.cli.app import app, err, out, project_of
-@app.command("sweep")
+from markercli.cli.options import PlainCommand
+@app.command("sweep", cls=PlainCommand)
 def sweep_command(
     ctx: typer.Context,
     study: Annotated[Path, typer.Argument(help="study.yaml: the base scenario, the parameters to vary, runs, seed.",
@@ -139,7 +140,8 @@ def fly_lockstep(world, mission, vehicle=None, camera=None, log_dir: Path | None
         tmp = Path(tempfile.mkdtemp(prefix="markercli-sweep-"))
     log = (FlightLog if log_dir is not None and picture else QuietLog)(log_dir or tmp / "flight")
     try:
-        with lockstep_vehicle(world, vehicle, mission.link_timeout_s) as (link, sim):
+        tlog = log.tlog_part if log_dir is not None else None
+        with lockstep_vehicle(world, vehicle, mission.link_timeout_s, tlog) as (link, sim):
             summary = fly_adapter(link, sim, world, mission, vehicle, camera, log)
             summary["sim_time_s"] = sim.time_s
         return summary

@@ -95,23 +95,38 @@ def run_study(study: Study, out_dir: str | Path, run_fn: RunFn, *, workers: int 
     out = OutputDir(out_dir, force=force)
     out.lock()
     try:
-        return _run_locked(study, out, run_fn, workers, ray, console, announce, notice)
+        try:
+            done, before = _prepare(study, out, console, announce, notice)
+        except KeyboardInterrupt:
+            raise MarkercliError(f"interrupted (Ctrl-C) while checking the study's {study.count:,} runs: "
+                                 "nothing was flown or written", exit_code=130) from None
+        return _run_prepared(study, out, done, before, run_fn, workers, ray, console)
     finally:
         out.release()
 
 
-def _run_locked(study: Study, out: OutputDir, run_fn: RunFn, workers, ray, console, announce,
-                notice) -> SweepResult:
-    names = [JOURNAL, *TABLES, *picture_names(study.varied)]
-    out.claim(names, record=False)
+def _prepare(study: Study, out: OutputDir, console, announce, notice) -> tuple[dict, int]:
+    """Check the folder's files and every run (writing nothing); the finished rows of this version
+    (key -> row) and how many of the study's runs they are."""
+    out.claim(_names(study), record=False)
     if notice is not None and (line := other_versions(out.journal_rows())) is not None:
         notice(line)
     done = out.finished()
     _check_runs(study, console)
     before = sum(1 for k in study.keys() if k in done)
-    planned = study.count
     if announce is not None:
-        announce(planned - before, before)
+        announce(study.count - before, before)
+    return done, before
+
+
+def _names(study: Study) -> list[str]:
+    return [JOURNAL, *TABLES, *picture_names(study.varied)]
+
+
+def _run_prepared(study: Study, out: OutputDir, done: dict, before: int, run_fn: RunFn, workers, ray,
+                  console) -> SweepResult:
+    """Fly what is left (joining Ray first, if asked), then write the tables from the journal."""
+    planned = study.count
     owned = False
     if ray is not None and planned > before:
         try:  # before the journal is claimed: a bad address leaves nothing behind
@@ -119,7 +134,7 @@ def _run_locked(study: Study, out: OutputDir, run_fn: RunFn, workers, ray, conso
         except BaseException:
             out.unmake()
             raise
-    out.claim(names)
+    out.claim(_names(study))
     try:
         status = _fly(study, done, run_fn, workers, ray, out, before, console)
     finally:
@@ -138,13 +153,9 @@ def _run_locked(study: Study, out: OutputDir, run_fn: RunFn, workers, ray, conso
 
 def _check_runs(study: Study, console: Console | None) -> None:
     """Every run's configs validated (ConfigError), with a bar when there are many."""
-    try:
-        with _progress(console if study.count > 1000 else None) as prog:
-            bar = prog.add_task(f"checking {study.count:,} runs", total=study.count)
-            study.check(tick=lambda n: prog.update(bar, completed=n))
-    except KeyboardInterrupt:
-        raise MarkercliError(f"interrupted (Ctrl-C) while checking the study's {study.count:,} runs: "
-                             "nothing was flown or written", exit_code=130) from None
+    with _progress(console if study.count > 1000 else None) as prog:
+        bar = prog.add_task(f"checking {study.count:,} runs", total=study.count)
+        study.check(tick=lambda n: prog.update(bar, completed=n))
 
 
 def _fly(study: Study, done: dict, run_fn: RunFn, workers: int | None, ray: str | None, out: OutputDir,

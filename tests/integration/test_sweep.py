@@ -222,6 +222,101 @@ def test_a_ray_address_where_nothing_listens_is_one_line(tmp_path, run_cli):
         r = run_cli("sweep", study_file(tmp_path), "--out", tmp_path / "o", "--ray", f"127.0.0.1:{port}")
     assert r.code == 2
     assert r.err_lines[-1] == f"error: --ray 127.0.0.1:{port}: no Ray head answers there (Connection refused)"
-    assert not (tmp_path / "o" / "runs.jsonl").exists()
+    assert not (tmp_path / "o").exists()  # nothing left behind: no journal, no manifest, no folder
+    (tmp_path / "mine").mkdir()
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        r = run_cli("sweep", study_file(tmp_path), "--out", tmp_path / "mine", "--ray", f"127.0.0.1:{port}")
+    assert r.code == 2 and list((tmp_path / "mine").iterdir()) == []  # the user's folder is kept, empty
     r = run_cli("sweep", study_file(tmp_path), "--out", tmp_path / "o", "--ray", "nowhere")
     assert r.code == 2 and "expected auto, HOST:PORT" in r.err_lines[-1]
+
+
+#: one quick success and one quick failure (a 2 s search: the marker is not reached in time)
+FAIL_STUDY = """\
+runs: 1
+seed: 11
+world:
+  sim: {boot_s: 2.0, ekf_ready_s: 4.0}
+  camera_width: 320
+  camera_height: 240
+  markers:
+    - {id: 7, dictionary: DICT_6X6_250, size_m: 0.4, north_m: 2.5, east_m: 2.0, yaw_deg: 30.0}
+mission:
+  speed_mps: 5.0
+vary:
+  mission.timeouts.search_s: {grid: [300, 2]}
+"""
+
+
+def test_a_failed_run_keeps_its_flight_log_under_its_run_number(tmp_path, run_cli):
+    from pymavlink import mavutil
+
+    study = tmp_path / "fail.yaml"
+    study.write_text(FAIL_STUDY)
+    out = tmp_path / "out"
+    r = run_cli("sweep", study, "--out", out, "--workers", "1")
+    assert r.code == 0, r.err
+    rows = {j["run"]: j for j in journal(out)}
+    assert rows[0]["success"] and rows[0]["log_dir"] is None
+    assert not rows[1]["success"] and rows[1]["final_state"] == "RTL" and rows[1]["log_dir"] == "failed/run-1"
+    assert sorted(p.name for p in (out / "failed").iterdir()) == ["run-1"]  # a success keeps nothing
+    log = out / "failed" / "run-1"
+    summary = json.loads((log / "summary.json").read_text())
+    assert summary["final_state"] == "RTL" and summary["reason"] == rows[1]["reason"]
+    events = [json.loads(line) for line in (log / "events.jsonl").read_text().splitlines()]
+    assert any(e.get("to") == "RTL" for e in events)
+    assert (log / "telemetry.jsonl").read_text().count("\n") > 10
+    tlog = mavutil.mavlink_connection(str(log / "flight.tlog"))
+    assert tlog.recv_match(type="HEARTBEAT") is not None
+    assert all(rows[k]["markercli_version"] for k in rows)
+
+
+def test_a_study_past_the_run_limit_is_refused_before_anything(tmp_path, run_cli):
+    grid = ", ".join(str(i) for i in range(1000))
+    study = tmp_path / "huge.yaml"
+    study.write_text(f"runs: 1000\nvary:\n  gps_noise_m: {{uniform: [0, 1]}}\n  wind.speed_mps: {{grid: [{grid}]}}\n")
+    r = run_cli("sweep", study, "--out", tmp_path / "o")
+    assert r.code == 2
+    assert r.err_lines[-1] == (f"error: {study}: 1,000,000 runs (1,000 draws x 1,000 grid points) is more than "
+                               "the limit of 100,000: give --max-runs 1000000 to fly them all")
+    assert not (tmp_path / "o").exists()
+
+
+def test_ctrl_c_while_a_big_study_is_checked_says_so(tmp_path):
+    """100,000 runs (the limit) take a while to check: Ctrl-C then ends with one line, exit 130."""
+    study = tmp_path / "big.yaml"
+    study.write_text("runs: 100000\nvary:\n  gps_noise_m: {uniform: [0, 1]}\n")
+    cmd = [sys.executable, "-m", "markercli.cli", "sweep", str(study), "--out", str(tmp_path / "o")]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    try:
+        first = proc.stderr.readline()  # said at once, before the runs are checked
+        assert first.strip() == f"sweep {study}: 100,000 runs", first
+        time.sleep(1.0)  # into the check (~20 s on a quiet machine)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err
+    assert err.splitlines()[-1] in ("error: interrupted (Ctrl-C) while checking the study's 100,000 runs: "
+                                    "nothing was flown or written",
+                                    "interrupted: stopped by Ctrl-C; nothing half-written was kept"), err
+    assert not (tmp_path / "o" / "runs.jsonl").exists()
+
+
+def test_a_second_sweep_on_a_folder_in_use_is_refused(tmp_path, run_cli):
+    from markercli.sweep.results import OutputDir
+
+    out = tmp_path / "out"
+    busy = OutputDir(out)
+    busy.lock()  # as a running sweep holds it
+    try:
+        r = run_cli("sweep", study_file(tmp_path), "--out", out)
+    finally:
+        busy.release()
+    assert r.code == 2
+    assert r.err_lines == [f"error: {out}: another markercli sweep is running there (it resumes into this "
+                           "folder); wait for it, or give another --out"]
+    assert list(out.iterdir()) == []
