@@ -170,6 +170,9 @@ class MavlinkEndpoint:
             return
         if not self._for_us(msg):
             return
+        # the answer goes to who asked (ArduPilot answers msg.sysid / msg.compid): with a router, a ground
+        # station's request must not be answered to the mission's link
+        self.gcs_sysid, self.gcs_compid = msg.get_srcSystem(), msg.get_srcComponent()
         if t in ("COMMAND_LONG", "COMMAND_INT"):
             self._command(proto.Command.from_message(msg))
         elif t == "SET_MODE":
