@@ -152,16 +152,18 @@ def fly_lockstep(world, mission, vehicle=None, camera=None, log_dir: Path | None
 
 
 def _fresh_log_dir(path: str | None) -> Path | None:
-    """`path` emptied for a new flight log (a try cut short before leaves one), or None if it cannot
-    be made here (a Ray worker on another machine): the run then flies without a kept log."""
+    """`path` (--out/failed/.run-N.flying) emptied for a new flight log (a try cut short before leaves
+    one), or None if --out is not on this machine (a Ray worker elsewhere): the run then keeps no log."""
     import shutil
 
     if not path:
         return None
     p = Path(path)
+    if not p.parent.parent.is_dir():
+        return None
     shutil.rmtree(p, ignore_errors=True)
     try:
-        p.parent.mkdir(parents=True, exist_ok=True)
+        p.parent.mkdir(exist_ok=True)
     except OSError:
         return None
     return p
