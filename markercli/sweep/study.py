@@ -20,6 +20,11 @@ a number picks a list element.
 noise, packet loss) and, with a hash of the path, each parameter's own
 generator, so a draw does not change when another parameter is added, and
 every grid point sees the same draws (common random numbers).
+
+The runs are counted from the study (:func:`count_runs`) and made one at a
+time (:meth:`Study.plan`), never all at once: a study may make millions. A
+run's resume key holds its base scenario, seed, varied values and the
+markercli version (:func:`run_key`).
 """
 
 from __future__ import annotations

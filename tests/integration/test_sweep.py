@@ -62,6 +62,31 @@ def journal(folder: Path) -> list[dict]:
     return rows
 
 
+def start_sweep(study: Path, out: Path, *args: str) -> subprocess.Popen:
+    """`markercli sweep STUDY --out OUT ARGS` in a child process that Ctrl-C (SIGINT) stops: a test run
+    started in the background (nohup, CI) inherits SIGINT ignored, and Python keeps it so; the child
+    gets the default action back, as a terminal's Ctrl-C would find it."""
+    cmd = [sys.executable, "-m", "markercli.cli", "sweep", str(study), "--out", str(out), *args]
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+
+
+def ctrl_c(proc: subprocess.Popen) -> str:
+    """Ctrl-C the child (once more if it has not stopped after 20 s: e.g. still starting its worker);
+    its stderr. Killed if it still runs."""
+    try:
+        proc.send_signal(signal.SIGINT)
+        try:
+            return proc.communicate(timeout=20)[1]
+        except subprocess.TimeoutExpired:
+            proc.send_signal(signal.SIGINT)
+            return proc.communicate(timeout=60)[1]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
 @pytest.fixture(scope="module")
 def serial(tmp_path_factory):
     """The reference: the study with one worker process."""
@@ -130,25 +155,14 @@ def test_interrupted_study_resumes_without_repeating_runs(serial, tmp_path, run_
     at least 7 runs still to fly (a quiet machine flies a run in ~2 s: 2 draws could end before the signal)."""
     out = tmp_path / "out"
     study = study_file(tmp_path)
-    cmd = [sys.executable, "-m", "markercli.cli", "sweep", str(study), "--out", str(out), "--workers", "1"]
-    # a test run started in the background (nohup, CI) inherits SIGINT ignored, and Python keeps it so:
-    # give the child the default action back, as a terminal's Ctrl-C would find it
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-    try:
-        deadline = time.monotonic() + 300
-        while not ((out / "runs.jsonl").exists() and len(journal(out)) >= 1):
-            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
-            time.sleep(0.1)
-        proc.send_signal(signal.SIGINT)  # Ctrl-C
-        try:
-            _, err = proc.communicate(timeout=20)
-        except subprocess.TimeoutExpired:  # not yet seen (e.g. still starting its worker): once more
-            proc.send_signal(signal.SIGINT)
-            _, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
+    proc = start_sweep(study, out, "--workers", "1")
+    deadline = time.monotonic() + 300
+    while not ((out / "runs.jsonl").exists() and len(journal(out)) >= 1):
+        if proc.poll() is not None or time.monotonic() > deadline:
             proc.kill()
+            pytest.fail(f"no run finished: {proc.communicate()}")
+        time.sleep(0.1)
+    err = ctrl_c(proc)
     assert proc.returncode == 130, err
     assert "run the same command again" in err
     first = (out / "runs.jsonl").read_text()
@@ -287,18 +301,13 @@ def test_ctrl_c_while_a_big_study_is_checked_says_so(tmp_path):
     """100,000 runs (the limit) take a while to check: Ctrl-C then ends with one line, exit 130."""
     study = tmp_path / "big.yaml"
     study.write_text("runs: 100000\nvary:\n  gps_noise_m: {uniform: [0, 1]}\n")
-    cmd = [sys.executable, "-m", "markercli.cli", "sweep", str(study), "--out", str(tmp_path / "o")]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-    try:
-        first = proc.stderr.readline()  # said at once, before the runs are checked
-        assert first.strip() == f"sweep {study}: 100,000 runs", first
-        time.sleep(1.0)  # into the check (~20 s on a quiet machine)
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+    proc = start_sweep(study, tmp_path / "o")
+    first = proc.stderr.readline()  # said at once, before the runs are checked
+    if first.strip() != f"sweep {study}: 100,000 runs":
+        proc.kill()
+        pytest.fail(f"first line: {first!r}")
+    time.sleep(1.0)  # into the check (~20 s on a quiet machine)
+    err = ctrl_c(proc)
     assert proc.returncode == 130, err
     assert err.splitlines()[-1] in ("error: interrupted (Ctrl-C) while checking the study's 100,000 runs: "
                                     "nothing was flown or written",
