@@ -105,13 +105,13 @@ def run_study(study: Study, out_dir: str | Path, run_fn: RunFn, *, workers: int 
         out.release()
 
 
-def _prepare(study: Study, out: OutputDir, console, announce, notice) -> tuple[dict, int]:
-    """Check the folder's files and every run (writing nothing); the finished rows of this version
-    (key -> row) and how many of the study's runs they are."""
+def _prepare(study: Study, out: OutputDir, console, announce, notice) -> tuple[set[str], int]:
+    """Check the folder's files and every run (writing nothing); the keys of the finished runs in
+    the journal and how many of the study's runs they are."""
     out.claim(_names(study), record=False)
     if notice is not None and (line := other_versions(out.journal_rows())) is not None:
         notice(line)
-    done = out.finished()
+    done = set(out.finished())
     _check_runs(study, console)
     before = sum(1 for k in study.keys() if k in done)
     if announce is not None:
@@ -123,7 +123,7 @@ def _names(study: Study) -> list[str]:
     return [JOURNAL, *TABLES, *picture_names(study.varied)]
 
 
-def _run_prepared(study: Study, out: OutputDir, done: dict, before: int, run_fn: RunFn, workers, ray,
+def _run_prepared(study: Study, out: OutputDir, done: set[str], before: int, run_fn: RunFn, workers, ray,
                   console) -> SweepResult:
     """Fly what is left (joining Ray first, if asked), then write the tables from the journal."""
     planned = study.count
@@ -158,7 +158,7 @@ def _check_runs(study: Study, console: Console | None) -> None:
         study.check(tick=lambda n: prog.update(bar, completed=n))
 
 
-def _fly(study: Study, done: dict, run_fn: RunFn, workers: int | None, ray: str | None, out: OutputDir,
+def _fly(study: Study, done: set[str], run_fn: RunFn, workers: int | None, ray: str | None, out: OutputDir,
          before: int, console: Console | None) -> str:
     """Fly the runs not in `done`, made one at a time as the executor asks; journal each row as it
     lands (and keep a failed run's flight log); the executor's status."""
