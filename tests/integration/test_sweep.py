@@ -72,12 +72,13 @@ def start_sweep(study: Path, out: Path, *args: str) -> subprocess.Popen:
 
 
 def ctrl_c(proc: subprocess.Popen) -> str:
-    """Ctrl-C the child (once more if it has not stopped after 20 s: e.g. still starting its worker);
-    its stderr. Killed if it still runs."""
+    """Ctrl-C the child (once more if it has not stopped after 90 s: e.g. still starting its worker;
+    writing the tables and pictures of what finished can take 20 s on a loaded machine); its stderr.
+    Killed if it still runs."""
     try:
         proc.send_signal(signal.SIGINT)
         try:
-            return proc.communicate(timeout=20)[1]
+            return proc.communicate(timeout=90)[1]
         except subprocess.TimeoutExpired:
             proc.send_signal(signal.SIGINT)
             return proc.communicate(timeout=60)[1]
