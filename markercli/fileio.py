@@ -1,6 +1,7 @@
-"""Atomic file output: write to a temporary file beside the target, then rename.
+"""Atomic file output: write to a temporary file beside the target, fsync it, rename it, fsync the folder.
 
-A crash or an error half-way never leaves a half-written output file behind.
+A crash or an error half-way never leaves a half-written output file behind, and a power
+cut after the rename never leaves an empty one (the bytes are on the disk before the name).
 """
 
 from __future__ import annotations
@@ -43,11 +44,37 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         except FileNotFoundError:
             mode = 0o666 & ~_umask()
         os.chmod(tmp, mode)
+        fsync_path(tmp)
         os.replace(tmp, target)
+        fsync_dir(folder)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
         raise
+
+
+def fsync_path(path: str | os.PathLike) -> None:
+    """Put the file's bytes on the disk (fsync): renamed before that, a power cut can leave it empty."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def fsync_dir(folder: str | os.PathLike) -> None:
+    """Put a rename in `folder` on the disk (fsync of the folder). Where folders cannot be opened
+    (Windows) or synced (some file systems) this does nothing: the rename itself stays atomic."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 def check_writable(path: str | os.PathLike, folder: bool = False) -> None:

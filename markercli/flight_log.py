@@ -28,11 +28,12 @@ still being written.
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
-import fcntl
 import json
 import math
 import os
+import time
 from pathlib import Path
 from typing import Any
 
@@ -69,24 +70,60 @@ def _clean(v: Any) -> Any:
     return v
 
 
+#: how often (wall s) the streamed files are flushed to the OS and fsynced at the latest (also at
+#: every event row: a state change is on the disk before the next command)
+SYNC_EVERY_S = 2.0
+#: bytes kept free for summary.json (a hidden file deleted just before the summary is written), so that a
+#: disk the streams filled still takes the summary that says so
+RESERVE_BYTES = 32 * 1024
+RESERVE_NAME = ".markercli-reserve"
+LOCK_NAME = ".markercli-fly.lock"
+
+
 class _Stream:
+    """A JSON-lines file written as NAME.part. A write error (a full disk, a file-size limit) never
+    raises: the stream stops writing, keeps its rows in memory (for the plot) and says why in `problem`."""
+
     def __init__(self, path: Path):
         self.path = path
         self.part = path.with_name(path.name + ".part")
         self.f = open(self.part, "w", encoding="utf-8")
         self.rows: list[dict] = []
+        self.problem: str | None = None
 
     def write(self, row: dict, keep: bool = True) -> None:
         row = _clean(row)
-        self.f.write(json.dumps(row, separators=(",", ":")) + "\n")
         if keep:
             self.rows.append(row)
+        if self.problem is None:
+            try:
+                self.f.write(json.dumps(row, separators=(",", ":")) + "\n")
+            except OSError as exc:
+                self._fail(exc)
+
+    def _fail(self, exc: OSError) -> None:
+        self.problem = f"cannot write {self.path.name}: {exc.strerror or exc}"
+
+    def sync(self) -> None:
+        """Flush to the OS and fsync (what is written survives a kill and a power cut)."""
+        if self.problem is None and not self.f.closed:
+            try:
+                self.f.flush()
+                os.fsync(self.f.fileno())
+            except OSError as exc:
+                self._fail(exc)
 
     def close(self) -> None:
-        if not self.f.closed:
-            self.f.flush()
-            os.fsync(self.f.fileno())
+        """Finish the file: renamed to its final name only when every row reached it."""
+        if self.f.closed:
+            return
+        self.sync()
+        try:
             self.f.close()
+        except OSError as exc:  # the buffer's last flush
+            if self.problem is None:
+                self._fail(exc)
+        if self.problem is None:
             os.replace(self.part, self.path)
 
 
@@ -95,28 +132,57 @@ LOG_FILES = ("telemetry.jsonl", "detections.jsonl", "events.jsonl", "flight.tlog
              "summary.json", "flight.png")
 
 
-def _lock_folder(folder: Path) -> int:
-    """Lock `folder` for this run (an flock on the folder, non-blocking) and check it holds no log files.
-    Returns the descriptor that holds the lock. InputError if another run holds it or files are there."""
-    fd = os.open(folder, os.O_RDONLY)
+def _lock_folder(folder: Path):
+    """Lock `folder` for this run (a lock file in it, non-blocking; filelock: flock on POSIX, a Windows
+    lock there) and check it holds no log files. Returns the held lock (None on a file system without
+    locks). InputError if another run holds it or files are there."""
+    from filelock import FileLock, Timeout
+
+    lock = FileLock(folder / LOCK_NAME, timeout=0)
     try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        os.close(fd)
+        lock.acquire()
+    except Timeout:
         raise InputError(f"{folder}: another markercli fly run is writing its logs there; give another "
                          "--log-dir") from None
-    except OSError:  # a file system without locks (some network mounts): go on unlocked
-        pass
+    except (OSError, NotImplementedError):  # a file system without locks (some network mounts): go on unlocked
+        lock = None
     found = [n for name in LOG_FILES for n in (name, name + ".part") if os.path.lexists(folder / n)]
     if found:
-        os.close(fd)
+        _release(lock, folder)
         raise InputError(f"{folder}: already holds {found[0]} (of an earlier run, or yours); nothing is "
                          "overwritten: give another --log-dir")
-    return fd
+    return lock
+
+
+def _release(lock, folder: Path) -> None:
+    """Release the folder's lock and remove its file (a run that opens the folder later finds the
+    log files and refuses, so the lock file is not needed to keep it out)."""
+    if lock is not None:
+        lock.release()
+    with contextlib.suppress(OSError):
+        (folder / LOCK_NAME).unlink()
+
+
+def _reserve(folder: Path) -> Path:
+    """Write the reserve that keeps room for summary.json. InputError if even that does not fit."""
+    path = folder / RESERVE_NAME
+    try:
+        with open(path, "wb") as f:
+            f.write(b"\0" * RESERVE_BYTES)
+            f.flush()
+            os.fsync(f.fileno())
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            path.unlink()
+        raise InputError(f"{folder}: cannot write the flight log there ({exc.strerror or exc})") from exc
+    return path
 
 
 class FlightLog:
-    """Writes one run's outputs into `folder` (created; must be empty of a previous run's summary)."""
+    """Writes one run's outputs into `folder` (created; must be empty of a previous run's summary).
+
+    Writing never raises once the folder is open: a write error (a full disk) is kept in
+    :attr:`problems` and the flight goes on (the runner makes the vehicle safe and says so)."""
 
     def __init__(self, folder: str | Path):
         self.dir = Path(folder)
@@ -130,7 +196,12 @@ class FlightLog:
             self.dir.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise InputError(f"{self.dir}: cannot create the log folder ({exc.strerror})") from exc
-        self._lock_fd = _lock_folder(self.dir)
+        self._lock = _lock_folder(self.dir)
+        try:
+            self._reserve_path: Path | None = _reserve(self.dir)
+        except InputError:
+            self._discard_dirs()
+            raise
         self.telemetry = _Stream(self.dir / "telemetry.jsonl")
         self.detections = _Stream(self.dir / "detections.jsonl")
         self.events = _Stream(self.dir / "events.jsonl")
@@ -140,26 +211,68 @@ class FlightLog:
         self.summary_path = self.dir / "summary.json"
         self.png_path = self.dir / "flight.png"
         self.closed = False
+        self._other_problems: list[str] = []
+        self._next_sync = time.monotonic() + SYNC_EVERY_S
+
+    @property
+    def streams(self) -> tuple[_Stream, ...]:
+        return self.telemetry, self.detections, self.events
+
+    @property
+    def problems(self) -> list[str]:
+        """Why the record is incomplete, one line each ([] while every write succeeded)."""
+        return [s.problem for s in self.streams if s.problem] + self._other_problems
+
+    def add_problem(self, line: str) -> None:
+        """Another part of the record could not be written (the .tlog, a plan file)."""
+        if line not in self._other_problems:
+            self._other_problems.append(line)
 
     def event(self, row: dict) -> None:
+        """An event row; everything streamed so far is then synced (a state change is on the disk)."""
         self.events.write(row)
-        self.events.f.flush()  # state changes are visible while flying (tail -f events.jsonl.part)
+        self.sync()
+
+    def maybe_sync(self) -> None:
+        """Sync when SYNC_EVERY_S wall seconds passed since the last sync (call every tick)."""
+        if time.monotonic() >= self._next_sync:
+            self.sync()
+
+    def sync(self) -> None:
+        """Flush and fsync the streamed files and the .tlog (whose writer flushes it to the OS itself)."""
+        self._next_sync = time.monotonic() + SYNC_EVERY_S
+        for s in self.streams:
+            s.sync()
+        if self.tlog_part.exists():
+            try:
+                fd = os.open(self.tlog_part, os.O_RDONLY)
+                try:
+                    os.fsync(fd)
+                finally:
+                    os.close(fd)
+            except OSError:
+                pass  # a write error of the .tlog is its writer's to report
 
     def close(self) -> None:
-        """Finish the streamed files (idempotent)."""
+        """Finish the streamed files (idempotent; never raises). A file that lost rows keeps its
+        NAME.part name (a file with its final name is complete)."""
         if self.closed:
             return
         self.closed = True
-        for s in (self.telemetry, self.detections, self.events):
+        for s in self.streams:
             s.close()
-        if self.tlog_part.exists():
+        tlog_ok = not any("flight.tlog" in p for p in self._other_problems)
+        if tlog_ok and self.tlog_part.exists():
             os.replace(self.tlog_part, self.tlog_path)
-        self._unlock()
+        self._free_reserve()
+        _release(self._lock, self.dir)
+        self._lock = None
 
-    def _unlock(self) -> None:
-        if self._lock_fd is not None:
-            os.close(self._lock_fd)  # releases the flock
-            self._lock_fd = None
+    def _free_reserve(self) -> None:
+        if self._reserve_path is not None:
+            with contextlib.suppress(OSError):
+                self._reserve_path.unlink()
+            self._reserve_path = None
 
     def discard(self) -> None:
         """Remove what this log wrote (a flight that never started: the link did
@@ -167,11 +280,20 @@ class FlightLog:
         if self.closed:
             return
         self.closed = True
-        for s in (self.telemetry, self.detections, self.events):
-            s.f.close()
+        for s in self.streams:
+            with contextlib.suppress(OSError):
+                s.f.close()
             s.part.unlink(missing_ok=True)
         self.tlog_part.unlink(missing_ok=True)
-        self._unlock()
+        self._free_reserve()
+        _release(self._lock, self.dir)
+        self._lock = None
+        self._discard_dirs()
+
+    def _discard_dirs(self) -> None:
+        if self._lock is not None:
+            _release(self._lock, self.dir)
+            self._lock = None
         for d in self._made_dirs:  # innermost first
             try:
                 d.rmdir()
@@ -179,6 +301,9 @@ class FlightLog:
                 break
 
     def write_summary(self, summary: dict) -> Path:
+        """summary.json, atomically (fsynced); it takes the room the reserve kept. OSError or InputError
+        when it cannot be written even so."""
+        self._free_reserve()
         return atomic_write_text(self.summary_path, json.dumps(_clean(summary), indent=2) + "\n")
 
     def plot(self, plan_ne: np.ndarray, estimate_ne: tuple[float, float] | None,

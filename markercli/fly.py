@@ -23,7 +23,6 @@ from an optional ``truth`` object the caller passes in (see :class:`FlightTruth`
 from __future__ import annotations
 
 import dataclasses
-
 import math
 import threading
 import time
@@ -36,6 +35,7 @@ from markercli import frames, geodesy
 from markercli.config import Camera, MarkersConfig, MissionConfig
 from markercli.errors import InputError, LinkError, MarkercliError, MissionError
 from markercli.flight_log import FlightLog
+from markercli.fly_outputs import FlightOutputs
 from markercli.geolocate import geolocate_offset
 from markercli.mavlink_link import MissionItem, WaitInterrupted, mavlink
 from markercli.mission_controller import (  # noqa: F401  (the decisions, re-exported for callers)
@@ -64,7 +64,7 @@ from markercli.mission_controller import (  # noqa: F401  (the decisions, re-exp
     search_finished,
     visual_step,
 )
-from markercli.missions import MAV_FRAME_GLOBAL, plan_ne, write_wpl
+from markercli.missions import MAV_FRAME_GLOBAL, plan_ne
 
 STATES = tuple(s.value for s in State)
 
@@ -250,7 +250,8 @@ class FlyMission:
     detector: a MarkerDetector (markers + camera + vehicle). truth: a
     :class:`FlightTruth` in a simulator, else None. status: called with a one-line
     status (state, altitude, distance). note: called with lines for the user. stop: a
-    threading.Event set by the signal handler (Ctrl-C, SIGTERM). info: extra
+    threading.Event set by the signal handler (Ctrl-C, SIGTERM); quit: one set by a second Ctrl-C
+    (stop waiting for the safe action, write the summary). info: extra
     summary.json fields (which camera, which world home). The safety rules are the
     controller's (:mod:`markercli.mission_controller`).
     """
@@ -259,7 +260,7 @@ class FlyMission:
                  markers: MarkersConfig, land: bool | None = None, truth: FlightTruth | None = None,
                  status: Callable[[str], None] | None = None, note: Callable[[str], None] | None = None,
                  stop: threading.Event | None = None, connect_timeout_s: float | None = None,
-                 info: dict | None = None):
+                 info: dict | None = None, quit: threading.Event | None = None):
         self.link = link
         self.frames = frames_src
         self.detector = detector
@@ -276,6 +277,8 @@ class FlyMission:
         self._next_status = 0.0
         self._home_placed = False
         self._plans: list = []  # the search plans uploaded (items), for the log's plan files
+        self.quit = quit or threading.Event()
+        self.out = FlightOutputs(log, link, self.note)
 
     # ---- compatibility views of the controller's state -------------------------
 
@@ -294,6 +297,9 @@ class FlyMission:
     # ---- the loop ----------------------------------------------------------------
 
     def run(self) -> FlyResult:
+        """Fly until the controller is done (or a second Ctrl-C, :attr:`quit`); the result, with
+        summary.json written when it can be. A log that cannot be written (a full disk) never stops
+        this loop: the mission ends with ``on_abort`` and the summary says the log is incomplete."""
         ack: Ack | None = None
         while True:
             obs = self._observation(ack)
@@ -307,17 +313,29 @@ class FlyMission:
             self._record(dec)
             if dec.done:
                 break
-            # the safe-stop commands must not be cut short by a second Ctrl-C
-            self.link.interrupt = None if self.ctl.stopping else self.stop
+            if self.quit.is_set():
+                self._quit_now()
+                break
+            # the safe-stop commands are cut short only by a second Ctrl-C
+            self.link.interrupt = self.quit if self.ctl.stopping else self.stop
             ack = self._execute(dec.commands)
             self._after_tick()
             self.link.sleep(0.01)
         return self._finish()
 
+    def _quit_now(self) -> None:
+        """A second Ctrl-C: stop waiting for the vehicle; the summary says what it was last told."""
+        ctl = self.ctl
+        told = f" while commanding '{ctl.safe_action}'" if ctl.safe_action else ""
+        ctl.finished = True
+        ctl.reason = (f"quit by a second Ctrl-C in {self.state}{told}: markercli stopped waiting, the vehicle "
+                      f"may not have finished the safe action ({ctl.reason or 'no reason yet'})")
+
     def _observation(self, ack: Ack | None) -> Observation:
         link = self.link
         error = None
         link.poll()
+        self._reboot_seen()
         tel = link.telemetry()
         vs = None
         if tel is not None:
@@ -340,7 +358,7 @@ class FlyMission:
             heartbeats=link.heartbeats, interrupted=self.stop.is_set(), mission_current=link.mission_current(),
             mission_reached=frozenset(link.reached_items()), rc_throttle_us=link.rc_throttle_us(),
             gps_h_acc_m=_gps_h_acc_m(link),
-            fixes=fixes, ack=ack, error=error)
+            fixes=fixes, ack=ack, error=error or self.out.trouble())
 
     def _place_world(self, home: tuple[float, float, float]) -> None:
         """Tell a frame source that renders a world where the vehicle's home is."""
@@ -372,12 +390,16 @@ class FlyMission:
         return tuple(out)
 
     def _record(self, dec: Decision) -> None:
-        for row in dec.events:
-            self.log.event(row)
-        for row in dec.detections:
-            self.log.detections.write(row)
+        """The decision's log rows and notes (the log never raises: a failed write is a log problem)."""
         for line in dec.notes:
             self.note(line)
+        try:
+            for row in dec.events:
+                self.log.event(row)
+            for row in dec.detections:
+                self.log.detections.write(row)
+        except Exception as exc:  # noqa: BLE001 - a bad row must not stop the flight either
+            self.log.add_problem(f"internal error writing the log: {type(exc).__name__}: {exc}")
 
     # ---- commands ------------------------------------------------------------------
 
@@ -433,8 +455,7 @@ class FlyMission:
             plans = self._plans
             if not plans or plans[-1] != c.items:  # (an upload retried is the same plan)
                 plans.append(c.items)
-            pp, k = self.log.plan_path, len(plans)
-            write_wpl(pp if k == 1 else pp.with_name(f"{pp.stem}_{k}{pp.suffix}"), list(c.items))
+            self.out.write_plan(c.items, len(plans))
             # a sped-up simulator makes 20 vehicle s a fraction of a wall second; on a busy machine
             # the vehicle may not even be scheduled in that: give every upload a few wall seconds
             timeout_s = max(c.timeout_s, MIN_UPLOAD_WALL_S * getattr(link, "rate", 1.0))
@@ -457,6 +478,7 @@ class FlyMission:
         if now >= self._next_status:
             self._next_status = now + 0.5
             self.status_cb(self.status_line())
+        self.log.maybe_sync()
 
     def status_line(self) -> str:
         tel = self.link.telemetry()
@@ -483,13 +505,23 @@ class FlyMission:
                 "mode": tel.mode, "armed": tel.armed}
 
     def _finish(self) -> FlyResult:
+        """The summary, the closed log, summary.json and flight.png. Never raises for the log: what
+        could not be written is in summary.json (log_complete, log_problems) or, failing that, a note."""
         ctl = self.ctl
+        try:
+            self.link.poll()  # a reboot whose messages came last
+        except Exception:  # noqa: BLE001 - the link may be gone; the summary is still written
+            pass
+        self.out.reboot_seen(self.state)
         est = ctl.tracker.estimate_ne()
         summary = ctl.summary()
         summary["vehicle_left"] = self.where()
         if ctl.home is not None:
             summary["home_source"] = "the vehicle's HOME_POSITION"
         summary.update(self.info)
+        if self.quit.is_set():
+            summary["quit_early"] = "a second Ctrl-C: the summary was written without waiting for the vehicle"
+        ctl.reason = self.out.reboot_summary(summary, ctl.reason)
         summary["detector"] = {"backend": self.detector.backend_name,
                                "min_marker_side_px": self.detector.min_marker_side_px,
                                "search_scale": self.detector.search_scale}
@@ -497,13 +529,12 @@ class FlyMission:
         if self.truth is not None and ctl.connected:
             summary["truth"] = self.truth.summary(ctl.tracker.confirmed_id, est)
             truth_ne = self.truth.markers_ne()
-        self.log.close()
-        try:
+
+        def plot() -> None:
             self.log.plot(plan_ne(ctl.plan) if ctl.plan else np.zeros((0, 2)), est, truth_ne,
                           title=f"markercli fly: {'success' if ctl.success else 'no success'} ({self.state})")
-        except Exception as exc:  # a plot must never hide the flight's result
-            summary["plot_error"] = str(exc)
-        self.log.write_summary(summary)
+
+        self.out.close_and_write(summary, plot)
         return FlyResult(ctl.success, self.state, ctl.reason, summary, str(self.log.dir))
 
 

@@ -60,6 +60,10 @@ class WaitInterrupted(Exception):
     """A wait ended early because `VehicleLink.interrupt` was set (Ctrl-C, SIGTERM)."""
 
 
+#: a boot clock this far (s) behind the newest, REBOOT_MESSAGES messages in a row: the vehicle rebooted
+REBOOT_BACK_S = 2.0
+REBOOT_MESSAGES = 3
+
 #: the link's telemetry is the state the mission reads (markercli.vehicle_state)
 Telemetry = VehicleState
 
@@ -115,6 +119,10 @@ class VehicleLink(CommandsMixin, MissionTransferMixin):
         self.min_wait_wall_s = 0.15  # shortest wait for an answer / between re-sends (wall s)
         self._rate_ref: tuple[float, float] | None = None
         self._reached: set[int] = set()
+        #: set once the vehicle is seen to reboot (see :meth:`_check_reboot`): what was seen, for the summary
+        self.rebooted: dict | None = None
+        self._clock_back = 0  # messages in a row whose boot clock is behind the newest
+        self._hb_on_clock = None  # the newest HEARTBEAT known to be of the boot the mission flies
 
     # ---- low level ------------------------------------------------------
 
@@ -178,6 +186,8 @@ class VehicleLink(CommandsMixin, MissionTransferMixin):
             return
         if t == "HEARTBEAT" and msg.get_srcComponent() != self.target_component:
             return  # another component of the vehicle (gimbal, camera, companion): not the autopilot's mode
+        if self._check_reboot(msg):
+            return  # a rebooted vehicle is not the one the mission flew: its state is not taken in
         wall = self._wall()
         self._last_rx_wall = wall
         if t == "HEARTBEAT":
@@ -198,6 +208,38 @@ class VehicleLink(CommandsMixin, MissionTransferMixin):
         if t == "STATUSTEXT":
             self.statustext.append(msg.text)
             self._log(f"vehicle: {msg.text}")
+
+    def _check_reboot(self, msg) -> bool:
+        """True for a message not to take in: one whose boot clock (time_boot_ms of ATTITUDE,
+        GLOBAL_POSITION_INT, SYSTEM_TIME, ...) is more than REBOOT_BACK_S behind the newest (late,
+        out of order), and, while such messages come, HEARTBEATs (a rebooted vehicle's mode and
+        arming). REBOOT_MESSAGES of them in a row: the vehicle rebooted (:attr:`rebooted` is set;
+        every later message is refused and :meth:`link_lost` says the link is lost for good)."""
+        if self.rebooted is not None:
+            return True
+        if msg.get_srcComponent() != self.target_component:
+            return False  # another component's clock (a gimbal, a companion computer)
+        if msg.get_type() == "HEARTBEAT":
+            return self._clock_back > 0
+        tb = getattr(msg, "time_boot_ms", None)
+        if tb is None or self._vt is None or msg.get_type() == "SET_POSITION_TARGET_GLOBAL_INT":
+            return False
+        if tb / 1000.0 >= self._vt[0] - REBOOT_BACK_S:
+            self._clock_back = 0
+            self._hb_on_clock = self.latest.get("HEARTBEAT")  # came before a message of this boot
+            return False
+        self._clock_back += 1
+        if self._clock_back >= REBOOT_MESSAGES:
+            self.rebooted = {"boot_clock_before_s": round(self._vt[0], 3), "boot_clock_after_s": tb / 1000.0}
+            if self._hb_on_clock is not None:  # a rebooted vehicle's HEARTBEAT may have come first
+                self.latest["HEARTBEAT"] = self._hb_on_clock
+            self._log(f"the vehicle rebooted: its boot clock went back from {self._vt[0]:.1f} s to "
+                      f"{tb / 1000.0:.1f} s")
+        return True
+
+    def tlog_problem(self) -> str | None:
+        """Why the .tlog stopped being written (a full disk), or None."""
+        return self._tlog.problem if self._tlog is not None else None
 
     def _measure_rate(self, vt: float, wall: float) -> None:
         """Track how fast the vehicle's clock really runs against the wall clock (a simulator
@@ -280,6 +322,8 @@ class VehicleLink(CommandsMixin, MissionTransferMixin):
         """
         if self._last_rx_wall is None:
             return False
+        if self.rebooted is not None:
+            return True  # the vehicle flown is gone for good
         silent_wall = self._wall() - self._last_rx_wall
         return silent_wall * self.rate > self.link_timeout_s and silent_wall > min(self.min_wall_s, self.link_timeout_s)
 

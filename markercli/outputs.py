@@ -25,7 +25,6 @@ in the same folder, renamed into place, removed on failure).
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import hashlib
 import json
 import os
@@ -72,24 +71,34 @@ def read_record(folder: str | os.PathLike) -> dict[str, dict]:
         return {}
 
 
+#: the lock file beside the record while a command updates it (removed again after)
+LOCK_NAME = RECORD_NAME + ".lock"
+
+
 @contextlib.contextmanager
 def _locked(folder: Path, wait_s: float = 5.0) -> Iterator[None]:
-    """Hold an exclusive flock on `folder` (two commands updating one record do not lose entries).
-    OSError if it stays taken for `wait_s` (the record is then not updated: safe, never a hang)."""
-    fd = os.open(folder, os.O_RDONLY)
+    """Hold an exclusive lock on `folder`'s record (two commands updating one record do not lose
+    entries): a lock file beside it, through filelock (flock on POSIX, LockFileEx on Windows).
+    OSError if it stays taken for `wait_s` (the record is then not updated: safe, never a hang).
+
+    The lock file is removed after release; a command that opened it just before may then lock
+    a removed file while a third locks a new one: the worst case is a lost record entry, which
+    only ever makes markercli refuse more (see the module doc), never overwrite more."""
+    from filelock import FileLock, Timeout
+
+    lock = FileLock(folder / LOCK_NAME, timeout=wait_s)
     try:
-        deadline = time.monotonic() + wait_s
-        while True:
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                break
-            except BlockingIOError:
-                if time.monotonic() > deadline:
-                    raise
-                time.sleep(0.02)
+        lock.acquire()
+    except Timeout as exc:
+        raise OSError(f"{folder}: the output record is locked by another command") from exc
+    except NotImplementedError as exc:  # a file system without locks
+        raise OSError(str(exc)) from exc
+    try:
         yield
     finally:
-        os.close(fd)  # releases the lock
+        lock.release()
+        with contextlib.suppress(OSError):
+            (folder / LOCK_NAME).unlink()
 
 
 def _save_record(folder: Path, entries: dict[str, dict]) -> None:

@@ -3,7 +3,7 @@
 ``markercli.cli:main`` is the console script; importing this package registers every command.
 """
 
-from markercli.cli import calibrate, detect, fly, gen, geolocate, init, sim, sweep  # noqa: F401  (each registers its commands)
+from markercli.cli import calibrate, detect, fly, gen, geolocate, init, log, sim, sweep  # noqa: F401  (each registers its commands)
 from markercli.cli.app import app, main, run
 
 __all__ = ["app", "main", "run"]

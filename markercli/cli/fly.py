@@ -45,6 +45,8 @@ def fly(
     plan.gcs = list(gcs or [])
     result = _fly_run(plan)
     _print_result(result)
+    if result.summary.get("quit_early"):
+        raise typer.Exit(130)
     if not result.success:
         raise typer.Exit(1)
 
@@ -169,19 +171,42 @@ class _Flight:
         return self.link.now() if self.link is not None else 0.0
 
     def close(self) -> None:
+        """Close each part, each whatever the others do: a failing one (a full disk under the log)
+        must not leave the simulator running or the vehicle's link open. The first error is raised last."""
+        first: BaseException | None = None
+        for step in (self._close_frames, self._close_link, self._close_log, self._stop_vehicle,
+                     self._close_router, self._close_camera):
+            try:
+                step()
+            except Exception as exc:  # noqa: BLE001
+                first = first or exc
+        if first is not None:
+            raise first
+
+    def _close_frames(self) -> None:
         if self.frames is not None:
             self.frames.close()
+
+    def _close_link(self) -> None:
         if self.link is not None:
             self.link.close()
+
+    def _close_log(self) -> None:
         if self.log is not None:
             if self.link is None:  # the link never opened: no flight, leave no empty log behind
                 self.log.discard()
             else:
                 self.log.close()
+
+    def _stop_vehicle(self) -> None:
         if self.vehicle is not None:
             self.vehicle.stop()
+
+    def _close_router(self) -> None:
         if self.router is not None:
             self.router.close()
+
+    def _close_camera(self) -> None:
         if self.render_camera is not None:
             self.render_camera.close()
 
@@ -244,6 +269,7 @@ def _fly(plan: _FlyPlan, flight: _Flight, term):
     from markercli import fly as flymod
     from markercli.cli.terminal import StopOnSignal
     from markercli import search_scale
+    from markercli import flight_record
     from markercli.flight_log import FlightLog
 
     cam, cam_used = _camera(plan)
@@ -256,6 +282,8 @@ def _fly(plan: _FlyPlan, flight: _Flight, term):
         # opened (and its frame size checked) before anything is written or bound
         flight.frames = flymod.VideoFrames(plan.source, cam, flight.now)
     flight.log = FlightLog(plan.folder)
+    for line in flight_record.unfinished_note(plan.folder):
+        term.note(line)
     # said once the log folder is accepted: a refused folder is the one line the user sees
     term.note(f"camera: {cam_used}")
     term.note(search_scale.describe(det))
@@ -263,18 +291,23 @@ def _fly(plan: _FlyPlan, flight: _Flight, term):
 
     def on_stop() -> None:
         if flight.mission is not None and flight.mission.ctl.connected:
-            term.note(f"stopping: commanding '{plan.mission.on_interrupt}' (Ctrl-C again to quit at once)")
+            term.note(f"stopping: commanding '{plan.mission.on_interrupt}' (Ctrl-C again to stop waiting "
+                      "for it and write the summary)")
         else:
             term.note("stopping (no vehicle connected yet)")
 
-    with StopOnSignal(on_stop) as signals:
+    def on_quit() -> None:
+        term.note("second Ctrl-C: no longer waiting for the vehicle; writing the summary (Ctrl-C again "
+                  "to quit at once, without it)")
+
+    with StopOnSignal(on_stop, on_quit) as signals:
         if flight.vehicle is not None:
             flight.vehicle.start()
         term.note(f"flying {'the embedded simulator' if plan.embedded else plan.sitl} (x{plan.scale:g}), "
                   f"logs in {plan.folder}")
         flight.mission = flymod.FlyMission(flight.link, flight.frames, det, plan.mission, flight.log,
                                            markers=plan.markers, truth=truth, status=term.status, note=term.note,
-                                           stop=signals.stop, info={"camera": cam_used})
+                                           stop=signals.stop, quit=signals.quit, info={"camera": cam_used})
         result = flight.mission.run()
         term.clear()
     return result
@@ -294,7 +327,8 @@ def _print_result(result) -> None:
     if left:
         out.print(f"vehicle left at {left['lat']:.7f}, {left['lon']:.7f}, {left['rel_alt_m']:.1f} m above home "
                   f"({left['north_m']:.2f} N, {left['east_m']:.2f} E of home), mode {left['mode']}, "
-                  f"{'armed' if left['armed'] else 'disarmed'}", markup=False)
+                  f"{'armed' if left['armed'] else 'disarmed'}"
+                  f"{' (' + left['note'] + ')' if left.get('note') else ''}", markup=False)
     fo = s.get("final_offset")
     if result.success and fo:
         out.print(f"final offset from the camera: {fo['horizontal_m']:.3f} m horizontal, "
@@ -303,4 +337,9 @@ def _print_result(result) -> None:
     if result.success and tr and "horizontal_error_m" in tr and s.get("marker_id") is not None:
         out.print(f"true error (simulator): {tr['horizontal_error_m']:.3f} m horizontal, "
                   f"{tr['yaw_error_deg']:+.2f} deg yaw", markup=False)
-    out.print(f"logs: {result.log_dir}", markup=False)
+    if s.get("log_complete") is False:
+        out.print(f"logs: {result.log_dir} (INCOMPLETE: {'; '.join(s.get('log_problems', []))})", markup=False)
+    else:
+        out.print(f"logs: {result.log_dir}", markup=False)
+    if s.get("summary_error"):
+        out.print(f"summary.json: not written ({s['summary_error']})", markup=False)

@@ -43,20 +43,27 @@ class StatusLine:
 
 
 class StopOnSignal:
-    """SIGINT / SIGTERM set :attr:`stop` (a threading.Event) and call `on_first` once; a second signal
-    raises KeyboardInterrupt (quit at once). A context manager: the old handlers come back on exit.
-    Outside the main thread (where Python cannot install handlers) it does nothing."""
+    """SIGINT / SIGTERM: the first sets :attr:`stop` (a threading.Event) and calls `on_first`; the
+    second sets :attr:`quit` and calls `on_second` (stop waiting for the vehicle, still write the
+    summary); the third raises KeyboardInterrupt (quit at once). A context manager: the old handlers
+    come back on exit. Outside the main thread (where Python cannot install handlers) it does nothing."""
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
-    def __init__(self, on_first: Callable[[], None]):
+    def __init__(self, on_first: Callable[[], None], on_second: Callable[[], None] | None = None):
         self.stop = threading.Event()
+        self.quit = threading.Event()
         self.on_first = on_first
+        self.on_second = on_second or (lambda: None)
         self._old: dict = {}
 
     def _handle(self, signum, _frame) -> None:
-        if self.stop.is_set():  # a second Ctrl-C: stop waiting for the safe action
+        if self.quit.is_set():  # a third Ctrl-C: quit at once
             raise KeyboardInterrupt
+        if self.stop.is_set():  # a second: stop waiting for the safe action
+            self.quit.set()
+            self.on_second()
+            return
         self.stop.set()
         self.on_first()
 

@@ -43,17 +43,21 @@ def test_no_status_line_when_stderr_is_not_a_terminal_but_notes_still_print():
     assert con.printed == ["stopping"]
 
 
-def test_first_signal_sets_stop_second_quits_and_the_old_handler_comes_back():
+def test_first_signal_stops_second_quits_waiting_third_raises_and_the_old_handler_comes_back():
+    """Issue 26.6: the second Ctrl-C no longer raises (fly still writes its summary and says where the
+    vehicle was left); it sets `quit` and calls on_second; only a third quits at once."""
     before = signal.getsignal(signal.SIGINT)
     calls = []
-    with StopOnSignal(lambda: calls.append("first")) as sig:
+    with StopOnSignal(lambda: calls.append("first"), lambda: calls.append("second")) as sig:
         assert signal.getsignal(signal.SIGINT) != before
         os.kill(os.getpid(), signal.SIGINT)
-        assert sig.stop.wait(5) and calls == ["first"]
+        assert sig.stop.wait(5) and calls == ["first"] and not sig.quit.is_set()
+        os.kill(os.getpid(), signal.SIGTERM)
+        assert sig.quit.wait(5) and calls == ["first", "second"]
         with pytest.raises(KeyboardInterrupt):
-            os.kill(os.getpid(), signal.SIGTERM)
+            os.kill(os.getpid(), signal.SIGINT)
             threading.Event().wait(5)  # the handler runs here at the latest
-    assert calls == ["first"]
+    assert calls == ["first", "second"]
     assert signal.getsignal(signal.SIGINT) == before
 
 

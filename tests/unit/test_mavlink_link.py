@@ -74,6 +74,34 @@ def test_link_lost_after_silence(pair):
     assert not link.link_lost()
 
 
+def test_a_rebooted_vehicle_is_a_lost_link_not_the_same_vehicle(pair):
+    """Issue 26.6: the vehicle's boot clock going back (the simulator killed and restarted) is a reboot:
+    the link is lost for good and the new vehicle's state (disarmed, STABILIZE, at home) is not taken in."""
+    link, v = pair
+    _hb(v, "GUIDED", armed=True)
+    link.connect(timeout_s=5)
+    for k in range(5):
+        _pose(v, 120_000 + 100 * k, north_e7=500)
+    time.sleep(0.05)
+    link.poll()
+    _pose(v, 100_000)  # one late packet out of order: not a reboot
+    _pose(v, 120_600, north_e7=500)
+    time.sleep(0.05)
+    link.poll()
+    assert link.rebooted is None and not link.link_lost()
+    _hb(v, "STABILIZE", armed=False)  # the rebooted vehicle
+    for k in range(3):
+        _pose(v, 300 + 100 * k)
+        _hb(v, "STABILIZE", armed=False)
+    time.sleep(0.05)
+    link.poll()
+    assert link.rebooted == {"boot_clock_before_s": 120.6, "boot_clock_after_s": 0.4}
+    assert link.link_lost()
+    tel = link.telemetry()
+    assert tel.armed and tel.mode == "GUIDED" and tel.time_s == pytest.approx(120.6)  # the vehicle flown, as last seen
+    assert tel.lat_deg == pytest.approx((-353632610 + 500) * 1e-7)
+
+
 def test_connect_times_out_without_a_vehicle():
     link = VehicleLink(f"udpin:127.0.0.1:{_free_port()}")
     try:
