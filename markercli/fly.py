@@ -335,7 +335,7 @@ class FlyMission:
         link = self.link
         error = None
         link.poll()
-        self._reboot_seen()
+        self.out.reboot_seen(self.state)
         tel = link.telemetry()
         vs = None
         if tel is not None:
