@@ -40,6 +40,7 @@ from markercli.mavlink.connections import open_connection
 from markercli.mavlink.mission_transfer import MissionTransferMixin
 from markercli.mavlink.protocol import (CopterMode, MissionItem, command_name, mavlink, mission_result_name,
                                         result_name)
+from markercli.mavlink.reboot import RebootWatch
 from markercli.mavlink.tlog import TlogWriter
 
 #: ArduCopter flight modes (HEARTBEAT custom_mode), from protocol.CopterMode
@@ -59,10 +60,6 @@ __all__ = ["VehicleLink", "Telemetry", "MissionItem", "WaitInterrupted", "mavlin
 class WaitInterrupted(Exception):
     """A wait ended early because `VehicleLink.interrupt` was set (Ctrl-C, SIGTERM)."""
 
-
-#: a boot clock this far (s) behind the newest, REBOOT_MESSAGES messages in a row: the vehicle rebooted
-REBOOT_BACK_S = 2.0
-REBOOT_MESSAGES = 3
 
 #: the link's telemetry is the state the mission reads (markercli.vehicle_state)
 Telemetry = VehicleState
@@ -121,8 +118,7 @@ class VehicleLink(CommandsMixin, MissionTransferMixin):
         self._reached: set[int] = set()
         #: set once the vehicle is seen to reboot (see :meth:`_check_reboot`): what was seen, for the summary
         self.rebooted: dict | None = None
-        self._clock_back = 0  # messages in a row whose boot clock is behind the newest
-        self._hb_on_clock = None  # the newest HEARTBEAT known to be of the boot the mission flies
+        self._reboot = RebootWatch()
 
     # ---- low level ------------------------------------------------------
 
@@ -210,32 +206,23 @@ class VehicleLink(CommandsMixin, MissionTransferMixin):
             self._log(f"vehicle: {msg.text}")
 
     def _check_reboot(self, msg) -> bool:
-        """True for a message not to take in: one whose boot clock (time_boot_ms of ATTITUDE,
-        GLOBAL_POSITION_INT, SYSTEM_TIME, ...) is more than REBOOT_BACK_S behind the newest (late,
-        out of order), and, while such messages come, HEARTBEATs (a rebooted vehicle's mode and
-        arming). REBOOT_MESSAGES of them in a row: the vehicle rebooted (:attr:`rebooted` is set;
-        every later message is refused and :meth:`link_lost` says the link is lost for good)."""
-        if self.rebooted is not None:
-            return True
+        """True for a message not to take in (see :mod:`markercli.mavlink.reboot`): late, held back,
+        or of a rebooted vehicle; once it rebooted, :meth:`link_lost` says the link is lost for good."""
         if msg.get_srcComponent() != self.target_component:
             return False  # another component's clock (a gimbal, a companion computer)
-        if msg.get_type() == "HEARTBEAT":
-            return self._clock_back > 0
-        tb = getattr(msg, "time_boot_ms", None)
-        if tb is None or self._vt is None or msg.get_type() == "SET_POSITION_TARGET_GLOBAL_INT":
-            return False
-        if tb / 1000.0 >= self._vt[0] - REBOOT_BACK_S:
-            self._clock_back = 0
-            self._hb_on_clock = self.latest.get("HEARTBEAT")  # came before a message of this boot
-            return False
-        self._clock_back += 1
-        if self._clock_back >= REBOOT_MESSAGES:
-            self.rebooted = {"boot_clock_before_s": round(self._vt[0], 3), "boot_clock_after_s": tb / 1000.0}
-            if self._hb_on_clock is not None:  # a rebooted vehicle's HEARTBEAT may have come first
-                self.latest["HEARTBEAT"] = self._hb_on_clock
-            self._log(f"the vehicle rebooted: its boot clock went back from {self._vt[0]:.1f} s to "
-                      f"{tb / 1000.0:.1f} s")
-        return True
+        skip = self._reboot.skip(msg, self._vt[0] if self._vt is not None else None, self.latest)
+        if self._reboot.rebooted is not None and self.rebooted is None:
+            self.rebooted = self._reboot.rebooted
+            self._log(f"the vehicle rebooted: its boot clock went back from {self.rebooted['boot_clock_before_s']:.1f}"
+                      f" s to {self.rebooted['boot_clock_after_s']:.1f} s")
+        if self._reboot.probe:
+            self._reboot.probe = False
+            self._send(proto.request_message(mavlink.MAVLINK_MSG_ID_SYSTEM_TIME))
+        if not skip and (hb := self._reboot.release()) is not None:
+            self.latest["HEARTBEAT"] = hb  # a disarm of the same boot: taken in now
+            self._last_hb_wall = self._wall()
+            self.heartbeats += 1
+        return skip
 
     def tlog_problem(self) -> str | None:
         """Why the .tlog stopped being written (a full disk), or None."""

@@ -229,3 +229,61 @@ def test_the_next_run_says_the_earlier_one_did_not_finish_and_a_second_ctrl_c_st
     s = _summary(folder)
     assert s["quit_early"].startswith("a second Ctrl-C") and s["vehicle_left"]["armed"]
     assert s["final_state"] == "ABORTED" and s["log_complete"] is True
+
+
+def test_a_vehicle_that_reboots_in_flight_is_treated_as_lost_not_as_the_same_vehicle(tmp_path):
+    """Issue 26.6: the simulator killed and restarted within link_timeout_s was taken for the same
+    vehicle (its hold timed out, the summary mixed the old position with the new vehicle's STABILIZE,
+    disarmed). Lockstep: at 30 simulated s a fresh Simulation (boot clock from 0) takes over the port."""
+    from markercli.cli.sweep import fly_adapter
+    from markercli.config import MissionConfig, VehicleConfig, parse_model
+    from markercli.flight_log import FlightLog
+    from sim.config import WorldConfig
+    from sim.lockstep import LockstepLink
+    from sim.runner import Simulation
+
+    world = parse_model(WorldConfig, yaml.safe_load(_world(tmp_path).read_text()), "world")
+
+    class RebootingLink(LockstepLink):
+        """The vehicle's simulator replaced by a fresh one (as if restarted) at reboot_at_s; the clock
+        this link runs on goes on from the old one's."""
+
+        reboot_at_s = 30.0
+        fresh: Simulation | None = None
+        offset_s = 0.0
+
+        def _clock(self) -> float:
+            return super()._clock() + self.offset_s
+
+        def sleep(self, dt_s: float) -> None:
+            super().sleep(dt_s)
+            if self.fresh is None and self._clock() >= self.reboot_at_s:
+                self.offset_s = self._sim.time_s  # the old simulator stays, silent (its frames stop)
+                self.fresh = Simulation(world, VehicleConfig(), connection=f"udpout:127.0.0.1:{self.port}",
+                                        camera=False)
+                self._sim = self.fresh
+
+    link = RebootingLink(link_timeout_s=3.0)
+    old = Simulation(world, VehicleConfig(), connection=f"udpout:127.0.0.1:{link.port}", camera=True)
+    link.attach(old)
+    log = FlightLog(tmp_path / "log")
+    try:
+        s = fly_adapter(link, old, world, MissionConfig(), VehicleConfig(), None, log)
+    finally:
+        link.close()
+        old.close()
+        if link.fresh is not None:
+            fresh_truth = link.fresh.truth()
+            link.fresh.close()
+    assert link.fresh is not None, s["reason"]
+    assert "vehicle_rebooted" in s, (s["reason"], s["states"])
+    assert s["vehicle_rebooted"]["boot_clock_before_s"] >= 29.0, s.get("vehicle_rebooted")
+    assert s["vehicle_rebooted"]["boot_clock_after_s"] < 5.0
+    assert s["reason"].startswith("vehicle rebooted (its boot clock went back from"), s["reason"]
+    assert s["link_lost"] and s["final_state"] == "ABORTED" and not s["success"]
+    left = s["vehicle_left"]
+    assert left["note"] == "last known before the vehicle rebooted"
+    assert left["armed"] and left["mode"] != "STABILIZE" and left["rel_alt_m"] > 2.0, left  # the vehicle flown
+    assert not fresh_truth.armed and fresh_truth.mode == "STABILIZE"  # nothing was commanded to the new one
+    events = [json.loads(x) for x in (tmp_path / "log" / "events.jsonl").read_text().splitlines()]
+    assert any("vehicle_rebooted" in e for e in events)

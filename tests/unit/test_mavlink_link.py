@@ -95,11 +95,29 @@ def test_a_rebooted_vehicle_is_a_lost_link_not_the_same_vehicle(pair):
         _hb(v, "STABILIZE", armed=False)
     time.sleep(0.05)
     link.poll()
-    assert link.rebooted == {"boot_clock_before_s": 120.6, "boot_clock_after_s": 0.4}
+    assert link.rebooted == {"boot_clock_before_s": 120.6, "boot_clock_after_s": 0.3}  # a held disarm + one message behind
     assert link.link_lost()
     tel = link.telemetry()
     assert tel.armed and tel.mode == "GUIDED" and tel.time_s == pytest.approx(120.6)  # the vehicle flown, as last seen
     assert tel.lat_deg == pytest.approx((-353632610 + 500) * 1e-7)
+
+
+def test_a_disarm_of_the_same_boot_is_taken_in_at_its_next_timed_message(pair):
+    """A disarming HEARTBEAT is held back until the boot clock says it is the same vehicle (a landing)."""
+    link, v = pair
+    _hb(v, "LAND", armed=True)
+    link.connect(timeout_s=5)
+    _pose(v, 50_000)
+    time.sleep(0.05)
+    link.poll()
+    _hb(v, "LAND", armed=False)
+    time.sleep(0.05)
+    link.poll()
+    assert link.armed  # held: a rebooted vehicle's first HEARTBEAT looks the same
+    _pose(v, 50_100)
+    time.sleep(0.05)
+    link.poll()
+    assert not link.armed and link.rebooted is None and not link.link_lost()
 
 
 def test_connect_times_out_without_a_vehicle():
