@@ -1096,7 +1096,19 @@ class MissionController:
                 raise StateTimeout(f"LAND took longer than {lim:g} s")
             if not self.obs.armed and self._tel().rel_alt_m < 0.5:
                 break
-        return f"landed on marker {self.tracker.confirmed_id}"
+        return self._landed_where()
+
+    def _landed_where(self) -> str:
+        """What is known of the landing: where (the vehicle's own estimate, m from home), how far from
+        the marker's estimate, and that precision landing was not verified (PLND_* are not read)."""
+        tel = self._tel()
+        n, e = self.ne_of(tel.lat_deg, tel.lon_deg)
+        est = self.tracker.estimate_ne()
+        off = ""
+        if est is not None:
+            off = f", {math.hypot(est[0] - n, est[1] - e):.2f} m from marker {self.tracker.confirmed_id}'s estimate"
+        return (f"landed at {n:.2f} N, {e:.2f} E of home (the vehicle's estimate){off}; precision landing not "
+                "verified (PLND_ENABLED was not read: LANDING_TARGET was sent, the vehicle may have ignored it)")
 
     def _rtl(self, reason: str) -> Gen:
         self._transition(State.RTL, reason)

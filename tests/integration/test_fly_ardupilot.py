@@ -174,7 +174,7 @@ def test_land_with_precision_landing(tmp_path, world):
     _, s, w = _flight(tmp_path, world, "--land")
     d, ye = _errors(s, w)
     _report("--land (PLND_TYPE 1)", d, ye)
-    assert s["success"] and "landed on marker" in s["reason"]
+    assert s["success"] and "precision landing not verified" in s["reason"]
     assert not s["vehicle_left"]["armed"]
     assert d <= MAX_ERROR_M and abs(ye) <= MAX_YAW_ERROR_DEG
 

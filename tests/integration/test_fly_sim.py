@@ -381,7 +381,7 @@ def test_lawnmower_search_and_land(tmp_path, capsys):
     rc = main(["fly", "--world", str(wp), "--mission", str(mp), "--log-dir", str(d), "--speedup", SPEEDUP, "--land"])
     s = summary_of(d)
     assert rc == 0, s["reason"]
-    assert "LAND" in states_of(s) and "landed on marker 7" in s["reason"]
+    assert "LAND" in states_of(s) and "m from marker 7's estimate; precision landing not verified" in s["reason"]
     assert not s["truth"]["armed"] and s["truth"]["vehicle_down_m"] > -0.2
     assert s["truth"]["horizontal_error_m"] <= 0.25
     items = read_wpl(d / "plan.waypoints")

@@ -10,6 +10,7 @@ safety rule gets its own test. The end-to-end flights are in tests/integration/t
 from __future__ import annotations
 
 import math
+import re
 
 import pytest
 
@@ -231,8 +232,16 @@ def test_lawnmower_and_land_send_landing_targets():
                                                  "east_max_m": 5})
     b = Bench(m, marker=(-3.0, -2.0, -120.0), land=True)
     ctl = b.run()
-    assert ctl.success and "landed on marker 7" in ctl.reason
-    assert "LAND" in states(ctl) and b.of_type(LandingTarget) and not b.armed
+    assert ctl.success and "LAND" in states(ctl) and b.of_type(LandingTarget) and not b.armed
+    # issue 23.5: what is known, not "landed on marker 7": where, how far from the estimate, PLND unverified
+    m = re.fullmatch(r"landed at (-?\d+\.\d\d) N, (-?\d+\.\d\d) E of home \(the vehicle's estimate\), "
+                     r"(\d+\.\d\d) m from marker 7's estimate; precision landing not verified \(PLND_ENABLED "
+                     r"was not read: LANDING_TARGET was sent, the vehicle may have ignored it\)", ctl.reason)
+    assert m, ctl.reason
+    est = ctl.tracker.estimate_ne()
+    n, e, d = float(m[1]), float(m[2]), float(m[3])
+    assert (n, e) == (pytest.approx(b.p[0], abs=0.01), pytest.approx(b.p[1], abs=0.01))
+    assert d == pytest.approx(math.hypot(est[0] - b.p[0], est[1] - b.p[1]), abs=0.01) and d < 0.5
 
 
 def test_marker_absent_returns_to_launch():
