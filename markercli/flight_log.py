@@ -33,6 +33,7 @@ import datetime as _dt
 import json
 import math
 import os
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -104,14 +105,26 @@ class _Stream:
     def _fail(self, exc: OSError) -> None:
         self.problem = f"cannot write {self.path.name}: {exc.strerror or exc}"
 
-    def sync(self) -> None:
-        """Flush to the OS and fsync (what is written survives a kill and a power cut)."""
+    def flush(self) -> None:
+        """Hand the buffered rows to the OS (they then survive a kill of this process)."""
         if self.problem is None and not self.f.closed:
             try:
                 self.f.flush()
-                os.fsync(self.f.fileno())
             except OSError as exc:
                 self._fail(exc)
+
+    def fsync(self) -> None:
+        """Put what the OS has of this file on the disk (it then survives a power cut)."""
+        if self.problem is None and not self.f.closed:
+            try:
+                os.fsync(self.f.fileno())
+            except (OSError, ValueError) as exc:  # ValueError: closed meanwhile
+                if isinstance(exc, OSError):
+                    self._fail(exc)
+
+    def sync(self) -> None:
+        self.flush()
+        self.fsync()
 
     def close(self) -> None:
         """Finish the file: renamed to its final name only when every row reached it."""
@@ -125,6 +138,34 @@ class _Stream:
                 self._fail(exc)
         if self.problem is None:
             os.replace(self.part, self.path)
+
+
+class _Syncer:
+    """A daemon thread that runs `work` (the fsyncs) each time :meth:`request` is called, off the
+    caller's thread; :meth:`stop` waits for the work under way and ends the thread."""
+
+    def __init__(self, work):
+        self._work = work
+        self._wake = threading.Event()
+        self._stopping = False
+        self._thread = threading.Thread(target=self._run, name="markercli-log-sync", daemon=True)
+        self._thread.start()
+
+    def request(self) -> None:
+        self._wake.set()
+
+    def _run(self) -> None:
+        while True:
+            self._wake.wait()
+            self._wake.clear()
+            if self._stopping:
+                return
+            self._work()
+
+    def stop(self) -> None:
+        self._stopping = True
+        self._wake.set()
+        self._thread.join(timeout=30.0)
 
 
 #: what a run writes into its folder (streamed files also as NAME.part)
@@ -213,6 +254,7 @@ class FlightLog:
         self.closed = False
         self._other_problems: list[str] = []
         self._next_sync = time.monotonic() + SYNC_EVERY_S
+        self._syncer = _Syncer(self._fsync_all)
 
     @property
     def streams(self) -> tuple[_Stream, ...]:
@@ -239,19 +281,28 @@ class FlightLog:
             self.sync()
 
     def sync(self) -> None:
-        """Flush and fsync the streamed files and the .tlog (whose writer flushes it to the OS itself)."""
+        """Flush the streamed files to the OS now (a kill loses nothing flushed) and have them and the
+        .tlog (whose writer flushes it itself) fsynced by a background thread (the fsync, ~10-30 ms on
+        a real disk, must not stall the mission's loop)."""
         self._next_sync = time.monotonic() + SYNC_EVERY_S
         for s in self.streams:
-            s.sync()
-        if self.tlog_part.exists():
-            try:
-                fd = os.open(self.tlog_part, os.O_RDONLY)
-                try:
-                    os.fsync(fd)
-                finally:
-                    os.close(fd)
-            except OSError:
-                pass  # a write error of the .tlog is its writer's to report
+            s.flush()
+        self._syncer.request()
+
+    def _fsync_all(self) -> None:
+        """The syncer thread's work: fsync every stream and the .tlog."""
+        for s in self.streams:
+            s.fsync()
+        try:
+            fd = os.open(self.tlog_part, os.O_RDONLY)
+        except OSError:
+            return  # no .tlog (yet)
+        try:
+            os.fsync(fd)
+        except OSError:
+            pass  # a write error of the .tlog is its writer's to report
+        finally:
+            os.close(fd)
 
     def close(self) -> None:
         """Finish the streamed files (idempotent; never raises). A file that lost rows keeps its
@@ -259,6 +310,7 @@ class FlightLog:
         if self.closed:
             return
         self.closed = True
+        self._syncer.stop()
         for s in self.streams:
             s.close()
         tlog_ok = not any("flight.tlog" in p for p in self._other_problems)
@@ -280,6 +332,7 @@ class FlightLog:
         if self.closed:
             return
         self.closed = True
+        self._syncer.stop()
         for s in self.streams:
             with contextlib.suppress(OSError):
                 s.f.close()
