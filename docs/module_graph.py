@@ -54,7 +54,7 @@ def _layer(node: str) -> str:
     if name.startswith("cli"):
         return "cli"
     if name in ("fly", "mission_controller", "missions", "flight_log", "flight_plot", "sim_truth", "sweep",
-                "vehicle_state"):
+                "vehicle_state", "fly_outputs", "flight_record"):
         return "mission"
     if name.startswith("mavlink"):
         return "mavlink"

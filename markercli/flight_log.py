@@ -14,16 +14,28 @@
   height over time with the states; the title gives the outcome and why it ended.
 
 Streamed files are written as ``NAME.part`` and renamed when the run ends,
-so a file with its final name is always complete.
+so a file with its final name is always complete. Their rows reach the OS at
+every event row (a state change) and at least every :data:`SYNC_EVERY_S` (a
+``kill -9`` loses nothing older), and a background thread then fsyncs them and
+the .tlog (a power cut loses nothing older either). A run that never ended
+leaves its ``.part`` files and no summary.json (:mod:`markercli.flight_record`
+reads such a folder back, for ``markercli log`` and the next run).
 
-A folder in use is locked (``flock`` on the folder itself, held from opening to
-:meth:`FlightLog.close`, released by the OS if the process dies): a second run
-on the same --log-dir is refused at once, rather than given another folder,
-because the user named that folder and scripts will look for the logs there.
-A folder holding any of these files already (a finished or killed run, a user's
-file of the same name) is refused too, so nothing in it is overwritten; that
-also keeps a second run out after close, while flight.png and summary.json are
-still being written.
+Writing never raises once the folder is open: a write error (a full disk, a
+file-size limit) stops that file, keeps its rows in memory (for the plot) and is
+listed in :attr:`FlightLog.problems`; the runner then makes the vehicle safe.
+Room for summary.json (:data:`RESERVE_BYTES`) is kept from the start in a hidden
+file, freed just before the summary is written, so that a disk the streams
+filled still takes the summary that says so.
+
+A folder in use is locked (a lock file in it, through ``filelock``: ``flock`` on
+POSIX, ``LockFileEx`` on Windows; held from opening to :meth:`FlightLog.close`,
+released by the OS if the process dies): a second run on the same --log-dir is
+refused at once, rather than given another folder, because the user named that
+folder and scripts will look for the logs there. A folder holding any of these
+files already (a finished or killed run, a user's file of the same name) is
+refused too, so nothing in it is overwritten; that also keeps a second run out
+after close, while flight.png and summary.json are still being written.
 """
 
 from __future__ import annotations
