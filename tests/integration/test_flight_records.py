@@ -28,6 +28,7 @@ import yaml
 
 from markercli import flight_record
 from markercli.project_init import example_text
+from sim_process import markercli_sim
 
 SPEEDUP = "25"
 FAST_SIM = {"boot_s": 1.0, "ekf_ready_s": 2.0, "rtl_alt_m": 5.0, "rtl_loiter_s": 1.0, "land_alt_low_m": 3.0,
@@ -123,24 +124,14 @@ def test_a_log_disk_that_fills_leaves_an_external_vehicle_in_the_hold(tmp_path):
     GUIDED, still descending; now the hold is commanded and the vehicle is left holding."""
     port = _free_port()
     wp = _world(tmp_path)
-    vehicle = subprocess.Popen(_cmd() + ["sim", "--world", str(wp), "--out", f"udpout:127.0.0.1:{port}",
-                                         "--speedup", "10", "--no-camera", "--duration-s", "300"],
-                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    try:
-        with _small_disk(tmp_path / "small", free_kb=250) as disk:
-            folder = tmp_path / "small" / "f"
-            limit = _file_size_limit(100 * 1024) if disk is None else None
-            p = subprocess.run(_cmd() + ["fly", "--sitl", f"udp:127.0.0.1:{port}", "--camera-source", "sim",
-                                         "--world", str(wp), "--speedup", "10", "--log-dir", str(folder)],
-                               capture_output=True, text=True, timeout=240, cwd=tmp_path, preexec_fn=limit)
-            s = _assert_safe_action_flown_and_log_incomplete(p, folder)
-            assert "truth" not in s  # an external vehicle
-    finally:
-        vehicle.send_signal(signal.SIGINT)
-        try:
-            vehicle.wait(10)
-        except subprocess.TimeoutExpired:
-            vehicle.kill()
+    with markercli_sim(_cmd(), wp, port, "10", duration_s=300), _small_disk(tmp_path / "small", free_kb=250) as disk:
+        folder = tmp_path / "small" / "f"
+        limit = _file_size_limit(100 * 1024) if disk is None else None
+        p = subprocess.run(_cmd() + ["fly", "--sitl", f"udp:127.0.0.1:{port}", "--camera-source", "sim",
+                                     "--world", str(wp), "--speedup", "10", "--log-dir", str(folder)],
+                           capture_output=True, text=True, timeout=240, cwd=tmp_path, preexec_fn=limit)
+        s = _assert_safe_action_flown_and_log_incomplete(p, folder)
+        assert "truth" not in s  # an external vehicle
 
 
 def _wait_for(path: Path, text: str, proc, limit_s: float = 120.0) -> None:

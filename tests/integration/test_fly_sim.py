@@ -27,6 +27,7 @@ import sim.runner  # noqa: F401  (a broken simulator fails these tests, it does 
 from markercli.cli import main
 from markercli.missions import read_wpl
 from markercli.project_init import example_text
+from sim_process import markercli_sim
 
 SPEEDUP = "25"
 # behind the relay the fly command renders the camera itself from telemetry, in the
@@ -498,20 +499,11 @@ def test_sitl_recipe_with_markercli_sim_as_the_vehicle(tmp_path):
     fly_wp = tmp_path / "fly_world.yaml"
     fly_wp.write_text(yaml.safe_dump(w))
     port = _free_port()
-    vehicle = subprocess.Popen(cmd + ["sim", "--world", str(wp), "--out", f"udpout:127.0.0.1:{port}", "--speedup",
-                                      RELAY_SPEEDUP, "--no-camera", "--duration-s", "400"],
-                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     d = tmp_path / "log"
-    try:
+    with markercli_sim(cmd, wp, port, RELAY_SPEEDUP):
         fly = subprocess.run(cmd + ["fly", "--sitl", f"udp:127.0.0.1:{port}", "--camera-source", "sim", "--world",
                                     str(fly_wp), "--speedup", RELAY_SPEEDUP, "--log-dir", str(d)],
                              capture_output=True, text=True, timeout=150, cwd=tmp_path)
-    finally:
-        vehicle.send_signal(signal.SIGINT)
-        try:
-            vehicle.wait(10)
-        except subprocess.TimeoutExpired:
-            vehicle.kill()
     assert fly.returncode == 0, fly.stdout + fly.stderr
     assert "result: SUCCESS" in fly.stdout
     s = summary_of(d)
