@@ -105,11 +105,11 @@ def _assert_safe_action_flown_and_log_incomplete(p, folder: Path) -> dict:
 @pytest.mark.parametrize("how", ["tmpfs", "ulimit"])
 def test_a_log_disk_that_fills_in_flight_flies_the_safe_action(tmp_path, how):
     """Issue 26.1: a full log disk skipped the safe action (SIGABRT, no summary.json)."""
-    with _small_disk(tmp_path / "small", free_kb=250) as disk:
+    with _small_disk(tmp_path / "small", free_kb=150) as disk:
         if how == "tmpfs" and disk is None:
             pytest.skip("cannot mount a tmpfs here (the ulimit case covers it)")
         folder = tmp_path / "small" / "f"
-        limit = _file_size_limit(100 * 1024) if how == "ulimit" else None
+        limit = _file_size_limit(50 * 1024) if how == "ulimit" else None
         p = subprocess.run(_cmd() + ["fly", "--world", str(_world(tmp_path)), "--log-dir", str(folder),
                                      "--speedup", SPEEDUP], capture_output=True, text=True, timeout=240,
                            cwd=tmp_path, preexec_fn=limit)
@@ -124,9 +124,9 @@ def test_a_log_disk_that_fills_leaves_an_external_vehicle_in_the_hold(tmp_path):
     GUIDED, still descending; now the hold is commanded and the vehicle is left holding."""
     port = _free_port()
     wp = _world(tmp_path)
-    with markercli_sim(_cmd(), wp, port, "10", duration_s=300), _small_disk(tmp_path / "small", free_kb=250) as disk:
+    with markercli_sim(_cmd(), wp, port, "10", duration_s=300), _small_disk(tmp_path / "small", free_kb=150) as disk:
         folder = tmp_path / "small" / "f"
-        limit = _file_size_limit(100 * 1024) if disk is None else None
+        limit = _file_size_limit(50 * 1024) if disk is None else None
         p = subprocess.run(_cmd() + ["fly", "--sitl", f"udp:127.0.0.1:{port}", "--camera-source", "sim",
                                      "--world", str(wp), "--speedup", "10", "--log-dir", str(folder)],
                            capture_output=True, text=True, timeout=240, cwd=tmp_path, preexec_fn=limit)
