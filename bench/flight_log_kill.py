@@ -73,7 +73,8 @@ def one_run(parent: Path, k: int, delay_s: float, speedup: float, env: dict) -> 
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env, cwd=parent)
     try:
         if not _wait_for_search(folder, proc):
-            return {"run": k, "error": "never reached SEARCH"}
+            why = f"exited {proc.returncode}" if proc.poll() is not None else "still running"
+            return {"run": k, "error": f"never reached SEARCH in 180 s ({why})"}
         time.sleep(delay_s)
         ended_first = proc.poll() is not None
         kill_wall = time.time()
@@ -151,13 +152,15 @@ def main() -> None:
         runs.append(r)
         print(json.dumps(r), flush=True)
     cost = sync_cost(a.sync_dir)
-    lags = [r["lag_s"] for r in runs if r.get("lag_s") is not None and not r.get("ended_before_kill")]
+    killed = [r for r in runs if "error" not in r]
+    lags = [r["lag_s"] for r in killed if r.get("lag_s") is not None and not r.get("ended_before_kill")]
     out = {"command": " ".join(sys.argv), "code": str(a.code), "speedup": a.speedup, "seed": a.seed,
            "runs": runs, "sync_cost": cost,
            "lag_s_max": max(lags) if lags else None, "lag_s_median": statistics.median(lags) if lags else None,
-           "all_tlogs_read": all(r.get("tlog_messages", 0) > 0 for r in runs),
+           "killed_runs": len(killed), "not_killed": len(runs) - len(killed),
+           "all_tlogs_read": all(r.get("tlog_messages", 0) > 0 for r in killed),
            "all_reported": all(r.get("reported_by_next_run") and r.get("markercli_log_says_not_finished")
-                               for r in runs)}
+                               for r in killed)}
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / f"{a.out}.json").write_text(json.dumps(out, indent=1) + "\n")
     lines = [f"# kill -9 of markercli fly ({a.runs} runs, --speedup {a.speedup:g}, seed {a.seed}, code {a.code})", "",
@@ -170,7 +173,8 @@ def main() -> None:
         lines.append(f"| {r['run']} | {r['kill_after_search_s']} | {r['last_state']} | {r['lag_s']} | "
                      f"{r['events_lag_s']} | {r['lag_vehicle_s']} | {r['tlog_messages']} | "
                      f"{'yes' if r['reported_by_next_run'] and r['markercli_log_says_not_finished'] else 'NO'} |")
-    lines += ["", f"telemetry lag: median {out['lag_s_median']} s, max {out['lag_s_max']} s; every .tlog read by "
+    lines += ["", f"{out['killed_runs']} runs killed ({out['not_killed']} never reached SEARCH, not counted); "
+              f"telemetry lag: median {out['lag_s_median']} s, max {out['lag_s_max']} s; every .tlog read by "
               f"pymavlink: {out['all_tlogs_read']}; every killed run reported: {out['all_reported']}",
               f"sync cost on {cost['where']} ({cost['calls']} syncs, one every 2 s and at each state change): "
               f"the mission's thread {cost['mission_thread']['median_ms']} ms median "
