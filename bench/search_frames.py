@@ -290,7 +290,7 @@ def main() -> None:
         fm = fly_missions(range(n_fly), progress)
     load1 = os.getloadavg()[0]
     when = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
-    head = [f"# Search frames (`bench/search_frames.py`)", "",
+    head = ["# Search frames (`bench/search_frames.py`)", "",
             f"{when}, OpenCV {cv2.__version__}, one OpenCV thread, 2 shared CPUs (1-minute load {load0:.2f} -> "
             f"{load1:.2f}). Median ms per frame with no marker in view; in brackets the speed-up over today's "
             "full-resolution search, measured on the same frames in the same run. Then recall against the full "

@@ -40,6 +40,7 @@ from markercli.mavlink.connections import open_connection
 from markercli.mavlink.mission_transfer import MissionTransferMixin
 from markercli.mavlink.protocol import (CopterMode, MissionItem, command_name, mavlink, mission_result_name,
                                         result_name)
+from markercli.mavlink.reboot import RebootWatch
 from markercli.mavlink.tlog import TlogWriter
 from markercli.vehicle_clock import VehicleClock
 
@@ -117,6 +118,9 @@ class VehicleLink(CommandsMixin, MissionTransferMixin):
         self._rate_ref: tuple[float, float] | None = None
         self._reached: set[int] = set()
         self.clock = VehicleClock(self.time_scale)  # wall -> vehicle seconds (TIMESYNC), for camera frames
+        #: set once the vehicle is seen to reboot (see :meth:`_check_reboot`): what was seen, for the summary
+        self.rebooted: dict | None = None
+        self._reboot = RebootWatch()
 
     # ---- low level ------------------------------------------------------
 
@@ -182,6 +186,8 @@ class VehicleLink(CommandsMixin, MissionTransferMixin):
             return
         if t == "HEARTBEAT" and msg.get_srcComponent() != self.target_component:
             return  # another component of the vehicle (gimbal, camera, companion): not the autopilot's mode
+        if self._check_reboot(msg):
+            return  # a rebooted vehicle is not the one the mission flew: its state is not taken in
         wall = self._wall()
         self._last_rx_wall = wall
         if t == "HEARTBEAT":
@@ -203,6 +209,29 @@ class VehicleLink(CommandsMixin, MissionTransferMixin):
         if t == "STATUSTEXT":
             self.statustext.append(msg.text)
             self._log(f"vehicle: {msg.text}")
+
+    def _check_reboot(self, msg) -> bool:
+        """True for a message not to take in (see :mod:`markercli.mavlink.reboot`): late, held back,
+        or of a rebooted vehicle; once it rebooted, :meth:`link_lost` says the link is lost for good."""
+        if msg.get_srcComponent() != self.target_component:
+            return False  # another component's clock (a gimbal, a companion computer)
+        skip = self._reboot.skip(msg, self._vt[0] if self._vt is not None else None, self.latest)
+        if self._reboot.rebooted is not None and self.rebooted is None:
+            self.rebooted = self._reboot.rebooted
+            self._log(f"the vehicle rebooted: its boot clock went back from {self.rebooted['boot_clock_before_s']:.1f}"
+                      f" s to {self.rebooted['boot_clock_after_s']:.1f} s")
+        if self._reboot.probe:
+            self._reboot.probe = False
+            self._send(proto.request_message(mavlink.MAVLINK_MSG_ID_SYSTEM_TIME))
+        if not skip and (hb := self._reboot.release()) is not None:
+            self.latest["HEARTBEAT"] = hb  # a disarm of the same boot: taken in now
+            self._last_hb_wall = self._wall()
+            self.heartbeats += 1
+        return skip
+
+    def tlog_problem(self) -> str | None:
+        """Why the .tlog stopped being written (a full disk), or None."""
+        return self._tlog.problem if self._tlog is not None else None
 
     def _measure_rate(self, vt: float, wall: float) -> None:
         """Track how fast the vehicle's clock really runs against the wall clock (a simulator
@@ -290,6 +319,8 @@ class VehicleLink(CommandsMixin, MissionTransferMixin):
         """
         if self._last_rx_wall is None:
             return False
+        if self.rebooted is not None:
+            return True  # the vehicle flown is gone for good
         silent_wall = self._wall() - self._last_rx_wall
         return silent_wall * self.rate > self.link_timeout_s and silent_wall > min(self.min_wall_s, self.link_timeout_s)
 

@@ -28,11 +28,12 @@ import numpy as np
 
 from markercli.errors import InputError
 from markercli.fileio import atomic_write_text, check_writable
-from markercli.flight_log import lock_folder
+from markercli.flight_log import lock_folder, release_folder
 from markercli.outputs import Outputs
 
 JOURNAL = "runs.jsonl"
 MANIFEST = ".markercli-sweep.json"
+SWEEP_LOCK = ".markercli-sweep.lock"  # held while a sweep runs (flight_log.lock_folder)
 #: DIR/failed/run-N: the flight log of each failed run (fly's log folder: events, telemetry, tlog, summary)
 FAILED = "failed"
 TABLES = ("results.csv", "results.parquet", "summary.json")
@@ -52,7 +53,7 @@ class OutputDir:
         self.outputs.check_folder(self.dir, "--out")
         self.made_folder = not os.path.lexists(self.dir)  # removed again if the sweep never starts
         check_writable(self.dir, folder=True)
-        self._lock_fd: int | None = None
+        self._lock = None  # the held folder lock (flight_log.lock_folder)
         m = self.dir / MANIFEST
         try:
             self.made = set(json.loads(m.read_text())["made"]) if m.exists() else set()
@@ -62,14 +63,15 @@ class OutputDir:
     def lock(self) -> None:
         """Hold the folder for this sweep until :meth:`release` (or the process ends): a second
         sweep on the same --out is refused at once, instead of flying every run again."""
-        if self._lock_fd is None:
-            self._lock_fd = lock_folder(self.dir, f"{self.dir}: another markercli sweep is running there "
-                                                  "(it resumes into this folder); wait for it, or give another --out")
+        if self._lock is None:
+            self._lock = lock_folder(self.dir, f"{self.dir}: another markercli sweep is running there "
+                                               "(it resumes into this folder); wait for it, or give another --out",
+                                     SWEEP_LOCK)
 
     def release(self) -> None:
-        if self._lock_fd is not None:
-            os.close(self._lock_fd)
-            self._lock_fd = None
+        if self._lock is not None:
+            release_folder(self._lock, self.dir, SWEEP_LOCK)
+            self._lock = None
 
     def claim(self, names, record: bool = True) -> None:
         """InputError if one of `names` may not be written here: the journal unless sweep made it

@@ -12,7 +12,7 @@ import math
 
 import pytest
 
-from markercli.config import Camera, CameraSource, MissionConfig
+from markercli.config import Camera, CameraSource
 from markercli.mission_controller import ReopenCamera, SetMode
 from tests.unit.test_mission_controller import states
 from tests.unit.test_mission_controller_approach import EventsBench
