@@ -34,10 +34,13 @@ from typing import Any, Callable
 from markercli import frames
 from markercli.vehicle_state import VehicleState
 from markercli.errors import LinkError, MissionError
+from markercli.mavlink import identity as ident
 from markercli.mavlink import protocol as proto
+from markercli.mavlink import signing
 from markercli.mavlink.commands import STREAMS_HZ, CommandsMixin
 from markercli.mavlink.connections import open_connection
 from markercli.mavlink.mission_transfer import MissionTransferMixin
+from markercli.mavlink.vehicle_check import VehicleCheckMixin
 from markercli.mavlink.protocol import (CopterMode, MissionItem, command_name, mavlink, mission_result_name,
                                         result_name)
 from markercli.mavlink.tlog import TlogWriter
@@ -50,7 +53,9 @@ COPTER_MODE_NAMES: dict[int, str] = {int(m): m.name for m in CopterMode}
 MIN_SENDS = 6
 
 _PROTOCOL_TYPES = {"COMMAND_ACK", "MISSION_REQUEST", "MISSION_REQUEST_INT", "MISSION_ACK",
-                   "MISSION_ITEM_REACHED", "STATUSTEXT"}
+                   "MISSION_ITEM_REACHED", "STATUSTEXT", "PARAM_VALUE"}
+#: a vehicle whose HEARTBEATs fly cannot accept (signing) is reported after this many of them
+REFUSED_HEARTBEATS = 3
 
 __all__ = ["VehicleLink", "Telemetry", "MissionItem", "WaitInterrupted", "mavlink", "COPTER_MODES",
            "COPTER_MODE_NAMES", "STREAMS_HZ", "result_name", "command_name", "mission_result_name"]
@@ -65,8 +70,10 @@ Telemetry = VehicleState
 
 
 # long: the connection, its clock and the telemetry accessors belong together; commands and the mission protocol are mixins
-class VehicleLink(CommandsMixin, MissionTransferMixin):
-    """A MAVLink connection to one vehicle (the first autopilot that sends a HEARTBEAT).
+class VehicleLink(CommandsMixin, MissionTransferMixin, VehicleCheckMixin):
+    """A MAVLink connection to one vehicle: the first flight controller (component
+    MAV_COMP_ID_AUTOPILOT1) that sends a HEARTBEAT; ground stations' and companions' heartbeats
+    are ignored, and so is every message addressed to another system or component.
 
     (Just over 300 lines: the connection, its clock and the telemetry accessors stay together;
     commands and the mission protocol are the mixins.)
@@ -77,10 +84,14 @@ class VehicleLink(CommandsMixin, MissionTransferMixin):
     8-byte timestamp + packet layout MAVProxy/MAVExplorer read).
     time_scale: vehicle seconds per wall second (speed-up of a simulator).
     link_timeout_s: vehicle seconds without a message -> the link is lost.
+    identity: fly's own ids (default: the vehicle's system id, component 191, an onboard
+    controller: see :mod:`markercli.mavlink.identity`). signing_key: 32 bytes: sign everything
+    sent and accept only what the vehicle signed with it (:mod:`markercli.mavlink.signing`).
     """
 
     def __init__(self, connection: str, *, tlog_path: str | Path | None = None, time_scale: float = 1.0,
-                 link_timeout_s: float = 3.0, baud: int | None = None, source_system: int = 255,
+                 link_timeout_s: float = 3.0, baud: int | None = None,
+                 identity: ident.Identity = ident.Identity(), signing_key: bytes | None = None,
                  log: Callable[[str], None] | None = None):
         if time_scale <= 0:
             raise LinkError(f"time scale must be positive, got {time_scale}")
@@ -88,14 +99,23 @@ class VehicleLink(CommandsMixin, MissionTransferMixin):
         self.time_scale = float(time_scale)
         self.link_timeout_s = float(link_timeout_s)
         self._log = log or (lambda s: None)
-        self.conn = open_connection(connection, baud=baud, source_system=source_system,
-                                    source_component=mavlink.MAV_COMP_ID_MISSIONPLANNER)
+        identity.check()
+        self.identity = identity
+        self.conn = open_connection(connection, baud=baud, source_system=identity.sysid or ident.PROVISIONAL_SYSID,
+                                    source_component=identity.compid)
+        self.signing = signing_key is not None
+        if signing_key is not None:
+            signing.enable(self.conn, signing_key)
         self._tlog = TlogWriter(tlog_path) if tlog_path is not None else None
         if self._tlog is not None:
             # our own writer: pymavlink's logfile option is skipped by its UDP reader
             self.conn.mav.set_send_callback(self._tlog.write)
         self.target_system = 0
         self.target_component = 0
+        self.vehicle_refusal: str | None = None  # why fly will not fly the target (identity.vehicle_refusal)
+        self.vehicle_kind = ""                     # identity.describe of the target's HEARTBEAT
+        self.vehicle_signs = False                 # the target's messages carry a signature
+        self.refused_heartbeats: list[tuple[int, str]] = []  # (sysid, why) of autopilot HEARTBEATs not taken
         self.latest: dict[str, Any] = {}
         #: the last few seconds of ATTITUDE and GLOBAL_POSITION_INT, for the pose at a frame's time
         self.history: dict[str, deque] = {"ATTITUDE": deque(maxlen=200), "GLOBAL_POSITION_INT": deque(maxlen=100)}
@@ -144,14 +164,14 @@ class VehicleLink(CommandsMixin, MissionTransferMixin):
     def poll(self) -> int:
         """Drain every queued message; keep the newest of each type. Returns how many were read.
 
-        Also sends our GCS HEARTBEAT once a vehicle second once connected (ArduPilot's
-        GCS failsafe, FS_GCS_ENABLE, fires when these stop)."""
+        Also sends fly's onboard-controller HEARTBEAT once a vehicle second once connected (it
+        does not feed ArduPilot's GCS failsafe: that counts only SYSID_MYGCS's heartbeats)."""
         n = 0
         if self.target_system and not self.closed:
             now = self.now()
             if now >= self._next_gcs_hb:
                 self._next_gcs_hb = now + 1.0
-                self._gcs_heartbeat()
+                self._heartbeat()
         while True:
             try:
                 msg = self.conn.recv_match(blocking=False)
@@ -170,14 +190,16 @@ class VehicleLink(CommandsMixin, MissionTransferMixin):
             self._tlog.write(msg)  # the .tlog holds both directions, same layout
         src = msg.get_srcSystem()
         if t == "HEARTBEAT":
-            if msg.type == mavlink.MAV_TYPE_GCS or msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
+            if not ident.is_autopilot_heartbeat(msg):
+                return  # a ground station, another companion, a gimbal: never the target
+            if self.target_system == 0 and not self._adopt(msg):
                 return
-            if self.target_system == 0:
-                self.target_system, self.target_component = src, msg.get_srcComponent()
-        if self.target_system and src != self.target_system:
-            return
-        if t == "HEARTBEAT" and msg.get_srcComponent() != self.target_component:
-            return  # another component of the vehicle (gimbal, camera, companion): not the autopilot's mode
+        if not self.target_system or src != self.target_system or msg.get_srcComponent() != self.target_component:
+            return  # not from the autopilot we fly (another vehicle, a gimbal, a camera, a companion)
+        if t in _PROTOCOL_TYPES and not self._for_us(msg):
+            return  # an answer to another station on the same link (a ground station's ACK, its mission)
+        if signing.is_signed(msg):
+            self.vehicle_signs = True
         wall = self._wall()
         self._last_rx_wall = wall
         if t == "HEARTBEAT":
@@ -198,6 +220,25 @@ class VehicleLink(CommandsMixin, MissionTransferMixin):
         if t == "STATUSTEXT":
             self.statustext.append(msg.text)
             self._log(f"vehicle: {msg.text}")
+
+    def _adopt(self, hb) -> bool:
+        """Take the sender of an autopilot HEARTBEAT as the target (False: refused for its signature).
+        Without a --sysid, fly takes the vehicle's system id as its own."""
+        problem = signing.heartbeat_signature(hb, self.signing)
+        if problem is not None:
+            self.refused_heartbeats.append((hb.get_srcSystem(), problem))
+            return False
+        self.target_system, self.target_component = hb.get_srcSystem(), hb.get_srcComponent()
+        if self.identity.sysid is None:
+            self.conn.mav.srcSystem = self.target_system
+        self.vehicle_kind = ident.describe(hb.autopilot, hb.type)
+        self.vehicle_refusal = ident.vehicle_refusal(hb.autopilot, hb.type, self.target_system)
+        return True
+
+    def _for_us(self, msg) -> bool:
+        """A message that names a target (ACKs, mission requests) names fly's ids, or none (0)."""
+        ts, tc = getattr(msg, "target_system", 0), getattr(msg, "target_component", 0)
+        return ts in (0, self.conn.mav.srcSystem) and tc in (0, self.conn.mav.srcComponent)
 
     def _measure_rate(self, vt: float, wall: float) -> None:
         """Track how fast the vehicle's clock really runs against the wall clock (a simulator
@@ -284,17 +325,26 @@ class VehicleLink(CommandsMixin, MissionTransferMixin):
         return silent_wall * self.rate > self.link_timeout_s and silent_wall > min(self.min_wall_s, self.link_timeout_s)
 
     def connect(self, timeout_s: float = 30.0) -> None:
-        """Wait for the vehicle's HEARTBEAT (LinkError if none within timeout_s vehicle seconds)."""
+        """Wait for the vehicle's HEARTBEAT (LinkError if none within timeout_s vehicle seconds), then
+        check it is an ArduCopter multicopter: LinkError naming what it is otherwise, before any
+        command is sent. HEARTBEATs fly cannot accept (signing) end the wait with the reason."""
         def hb():
+            if len(self.refused_heartbeats) >= REFUSED_HEARTBEATS:
+                sysid, why = self.refused_heartbeats[-1]
+                raise LinkError(f"HEARTBEATs from vehicle {sysid} arrive but fly does not take them: {why}")
             return self._last_hb_wall is not None and self.target_system != 0
         self.wait_for(hb, timeout_s, f"a HEARTBEAT on {self.connection}", on_timeout=LinkError,
-                      resend=self._gcs_heartbeat, resend_every_s=1.0, check_link=False)
+                      resend=self._heartbeat, resend_every_s=1.0, check_link=False)
+        if self.vehicle_refusal is not None:
+            raise LinkError(self.vehicle_refusal)
         self.conn.target_system = self.target_system
         self.conn.target_component = self.target_component
 
-    def _gcs_heartbeat(self) -> None:
-        # also tells a udpin-style vehicle endpoint where we are
-        self.conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+    def _heartbeat(self) -> None:
+        """fly's HEARTBEAT: an onboard controller, no autopilot (also tells a udpin-style vehicle
+        endpoint where fly is)."""
+        self.conn.mav.heartbeat_send(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                     mavlink.MAV_STATE_ACTIVE)
 
     # ---- telemetry ------------------------------------------------------
 

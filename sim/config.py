@@ -119,7 +119,11 @@ class SimSpec(Strict):
     take-off before it FAILs like ArduCopter's. WPNAV-like speeds in m/s,
     acceleration m/s^2, radius m. rtl_alt_m: RTL climbs to this height above
     home first (RTL_ALT). fs_gcs_enable: 0 off, 1 RTL (FS_GCS_ENABLE) after
-    fs_gcs_timeout_s without a ground-station HEARTBEAT.
+    fs_gcs_timeout_s without traffic from the ground station, system id SYSID_MYGCS = 255
+    (sim.gcs_traffic). signing_passphrase / signing_key_file (a file holding the passphrase,
+    readable by its owner only; relative to the current folder): the vehicle requires MAVLink 2
+    signing with the key SHA-256(passphrase) (sim.signing). heartbeat_as: send another
+    autopilot's HEARTBEAT (px4, arduplane, rover), to test that clients refuse it.
     """
 
     boot_s: float = Field(20.0, ge=0, le=600)
@@ -142,12 +146,28 @@ class SimSpec(Strict):
     fs_gcs_timeout_s: float = Field(5.0, gt=0, le=120)
     wp_yaw_behavior: Literal[0, 1, 2, 3] = 2
     precland_enabled: bool = True
+    signing_passphrase: str | None = Field(None, min_length=1)
+    signing_key_file: str | None = Field(None, min_length=1)
+    heartbeat_as: Literal["arducopter", "px4", "arduplane", "rover"] = "arducopter"
     quad: QuadSpec = QuadSpec()
+
+    def signing_key(self) -> bytes | None:
+        """The 32-byte signing key the vehicle requires, None without one (InputError for a
+        key file that is missing, empty or readable by others)."""
+        from markercli.mavlink import signing
+
+        if self.signing_key_file is not None:
+            return signing.load_key_file(self.signing_key_file)
+        if self.signing_passphrase is not None:
+            return signing.key_from_passphrase(self.signing_passphrase)
+        return None
 
     @model_validator(mode="after")
     def _order(self) -> SimSpec:
         if self.ekf_ready_s < self.boot_s:
             raise ValueError("ekf_ready_s must not be earlier than boot_s")
+        if self.signing_passphrase is not None and self.signing_key_file is not None:
+            raise ValueError("give signing_passphrase or signing_key_file, not both")
         return self
 
 

@@ -18,6 +18,12 @@ Rates, heartbeats, timestamps and the mission protocol's retransmissions and
 timeouts all run on SIM time, like ArduPilot SITL at a speedup (its clock is
 the simulated one).
 
+Every answer (COMMAND_ACK, the mission protocol) goes to the system and component that asked,
+as ArduPilot's do, so a ground station and a companion computer can share the link. Only traffic
+from SYSID_MYGCS (255) keeps the GCS failsafe quiet (sim.gcs_traffic). With a signing key in the
+world (sim.signing_passphrase / signing_key_file) everything sent is signed and anything received
+unsigned or wrongly signed is dropped except RADIO_STATUS and RADIO (sim.signing).
+
 Garbage bytes, bad CRCs and malformed messages are dropped. With
 ``packet_loss`` P every datagram in and out is dropped with probability P
 (seeded), for testing clients.
@@ -34,6 +40,7 @@ import numpy as np
 from markercli import frames
 from markercli.mavlink import protocol as proto
 from markercli.mavlink.protocol import CopterMode, mavlink
+from sim import gcs_traffic, signing
 from sim.autopilot import Autopilot
 from sim.mission_protocol import MissionProtocol
 from sim.param_protocol import ParamProtocol
@@ -80,10 +87,12 @@ class MavlinkEndpoint:
         self.mav.robust_parsing = True
         self.parser = M.MAVLink(None, srcSystem=self.sysid, srcComponent=self.compid)
         self.parser.robust_parsing = True
+        signing.require(self.mav, self.parser, ap.spec.signing_key())
+        self.posing = gcs_traffic.PosedHeartbeat.of(ap.spec.heartbeat_as)
         self.intervals: dict[int, float] = {M.MAVLINK_MSG_ID_HEARTBEAT: 1.0}
         self.next_due: dict[int, float] = {}
-        self.gcs_sysid = 255
-        self.gcs_compid = 190
+        #: who sent the message being handled: its answers go there
+        self.sender: tuple[int, int] = (gcs_traffic.SYSID_MYGCS, M.MAV_COMP_ID_MISSIONPLANNER)
         self.missions = MissionProtocol(self)
         self.params = ParamProtocol(self)
         self.bad_messages = 0
@@ -150,10 +159,13 @@ class MavlinkEndpoint:
 
     def send_message(self, msgid: int) -> bool:
         """Send one message by id now; False if this vehicle does not have it."""
+        if msgid == M.MAVLINK_MSG_ID_HEARTBEAT and self.posing is not None:
+            self.posing.send(self.mav, self.ap)
+            return True
         return send_telemetry(self.mav, self.ap, msgid)
 
     def _ack(self, command: int, result: int) -> None:
-        self.mav.command_ack_send(command, result, 0, 0, self.gcs_sysid, self.gcs_compid)
+        self.mav.command_ack_send(command, result, 0, 0, *self.sender)
 
     # ------------------------------------------------------------------ receiving
     def _for_us(self, msg) -> bool:
@@ -163,13 +175,13 @@ class MavlinkEndpoint:
     def _handle(self, msg) -> None:
         t = msg.get_type()
         ap = self.ap
+        if gcs_traffic.counts_as_gcs(msg, self.sysid):
+            ap.gcs_heartbeat()
         if t == "HEARTBEAT":
-            if msg.type == M.MAV_TYPE_GCS:
-                self.gcs_sysid, self.gcs_compid = msg.get_srcSystem(), msg.get_srcComponent()
-                ap.gcs_heartbeat()
             return
         if not self._for_us(msg):
             return
+        self.sender = (msg.get_srcSystem(), msg.get_srcComponent())
         if t in ("COMMAND_LONG", "COMMAND_INT"):
             self._command(proto.Command.from_message(msg))
         elif t == "SET_MODE":

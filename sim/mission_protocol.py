@@ -32,23 +32,32 @@ class MissionProtocol:
         item = ap.home_item() if seq == 0 else ap.mission[seq]
         current = 1 if seq == ap.mission_current else 0
         if as_int:
-            proto.send_mission_item_int(self.ep.mav, self.ep.gcs_sysid, self.ep.gcs_compid, item, current)
+            proto.send_mission_item_int(self.ep.mav, *self._dest(), item, current)
         else:
-            self.ep.mav.mission_item_send(self.ep.gcs_sysid, self.ep.gcs_compid, seq, item.frame, item.command, current,
+            self.ep.mav.mission_item_send(*self._dest(), seq, item.frame, item.command, current,
                                        item.autocontinue, item.param1, item.param2, item.param3, item.param4,
                                        item.lat_deg, item.lon_deg, item.alt_m, M.MAV_MISSION_TYPE_MISSION)
 
     def _mission_ack(self, result: int, mission_type: int = M.MAV_MISSION_TYPE_MISSION) -> None:
-        self.ep.mav.mission_ack_send(self.ep.gcs_sysid, self.ep.gcs_compid, result, mission_type)
+        self.ep.mav.mission_ack_send(*self._dest(), result, mission_type)
+
+    def _dest(self) -> tuple[int, int]:
+        """Where mission messages go: the uploader during an upload, else who asked."""
+        return self._upload["dest"] if self._upload is not None else self.ep.sender
 
     def _request_item(self, seq: int) -> None:
-        self.ep.mav.mission_request_int_send(self.ep.gcs_sysid, self.ep.gcs_compid, seq, M.MAV_MISSION_TYPE_MISSION)
+        self.ep.mav.mission_request_int_send(*self._dest(), seq, M.MAV_MISSION_TYPE_MISSION)
         if self._upload is not None:
             self._upload["sent_t"] = self.ep.ap.time_s
 
     def handle(self, msg, t: str) -> None:
         ap = self.ep.ap
         mtype = getattr(msg, "mission_type", M.MAV_MISSION_TYPE_MISSION)
+        if self._upload is not None and self.ep.sender != self._upload["dest"] and t in (
+                "MISSION_COUNT", "MISSION_ITEM", "MISSION_ITEM_INT"):
+            # MissionItemProtocol::handle_mission_count / _item: another station's upload is refused
+            self.ep.mav.mission_ack_send(*self.ep.sender, M.MAV_MISSION_DENIED, mtype)
+            return
         if t != "MISSION_ACK" and mtype != M.MAV_MISSION_TYPE_MISSION:
             self._mission_ack(M.MAV_MISSION_UNSUPPORTED, mtype)
             return
@@ -60,13 +69,14 @@ class MissionProtocol:
             elif msg.count > MAX_MISSION_ITEMS:
                 self._mission_ack(M.MAV_MISSION_NO_SPACE)
             else:
-                self._upload = {"count": msg.count, "items": [], "progress_t": self.ep.ap.time_s}
+                self._upload = {"count": msg.count, "items": [], "progress_t": self.ep.ap.time_s,
+                                "dest": self.ep.sender}
                 self._last_upload_done = None
                 self._request_item(0)
         elif t in ("MISSION_ITEM", "MISSION_ITEM_INT"):
             self._item(msg)
         elif t == "MISSION_REQUEST_LIST":
-            self.ep.mav.mission_count_send(self.ep.gcs_sysid, self.ep.gcs_compid, max(len(ap.mission), 1),
+            self.ep.mav.mission_count_send(*self._dest(), max(len(ap.mission), 1),
                                         M.MAV_MISSION_TYPE_MISSION)
         elif t in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
             if 0 <= msg.seq < max(len(ap.mission), 1):
@@ -92,7 +102,7 @@ class MissionProtocol:
         now = self.ep.ap.time_s
         if now - up["progress_t"] > MISSION_ABANDON_S:
             self._upload = None
-            self._mission_ack(M.MAV_MISSION_OPERATION_CANCELLED)
+            self.ep.mav.mission_ack_send(*up["dest"], M.MAV_MISSION_OPERATION_CANCELLED, M.MAV_MISSION_TYPE_MISSION)
             self.ep.ap.text("Mission upload timed out", M.MAV_SEVERITY_WARNING)
         elif now - up.get("sent_t", 0.0) > MISSION_RETRY_S:
             self._request_item(len(up["items"]))

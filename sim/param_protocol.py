@@ -39,11 +39,15 @@ PARAMS = [
 ]
 #: ArduCopter parameters beyond SimSpec (sim.copter_params.CopterParams), all REAL32 here
 COPTER_PARAMS = {name: (fieldname, scale) for name, (fieldname, scale) in PARAM_TABLE.items()}
+#: read-only: ArduCopter's defaults for what the simulator does not model (Parameters.cpp, AC_Fence.cpp,
+#: GCS.cpp), and PLND_TYPE 1 (companion computer: the one precision-landing source it simulates)
 _FIXED_PARAMS = {"SYSID_THISMAV": (None, M.MAV_PARAM_TYPE_UINT8), "PLND_TYPE": (1.0, M.MAV_PARAM_TYPE_INT8),
                  "ARMING_CHECK": (1.0, M.MAV_PARAM_TYPE_INT32), "FRAME_CLASS": (1.0, M.MAV_PARAM_TYPE_INT8),
-                 "FRAME_TYPE": (1.0, M.MAV_PARAM_TYPE_INT8)}
-#: ArduCopter parameters beyond SimSpec (sim.copter_params.CopterParams), all REAL32 here
-COPTER_PARAMS = {name: (fieldname, scale) for name, (fieldname, scale) in PARAM_TABLE.items()}
+                 "FRAME_TYPE": (1.0, M.MAV_PARAM_TYPE_INT8),
+                 "SYSID_MYGCS": (255.0, M.MAV_PARAM_TYPE_INT16), "FS_THR_ENABLE": (1.0, M.MAV_PARAM_TYPE_INT8),
+                 "FENCE_ENABLE": (0.0, M.MAV_PARAM_TYPE_INT8), "FENCE_TYPE": (7.0, M.MAV_PARAM_TYPE_INT8),
+                 "FENCE_ACTION": (1.0, M.MAV_PARAM_TYPE_INT8), "FENCE_ALT_MAX": (100.0, M.MAV_PARAM_TYPE_REAL32),
+                 "FENCE_RADIUS": (300.0, M.MAV_PARAM_TYPE_REAL32), "FENCE_MARGIN": (2.0, M.MAV_PARAM_TYPE_REAL32)}
 
 
 class ParamProtocol:

@@ -12,9 +12,10 @@ from markercli.errors import ConfigError, InputError
 @app.command()
 def fly(
     ctx: typer.Context,
-    sitl: Annotated[Optional[str], typer.Option("--sitl", metavar="CONNECTION",
-        help="Fly this vehicle instead of the embedded simulator: udpin:HOST:PORT (udp: the same), "
-             "udpout:HOST:PORT, tcp:HOST:PORT, /dev/ttyUSB0[,BAUD] or serial:DEVICE[:BAUD] (57600 by default).")] = None,
+    sitl: Annotated[Optional[str], typer.Option("--connect", "--sitl", metavar="CONNECTION",
+        help="Fly this vehicle (a real one, or ArduCopter SITL) instead of the embedded simulator: udpin:HOST:PORT "
+             "(udp: the same), udpout:HOST:PORT, tcp:HOST:PORT, /dev/ttyUSB0[,BAUD] or serial:DEVICE[:BAUD] "
+             "(57600 by default). --sitl is the same option.")] = None,
     mission: Annotated[Optional[Path], typer.Option("--mission", help="mission.yaml (default: ./mission.yaml or the thesis defaults).", dir_okay=False)] = None,
     world: Annotated[Optional[Path], typer.Option("--world", help="Simulator world (default: ./world.yaml or the shipped thesis scenario).", dir_okay=False)] = None,
     camera: Annotated[Optional[Path], typer.Option("--camera", help="Camera calibration; default in the simulator: its own camera model.", dir_okay=False)] = None,
@@ -33,6 +34,14 @@ def fly(
         help="Also share the vehicle's MAVLink with a ground station (QGroundControl, Mission Planner, "
              "MAVProxy): udpout:HOST:PORT sends to one listening there (QGroundControl: 14550), "
              "udpin:HOST:PORT waits for one. Repeat for several. A mode change from it stops the mission.")] = None,
+    sysid: Annotated[Optional[int], typer.Option("--sysid", min=1, max=254,
+        help="fly's MAVLink system id (default: the vehicle's own, as an onboard computer; never 255, "
+             "the ground station's).")] = None,
+    compid: Annotated[int, typer.Option("--compid", min=2, max=255,
+        help="fly's MAVLink component id (default 191, MAV_COMP_ID_ONBOARD_COMPUTER).")] = 191,
+    signing_key: Annotated[Optional[Path], typer.Option("--signing-key", metavar="FILE", dir_okay=False,
+        help="MAVLink 2 signing: a file (readable by you only) holding the vehicle's signing passphrase; "
+             "the key is its SHA-256, as MAVProxy's 'signing setup'. Default: signing_passphrase in markercli.yaml.")] = None,
 ) -> None:
     """Search for the marker, confirm it, fly to it and align with it (thesis ch. 5).
 
@@ -40,9 +49,11 @@ def fly(
     127.0.0.1 exactly like an external vehicle. Outputs (telemetry, .tlog,
     detections, plan.waypoints, summary.json, flight.png) go to --log-dir.
     """
-    plan = _plan(project_of(ctx), sitl, mission, world, camera, markers, vehicle, camera_source, log_dir,
+    project = project_of(ctx)
+    plan = _plan(project, sitl, mission, world, camera, markers, vehicle, camera_source, log_dir,
                  speedup, land, packet_loss)
     plan.gcs = list(gcs or [])
+    plan.identity, plan.signing_key = _identity(project, sysid, compid, signing_key)
     result = _fly_run(plan)
     _print_result(result)
     if not result.success:
@@ -74,6 +85,8 @@ class _FlyPlan:
     given_camera: object  # a markercli Camera or None
     folder: Path
     gcs: list = field(default_factory=list)  # ground-station endpoints the link is shared with (--gcs)
+    identity: object = None  # markercli.mavlink.identity.Identity (--sysid, --compid)
+    signing_key: bytes | None = None  # MAVLink 2 signing (--signing-key, markercli.yaml signing_passphrase)
 
     @property
     def embedded(self) -> bool:
@@ -102,7 +115,7 @@ def _load_configs(project, mission_p, vehicle_p, world_p):
 def _source_of(sitl, camera_source, packet_loss) -> str:
     embedded = sitl is None
     if embedded and camera_source not in (None, "embedded"):
-        raise InputError("--camera-source needs --sitl: the embedded simulator brings its own camera")
+        raise InputError("--camera-source needs --connect: the embedded simulator brings its own camera")
     if packet_loss and not embedded:
         raise InputError("--packet-loss is for the embedded simulator only")
     return "embedded" if embedded else (camera_source or "sim")
@@ -129,6 +142,23 @@ def _markers_for(project, markers_p, source: str, wcfg):
                           f"{wm.size_m:g} m: distances to it will be off by x{wm.size_m / mk.size_of(wm.id):.2f}",
                           markup=False)
     return mk
+
+
+def _identity(project, sysid, compid, key_file):
+    """(Identity, signing key or None) from the options and markercli.yaml; InputError on a bad one."""
+    from markercli.mavlink import signing
+    from markercli.mavlink.identity import Identity
+
+    identity = Identity(sysid, compid)
+    identity.check()
+    if key_file is not None:
+        return identity, signing.load_key_file(key_file)
+    passphrase = project.config.signing_passphrase
+    if passphrase is None:
+        return identity, None
+    if project.source is not None:
+        signing.check_private(project.source, "project file (it holds signing_passphrase)")
+    return identity, signing.key_from_passphrase(passphrase)
 
 
 def _plan(project, sitl, mission_p, world_p, camera_p, markers_p, vehicle_p, camera_source, log_dir,
@@ -213,7 +243,8 @@ def _open_vehicle(plan: _FlyPlan, flight: _Flight, cam):
         flight.router = MavlinkRouter(connection, plan.gcs).start()
         connection = flight.router.client_connection
     flight.link = VehicleLink(connection, tlog_path=flight.log.tlog_part, time_scale=plan.scale,
-                              link_timeout_s=plan.mission.link_timeout_s, log=lambda s: None)
+                              link_timeout_s=plan.mission.link_timeout_s, identity=plan.identity,
+                              signing_key=plan.signing_key, log=lambda s: None)
     if plan.embedded:
         flight.vehicle = EmbeddedVehicle(plan.world, plan.vehicle, speedup=plan.scale, packet_loss=plan.packet_loss)
         if flight.router is not None:
@@ -272,12 +303,53 @@ def _fly(plan: _FlyPlan, flight: _Flight, term):
             flight.vehicle.start()
         term.note(f"flying {'the embedded simulator' if plan.embedded else plan.sitl} (x{plan.scale:g}), "
                   f"logs in {plan.folder}")
+        checked, refused = _preflight(plan, flight.link, term)
+        if refused is not None:
+            return _refused(plan, flight, checked, refused)
         flight.mission = flymod.FlyMission(flight.link, flight.frames, det, plan.mission, flight.log,
                                            markers=plan.markers, truth=truth, status=term.status, note=term.note,
-                                           stop=signals.stop, info={"camera": cam_used})
+                                           stop=signals.stop, info={"camera": cam_used, **checked})
         result = flight.mission.run()
         term.clear()
     return result
+
+
+def _preflight(plan: _FlyPlan, link, term) -> tuple[dict, str | None]:
+    """Connect, check the vehicle (HEARTBEAT, AUTOPILOT_VERSION) and its parameters before anything else
+    is sent: ({'vehicle': ..., 'preflight': [...]} for summary.json, the refusal line or None). Warnings
+    and refusals are said in one line each."""
+    from markercli import preflight
+    from markercli.errors import LinkError, MissionError
+
+    checked: dict = {"vehicle": {}, "preflight": []}
+    try:
+        link.connect(plan.mission.timeouts.connect_s)
+        checked["vehicle"] = {"system_id": link.target_system, "component_id": link.target_component,
+                              "kind": link.vehicle_kind, "fly_ids": [link.conn.mav.srcSystem, link.conn.mav.srcComponent],
+                              "signing": plan.signing_key is not None, "signed_by_vehicle": link.vehicle_signs}
+        findings = preflight.check_version(link.autopilot_version())
+        findings += preflight.check(link.read_params(list(preflight.PARAMS)), plan.mission, plan.mission.land)
+    except (LinkError, MissionError) as exc:
+        return checked, str(exc)
+    checked["preflight"] = [f.row() for f in findings]
+    for f in findings:
+        if f.level != "ok":
+            term.note(f"pre-flight {'REFUSED' if f.level == 'refuse' else 'warning'}: {f.text}")
+    refused = preflight.refusals(findings)
+    if refused:
+        return checked, f"pre-flight check refused the flight: {refused[0].text}"
+    return checked, None
+
+
+def _refused(plan: _FlyPlan, flight: _Flight, checked: dict, reason: str):
+    """The result of a flight refused before any command that moves the vehicle: summary.json says why."""
+    from markercli import fly as flymod
+
+    summary = {"success": False, "final_state": "ABORTED", "reason": reason, "mission": plan.mission.model_dump(),
+               "states": [], **checked}
+    flight.log.close()
+    flight.log.write_summary(summary)
+    return flymod.FlyResult(False, "ABORTED", reason, summary, str(flight.log.dir))
 
 
 # ---------------------------------------------------------------------------------------------------------------

@@ -35,6 +35,8 @@ class ProjectConfig(Strict):
     vehicle: str | None = None
     mission: str | None = None
     world: str | None = None
+    #: MAVLink 2 signing for `fly` (key = SHA-256 of it); the file must then be readable by its owner only
+    signing_passphrase: str | None = None
     defaults: dict[str, dict[str, Any]] = {}
 
 

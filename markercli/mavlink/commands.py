@@ -10,13 +10,12 @@ from markercli.errors import MissionError
 from markercli.mavlink import protocol as proto
 from markercli.mavlink.protocol import CopterMode, mavlink
 
-#: telemetry the mission needs, and the rate asked for (Hz)
+#: telemetry the mission needs, and the rate asked for (Hz); each one is read (LOCAL_POSITION_NED
+#: and SYS_STATUS were asked for and never read: GLOBAL_POSITION_INT and EKF_STATUS_REPORT say it)
 STREAMS_HZ: dict[str, float] = {
     "ATTITUDE": 20.0,
     "GLOBAL_POSITION_INT": 10.0,
-    "LOCAL_POSITION_NED": 10.0,
     "GPS_RAW_INT": 2.0,
-    "SYS_STATUS": 1.0,
     "EKF_STATUS_REPORT": 1.0,
     "MISSION_CURRENT": 1.0,
     "HOME_POSITION": 0.5,
@@ -59,7 +58,22 @@ class CommandsMixin:
                     raise MissionError(f"vehicle refused {name}: {proto.result_name(ack.result)}"
                                        + self._last_statustext())
                 return int(ack.result)
-        raise MissionError(f"no COMMAND_ACK for {name} after {retries} tries")
+        raise MissionError(self.ignored(f"no COMMAND_ACK for {name} after {retries} tries"))
+
+    def ignored(self, what: str) -> str:
+        """One line for a vehicle that does not answer: `what`, and, while its HEARTBEATs still
+        arrive, that it ignores fly and the likely cause (signing, ids)."""
+        if self.link_lost() or not self.heartbeats:
+            return what
+        if self.signing and self.conn.mav.signing.badsig_count:
+            cause = "its messages are signed with another key than --signing-key"
+        elif not self.signing and self.vehicle_signs:
+            cause = ("it signs its messages, so it requires MAVLink 2 signing: give --signing-key FILE "
+                     "(or signing_passphrase in markercli.yaml)")
+        else:
+            cause = ("it may require MAVLink 2 signing (give --signing-key FILE), or fly's ids "
+                     f"({self.conn.mav.srcSystem}/{self.conn.mav.srcComponent}) are not routed to it (--sysid/--compid)")
+        return f"the vehicle ignores fly ({what} while its HEARTBEATs arrive): {cause}"
 
     def _find_ack(self, cmd: int, final: bool = False):
         """The newest unconsumed COMMAND_ACK for `cmd` (consumed: removed from the queue)."""

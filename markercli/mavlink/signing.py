@@ -1,0 +1,86 @@
+"""MAVLink 2 message signing: the secret key, and pymavlink's signing on a connection.
+
+The key is 32 bytes: the SHA-256 of a passphrase, as MAVProxy's ``signing setup PASSPHRASE``
+makes it (so a vehicle set up from MAVProxy or Mission Planner with the same passphrase accepts
+fly). A key file holds the passphrase (its first line); it must be readable by its owner only.
+
+An ArduPilot vehicle with a key signs what it sends and drops unsigned or wrongly signed messages,
+except RADIO_STATUS and RADIO (GCS_Signing.cpp, accept_unsigned_callback). fly accepts an unsigned
+or wrongly signed HEARTBEAT too, only to say what is wrong (:func:`heartbeat_signature`): the link
+never takes such a vehicle as its target.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import stat
+from pathlib import Path
+
+from markercli.errors import InputError
+from markercli.mavlink.protocol import mavlink
+
+M = mavlink
+
+#: accepted without a valid signature: what SiK radios inject (ArduPilot's accept list), and HEARTBEAT
+#: so that a signing problem is reported as one and not as "no vehicle"
+UNSIGNED_OK = frozenset({M.MAVLINK_MSG_ID_RADIO_STATUS, M.MAVLINK_MSG_ID_RADIO, M.MAVLINK_MSG_ID_HEARTBEAT})
+
+
+def key_from_passphrase(passphrase: str) -> bytes:
+    """The 32-byte secret key: SHA-256 of the passphrase's UTF-8 bytes (MAVProxy's passphrase_to_key)."""
+    if not passphrase:
+        raise InputError("the signing passphrase is empty")
+    return hashlib.sha256(passphrase.encode("utf-8")).digest()
+
+
+def check_private(path: Path, what: str) -> None:
+    """InputError unless `path` is readable by its owner only (no group or other permission bits)."""
+    try:
+        mode = path.stat().st_mode
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read the {what} ({exc.strerror})") from None
+    if os.name == "posix" and mode & (stat.S_IRWXG | stat.S_IRWXO):
+        raise InputError(f"{path}: the {what} is readable by others (mode {stat.S_IMODE(mode):04o}): "
+                         f"chmod 600 {path}")
+
+
+def load_key_file(path: str | Path) -> bytes:
+    """The key from a passphrase file (first line, surrounding white space removed); InputError when the
+    file is missing, empty or readable by group or others."""
+    p = Path(path)
+    check_private(p, "signing key file")
+    try:
+        text = p.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"{p}: cannot read the signing key file ({exc})") from None
+    lines = text.strip().splitlines()
+    if not lines or not lines[0].strip():
+        raise InputError(f"{p}: the signing key file is empty (it holds the passphrase on its first line)")
+    return key_from_passphrase(lines[0].strip())
+
+
+def enable(conn, key: bytes, link_id: int = 0) -> None:
+    """Sign everything `conn` sends with `key`; accept received messages only when signed with it
+    (except :data:`UNSIGNED_OK`)."""
+    conn.setup_signing(key, sign_outgoing=True, link_id=link_id,
+                       allow_unsigned_callback=lambda mav, msg_id: msg_id in UNSIGNED_OK)
+
+
+def is_signed(msg) -> bool:
+    """The message carries a signature (good or bad)."""
+    header = getattr(msg, "_header", None)
+    return header is not None and bool(header.incompat_flags & M.MAVLINK_IFLAG_SIGNED)
+
+
+def heartbeat_signature(msg, have_key: bool) -> str | None:
+    """None when a received message is acceptable, else why not: signed with another key, or not
+    signed although fly signs (with `have_key`). Without a key any message is taken."""
+    if not have_key:
+        return None
+    if getattr(msg, "_signed", False):
+        return None
+    if is_signed(msg):
+        return "its messages are signed with another key than fly's (--signing-key or signing_passphrase)"
+    return ("it does not sign its messages: signing is not set up on it (MAVProxy: signing setup PASSPHRASE), "
+            "or fly needs no --signing-key")
