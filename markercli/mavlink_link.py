@@ -331,7 +331,7 @@ class VehicleLink(CommandsMixin, MissionTransferMixin, VehicleCheckMixin):
         def hb():
             if len(self.refused_heartbeats) >= REFUSED_HEARTBEATS:
                 sysid, why = self.refused_heartbeats[-1]
-                raise LinkError(f"HEARTBEATs from vehicle {sysid} arrive but fly does not take them: {why}")
+                raise LinkError(f"vehicle {sysid} {why}")
             return self._last_hb_wall is not None and self.target_system != 0
         self.wait_for(hb, timeout_s, f"a HEARTBEAT on {self.connection}", on_timeout=LinkError,
                       resend=self._heartbeat, resend_every_s=1.0, check_link=False)

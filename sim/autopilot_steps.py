@@ -11,6 +11,7 @@ import numpy as np
 
 from markercli.mavlink.protocol import PILOT_THROTTLE_MODES, CopterMode, mavlink
 from sim.ap_types import IDLE_THRUST_FRACTION, PRECLAND_TIMEOUT_S, GuidedKind, hover_fraction
+from sim import gcs_failsafe
 
 
 class AutopilotSteps:
@@ -51,11 +52,11 @@ class AutopilotSteps:
             self._ekf_msg = True
             self.text("EKF3 IMU0 is using GPS")
         p, v = self.est_p_ned, self.est_v_ned
+        self._failsafes()
         if not self.armed:
             self.fc.ref.reset(p)
             self.yaw.hold(self.yaw_rad)
             return
-        self._failsafes()
         if self.takeoff_state is not None and self.landed and not self.taking_off:
             self._lift_off()
         self._run_mode(dt, p, v)
@@ -72,18 +73,7 @@ class AutopilotSteps:
         self.gps.step(self.time_s, dt, self.dyn.state.p_ned_m)
 
     def _failsafes(self) -> None:
-        if self.spec.fs_gcs_enable and self._last_gcs_hb is not None and not self.failsafe_gcs:
-            if self.time_s - self._last_gcs_hb > self.spec.fs_gcs_timeout_s:
-                self.failsafe_gcs = True
-                self.text("GCS Failsafe", mavlink.MAV_SEVERITY_CRITICAL)
-                if self.landed:
-                    self.disarm(force=True, reason="GCS failsafe")
-                elif self.mode not in (CopterMode.RTL, CopterMode.LAND):
-                    self._enter(CopterMode.RTL)
-        elif self.failsafe_gcs and self._last_gcs_hb is not None and \
-                self.time_s - self._last_gcs_hb < self.spec.fs_gcs_timeout_s:
-            self.failsafe_gcs = False
-            self.text("GCS Failsafe Cleared")
+        gcs_failsafe.check(self)  # armed or not, as Copter::failsafe_gcs_check
 
     def _land_detector(self, dt: float) -> None:
         """Copter::update_land_detector (ArduCopter/land_detector.cpp): descending, on the

@@ -118,7 +118,7 @@ class SimSpec(Strict):
     (GPS 3D fix, home set). ekf_ready_s: when the EKF starts using GPS; a
     take-off before it FAILs like ArduCopter's. WPNAV-like speeds in m/s,
     acceleration m/s^2, radius m. rtl_alt_m: RTL climbs to this height above
-    home first (RTL_ALT). fs_gcs_enable: 0 off, 1 RTL (FS_GCS_ENABLE) after
+    home first (RTL_ALT). fs_gcs_enable: 0 off, else FS_GCS_ENABLE's action (sim.gcs_failsafe) after
     fs_gcs_timeout_s without traffic from the ground station, system id SYSID_MYGCS = 255
     (sim.gcs_traffic). signing_passphrase / signing_key_file (a file holding the passphrase,
     readable by its owner only; relative to the current folder): the vehicle requires MAVLink 2
@@ -142,7 +142,7 @@ class SimSpec(Strict):
     rtl_alt_m: float = Field(15.0, ge=0, le=300)
     rtl_loiter_s: float = Field(5.0, ge=0, le=300)
     disarm_delay_s: float = Field(10.0, ge=0, le=127)
-    fs_gcs_enable: Literal[0, 1] = 0
+    fs_gcs_enable: Literal[0, 1, 2, 3, 4, 5, 6, 7] = 0
     fs_gcs_timeout_s: float = Field(5.0, gt=0, le=120)
     wp_yaw_behavior: Literal[0, 1, 2, 3] = 2
     precland_enabled: bool = True

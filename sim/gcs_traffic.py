@@ -1,6 +1,6 @@
 """Who the simulated vehicle takes for its ground station, and what it says it is.
 
-The GCS failsafe (ArduCopter's ``Copter::failsafe_gcs_check``, modelled in sim.autopilot_steps)
+The GCS failsafe (ArduCopter's ``Copter::failsafe_gcs_check``, modelled in sim.gcs_failsafe)
 watches the time traffic was last seen from the ground station. As in ArduPilot that traffic is
 (GCS_MAVLINK::handle_heartbeat, handle_rc_channels_override, handle_manual_control):
 

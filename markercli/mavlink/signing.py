@@ -74,13 +74,15 @@ def is_signed(msg) -> bool:
 
 
 def heartbeat_signature(msg, have_key: bool) -> str | None:
-    """None when a received message is acceptable, else why not: signed with another key, or not
-    signed although fly signs (with `have_key`). Without a key any message is taken."""
+    """None when a received message is acceptable, else why not, as the end of a sentence that begins
+    "vehicle N": signed with another key, or not signed although fly signs (with `have_key`).
+    Without a key any message is taken."""
     if not have_key:
         return None
     if getattr(msg, "_signed", False):
         return None
     if is_signed(msg):
-        return "its messages are signed with another key than fly's (--signing-key or signing_passphrase)"
-    return ("it does not sign its messages: signing is not set up on it (MAVProxy: signing setup PASSPHRASE), "
-            "or fly needs no --signing-key")
+        return ("ignores fly: its HEARTBEATs are signed with another key than fly's (--signing-key or "
+                "signing_passphrase), so it drops fly's messages as fly drops its")
+    return ("does not sign its messages although fly signs: signing is not set up on it (MAVProxy: signing "
+            "setup PASSPHRASE), or fly needs no --signing-key")
