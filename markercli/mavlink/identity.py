@@ -91,7 +91,7 @@ def vehicle_refusal(autopilot: int, mav_type: int, sysid: int) -> str | None:
     if autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA and mav_type in MULTICOPTER_TYPES:
         return None
     return (f"vehicle {sysid} is {describe(autopilot, mav_type)}: fly flies only ArduCopter multicopters "
-            "(its mode numbers and commands mean other things elsewhere); nothing was sent to it")
+            "(its mode numbers and commands mean other things elsewhere); no command was sent to it")
 
 
 @dataclass(frozen=True)

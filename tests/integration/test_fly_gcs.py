@@ -11,6 +11,8 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 from markercli.mavlink.connections import open_connection
 from markercli.mavlink.protocol import CopterMode
 
@@ -60,3 +62,89 @@ def test_ground_station_watches_the_mission_and_takes_over(tmp_path):
     summary = json.loads((log / "summary.json").read_text())
     assert fly.returncode == 1, out + err
     assert "switched to RTL" in summary["reason"] and "no further commands" in summary["reason"], summary["reason"]
+
+
+# ---- issue 20: the vehicle check and MAVLink 2 signing, through `markercli fly` -------------------
+
+FAST_SIM = {"boot_s": 1.0, "ekf_ready_s": 2.0, "rtl_alt_m": 5.0, "rtl_loiter_s": 1.0, "land_alt_low_m": 3.0}
+
+
+def _world(tmp_path: Path, **sim) -> Path:
+    import yaml
+
+    from markercli.project_init import example_text
+
+    w = yaml.safe_load(example_text("world.yaml"))
+    w["sim"] = {**w.get("sim", {}), **FAST_SIM, **sim}
+    p = tmp_path / "world.yaml"
+    p.write_text(yaml.safe_dump(w))
+    return p
+
+
+def _run_fly(tmp_path: Path, *args: str, timeout_s: float = 300.0) -> tuple[subprocess.CompletedProcess, dict]:
+    log = tmp_path / "log"
+    p = subprocess.run(_fly_cmd() + ["fly", "--speedup", "8", "--log-dir", str(log), *args], cwd=tmp_path,
+                       capture_output=True, text=True, timeout=timeout_s)
+    summary = json.loads((log / "summary.json").read_text()) if (log / "summary.json").exists() else {}
+    return p, summary
+
+
+def _sent_by_fly(tmp_path: Path) -> set[str]:
+    """Types of the messages fly sent (its tlog holds both directions; fly's component is 191)."""
+    from pymavlink import mavutil
+
+    tlog = mavutil.mavlink_connection(str(tmp_path / "log" / "flight.tlog"))
+    sent = set()
+    while (m := tlog.recv_match()) is not None:
+        if m.get_srcComponent() == M.MAV_COMP_ID_ONBOARD_COMPUTER:
+            sent.add(m.get_type())
+    return sent
+
+
+@pytest.mark.parametrize("kind, named", [("px4", "PX4 (MAV_TYPE QUADROTOR)"),
+                                         ("arduplane", "ArduPilot ArduPlane (MAV_TYPE FIXED_WING)"),
+                                         ("rover", "ArduPilot Rover (MAV_TYPE GROUND_ROVER)")])
+def test_another_autopilot_is_refused_before_any_command(tmp_path, kind, named):
+    p, summary = _run_fly(tmp_path, "--world", str(_world(tmp_path, heartbeat_as=kind)))
+    assert p.returncode == 1, p.stdout + p.stderr
+    line = f"vehicle 1 is {named}: fly flies only ArduCopter multicopters"
+    assert [x for x in p.stdout.splitlines() if line in x], p.stdout
+    assert line in summary["reason"] and summary["final_state"] == "ABORTED"
+    assert _sent_by_fly(tmp_path) == {"HEARTBEAT"}  # nothing but fly's own heartbeats went out
+
+
+def _key_file(tmp_path: Path, passphrase: str, mode: int = 0o600) -> Path:
+    k = tmp_path / f"key-{passphrase}.txt"
+    k.write_text(passphrase + "\n")
+    k.chmod(mode)
+    return k
+
+
+def test_signing_required_right_key_flies(tmp_path):
+    world = _world(tmp_path, signing_passphrase="correct horse")
+    p, summary = _run_fly(tmp_path, "--world", str(world), "--signing-key", str(_key_file(tmp_path, "correct horse")))
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert summary["success"] and summary["vehicle"]["signed_by_vehicle"] and summary["vehicle"]["signing"]
+
+
+@pytest.mark.parametrize("key, why", [
+    (None, "it signs its messages, so it requires MAVLink 2 signing: give --signing-key FILE"),
+    ("battery staple", "vehicle 1 ignores fly: its HEARTBEATs are signed with another key than fly's"),
+])
+def test_signing_required_no_or_wrong_key_is_ignored(tmp_path, key, why):
+    world = _world(tmp_path, signing_passphrase="correct horse")
+    extra = ["--signing-key", str(_key_file(tmp_path, key))] if key else []
+    p, summary = _run_fly(tmp_path, "--world", str(world), *extra)
+    assert p.returncode == 1, p.stdout + p.stderr
+    said = [x for x in p.stdout.splitlines() if why in x]
+    assert len(said) == 1 and "ignores fly" in said[0], p.stdout
+    assert why in summary["reason"] and summary["final_state"] == "ABORTED"
+    assert not summary.get("preflight")  # nothing was flown, not even the checks
+
+
+def test_a_key_file_others_can_read_is_refused(tmp_path):
+    key = _key_file(tmp_path, "correct horse", mode=0o644)
+    p, _ = _run_fly(tmp_path, "--signing-key", str(key))
+    assert p.returncode == 2 and p.stderr.strip().splitlines() == [
+        f"error: {key}: the signing key file is readable by others (mode 0644): chmod 600 {key}"], p.stderr
+    assert not (tmp_path / "log").exists()
