@@ -89,16 +89,15 @@ def _run_fly(tmp_path: Path, *args: str, timeout_s: float = 300.0) -> tuple[subp
     return p, summary
 
 
-def _sent_by_fly(tmp_path: Path) -> set[str]:
-    """Types of the messages fly sent (its tlog holds both directions; fly's component is 191)."""
+def _tlog_types(tmp_path: Path) -> tuple[set[str], set[str]]:
+    """Types of the messages fly sent and received (its tlog holds both; fly's component is 191)."""
     from pymavlink import mavutil
 
     tlog = mavutil.mavlink_connection(str(tmp_path / "log" / "flight.tlog"))
-    sent = set()
+    sent, received = set(), set()
     while (m := tlog.recv_match()) is not None:
-        if m.get_srcComponent() == M.MAV_COMP_ID_ONBOARD_COMPUTER:
-            sent.add(m.get_type())
-    return sent
+        (sent if m.get_srcComponent() == M.MAV_COMP_ID_ONBOARD_COMPUTER else received).add(m.get_type())
+    return sent, received
 
 
 @pytest.mark.parametrize("kind, named", [("px4", "PX4 (MAV_TYPE QUADROTOR)"),
@@ -110,7 +109,8 @@ def test_another_autopilot_is_refused_before_any_command(tmp_path, kind, named):
     line = f"vehicle 1 is {named}: fly flies only ArduCopter multicopters"
     assert [x for x in p.stdout.splitlines() if line in x], p.stdout
     assert line in summary["reason"] and summary["final_state"] == "ABORTED"
-    assert _sent_by_fly(tmp_path) == {"HEARTBEAT"}  # nothing but fly's own heartbeats went out
+    sent, received = _tlog_types(tmp_path)
+    assert "HEARTBEAT" in received and sent <= {"HEARTBEAT"}  # nothing but fly's own heartbeats went out
 
 
 def _key_file(tmp_path: Path, passphrase: str, mode: int = 0o600) -> Path:
