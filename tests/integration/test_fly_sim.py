@@ -409,7 +409,7 @@ def test_refuses_bad_camera_sources(tmp_path, capsys):
     cam = save_camera(Camera.from_fov(640, 480, 60.0), tmp_path / "camera.yaml")
     (tmp_path / "markers.yaml").write_text("dictionary: DICT_6X6_250\nsize_m: 0.4\n")
     assert main(["fly", "--camera-source", "0"]) == 2
-    assert "needs --sitl" in capsys.readouterr().err
+    assert "needs --connect" in capsys.readouterr().err
     port = _free_port()
     rc = main(["fly", "--sitl", f"udpin:127.0.0.1:{port}", "--camera-source", str(tmp_path / "none.mp4"),
                "--markers", str(tmp_path / "markers.yaml"), "--log-dir", str(tmp_path / "l1")])
