@@ -23,10 +23,10 @@ def fly(
     vehicle: Annotated[Optional[Path], typer.Option("--vehicle", help="vehicle.yaml: the camera mount (default: the thesis's down-looking camera).", dir_okay=False)] = None,
     camera_source: Annotated[Optional[str], typer.Option("--camera-source", metavar="SOURCE",
         help="'sim': render the world from the vehicle's telemetry; a video device index; a video file; "
-             "a stream URL. Default: the embedded simulator's camera (without --sitl), else 'sim'.")] = None,
+             "a stream URL. Default: the embedded simulator's camera (without --connect), else 'sim'.")] = None,
     log_dir: Annotated[Optional[Path], typer.Option("--log-dir", help="Output folder (default: ./flights/<timestamp>).", file_okay=False)] = None,
     speedup: Annotated[Optional[float], typer.Option("--speedup", min=0.05, max=200,
-        help="The embedded simulator runs N x real time (default 4); with --sitl: the SITL's speedup (default 1).")] = None,
+        help="The embedded simulator runs N x real time (default 4); with --connect: the vehicle's speedup (default 1).")] = None,
     land: Annotated[bool, typer.Option("--land", help="Land on the marker (LANDING_TARGET) instead of hovering at final_altitude_m.")] = False,
     packet_loss: Annotated[float, typer.Option("--packet-loss", min=0.0, max=0.9,
         help="Embedded simulator only: drop this fraction of MAVLink packets each way (testing).")] = 0.0,
@@ -34,10 +34,10 @@ def fly(
         help="Also share the vehicle's MAVLink with a ground station (QGroundControl, Mission Planner, "
              "MAVProxy): udpout:HOST:PORT sends to one listening there (QGroundControl: 14550), "
              "udpin:HOST:PORT waits for one. Repeat for several. A mode change from it stops the mission.")] = None,
-    sysid: Annotated[Optional[int], typer.Option("--sysid", min=1, max=254,
+    sysid: Annotated[Optional[int], typer.Option("--sysid", metavar="N", min=1, max=254,
         help="fly's MAVLink system id (default: the vehicle's own, as an onboard computer; never 255, "
              "the ground station's).")] = None,
-    compid: Annotated[int, typer.Option("--compid", min=2, max=255,
+    compid: Annotated[int, typer.Option("--compid", metavar="N", min=2, max=255,
         help="fly's MAVLink component id (default 191, MAV_COMP_ID_ONBOARD_COMPUTER).")] = 191,
     signing_key: Annotated[Optional[Path], typer.Option("--signing-key", metavar="FILE", dir_okay=False,
         help="MAVLink 2 signing: a file (readable by you only) holding the vehicle's signing passphrase; "
@@ -45,7 +45,7 @@ def fly(
 ) -> None:
     """Search for the marker, confirm it, fly to it and align with it (thesis ch. 5).
 
-    Without --sitl the embedded simulator is started and flown over MAVLink on
+    Without --connect (--sitl) the embedded simulator is started and flown over MAVLink on
     127.0.0.1 exactly like an external vehicle. Outputs (telemetry, .tlog,
     detections, plan.waypoints, summary.json, flight.png) go to --log-dir.
     """

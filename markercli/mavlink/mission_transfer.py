@@ -1,5 +1,9 @@
 """The mission protocol (upload, MISSION_SET_CURRENT, MISSION_START, progress). A mixin of
-:class:`markercli.mavlink_link.VehicleLink`."""
+:class:`markercli.mavlink_link.VehicleLink`.
+
+Every message goes to the target autopilot's system and component; the link keeps only the
+MISSION_REQUEST / MISSION_ACK addressed to fly's own ids (or to none), so a ground station's
+transfer on the same link never steers fly's upload."""
 
 from __future__ import annotations
 
