@@ -14,8 +14,6 @@ simulator always, and against ArduCopter SITL when ARDUPILOT_SITL / ARDUPILOT_DE
 from __future__ import annotations
 
 import os
-import subprocess
-import tempfile
 import threading
 import time
 from pathlib import Path
@@ -29,7 +27,6 @@ from markercli.mavlink_router import MavlinkRouter
 
 SITL = os.environ.get("ARDUPILOT_SITL")
 DEFAULTS = os.environ.get("ARDUPILOT_DEFAULTS")
-INSTANCE = int(os.environ.get("ARDUPILOT_INSTANCE", "0"))
 HOME = (-35.363261, 149.165230, 584.0)
 
 
@@ -98,27 +95,16 @@ class _Embedded:
 
 
 class _Sitl:
-    """ArduCopter SITL with FS_GCS_ENABLE 1, its serial0 sending to the router's vehicle port."""
-
-    speedup = 2.0
+    """ArduCopter SITL (test_fly_ardupilot.Sitl) with FS_GCS_ENABLE 1, sending to the router's vehicle port."""
 
     def __init__(self, router: MavlinkRouter):
-        self.dir = tempfile.TemporaryDirectory(prefix="markercli_companion_")
-        extra = Path(self.dir.name) / "companion.parm"
-        extra.write_text("FS_GCS_ENABLE 1\nFS_GCS_TIMEOUT 5\n")
-        args = [SITL, "--model", "+", "--speedup", str(self.speedup), "--defaults", f"{DEFAULTS},{extra}",
-                "-I", str(INSTANCE), "--home", ",".join(str(x) for x in HOME) + ",0",
-                "--serial0", f"udpclient:127.0.0.1:{router.vehicle_port}"]
-        args += [a for n in (1, 2, 5, 6, 7, 8) for a in (f"--serial{n}", "none")]
-        self.log = open(Path(self.dir.name) / "sitl.out", "w")
-        self.proc = subprocess.Popen(args, cwd=self.dir.name, stdout=self.log, stderr=subprocess.STDOUT)
+        from test_fly_ardupilot import Sitl
+
+        home = dict(zip(("lat_deg", "lon_deg", "alt_m"), HOME))
+        self.sitl = Sitl({"home": home}, router.vehicle_port, {"FS_GCS_ENABLE": 1, "FS_GCS_TIMEOUT": 5})
 
     def close(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait(10)
-        self.log.close()
-        self.dir.cleanup()
+        self.sitl.close()
 
 
 def _have_sitl() -> bool:
@@ -130,12 +116,12 @@ def _have_sitl() -> bool:
     pytest.param("sitl", marks=pytest.mark.skipif(not _have_sitl(), reason="set ARDUPILOT_SITL and ARDUPILOT_DEFAULTS")),
 ])
 def test_fly_beside_a_ground_station(backend):
-    vehicle_cls = _Embedded if backend == "embedded" else _Sitl
+    speedup = _Embedded.speedup if backend == "embedded" else float(os.environ.get("ARDUPILOT_SPEEDUP", "5"))
     # heartbeats often enough that the station itself never lets the failsafe fire (5 vehicle s)
-    gcs = GroundStation(hb_wall_s=0.5 / vehicle_cls.speedup)
+    gcs = GroundStation(hb_wall_s=0.5 / speedup)
     router = MavlinkRouter("udpin:127.0.0.1:0", [f"udpout:127.0.0.1:{gcs.port}"]).start()
-    link = VehicleLink(router.client_connection, time_scale=vehicle_cls.speedup, link_timeout_s=10.0)
-    vehicle = vehicle_cls(router)
+    link = VehicleLink(router.client_connection, time_scale=speedup, link_timeout_s=10.0)
+    vehicle = _Embedded(router) if backend == "embedded" else _Sitl(router)
     try:
         link.connect(timeout_s=120.0)
         # an onboard computer of the vehicle, never the ground station's id

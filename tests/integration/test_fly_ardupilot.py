@@ -71,10 +71,10 @@ def _free_udp_port() -> int:
 class Sitl:
     """One ArduCopter SITL process sending MAVLink to 127.0.0.1:port, in its own temp folder."""
 
-    def __init__(self, world: dict, port: int):
+    def __init__(self, world: dict, port: int, params: dict | None = None):
         self.dir = tempfile.TemporaryDirectory(prefix="markercli_sitl_")
         extra = Path(self.dir.name) / "markercli.parm"
-        extra.write_text("".join(f"{k} {v}\n" for k, v in EXTRA_PARAMS.items()))
+        extra.write_text("".join(f"{k} {v}\n" for k, v in {**EXTRA_PARAMS, **(params or {})}.items()))
         h = world["home"]
         home = f"{h['lat_deg']},{h['lon_deg']},{h['alt_m']},{h.get('heading_deg', 0.0)}"
         args = [SITL, "--model", "+", "--speedup", SPEEDUP, "--defaults", f"{DEFAULTS},{extra}",
