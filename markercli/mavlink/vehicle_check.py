@@ -17,12 +17,13 @@ PARAM_SENDS = 6
 class VehicleCheckMixin:
     """AUTOPILOT_VERSION and parameter reads (see the module docstring)."""
 
-    def autopilot_version(self, timeout_s: float = 5.0) -> AutopilotVersion | None:
+    def autopilot_version(self, timeout_s: float = 8.0) -> AutopilotVersion | None:
         """MAV_CMD_REQUEST_MESSAGE(AUTOPILOT_VERSION) (a MissionError saying the vehicle ignores fly
         when no COMMAND_ACK comes), then the message itself; None when the vehicle has none."""
         self.latest.pop("AUTOPILOT_VERSION", None)
+        # 8 tries: on a lossy radio a refusal for "no answer" must not be a lost packet's doing
         result = self.command(proto.request_message(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION), timeout_s=timeout_s,
-                              accept=(mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_UNSUPPORTED,
+                              retries=8, accept=(mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_UNSUPPORTED,
                                       mavlink.MAV_RESULT_FAILED, mavlink.MAV_RESULT_DENIED))
         if result != mavlink.MAV_RESULT_ACCEPTED:
             return None
