@@ -90,13 +90,15 @@ def _run_fly(tmp_path: Path, *args: str, timeout_s: float = 300.0) -> tuple[subp
 
 
 def _tlog_types(tmp_path: Path) -> tuple[set[str], set[str]]:
-    """Types of the messages fly sent and received (its tlog holds both; fly's component is 191)."""
+    """Types of the messages fly sent and received (its tlog holds both; fly's component is 191);
+    a COMMAND_LONG as 'COMMAND_LONG MAV_CMD_...'."""
     from pymavlink import mavutil
 
     tlog = mavutil.mavlink_connection(str(tmp_path / "log" / "flight.tlog"))
     sent, received = set(), set()
     while (m := tlog.recv_match()) is not None:
-        (sent if m.get_srcComponent() == M.MAV_COMP_ID_ONBOARD_COMPUTER else received).add(m.get_type())
+        (sent if m.get_srcComponent() == M.MAV_COMP_ID_ONBOARD_COMPUTER else received).add(
+            f"COMMAND_LONG {M.enums['MAV_CMD'][m.command].name}" if m.get_type() == "COMMAND_LONG" else m.get_type())
     return sent, received
 
 
@@ -125,6 +127,20 @@ def test_signing_required_right_key_flies(tmp_path):
     p, summary = _run_fly(tmp_path, "--world", str(world), "--signing-key", str(_key_file(tmp_path, "correct horse")))
     assert p.returncode == 0, p.stdout + p.stderr
     assert summary["success"] and summary["vehicle"]["signed_by_vehicle"] and summary["vehicle"]["signing"]
+    checks = {row["param"]: row["level"] for row in summary["preflight"]}
+    assert checks["FS_GCS_ENABLE"] == "warn" and checks["AUTOPILOT_VERSION"] == "ok"  # ArduCopter's default: off
+
+
+def test_land_without_precision_landing_is_refused_before_arming(tmp_path):
+    p, summary = _run_fly(tmp_path, "--land", "--world", str(_world(tmp_path, precland_enabled=False)))
+    assert p.returncode == 1, p.stdout + p.stderr
+    line = "--land needs precision landing: PLND_ENABLED is 0 (set it to 1 and reboot)"
+    assert [x for x in p.stderr.splitlines() if x.startswith("pre-flight REFUSED: ") and line in x], p.stderr
+    assert summary["reason"] == f"pre-flight check refused the flight: {line}"
+    assert {"level": "refuse", "param": "PLND_ENABLED", "value": 0.0, "text": line} in summary["preflight"]
+    sent, _ = _tlog_types(tmp_path)
+    # it read the vehicle, and commanded nothing: no mode, no arming, no mission, no stream requests
+    assert sent == {"HEARTBEAT", "COMMAND_LONG MAV_CMD_REQUEST_MESSAGE", "PARAM_REQUEST_READ"}, sent
 
 
 @pytest.mark.parametrize("key, why", [
