@@ -13,6 +13,10 @@ target: target.yaml
 vehicle: vehicle.yaml
 world: world.yaml
 # mission: mission.yaml
+# MAVLink 2 signing for `markercli fly` (the vehicle's passphrase; the key is its SHA-256, as
+# MAVProxy's `signing setup`). With it this file must be readable by you only (chmod 600);
+# --signing-key FILE (a file holding the passphrase) does the same.
+# signing_passphrase: your passphrase
 
 # Per-command option defaults, by option name as in `markercli CMD --help`.
 defaults:

@@ -164,3 +164,17 @@ def test_a_key_file_others_can_read_is_refused(tmp_path):
     assert p.returncode == 2 and p.stderr.strip().splitlines() == [
         f"error: {key}: the signing key file is readable by others (mode 0644): chmod 600 {key}"], p.stderr
     assert not (tmp_path / "log").exists()
+
+
+def test_the_passphrase_in_markercli_yaml_signs_and_the_file_must_be_private(tmp_path):
+    world = _world(tmp_path, signing_passphrase="correct horse")
+    project = tmp_path / "markercli.yaml"
+    project.write_text("signing_passphrase: battery staple\n")
+    project.chmod(0o644)
+    p, _ = _run_fly(tmp_path, "--world", str(world))
+    assert p.returncode == 2 and p.stderr.strip().splitlines() == [
+        f"error: {project}: the project file (it holds signing_passphrase) is readable by others (mode 0644): "
+        f"chmod 600 {project}"], p.stderr
+    project.chmod(0o600)
+    p, summary = _run_fly(tmp_path, "--world", str(world))
+    assert p.returncode == 1 and "its HEARTBEATs are signed with another key than fly's" in summary["reason"]
