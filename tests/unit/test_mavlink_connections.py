@@ -143,7 +143,7 @@ def test_serial_link_over_a_pseudo_terminal(form):
         cmds = [m for m in seen if m.get_type() == "COMMAND_LONG"]
         assert cmds and cmds[0].command == mavlink.MAV_CMD_MISSION_START
         assert cmds[0].param1 == 0 and cmds[0].param2 == 0
-        assert any(m.get_type() == "HEARTBEAT" and m.type == mavlink.MAV_TYPE_GCS for m in seen)
+        assert any(m.get_type() == "HEARTBEAT" and m.type == mavlink.MAV_TYPE_ONBOARD_CONTROLLER for m in seen)  # fly is an onboard computer
     finally:
         stop.set()
         t.join(2)
