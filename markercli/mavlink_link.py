@@ -115,7 +115,7 @@ class VehicleLink(CommandsMixin, MissionTransferMixin, VehicleCheckMixin):
         self.vehicle_refusal: str | None = None  # why fly will not fly the target (identity.vehicle_refusal)
         self.vehicle_kind = ""                     # identity.describe of the target's HEARTBEAT
         self.vehicle_signs = False                 # the target's messages carry a signature
-        self.refused_heartbeats: list[tuple[int, str]] = []  # (sysid, why) of autopilot HEARTBEATs not taken
+        self.refused_heartbeats: deque = deque(maxlen=10)  # (sysid, why) of autopilot HEARTBEATs not taken
         self.latest: dict[str, Any] = {}
         #: the last few seconds of ATTITUDE and GLOBAL_POSITION_INT, for the pose at a frame's time
         self.history: dict[str, deque] = {"ATTITUDE": deque(maxlen=200), "GLOBAL_POSITION_INT": deque(maxlen=100)}
@@ -192,8 +192,12 @@ class VehicleLink(CommandsMixin, MissionTransferMixin, VehicleCheckMixin):
         if t == "HEARTBEAT":
             if not ident.is_autopilot_heartbeat(msg):
                 return  # a ground station, another companion, a gimbal: never the target
-            if self.target_system == 0 and not self._adopt(msg):
+            problem = signing.heartbeat_signature(msg, self.signing)
+            if problem is not None:  # with a key: never taken, not even as a sign of life
+                self.refused_heartbeats.append((src, problem))
                 return
+            if self.target_system == 0:
+                self._adopt(msg)
         if not self.target_system or src != self.target_system or msg.get_srcComponent() != self.target_component:
             return  # not from the autopilot we fly (another vehicle, a gimbal, a camera, a companion)
         if t in _PROTOCOL_TYPES and not self._for_us(msg):
@@ -221,19 +225,14 @@ class VehicleLink(CommandsMixin, MissionTransferMixin, VehicleCheckMixin):
             self.statustext.append(msg.text)
             self._log(f"vehicle: {msg.text}")
 
-    def _adopt(self, hb) -> bool:
-        """Take the sender of an autopilot HEARTBEAT as the target (False: refused for its signature).
-        Without a --sysid, fly takes the vehicle's system id as its own."""
-        problem = signing.heartbeat_signature(hb, self.signing)
-        if problem is not None:
-            self.refused_heartbeats.append((hb.get_srcSystem(), problem))
-            return False
+    def _adopt(self, hb) -> None:
+        """Take the sender of an autopilot HEARTBEAT as the target. Without a --sysid, fly takes the
+        vehicle's system id as its own."""
         self.target_system, self.target_component = hb.get_srcSystem(), hb.get_srcComponent()
         if self.identity.sysid is None:
             self.conn.mav.srcSystem = self.target_system
         self.vehicle_kind = ident.describe(hb.autopilot, hb.type)
         self.vehicle_refusal = ident.vehicle_refusal(hb.autopilot, hb.type, self.target_system)
-        return True
 
     def _for_us(self, msg) -> bool:
         """A message that names a target (ACKs, mission requests) names fly's ids, or none (0)."""

@@ -34,8 +34,8 @@ def _peer(port: int, sysid: int, compid: int):
     return mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=sysid, source_component=compid)
 
 
-def _hb(conn, mav_type=M.MAV_TYPE_QUADROTOR, autopilot=M.MAV_AUTOPILOT_ARDUPILOTMEGA):
-    conn.mav.heartbeat_send(mav_type, autopilot, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, M.MAV_STATE_STANDBY)
+def _hb(conn, mav_type=M.MAV_TYPE_QUADROTOR, autopilot=M.MAV_AUTOPILOT_ARDUPILOTMEGA, mode=4):
+    conn.mav.heartbeat_send(mav_type, autopilot, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode, M.MAV_STATE_STANDBY)
 
 
 def test_the_target_is_the_autopilot_not_a_ground_station_or_companion(port):
@@ -204,3 +204,22 @@ def test_preflight_fence_and_speeds():
     assert not preflight.refusals(f) and all(x.level == "ok" for x in f)
     missing = preflight.check({}, m, land=False)
     assert all(x.level == "warn" for x in missing) and len(missing) == 5
+
+
+def test_signed_link_never_takes_a_wrongly_signed_heartbeat_for_the_vehicles(port):
+    key = signing.key_from_passphrase("a")
+    link = VehicleLink(f"udpin:127.0.0.1:{port}", link_timeout_s=5.0, signing_key=key)
+    ap, spoofer = _peer(port, 1, 1), _peer(port, 1, 1)
+    ap.setup_signing(key, sign_outgoing=True)
+    spoofer.setup_signing(signing.key_from_passphrase("b"), sign_outgoing=True)
+    try:
+        _hb(ap)
+        link.connect(timeout_s=5)
+        assert link.mode == "GUIDED" and link.vehicle_signs
+        _hb(spoofer, mode=6)  # RTL, from the vehicle's ids but not its key
+        time.sleep(0.1)
+        link.poll()
+        assert link.mode == "GUIDED" and len(link.refused_heartbeats) == 1
+    finally:
+        for c in (link, ap, spoofer):
+            c.close()
