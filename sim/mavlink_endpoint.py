@@ -169,8 +169,10 @@ class MavlinkEndpoint:
 
     # ------------------------------------------------------------------ receiving
     def _for_us(self, msg) -> bool:
-        ts = getattr(msg, "target_system", 0)
-        return ts in (0, self.sysid)
+        """Addressed to this vehicle's autopilot or broadcast (MAVLink_routing::check_and_forward:
+        a message for another component of the system is not the autopilot's)."""
+        ts, tc = getattr(msg, "target_system", 0), getattr(msg, "target_component", 0)
+        return ts in (0, self.sysid) and tc in (0, self.compid)
 
     def _handle(self, msg) -> None:
         t = msg.get_type()
