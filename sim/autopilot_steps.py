@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 
-from markercli.mavlink.protocol import PILOT_THROTTLE_MODES, CopterMode, mavlink
+from markercli.mavlink.protocol import PILOT_THROTTLE_MODES, CopterMode
 from sim.ap_types import IDLE_THRUST_FRACTION, PRECLAND_TIMEOUT_S, GuidedKind, hover_fraction
 from sim import gcs_failsafe
 
