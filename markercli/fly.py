@@ -404,9 +404,9 @@ class FlyMission:
     def _send(self, c) -> None:
         """Commands without an answer (streamed position targets, LANDING_TARGET)."""
         if isinstance(c, GotoGlobal):
-            self.link.goto_global(c.lat_deg, c.lon_deg, c.rel_alt_m)
+            self.link.goto_global(c.lat_deg, c.lon_deg, c.rel_alt_m, c.yaw_rad)
         elif isinstance(c, MoveBody):
-            self.link.move_body_offset(c.forward_m, c.right_m, c.down_m)
+            self.link.move_body_offset(c.forward_m, c.right_m, c.down_m, c.yaw_rad)
         elif isinstance(c, LandingTarget):
             self.link.landing_target(c.angle_x_rad, c.angle_y_rad, c.distance_m, c.offset_frd_m)
         else:

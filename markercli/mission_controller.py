@@ -46,7 +46,7 @@ import enum
 import math
 import statistics
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Iterator
 
 import numpy as np
@@ -99,6 +99,8 @@ MAX_ALT_STEP_M = 0.6
 MAX_LOSSES = 3
 #: yaw rate asked for in CONDITION_YAW (deg/s)
 YAW_RATE_DPS = 30.0
+#: re-alignments after the descent before the end is reported as not aligned
+FINAL_ALIGNS = 3
 #: uploads of the search plan before giving up (each one times out on its own)
 UPLOAD_TRIES = 3
 #: longest wait (vehicle s) in BRAKE for the vehicle to stop before GUIDED takes the hold
@@ -265,19 +267,23 @@ class ConditionYaw:
 
 @dataclass(frozen=True)
 class GotoGlobal:
-    """A GUIDED position target: lat/lon degrees, altitude above home (m)."""
+    """A GUIDED position target: lat/lon degrees, altitude above home (m); yaw_rad: the heading
+    to hold there (rad, clockwise from north), None: the vehicle's own yaw behaviour (WP_YAW_BEHAVIOR)."""
     lat_deg: float
     lon_deg: float
     rel_alt_m: float
+    yaw_rad: float | None = None
     needs_ack = False
 
 
 @dataclass(frozen=True)
 class MoveBody:
-    """A GUIDED position offset along the current heading (forward, right, down metres)."""
+    """A GUIDED position offset along the current heading (forward, right, down metres); yaw_rad:
+    the heading to hold (rad, clockwise from north, absolute), None: the vehicle's own yaw behaviour."""
     forward_m: float
     right_m: float
     down_m: float
+    yaw_rad: float | None = None
     needs_ack = False
 
 
@@ -582,6 +588,10 @@ class MissionController:
         self.safe_action: str | None = None  # what the vehicle was told on the way out
         self._stopping = False
         self._accepted: Sighting | None = None
+        #: the heading (rad, clockwise from north) ALIGN turned to: every later position target holds it
+        self.hold_yaw_rad: float | None = None
+        #: the heading error left at DONE or after landing (deg; None: not measured), and whether within yaw_tolerance_deg
+        self.final_yaw_error_deg: float | None = None
         self._out = Decision()
         self._gen = self._main()
         next(self._gen)
@@ -681,10 +691,18 @@ class MissionController:
             self.frames_without_target += 1
 
     def _tick(self, commands: list | None = None) -> Gen:
-        """One tick: send `commands`, take the next observation. Returns its accepted sighting."""
-        obs = yield list(commands or [])
+        """One tick: send `commands`, take the next observation. Returns its accepted sighting.
+        Once aligned, every position target carries the aligned heading (:meth:`_with_heading`)."""
+        obs = yield [self._with_heading(c) for c in commands or []]
         self._observe(obs)
         return self._accepted
+
+    def _with_heading(self, cmd):
+        """A position target with the held heading: without one, ArduCopter's GUIDED falls back to
+        WP_YAW_BEHAVIOR (ModeGuided::set_yaw_state_rad) and undoes the alignment."""
+        if self.hold_yaw_rad is not None and isinstance(cmd, (GotoGlobal, MoveBody)) and cmd.yaw_rad is None:
+            return replace(cmd, yaw_rad=self.hold_yaw_rad)
+        return cmd
 
     def _call(self, cmd, must: bool = True) -> Gen:
         """Send a command that needs an answer; returns the Ack (MissionAbort if refused and `must`)."""
@@ -736,8 +754,11 @@ class MissionController:
                 reason = "marker not found: returned to launch"
             else:
                 reason = yield from self._approach()
-                success = True
-                self._transition(State.DONE, reason)
+                why = self.not_aligned()
+                success = why is None
+                if why is not None:
+                    reason = f"{why}; {reason}"
+                self._transition(State.DONE if success else State.ABORTED, reason)
         except Interrupted:
             reason = yield from self._safe_stop(self.m.on_interrupt, "interrupted (Ctrl-C / SIGTERM)")
         except LinkLost as exc:
@@ -914,14 +935,17 @@ class MissionController:
                 return done
 
     def _descend(self) -> Gen:
-        """DESCEND to final_altitude_m, re-align once if the yaw drifted. None: lost, start over."""
+        """DESCEND to final_altitude_m, re-aligning (at most FINAL_ALIGNS times) while the frames that
+        showed convergence see the yaw off by more than half yaw_tolerance_deg. None: lost, start over."""
         self._transition(State.DESCEND, f"descending to {self.m.final_altitude_m:g} m")
         if not (yield from self._approach_visual(self.m.final_altitude_m, State.DESCEND)):
             yield from self._reacquire()
             return None
-        # the frames that showed convergence also tell the yaw: no extra wait (drift)
-        err = statistics.median(x.yaw_to_align_deg for x in self.converged)
-        if abs(err) > 0.5 * self.m.yaw_tolerance_deg:
+        for _ in range(FINAL_ALIGNS):
+            # the frames that showed convergence also tell the yaw: no extra wait (drift)
+            err = statistics.median(x.yaw_to_align_deg for x in self.converged)
+            if abs(err) <= 0.5 * self.m.yaw_tolerance_deg:
+                break
             self._transition(State.ALIGN, f"yaw off by {err:.1f} deg after the descent")
             if not (yield from self._align()):
                 return None
@@ -936,8 +960,17 @@ class MissionController:
                      (med(x.offset_fr_m[0] for x in c), med(x.offset_fr_m[1] for x in c)),
                      med(x.height_m for x in c), med(x.yaw_to_align_deg for x in c), last.lat_deg, last.lon_deg)
         self.final_sighting = s
+        self.final_yaw_error_deg = s.yaw_to_align_deg
         return (f"hovering {self._tel().rel_alt_m:.2f} m above home over marker {self.tracker.confirmed_id}, "
                 f"offset {s.horizontal_m:.3f} m, yaw to align {s.yaw_to_align_deg:+.1f} deg")
+
+    def not_aligned(self) -> str | None:
+        """Why the end is not DONE: the heading left is off by more than yaw_tolerance_deg (None: aligned,
+        or not measured)."""
+        e, tol = self.final_yaw_error_deg, self.m.yaw_tolerance_deg
+        if e is None or abs(e) <= tol:
+            return None
+        return f"not aligned: the heading is {e:+.1f} deg off the marker's +X axis (yaw_tolerance_deg {tol:g})"
 
     def _approach_gps(self) -> Gen:
         lim = self.m.timeouts.approach_gps_s
@@ -1056,8 +1089,10 @@ class MissionController:
                 return False
             if abs(delta) <= self.m.yaw_tolerance_deg * 0.5:
                 self._event({"state": "ALIGN", "aligned_deg": delta})
+                self.hold_yaw_rad = frames.wrap_pi(self._tel().yaw_rad + math.radians(delta))
                 return True
             target = self._tel().yaw_rad + math.radians(delta)
+            self.hold_yaw_rad = frames.wrap_pi(target)
             ack = yield from self._call(ConditionYaw(delta, YAW_RATE_DPS), must=False)
             if ack.kind == "timeout":
                 # no COMMAND_ACK (lost packets): the turn may or may not have happened, and a
@@ -1096,6 +1131,8 @@ class MissionController:
                 raise StateTimeout(f"LAND took longer than {lim:g} s")
             if not self.obs.armed and self._tel().rel_alt_m < 0.5:
                 break
+        if self.hold_yaw_rad is not None:  # LAND holds the heading ALIGN left: how far it drifted
+            self.final_yaw_error_deg = heading_error_deg(self._tel().yaw_rad, self.hold_yaw_rad)
         return f"landed on marker {self.tracker.confirmed_id}"
 
     def _rtl(self, reason: str) -> Gen:
@@ -1221,6 +1258,8 @@ class MissionController:
             "states": self.state_times, "home": list(self.home) if self.home else None,
             "frames": self.frames_seen, "link_lost": self.link_was_lost, "safe_action": self.safe_action,
             "mission_time_s": self.now - (self.state_times[1]["t_s"] if len(self.state_times) > 1 else 0.0),
+            "held_yaw_deg": frames.wrap_360(math.degrees(self.hold_yaw_rad)) if self.hold_yaw_rad is not None else None,
+            "final_yaw_error_deg": self.final_yaw_error_deg, "aligned": self.not_aligned() is None,
         }
         if est is not None:
             out["marker_estimate"] = {"north_m": est[0], "east_m": est[1]}

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from typing import Callable
 
+from markercli import frames
 from markercli.errors import MissionError
 from markercli.mavlink import protocol as proto
 from markercli.mavlink.protocol import CopterMode, mavlink
@@ -23,6 +24,9 @@ STREAMS_HZ: dict[str, float] = {
     "SYSTEM_TIME": 1.0,
     "RC_CHANNELS": 1.0,
 }
+
+#: a position and the heading to hold there (yaw rate ignored: the autopilot's own slew rate)
+TYPE_MASK_POSITION_YAW = proto.type_mask(position=True, yaw=True)
 
 
 class CommandsMixin:
@@ -175,19 +179,36 @@ class CommandsMixin:
 
     # ---- position targets (streamed: no ACK) --------------------------------
 
-    def goto_global(self, lat_deg: float, lon_deg: float, rel_alt_m: float) -> None:
-        """SET_POSITION_TARGET_GLOBAL_INT, MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, position only."""
+    def goto_global(self, lat_deg: float, lon_deg: float, rel_alt_m: float, yaw_rad: float | None = None) -> None:
+        """SET_POSITION_TARGET_GLOBAL_INT, MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: a position, and the heading
+        to hold there when `yaw_rad` is given (rad, clockwise from north). Without a yaw ArduCopter applies
+        WP_YAW_BEHAVIOR (ModeGuided::set_yaw_state_rad: its default yaw), which turns the vehicle."""
+        mask = proto.TYPE_MASK_POSITION_ONLY if yaw_rad is None else TYPE_MASK_POSITION_YAW
         self.conn.mav.set_position_target_global_int_send(
             0, self.target_system, self.target_component, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-            proto.TYPE_MASK_POSITION_ONLY, proto.deg_to_e7(lat_deg), proto.deg_to_e7(lon_deg), float(rel_alt_m),
-            0, 0, 0, 0, 0, 0, 0, 0)
+            mask, proto.deg_to_e7(lat_deg), proto.deg_to_e7(lon_deg), float(rel_alt_m),
+            0, 0, 0, 0, 0, 0, float(yaw_rad or 0.0), 0)
 
-    def move_body_offset(self, forward_m: float, right_m: float, down_m: float) -> None:
-        """SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_BODY_OFFSET_NED (9): move by this
-        offset from the current position, axes along the current heading, position only."""
+    def move_body_offset(self, forward_m: float, right_m: float, down_m: float, yaw_rad: float | None = None) -> None:
+        """Move by this offset (forward, right along the current heading, down; metres) from the current position.
+
+        Without `yaw_rad`: SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_BODY_OFFSET_NED (9), position only.
+        With it (the heading to hold, rad clockwise from north, absolute): the offset is turned into
+        north/east with ATTITUDE's yaw (the rotation ArduCopter's rotate_body_frame_to_NE does with its
+        own) and sent in MAV_FRAME_LOCAL_OFFSET_NED, whose yaw is absolute; in the body frames ArduCopter
+        takes the yaw as relative to its current yaw target (set_fixed_yaw_rad), which re-sent targets
+        would add up."""
+        if yaw_rad is None:
+            self.conn.mav.set_position_target_local_ned_send(
+                0, self.target_system, self.target_component, proto.MAV_FRAME_BODY_OFFSET_NED,
+                proto.TYPE_MASK_POSITION_ONLY, float(forward_m), float(right_m), float(down_m), 0, 0, 0, 0, 0, 0, 0, 0)
+            return
+        a = self.latest.get("ATTITUDE")
+        heading = float(a.yaw) if a is not None else float(yaw_rad)
+        n, e, d = frames.ned_from_level([forward_m, right_m, down_m], heading)
         self.conn.mav.set_position_target_local_ned_send(
-            0, self.target_system, self.target_component, proto.MAV_FRAME_BODY_OFFSET_NED,
-            proto.TYPE_MASK_POSITION_ONLY, float(forward_m), float(right_m), float(down_m), 0, 0, 0, 0, 0, 0, 0, 0)
+            0, self.target_system, self.target_component, mavlink.MAV_FRAME_LOCAL_OFFSET_NED,
+            TYPE_MASK_POSITION_YAW, float(n), float(e), float(d), 0, 0, 0, 0, 0, 0, float(yaw_rad), 0)
 
     def landing_target(self, angle_x_rad: float, angle_y_rad: float, distance_m: float,
                        offset_frd_m: tuple[float, float, float] | None = None, time_usec: int = 0) -> None:
