@@ -52,11 +52,13 @@ def truth_markers_of(world) -> list[TruthMarker]:
 
 
 class SimTruth:
-    """truth: the simulator's truth callable; markers: the world's true markers."""
+    """truth: the simulator's truth callable; markers: the world's true markers; source: where the
+    truth comes from, for summary.json ("simulator": the embedded one; "SIMSTATE": read over MAVLink)."""
 
-    def __init__(self, truth: Callable[[], Any], markers: list[TruthMarker]):
+    def __init__(self, truth: Callable[[], Any], markers: list[TruthMarker], source: str = "simulator"):
         self.truth = truth
         self.markers = list(markers)
+        self.source = source
 
     @classmethod
     def of_world(cls, truth: Callable[[], Any], world) -> SimTruth:
@@ -75,7 +77,7 @@ class SimTruth:
         id, else the nearest marker)."""
         _t, p, _v, R, armed, mode = truth_tuple(self.truth())
         yaw = math.degrees(frames.attitude_from_R_ned_body(R)[2])
-        out: dict[str, Any] = {"vehicle_north_m": float(p[0]), "vehicle_east_m": float(p[1]),
+        out: dict[str, Any] = {"source": self.source, "vehicle_north_m": float(p[0]), "vehicle_east_m": float(p[1]),
                                "vehicle_down_m": float(p[2]), "vehicle_yaw_deg": frames.wrap_360(yaw),
                                "armed": bool(armed), "mode": mode}
         if not self.markers:

@@ -108,7 +108,8 @@ class TelemetryCamera:
     """The world rendered from a vehicle's telemetry (for a real vehicle or SITL flown over a simulated world).
 
     render(p_ned_m, R_ned_body) -> image; home: (lat_deg, lon_deg, alt_m) of the world's
-    origin; rate_hz: the camera's frame rate. close() frees the renderer.
+    origin; rate_hz: the camera's frame rate; latency_s: capture to delivery (s), as the embedded
+    simulator's camera. close() frees the renderer.
     """
 
     def __init__(self, world: WorldConfig, vehicle: VehicleConfig):
@@ -118,6 +119,7 @@ class TelemetryCamera:
         self.render = self._cam.render
         self.home = (world.home.lat_deg, world.home.lon_deg, world.home.alt_m)
         self.rate_hz = world.camera_rate_hz
+        self.latency_s = world.camera_latency_s
 
     def close(self) -> None:
         self._cam.close()

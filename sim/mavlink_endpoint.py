@@ -37,7 +37,7 @@ from markercli.mavlink.protocol import CopterMode, mavlink
 from sim.autopilot import Autopilot
 from sim.mission_protocol import MissionProtocol
 from sim.param_protocol import ParamProtocol
-from sim.telemetry import send_telemetry
+from sim.telemetry import TRUTH_SENDERS, send_telemetry
 from sim.udp_link import UdpLink, _Writer, parse_connection  # noqa: F401  (re-exported)
 
 M = mavlink
@@ -47,7 +47,7 @@ STREAMABLE = {
     M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
     M.MAVLINK_MSG_ID_VFR_HUD, M.MAVLINK_MSG_ID_HOME_POSITION, M.MAVLINK_MSG_ID_MISSION_CURRENT,
     M.MAVLINK_MSG_ID_EKF_STATUS_REPORT, M.MAVLINK_MSG_ID_SYSTEM_TIME, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
-    M.MAVLINK_MSG_ID_RC_CHANNELS,
+    M.MAVLINK_MSG_ID_RC_CHANNELS, *TRUTH_SENDERS,
 }
 REQUEST_ONLY = {M.MAVLINK_MSG_ID_AUTOPILOT_VERSION}
 #: REQUEST_DATA_STREAM groups as ArduPilot maps them (subset)

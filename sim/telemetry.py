@@ -127,6 +127,43 @@ def _autopilot_version(mav, ap: Autopilot, s, tb: int) -> None:
                                [0] * 8, [0] * 8, [0] * 8, 0, 0, 0)
 
 
+def _true_state(ap: Autopilot, s) -> tuple:
+    """(roll, pitch, yaw rad; yaw in (-pi, pi]; body accelerations m/s/s: the thrust's specific force,
+    drag left out; lat, lon deg, alt m AMSL) of the simulated vehicle itself, not the EKF's estimate."""
+    roll, pitch, yaw = frames.attitude_from_R_ned_body(s.R_ned_body)
+    zacc = -float(ap.dyn.motor_n.sum()) / ap.spec.quad.mass_kg
+    lat, lon, alt = ap.geodetic(s.p_ned_m)
+    return roll, pitch, yaw, (0.0, 0.0, zacc), lat, lon, alt
+
+
+def _simstate(mav, ap: Autopilot, s, tb: int) -> None:
+    # ArduPilot SITL's SIM::simstate_send (libraries/SITL/SITL.cpp): the simulator's truth, same
+    # fields and units (attitude rad, accelerations m/s/s, body rates rad/s, lat/lng degE7; no altitude)
+    roll, pitch, yaw, acc, lat, lon, _alt = _true_state(ap, s)
+    w = s.w_body_rps
+    mav.simstate_send(roll, pitch, yaw, *acc, float(w[0]), float(w[1]), float(w[2]),
+                      proto.deg_to_e7(lat), proto.deg_to_e7(lon))
+
+
+def _sim_state(mav, ap: Autopilot, s, tb: int) -> None:
+    # SIM::sim_state_send: the truth with altitude (m AMSL) and NED velocity; as SITL does, the
+    # float lat/lon carry degE7 and lat_int/lon_int the same
+    roll, pitch, yaw, acc, lat, lon, alt = _true_state(ap, s)
+    w, v = s.w_body_rps, s.v_ned_mps
+    q = frames.quat_wxyz_from_R(s.R_ned_body)
+    lat_e7, lon_e7 = proto.deg_to_e7(lat), proto.deg_to_e7(lon)
+    mav.sim_state_send(*(float(x) for x in q), roll, pitch, yaw, *acc, float(w[0]), float(w[1]), float(w[2]),
+                       float(lat_e7), float(lon_e7), float(alt), 0.0, 0.0, float(v[0]), float(v[1]), float(v[2]),
+                       lat_int=lat_e7, lon_int=lon_e7)
+
+
+#: the simulator's truth, for a client that asks (ArduPilot SITL sends these too; a real vehicle does not)
+TRUTH_SENDERS = {
+    M.MAVLINK_MSG_ID_SIMSTATE: _simstate,
+    M.MAVLINK_MSG_ID_SIM_STATE: _sim_state,
+}
+
+
 SENDERS = {
     M.MAVLINK_MSG_ID_HEARTBEAT: _heartbeat,
     M.MAVLINK_MSG_ID_SYS_STATUS: _sys_status,
@@ -142,6 +179,7 @@ SENDERS = {
     M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: _extended_sys_state,
     M.MAVLINK_MSG_ID_RC_CHANNELS: _rc_channels,
     M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: _autopilot_version,
+    **TRUTH_SENDERS,
 }
 
 

@@ -21,8 +21,13 @@ def fly(
     markers: Annotated[Optional[Path], typer.Option("--markers", help="markers.yaml (default: ./markers.yaml, or the world's markers in the simulator).", dir_okay=False)] = None,
     vehicle: Annotated[Optional[Path], typer.Option("--vehicle", help="vehicle.yaml: the camera mount (default: the thesis's down-looking camera).", dir_okay=False)] = None,
     camera_source: Annotated[Optional[str], typer.Option("--camera-source", metavar="SOURCE",
-        help="'sim': render the world from the vehicle's telemetry; a video device index; a video file; "
-             "a stream URL. Default: the embedded simulator's camera (without --sitl), else 'sim'.")] = None,
+        help="'sim': render the world from where the vehicle really is (its SIMSTATE: ArduPilot SITL, "
+             "markercli sim); a video device index; a video file; a stream URL. Default: the embedded "
+             "simulator's camera (without --sitl), else 'sim'.")] = None,
+    camera_from_estimate: Annotated[bool, typer.Option("--camera-from-estimate",
+        help="With --camera-source sim: render from the vehicle's own estimate (GLOBAL_POSITION_INT, "
+             "ATTITUDE) instead of its truth, for a vehicle that sends no SIMSTATE. Such a camera moves "
+             "with the GPS error, so it cannot show it: the approach then corrects nothing.")] = False,
     log_dir: Annotated[Optional[Path], typer.Option("--log-dir", help="Output folder (default: ./flights/<timestamp>).", file_okay=False)] = None,
     speedup: Annotated[Optional[float], typer.Option("--speedup", min=0.05, max=200,
         help="The embedded simulator runs N x real time (default 4); with --sitl: the SITL's speedup (default 1).")] = None,
@@ -43,6 +48,7 @@ def fly(
     plan = _plan(project_of(ctx), sitl, mission, world, camera, markers, vehicle, camera_source, log_dir,
                  speedup, land, packet_loss)
     plan.gcs = list(gcs or [])
+    plan.from_estimate = _from_estimate(plan, camera_from_estimate)
     result = _fly_run(plan)
     _print_result(result)
     if not result.success:
@@ -74,6 +80,7 @@ class _FlyPlan:
     given_camera: object  # a markercli Camera or None
     folder: Path
     gcs: list = field(default_factory=list)  # ground-station endpoints the link is shared with (--gcs)
+    from_estimate: bool = False  # --camera-from-estimate: 'sim' frames from the vehicle's estimate, not its truth
 
     @property
     def embedded(self) -> bool:
@@ -223,9 +230,44 @@ def _open_vehicle(plan: _FlyPlan, flight: _Flight, cam):
         flight.frames = flymod.CallbackFrames(flight.vehicle.latest_frame, cam)
         return flight.vehicle.truth()
     if plan.source == "sim":
-        rc = flight.render_camera
-        flight.frames = flymod.TelemetryRenderFrames(rc.render, cam, flight.link, rc.home, rc.rate_hz)
+        return _truth_camera(plan, flight, cam)
     return None
+
+
+def _from_estimate(plan: _FlyPlan, given: bool) -> bool:
+    if given and (plan.embedded or plan.source != "sim"):
+        raise InputError("--camera-from-estimate is for --sitl with --camera-source sim")
+    return given
+
+
+def _truth_camera(plan: _FlyPlan, flight: _Flight, cam):
+    """The 'sim' frames against a vehicle: rendered from its truth (SIMSTATE), or with
+    --camera-from-estimate from its estimate; the truth for the logs when it sends one, else None.
+    A vehicle that sends no truth is refused (InputError) unless --camera-from-estimate."""
+    from markercli import fly as flymod
+    from markercli import truth as truthmod
+    from markercli.errors import LinkError
+    from markercli.sim_truth import truth_markers_of
+
+    rc, link = flight.render_camera, flight.link
+    reader = truthmod.SimStateReader(link)
+    try:
+        link.connect(plan.mission.timeouts.connect_s)
+        has_truth = reader.wait(truthmod.TRUTH_WAIT_S)
+    except LinkError:
+        has_truth = None  # no vehicle: the mission's own CONNECT reports it
+    if has_truth is False and not plan.from_estimate:
+        flight.log.discard()
+        flight.log = None
+        raise InputError(f"no ground truth: {plan.sitl} sent no SIMSTATE within {truthmod.TRUTH_WAIT_S:g} s "
+                         "(ArduPilot SITL and markercli sim send it, a real vehicle does not); --camera-source "
+                         "sim needs it to render from where the vehicle really is: give --camera-from-estimate "
+                         "to render from its own estimate (which cannot show GPS error)")
+    if plan.from_estimate:
+        flight.frames = flymod.TelemetryRenderFrames(rc.render, cam, link, rc.home, rc.rate_hz)
+    else:
+        flight.frames = truthmod.TruthRenderFrames(rc.render, cam, reader, rc.home, rc.rate_hz, rc.latency_s)
+    return truthmod.flight_truth(reader, truth_markers_of(plan.world)) if has_truth else None
 
 
 def _fly_run(plan: _FlyPlan):
@@ -301,6 +343,6 @@ def _print_result(result) -> None:
                   f"yaw to align {fo['yaw_to_align_deg']:+.1f} deg", markup=False)
     tr = s.get("truth")
     if result.success and tr and "horizontal_error_m" in tr and s.get("marker_id") is not None:
-        out.print(f"true error (simulator): {tr['horizontal_error_m']:.3f} m horizontal, "
+        out.print(f"true error ({tr.get('source', 'simulator')}): {tr['horizontal_error_m']:.3f} m horizontal, "
                   f"{tr['yaw_error_deg']:+.2f} deg yaw", markup=False)
     out.print(f"logs: {result.log_dir}", markup=False)

@@ -489,7 +489,7 @@ def test_sitl_recipe_with_markercli_sim_as_the_vehicle(tmp_path):
     cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "markercli.cli"]
     wp = relay_world_file(tmp_path)
     # fly's world.yaml puts home 2 m north of where the vehicle started (SITL without --home):
-    # the rendered world is placed on the vehicle's HOME_POSITION, and fly says so
+    # the rendered world is placed where the vehicle really started (its first SIMSTATE), and fly says so
     w = yaml.safe_load(wp.read_text())
     from markercli import geodesy
 
@@ -515,10 +515,10 @@ def test_sitl_recipe_with_markercli_sim_as_the_vehicle(tmp_path):
     assert fly.returncode == 0, fly.stdout + fly.stderr
     assert "result: SUCCESS" in fly.stdout
     s = summary_of(d)
-    assert s["success"] and "truth" not in s  # an external vehicle: no simulator truth
-    assert s["final_offset"]["horizontal_m"] <= 0.10
-    assert "world.yaml's home is 2.00 m from the vehicle's HOME_POSITION" in fly.stderr
-    assert s["world_home"]["placed_on"] == "the vehicle's HOME_POSITION"
+    assert s["success"] and s["truth"]["source"] == "SIMSTATE"  # the vehicle's own truth, over MAVLink
+    assert s["final_offset"]["horizontal_m"] <= 0.10 and s["truth"]["horizontal_error_m"] <= 0.10
+    assert "world.yaml's home is 2.00 m from where the vehicle really started" in fly.stderr
+    assert s["world_home"]["placed_on"] == "the true home (the first SIMSTATE, before take-off)"
     assert s["world_home"]["world_yaml_home_offset_m"] == pytest.approx(2.0, abs=0.01)
 
 
