@@ -5,91 +5,57 @@
     pytest tests/integration/test_fly_ardupilot.py
 
 Optional: ARDUPILOT_INSTANCE (SITL -I, default 0: use another one beside a running SITL),
-ARDUPILOT_SPEEDUP (default 5).
+ARDUPILOT_SPEEDUP (default 5). How SITL is started: tests/integration/ardupilot_sitl.py.
 
-Each test starts the binary itself, headless: ``--model +``, ``--home`` at the world's home,
-``--serial0 udpclient:127.0.0.1:<port>`` toward the fly command, the defaults plus
-PLND_ENABLED 1 / PLND_TYPE 1 (precision landing on LANDING_TARGET), in a fresh temporary
-working directory (SITL writes eeprom.bin and logs there), and kills it afterwards. The
-camera is rendered from the vehicle's own telemetry (``--camera-source sim``). The project
-never ships or builds ArduPilot: it runs the binary the environment points at.
-
-The scenarios are the embedded simulator's (tests/integration/test_fly_sim.py): the
-thesis square, a lawnmower search, ``--land``, Ctrl-C, a link cut; each flight must end
-within 0.15 m of the marker and 5 deg of its +X axis, and an interrupted or cut mission
-must leave the copter (which has no RC) holding its position, not descending.
+The camera is rendered from SITL's truth (``--camera-source sim`` reads SIMSTATE), so a GPS
+error shows in the images as it would to a real camera. Every error here is measured from
+that truth too, on a channel of the test's own (SITL's serial1), never from the telemetry the
+vehicle believes: the final distance to the marker and the heading against its +X axis, and
+the heading again 10 s after fly ended. The scenarios: the thesis square (calm, in 4 m/s of
+turbulent wind from five directions), with the GPS moved 1.0 m N / 0.6 m E once airborne
+(``SIM_GPS1_GLTCH_X/Y``, the drift HOME_POSITION does not carry) for the square, the lawnmower
+and ``--land``; Ctrl-C and a link cut must leave the copter (which has no RC) holding, not
+descending.
 """
 
 from __future__ import annotations
 
 import json
-import math
-import os
 import select
 import signal
 import socket
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 from pathlib import Path
 
 import pytest
 import yaml
+from ardupilot_sitl import SPEEDUP, Control, Sitl, available, drift_once_airborne, true_errors
+from ardupilot_sitl import free_udp_port as _free_udp_port
 
 import markercli.mavlink_link  # noqa: F401  (MAVLink 2 before pymavlink loads)
-from markercli import frames
 from markercli.project_init import example_text
 
-SITL = os.environ.get("ARDUPILOT_SITL")
-DEFAULTS = os.environ.get("ARDUPILOT_DEFAULTS")
-INSTANCE = int(os.environ.get("ARDUPILOT_INSTANCE", "0"))
-SPEEDUP = os.environ.get("ARDUPILOT_SPEEDUP", "5")
-
 pytestmark = pytest.mark.skipif(
-    not (SITL and DEFAULTS and Path(SITL).is_file() and Path(DEFAULTS).is_file()),
+    not available(),
     reason="set ARDUPILOT_SITL=<arducopter binary> and ARDUPILOT_DEFAULTS=<copter.parm> to fly ArduCopter SITL")
 
-EXTRA_PARAMS = {"PLND_ENABLED": 1, "PLND_TYPE": 1}
-#: the done criteria of the real-ArduPilot issue
-MAX_ERROR_M = 0.15
-MAX_YAW_ERROR_DEG = 5.0
+#: the done criteria of issue 19, by SIMSTATE
+MAX_ERROR_M = 0.10
+MAX_YAW_ERROR_DEG = 3.0
+#: the GPS drift started in flight (issue 19's measurement)
+DRIFT_NE_M = (1.0, 0.6)
+#: 4 m/s of turbulent wind (SIM_WIND_T 1: constant direction, SIM_WIND_TURB: its turbulence)
+WIND = {"SIM_WIND_SPD": 4.0, "SIM_WIND_TURB": 1.0, "SIM_WIND_T": 1}
+#: vehicle seconds after fly ended over which the heading must stay within MAX_YAW_ERROR_DEG
+HOLD_AFTER_S = 10.0
 
 
 def _cmd() -> list[str]:
     exe = Path(sys.executable).with_name("markercli")
     return [str(exe)] if exe.exists() else [sys.executable, "-m", "markercli.cli"]
-
-
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class Sitl:
-    """One ArduCopter SITL process sending MAVLink to 127.0.0.1:port, in its own temp folder."""
-
-    def __init__(self, world: dict, port: int):
-        self.dir = tempfile.TemporaryDirectory(prefix="markercli_sitl_")
-        extra = Path(self.dir.name) / "markercli.parm"
-        extra.write_text("".join(f"{k} {v}\n" for k, v in EXTRA_PARAMS.items()))
-        h = world["home"]
-        home = f"{h['lat_deg']},{h['lon_deg']},{h['alt_m']},{h.get('heading_deg', 0.0)}"
-        args = [SITL, "--model", "+", "--speedup", SPEEDUP, "--defaults", f"{DEFAULTS},{extra}",
-                "-I", str(INSTANCE), "--home", home, "--serial0", f"udpclient:127.0.0.1:{port}"]
-        # no TCP listeners on the other serial ports (SITL's defaults open 5762, 5763, ...)
-        args += [a for n in (1, 2, 5, 6, 7, 8) for a in (f"--serial{n}", "none")]
-        self.log = open(Path(self.dir.name) / "sitl.out", "w")
-        self.proc = subprocess.Popen(args, cwd=self.dir.name, stdout=self.log, stderr=subprocess.STDOUT)
-
-    def close(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait(10)
-        self.log.close()
-        self.dir.cleanup()
 
 
 @pytest.fixture
@@ -122,61 +88,86 @@ def _fly(tmp_path: Path, world_path: Path, port: int, *extra: str, timeout_s: fl
     return p, s
 
 
-def _errors(s: dict, w: dict) -> tuple[float, float]:
-    """Final horizontal distance (m) from the vehicle to the marker and heading error against its
-    +X axis (deg), from the vehicle's own telemetry (the camera was rendered from it too)."""
-    m = w["markers"][0]
-    left = s["vehicle_left"]
-    d = math.hypot(left["north_m"] - m["north_m"], left["east_m"] - m["east_m"])
-    tel = [json.loads(x) for x in (Path(s["_log"]) / "telemetry.jsonl").read_text().splitlines()]
-    yaw_err = frames.wrap_180(tel[-1]["yaw_deg"] - m["yaw_deg"])
-    return d, yaw_err
-
-
-def _report(name: str, d: float, yaw_err: float) -> None:
-    print(f"\nArduCopter SITL {name}: {d:.3f} m from the marker, heading {yaw_err:+.2f} deg from its +X")
-
-
-def _flight(tmp_path, world, *extra, mission: dict | None = None):
+def _flight(tmp_path, world, *extra, mission: dict | None = None, params: dict | None = None, drift=None):
+    """Fly against SITL (boot parameters `params`, the GPS moved by `drift` (north, east m) once
+    airborne). Returns (process, summary, world, SIMSTATE errors at the end, errors over the
+    HOLD_AFTER_S vehicle seconds after fly ended)."""
     wp, w = world
     extra = (*extra, "--mission", str(_mission_file(tmp_path, mission)))
-    port = _free_udp_port()
-    sitl = Sitl(w, port)
+    port, cport = _free_udp_port(), _free_udp_port()
+    sitl = Sitl(w, port, params=params, control_port=cport)
+    ctl = Control(cport)
     try:
+        if drift is not None:
+            drift_once_airborne(ctl, drift[0], drift[1], w["home"]["lat_deg"])
         p, s = _fly(tmp_path, wp, port, *extra)
+        t_end = ctl.time_s
+        end = true_errors(ctl.truth_since(t_end - 0.5), w)[-1:]
+        t0 = time.monotonic()
+        while ctl.time_s < t_end + HOLD_AFTER_S and time.monotonic() - t0 < 60:
+            time.sleep(0.1)
+        after = true_errors(ctl.truth_since(t_end), w)
     finally:
+        ctl.close()
         sitl.close()
     assert p.returncode == 0, p.stdout + p.stderr
-    s["_log"] = str(tmp_path / "log")
-    return p, s, w
+    assert end, "no SIMSTATE on the control channel"
+    return p, s, w, end[-1], after
+
+
+def _report(name: str, s: dict, end, after) -> None:
+    worst = max(abs(a[2]) for a in after) if after else float("nan")
+    print(f"\nArduCopter SITL {name}: {end[1]:.3f} m from the marker by SIMSTATE (fly's summary: "
+          f"{s['truth']['horizontal_error_m']:.3f} m), heading {end[2]:+.2f} deg from its +X, "
+          f"worst {worst:.2f} deg over the {HOLD_AFTER_S:g} s after")
+
+
+def _assert_on_marker(s: dict, end, after) -> None:
+    assert s["success"], s["reason"]
+    assert s["truth"]["source"] == "SIMSTATE"
+    assert end[1] <= MAX_ERROR_M and abs(end[2]) <= MAX_YAW_ERROR_DEG, end
+    assert abs(s["truth"]["horizontal_error_m"] - end[1]) < 0.03, (s["truth"], end)  # fly's truth says the same
+    assert after and max(abs(a[2]) for a in after) <= MAX_YAW_ERROR_DEG, after
 
 
 def test_square(tmp_path, world):
-    p, s, w = _flight(tmp_path, world)
-    d, ye = _errors(s, w)
-    _report("square", d, ye)
-    assert s["success"] and d <= MAX_ERROR_M and abs(ye) <= MAX_YAW_ERROR_DEG, s["reason"]
+    p, s, w, end, after = _flight(tmp_path, world)
+    _report("square", s, end, after)
+    _assert_on_marker(s, end, after)
     assert "world.yaml's home is" not in p.stderr  # SITL started at the world's home
 
 
-def test_lawnmower(tmp_path, world):
+def test_square_gps_drift_in_flight(tmp_path, world):
+    _, s, w, end, after = _flight(tmp_path, world, drift=DRIFT_NE_M)
+    _report("square, GPS moved 1.0 N 0.6 E in flight", s, end, after)
+    _assert_on_marker(s, end, after)
+    # the drift was there: the vehicle believes itself about the drift away from where it is
+    left, m = s["vehicle_left"], w["markers"][0]
+    assert abs(left["north_m"] - m["north_m"] - DRIFT_NE_M[0]) < 0.3 and abs(left["east_m"] - m["east_m"] - DRIFT_NE_M[1]) < 0.3
+
+
+@pytest.mark.parametrize("from_deg", [0, 72, 144, 216, 288])
+def test_square_in_turbulent_wind(tmp_path, world, from_deg):
+    _, s, w, end, after = _flight(tmp_path, world, params={**WIND, "SIM_WIND_DIR": from_deg})
+    _report(f"square, wind 4 m/s from {from_deg} deg, turbulence 1", s, end, after)
+    _assert_on_marker(s, end, after)
+
+
+def test_lawnmower_gps_drift_in_flight(tmp_path, world):
     wp, w = world
     w["markers"][0].update(north_m=-3.0, east_m=-2.0, yaw_deg=-120.0, on_box_m=0.0)
     wp.write_text(yaml.safe_dump(w))
-    _, s, w = _flight(tmp_path, (wp, w), mission={
+    _, s, w, end, after = _flight(tmp_path, (wp, w), drift=DRIFT_NE_M, mission={
         "pattern": "lawnmower", "area": {"north_min_m": -5, "north_max_m": 5, "east_min_m": -5, "east_max_m": 5}})
-    d, ye = _errors(s, w)
-    _report("lawnmower", d, ye)
-    assert s["success"] and d <= MAX_ERROR_M and abs(ye) <= MAX_YAW_ERROR_DEG, s["reason"]
+    _report("lawnmower, GPS moved 1.0 N 0.6 E in flight", s, end, after)
+    _assert_on_marker(s, end, after)
 
 
-def test_land_with_precision_landing(tmp_path, world):
-    _, s, w = _flight(tmp_path, world, "--land")
-    d, ye = _errors(s, w)
-    _report("--land (PLND_TYPE 1)", d, ye)
-    assert s["success"] and "landed on marker" in s["reason"]
-    assert not s["vehicle_left"]["armed"]
-    assert d <= MAX_ERROR_M and abs(ye) <= MAX_YAW_ERROR_DEG
+def test_land_gps_drift_in_flight(tmp_path, world):
+    _, s, w, end, after = _flight(tmp_path, world, "--land", drift=DRIFT_NE_M)
+    _report("--land (PLND_TYPE 1), GPS moved 1.0 N 0.6 E in flight", s, end, after)
+    assert "landed on marker" in s["reason"] and not s["vehicle_left"]["armed"]
+    _assert_on_marker(s, end, after)
 
 
 def _watch(port: int, seconds: float) -> list:
