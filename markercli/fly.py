@@ -147,14 +147,20 @@ class TelemetryRenderFrames:
     def on_home(self, vehicle_home: tuple[float, float, float]) -> dict:
         """Place the world on the vehicle's home; what was done, with a note when world.yaml's
         home is more than HOME_NOTE_M away."""
-        self.home = tuple(vehicle_home)
-        d = geodesy.inverse(vehicle_home[0], vehicle_home[1], self.world_home[0], self.world_home[1])[0]
-        out = {"placed_on": "the vehicle's HOME_POSITION", "vehicle_home": list(vehicle_home),
-               "world_yaml_home": list(self.world_home), "world_yaml_home_offset_m": round(float(d), 3)}
+        out = self._place(vehicle_home, "the vehicle's HOME_POSITION", "the vehicle's HOME_POSITION")
+        return {**out, "vehicle_home": list(vehicle_home)}
+
+    def _place(self, home: tuple[float, float, float], placed_on: str, where: str) -> dict:
+        """Put the world's origin on `home` (lat, lon, alt_amsl): summary.json's world_home, with a
+        note when world.yaml's home is more than HOME_NOTE_M away (`where` names `home` in it)."""
+        self.home = tuple(home)
+        d = geodesy.inverse(home[0], home[1], self.world_home[0], self.world_home[1])[0]
+        out = {"placed_on": placed_on, "world_yaml_home": list(self.world_home),
+               "world_yaml_home_offset_m": round(float(d), 3)}
         if d > HOME_NOTE_M:
-            out["note"] = (f"note: world.yaml's home is {d:.2f} m from the vehicle's HOME_POSITION "
-                           f"({vehicle_home[0]:.7f}, {vehicle_home[1]:.7f}): the rendered world is placed on the "
-                           f"vehicle's home (start SITL with --home at world.yaml's home to match)")
+            out["note"] = (f"note: world.yaml's home is {d:.2f} m from {where} ({home[0]:.7f}, {home[1]:.7f}): "
+                           f"the rendered world is placed there (start SITL with --home at world.yaml's home "
+                           f"to match)")
         return out
 
     def read(self) -> Frame | None:

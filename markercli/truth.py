@@ -33,7 +33,7 @@ import numpy as np
 from markercli import frames, geodesy
 from markercli.config import Camera
 from markercli.errors import MissionError
-from markercli.fly import HOME_NOTE_M, Frame, TelemetryRenderFrames
+from markercli.fly import Frame, TelemetryRenderFrames
 from markercli.mavlink import protocol as proto
 from markercli.sim_truth import SimTruth, TruthMarker
 
@@ -144,18 +144,12 @@ class TruthRenderFrames(TelemetryRenderFrames):
         th = self.reader.home
         if th is None:
             raise MissionError("the vehicle sent no SIMSTATE: the world cannot be placed on its true home")
-        self.home = (th[0], th[1], th[2] if th[2] is not None else vehicle_home[2])
+        home = (th[0], th[1], th[2] if th[2] is not None else vehicle_home[2])
+        out = self._place(home, "the true home (the first SIMSTATE, before take-off)",
+                          "where the vehicle really started")
         g = geodesy.inverse(th[0], th[1], vehicle_home[0], vehicle_home[1])[0]
-        d = geodesy.inverse(th[0], th[1], self.world_home[0], self.world_home[1])[0]
-        out = {"placed_on": "the true home (the first SIMSTATE, before take-off)", "true_home": list(self.home),
-               "vehicle_home": list(vehicle_home), "vehicle_home_error_m": round(float(g), 3),
-               "altitude_source": self.reader.altitude_source,
-               "world_yaml_home": list(self.world_home), "world_yaml_home_offset_m": round(float(d), 3)}
-        if d > HOME_NOTE_M:
-            out["note"] = (f"note: world.yaml's home is {d:.2f} m from where the vehicle really started "
-                           f"({th[0]:.7f}, {th[1]:.7f}): the rendered world is placed there "
-                           f"(start SITL with --home at world.yaml's home to match)")
-        return out
+        return {**out, "true_home": list(home), "vehicle_home": list(vehicle_home),
+                "vehicle_home_error_m": round(float(g), 3), "altitude_source": self.reader.altitude_source}
 
     def read(self) -> Frame | None:
         s = self.reader.sample()

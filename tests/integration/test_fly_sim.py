@@ -482,11 +482,32 @@ def test_pilot_takes_over(tmp_path):
     assert truth.mode == "LOITER" and truth.armed
 
 
+def fly_external(tmp_path: Path, vehicle_world: Path, fly_world: Path, *extra: str):
+    """`markercli sim` in its own process as the vehicle (sending to 127.0.0.1:PORT) and
+    `fly --sitl udp:...:PORT --camera-source sim` flying it; (fly's CompletedProcess, log folder)."""
+    exe = Path(sys.executable).with_name("markercli")
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "markercli.cli"]
+    port = _free_port()
+    vehicle = subprocess.Popen(cmd + ["sim", "--world", str(vehicle_world), "--out", f"udpout:127.0.0.1:{port}",
+                                      "--speedup", RELAY_SPEEDUP, "--no-camera", "--duration-s", "400"],
+                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    d = tmp_path / "log"
+    try:
+        fly = subprocess.run(cmd + ["fly", "--sitl", f"udp:127.0.0.1:{port}", "--camera-source", "sim", "--world",
+                                    str(fly_world), "--speedup", RELAY_SPEEDUP, "--log-dir", str(d), *extra],
+                             capture_output=True, text=True, timeout=200, cwd=tmp_path)
+    finally:
+        vehicle.send_signal(signal.SIGINT)
+        try:
+            vehicle.wait(10)
+        except subprocess.TimeoutExpired:
+            vehicle.kill()
+    return fly, d
+
+
 def test_sitl_recipe_with_markercli_sim_as_the_vehicle(tmp_path):
     """The README's SITL recipe, with `markercli sim` standing in for ArduPilot SITL: two
     processes, the vehicle sending to 127.0.0.1:PORT and `fly --sitl udp:...:PORT --camera-source sim`."""
-    exe = Path(sys.executable).with_name("markercli")
-    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "markercli.cli"]
     wp = relay_world_file(tmp_path)
     # fly's world.yaml puts home 2 m north of where the vehicle started (SITL without --home):
     # the rendered world is placed where the vehicle really started (its first SIMSTATE), and fly says so
@@ -497,21 +518,7 @@ def test_sitl_recipe_with_markercli_sim_as_the_vehicle(tmp_path):
                                                                     2.0, 0.0)
     fly_wp = tmp_path / "fly_world.yaml"
     fly_wp.write_text(yaml.safe_dump(w))
-    port = _free_port()
-    vehicle = subprocess.Popen(cmd + ["sim", "--world", str(wp), "--out", f"udpout:127.0.0.1:{port}", "--speedup",
-                                      RELAY_SPEEDUP, "--no-camera", "--duration-s", "400"],
-                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    d = tmp_path / "log"
-    try:
-        fly = subprocess.run(cmd + ["fly", "--sitl", f"udp:127.0.0.1:{port}", "--camera-source", "sim", "--world",
-                                    str(fly_wp), "--speedup", RELAY_SPEEDUP, "--log-dir", str(d)],
-                             capture_output=True, text=True, timeout=150, cwd=tmp_path)
-    finally:
-        vehicle.send_signal(signal.SIGINT)
-        try:
-            vehicle.wait(10)
-        except subprocess.TimeoutExpired:
-            vehicle.kill()
+    fly, d = fly_external(tmp_path, wp, fly_wp)
     assert fly.returncode == 0, fly.stdout + fly.stderr
     assert "result: SUCCESS" in fly.stdout
     s = summary_of(d)

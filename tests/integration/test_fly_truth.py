@@ -10,44 +10,16 @@ from __future__ import annotations
 
 import json
 import math
-import signal
-import subprocess
-import sys
 import threading
 import time
-from pathlib import Path
 
 import yaml
-from test_fly_sim import RELAY_SPEEDUP, _free_port, relay_world_file, summary_of
+from test_fly_sim import _free_port, fly_external, relay_world_file, summary_of
 from pymavlink import mavutil
 
 import markercli.mavlink_link  # noqa: F401  (MAVLink 2 before pymavlink loads)
 from markercli.cli import main
 from markercli.mavlink_link import mavlink
-
-
-def _cmd() -> list[str]:
-    exe = Path(sys.executable).with_name("markercli")
-    return [str(exe)] if exe.exists() else [sys.executable, "-m", "markercli.cli"]
-
-
-def _fly_external(tmp_path: Path, wp: Path, *extra: str):
-    port = _free_port()
-    vehicle = subprocess.Popen(_cmd() + ["sim", "--world", str(wp), "--out", f"udpout:127.0.0.1:{port}", "--speedup",
-                                         RELAY_SPEEDUP, "--no-camera", "--duration-s", "400"],
-                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    d = tmp_path / "log"
-    try:
-        fly = subprocess.run(_cmd() + ["fly", "--sitl", f"udp:127.0.0.1:{port}", "--camera-source", "sim", "--world",
-                                       str(wp), "--speedup", RELAY_SPEEDUP, "--log-dir", str(d), *extra],
-                             capture_output=True, text=True, timeout=200, cwd=tmp_path)
-    finally:
-        vehicle.send_signal(signal.SIGINT)
-        try:
-            vehicle.wait(10)
-        except subprocess.TimeoutExpired:
-            vehicle.kill()
-    return fly, d
 
 
 def test_the_camera_sees_from_the_truth_under_a_drifting_gps(tmp_path):
@@ -58,7 +30,7 @@ def test_the_camera_sees_from_the_truth_under_a_drifting_gps(tmp_path):
     w["gps"] = {"drift_m": 1.0, "drift_tau_s": 60.0, "noise_m": 0.0, "lag_s": 0.0}
     w["seed"] = 5
     wp.write_text(yaml.safe_dump(w))
-    fly, d = _fly_external(tmp_path, wp)
+    fly, d = fly_external(tmp_path, wp, wp)
     assert fly.returncode == 0, fly.stdout + fly.stderr
     s = summary_of(d)
     tr = s["truth"]
