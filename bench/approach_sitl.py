@@ -13,7 +13,10 @@ wind (gusts: the same turbulence figure); its GPS error is its own drifting bias
 size (a Gauss-Markov drift from boot, 60 s correlation: it has no in-flight step), measured by its truth.
 
     ARDUPILOT_SITL=... ARDUPILOT_DEFAULTS=... .venv/bin/python bench/approach_sitl.py
-        [--runs 20] [--seed 19] [--speedup 8] [--sim-only] [--no-write]
+        [--runs 20] [--seed 19] [--speedup 8] [--only sitl|sim] [--no-write]
+
+``--only`` flies one of the two sets and keeps the other from an earlier result of the same
+runs and seed (SITL and the embedded simulator can then be measured at different times).
 
 Goals (issue 19): 100 % success, true horizontal error p95 <= 0.10 m.
 Writes bench/results/approach_sitl.json and .md.
@@ -156,25 +159,42 @@ def markdown(summary: dict, meta: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+SETS = {"ArduCopter SITL": "sitl", "embedded simulator": "sim"}
+RESULT = ROOT / "bench" / "results" / "approach_sitl.json"
+
+
+def _earlier(meta: dict) -> dict:
+    """The per-run rows of the last result, when it flew the same runs and seed."""
+    if not RESULT.exists():
+        return {}
+    old = json.loads(RESULT.read_text())
+    same = all(old.get("meta", {}).get(k) == meta[k] for k in ("runs", "seed"))
+    return {k: v for k, v in old.get("per_run", {}).items() if v} if same else {}
+
+
 def main(argv=None) -> int:
     ap_ = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap_.add_argument("--runs", type=int, default=20)
     ap_.add_argument("--seed", type=int, default=19)
     ap_.add_argument("--speedup", type=float, default=8.0)
-    ap_.add_argument("--sim-only", action="store_true", help="only the embedded simulator (no SITL)")
+    ap_.add_argument("--only", choices=("sitl", "sim"), help="fly one set, keep the other from the last result")
     ap_.add_argument("--no-write", action="store_true")
     args = ap_.parse_args(argv)
-    if not args.sim_only and not ap.available():
-        print("set ARDUPILOT_SITL and ARDUPILOT_DEFAULTS (or give --sim-only)", file=sys.stderr)
+    if args.only != "sim" and not ap.available():
+        print("set ARDUPILOT_SITL and ARDUPILOT_DEFAULTS (or give --only sim)", file=sys.stderr)
         return 2
     con = Console()
-    per_run: dict[str, list] = {"ArduCopter SITL": [], "embedded simulator": []}
+    meta = {"runs": args.runs, "seed": args.seed, "speedup": args.speedup, "platform": platform.platform()}
+    per_run = _earlier(meta) if args.only else {}
+    per_run.update({k: [] for k in SETS if args.only in (None, SETS[k])})
     with tempfile.TemporaryDirectory(prefix="approach_sitl_") as tmp:
         for i in range(args.runs):
             d = draw(args.seed + i)
-            if not args.sim_only:
+            if args.only != "sim":
                 per_run["ArduCopter SITL"].append({**run_sitl(d, Path(tmp) / f"sitl_{i}", args.speedup), "drawn": d})
-            per_run["embedded simulator"].append({**run_embedded(d, Path(tmp) / f"sim_{i}", args.speedup), "drawn": d})
+            if args.only != "sitl":
+                per_run["embedded simulator"].append({**run_embedded(d, Path(tmp) / f"sim_{i}", args.speedup),
+                                                      "drawn": d})
             last = {k: v[-1] for k, v in per_run.items() if v}
             con.print(f"run {i + 1}/{args.runs} {d}: " + "; ".join(
                 f"{k}: {'ok' if r['success'] else 'FAILED: ' + r['reason']} {f(r['horizontal_error_m'])} m"
@@ -186,12 +206,10 @@ def main(argv=None) -> int:
     for name, s in summary.items():
         table.add_row(*cells(name, s))
     con.print(table)
-    meta = {"runs": args.runs, "seed": args.seed, "speedup": args.speedup, "platform": platform.platform()}
     if not args.no_write:
-        out = ROOT / "bench" / "results"
-        atomic_write_text(out / "approach_sitl.json", json.dumps({"meta": meta, "goals": GOALS, "summary": summary,
-                                                                  "per_run": per_run}, indent=1))
-        atomic_write_text(out / "approach_sitl.md", markdown(summary, meta))
+        atomic_write_text(RESULT, json.dumps({"meta": meta, "goals": GOALS, "summary": summary,
+                                              "per_run": per_run}, indent=1))
+        atomic_write_text(RESULT.with_suffix(".md"), markdown(summary, meta))
     return 0
 
 
