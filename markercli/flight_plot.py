@@ -35,11 +35,11 @@ def _plot_map(ax, plan_ne: np.ndarray, telemetry: list[dict], detections: list[d
     tel = [r for r in telemetry if r.get("north_m") is not None]
     if tel:
         ax.plot([r["east_m"] for r in tel], [r["north_m"] for r in tel], ".", color="tab:orange", ms=3,
-                label="actual path (telemetry)")
+                label="estimated path (telemetry)")
     true = [r for r in tel if r.get("true_north_m") is not None]
     if true:
         ax.plot([r["true_east_m"] for r in true], [r["true_north_m"] for r in true], "-", color="teal",
-                lw=0.9, alpha=0.9, label="true path (simulator)")
+                lw=0.9, alpha=0.9, label="true path (simulator truth, SIMSTATE)")
     dets = [r for r in detections if r.get("marker_north_m") is not None]
     if dets:
         ax.plot([r["marker_east_m"] for r in dets], [r["marker_north_m"] for r in dets], "x", color="tab:blue",
