@@ -1259,7 +1259,8 @@ class MissionController:
             "frames": self.frames_seen, "link_lost": self.link_was_lost, "safe_action": self.safe_action,
             "mission_time_s": self.now - (self.state_times[1]["t_s"] if len(self.state_times) > 1 else 0.0),
             "held_yaw_deg": frames.wrap_360(math.degrees(self.hold_yaw_rad)) if self.hold_yaw_rad is not None else None,
-            "final_yaw_error_deg": self.final_yaw_error_deg, "aligned": self.not_aligned() is None,
+            "final_yaw_error_deg": self.final_yaw_error_deg,
+            "aligned": None if self.final_yaw_error_deg is None else self.not_aligned() is None,
         }
         if est is not None:
             out["marker_estimate"] = {"north_m": est[0], "east_m": est[1]}
