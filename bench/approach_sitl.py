@@ -134,7 +134,7 @@ def run_embedded(d: dict, folder: Path, speedup: float) -> dict:
     return _row(d, json.loads(sp.read_text()) if sp.exists() else {}, time.monotonic() - t0)
 
 
-COLS = ("vehicle", "runs", "success", "true error median (m)", "p95 (m)", "max (m)", "|yaw| p95 (deg)",
+COLS = ("vehicle", "runs", "success", "true error median (m)", "p95 (m)", "max (m)", "heading error p95 (deg)",
         "mission median / p95 (s)")
 
 
