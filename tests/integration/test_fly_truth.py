@@ -22,14 +22,20 @@ from markercli.cli import main
 from markercli.mavlink_link import mavlink
 
 
-def test_the_camera_sees_from_the_truth_under_a_drifting_gps(tmp_path):
+def _drifting_world(tmp_path):
+    """The relay world with a receiver whose bias wanders (1 m, 60 s) within the flight (seeded):
+    HOME_POSITION carries the bias at arming, the flight sees how it moved since."""
     wp = relay_world_file(tmp_path)
     w = yaml.safe_load(wp.read_text())
-    # a receiver whose bias wanders (1 m, 60 s) within the flight (seeded): HOME_POSITION carries the bias
-    # at arming, the flight sees how it moved since
     w["gps"] = {"drift_m": 1.0, "drift_tau_s": 60.0, "noise_m": 0.0, "lag_s": 0.0}
     w["seed"] = 5
     wp.write_text(yaml.safe_dump(w))
+    return wp
+
+
+def test_the_camera_sees_from_the_truth_under_a_drifting_gps(tmp_path):
+    wp = _drifting_world(tmp_path)
+    w = yaml.safe_load(wp.read_text())
     fly, d = fly_external(tmp_path, wp, wp)
     assert fly.returncode == 0, fly.stdout + fly.stderr
     s = summary_of(d)
@@ -46,6 +52,18 @@ def test_the_camera_sees_from_the_truth_under_a_drifting_gps(tmp_path):
     rows = [json.loads(x) for x in (d / "telemetry.jsonl").read_text().splitlines()]
     assert rows and all("true_north_m" in r and "true_yaw_deg" in r for r in rows if r["armed"])
     assert (d / "flight.png").stat().st_size > 0
+
+
+def test_camera_from_estimate_flies_but_cannot_see_the_gps_error(tmp_path):
+    """The same drifting GPS with --camera-from-estimate: the camera moves with the estimate, the
+    approach converges on the GPS error, and the truth (still read) says how far off it ended."""
+    wp = _drifting_world(tmp_path)
+    fly, d = fly_external(tmp_path, wp, wp, "--camera-from-estimate")
+    assert fly.returncode == 0, fly.stdout + fly.stderr
+    s = summary_of(d)
+    assert s["world_home"]["placed_on"] == "the vehicle's HOME_POSITION"
+    assert s["final_offset"]["horizontal_m"] <= 0.10  # what the camera believed
+    assert s["truth"]["source"] == "SIMSTATE" and s["truth"]["horizontal_error_m"] > 0.3, s["truth"]
 
 
 def _heartbeats_only(port: int, stop: threading.Event) -> None:
