@@ -131,14 +131,20 @@ class TelemetryRenderFrames:
     def on_home(self, vehicle_home: tuple[float, float, float]) -> dict:
         """Place the world on the vehicle's home; what was done, with a note when world.yaml's
         home is more than HOME_NOTE_M away."""
-        self.home = tuple(vehicle_home)
-        d = geodesy.inverse(vehicle_home[0], vehicle_home[1], self.world_home[0], self.world_home[1])[0]
-        out = {"placed_on": "the vehicle's HOME_POSITION", "vehicle_home": list(vehicle_home),
-               "world_yaml_home": list(self.world_home), "world_yaml_home_offset_m": round(float(d), 3)}
+        out = self._place(vehicle_home, "the vehicle's HOME_POSITION", "the vehicle's HOME_POSITION")
+        return {**out, "vehicle_home": list(vehicle_home)}
+
+    def _place(self, home: tuple[float, float, float], placed_on: str, where: str) -> dict:
+        """Put the world's origin on `home` (lat, lon, alt_amsl): summary.json's world_home, with a
+        note when world.yaml's home is more than HOME_NOTE_M away (`where` names `home` in it)."""
+        self.home = tuple(home)
+        d = geodesy.inverse(home[0], home[1], self.world_home[0], self.world_home[1])[0]
+        out = {"placed_on": placed_on, "world_yaml_home": list(self.world_home),
+               "world_yaml_home_offset_m": round(float(d), 3)}
         if d > HOME_NOTE_M:
-            out["note"] = (f"note: world.yaml's home is {d:.2f} m from the vehicle's HOME_POSITION "
-                           f"({vehicle_home[0]:.7f}, {vehicle_home[1]:.7f}): the rendered world is placed on the "
-                           f"vehicle's home (start SITL with --home at world.yaml's home to match)")
+            out["note"] = (f"note: world.yaml's home is {d:.2f} m from {where} ({home[0]:.7f}, {home[1]:.7f}): "
+                           f"the rendered world is placed there (start SITL with --home at world.yaml's home "
+                           f"to match)")
         return out
 
     def read(self) -> Frame | None:
@@ -290,7 +296,8 @@ class FlyMission:
                 self._camera_events()
                 if f is not None:
                     self._frame_t = f.time_s if self._frame_t is None else max(self._frame_t, f.time_s)
-                    fixes = self._fixes(f)
+                    fixes = marker_fixes(f, self.link.telemetry_at(f.time_s), self.frames.camera,
+                                         self.detector, self.markers)
             except MarkercliError as exc:
                 error = str(exc)
             except Exception as exc:  # noqa: BLE001 - a bug in the camera path still ends the flight safely
@@ -320,25 +327,6 @@ class FlyMission:
             self.info["world_home"] = placed
             if placed.get("note"):
                 self.note(placed["note"])
-
-    def _fixes(self, f: Frame) -> tuple[MarkerFix, ...]:
-        """Detect the wanted markers in a frame and geolocate them from the pose at its time."""
-        tel = self.link.telemetry_at(f.time_s)
-        h, w = f.image.shape[:2]
-        self.frames.camera.check_image_size(w, h, "the camera source's frames")
-        out = []
-        for d in self.detector.detect(f.image, attitude_rad=(tel.roll_rad, tel.pitch_rad)):
-            if not d.has_pose or not self.markers.is_wanted(d.id):
-                continue
-            fix = geolocate_offset(d.marker_offset_frd_m, tel.lat_deg, tel.lon_deg, tel.roll_rad,
-                                   tel.pitch_rad, tel.yaw_rad)
-            fwd, right, down = horizontal_offset_fr(d.marker_offset_frd_m, tel.roll_rad, tel.pitch_rad)
-            out.append(MarkerFix(
-                f.time_s, int(d.id), tel.lat_deg, tel.lon_deg, (fix.north_m, fix.east_m), (fwd, right), down,
-                float(d.yaw_to_align_deg), fix.lat_deg, fix.lon_deg, tuple(float(x) for x in d.marker_offset_frd_m),
-                {"distance_m": d.distance_m, "reprojection_error_px": d.reprojection_error_px,
-                 "ambiguity": d.ambiguity}))
-        return tuple(out)
 
     def _record(self, dec: Decision) -> None:
         """The decision's log rows and notes (the log never raises: a failed write is a log problem)."""
@@ -377,9 +365,9 @@ class FlyMission:
     def _send(self, c) -> None:
         """Commands without an answer (streamed position targets, LANDING_TARGET)."""
         if isinstance(c, GotoGlobal):
-            self.link.goto_global(c.lat_deg, c.lon_deg, c.rel_alt_m)
+            self.link.goto_global(c.lat_deg, c.lon_deg, c.rel_alt_m, c.yaw_rad)
         elif isinstance(c, MoveBody):
-            self.link.move_body_offset(c.forward_m, c.right_m, c.down_m)
+            self.link.move_body_offset(c.forward_m, c.right_m, c.down_m, c.yaw_rad)
         elif isinstance(c, LandingTarget):  # from this tick's frame: stamped with its capture (vehicle us)
             t_us = 0 if self._frame_t is None else max(0, int(round(self._frame_t * 1e6)))
             self.link.landing_target(c.angle_x_rad, c.angle_y_rad, c.distance_m, c.offset_frd_m, time_usec=t_us)
@@ -452,14 +440,6 @@ class FlyMission:
             row.update(self.truth.row())
         self.log.telemetry.write(row)
 
-    def where(self) -> dict:
-        tel = self.link.telemetry()
-        if tel is None or self.ctl.home is None:
-            return {}
-        n, e = self.ctl.ne_of(tel.lat_deg, tel.lon_deg)
-        return {"lat": tel.lat_deg, "lon": tel.lon_deg, "rel_alt_m": tel.rel_alt_m, "north_m": n, "east_m": e,
-                "mode": tel.mode, "armed": tel.armed}
-
     def _finish(self) -> FlyResult:
         """The summary, the closed log, summary.json and flight.png. Never raises for the log: what
         could not be written is in summary.json (log_complete, log_problems) or, failing that, a note."""
@@ -471,7 +451,7 @@ class FlyMission:
         self.out.reboot_seen(self.state)
         est = ctl.tracker.estimate_ne()
         summary = ctl.summary()
-        summary["vehicle_left"] = self.where()
+        summary["vehicle_left"] = vehicle_where(self.link, ctl)
         if ctl.home is not None:
             summary["home_source"] = "the vehicle's HOME_POSITION"
         summary.update(self.info)
@@ -493,6 +473,37 @@ class FlyMission:
 
         self.out.close_and_write(summary, plot)
         return FlyResult(ctl.success, self.state, ctl.reason, summary, str(self.log.dir))
+
+
+def marker_fixes(f: Frame, tel, camera, detector, markers: MarkersConfig) -> tuple[MarkerFix, ...]:
+    """The wanted markers detected in frame `f`, geolocated from `tel` (the vehicle's pose at the
+    frame's capture time, VehicleState); the frame's size is checked against `camera` first."""
+    h, w = f.image.shape[:2]
+    camera.check_image_size(w, h, "the camera source's frames")
+    out = []
+    for d in detector.detect(f.image, attitude_rad=(tel.roll_rad, tel.pitch_rad)):
+        if not d.has_pose or not markers.is_wanted(d.id):
+            continue
+        fix = geolocate_offset(d.marker_offset_frd_m, tel.lat_deg, tel.lon_deg, tel.roll_rad,
+                               tel.pitch_rad, tel.yaw_rad)
+        fwd, right, down = horizontal_offset_fr(d.marker_offset_frd_m, tel.roll_rad, tel.pitch_rad)
+        out.append(MarkerFix(
+            f.time_s, int(d.id), tel.lat_deg, tel.lon_deg, (fix.north_m, fix.east_m), (fwd, right), down,
+            float(d.yaw_to_align_deg), fix.lat_deg, fix.lon_deg, tuple(float(x) for x in d.marker_offset_frd_m),
+            {"distance_m": d.distance_m, "reprojection_error_px": d.reprojection_error_px,
+             "ambiguity": d.ambiguity}))
+    return tuple(out)
+
+
+def vehicle_where(link, ctl) -> dict:
+    """summary.json's vehicle_left: the newest telemetry (lat/lon deg, m above and north/east of home,
+    mode, armed); {} before telemetry and home."""
+    tel = link.telemetry()
+    if tel is None or ctl.home is None:
+        return {}
+    n, e = ctl.ne_of(tel.lat_deg, tel.lon_deg)
+    return {"lat": tel.lat_deg, "lon": tel.lon_deg, "rel_alt_m": tel.rel_alt_m, "north_m": n, "east_m": e,
+            "mode": tel.mode, "armed": tel.armed}
 
 
 def _camera_timing_of(frames_src, link) -> dict:

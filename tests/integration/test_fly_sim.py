@@ -485,14 +485,26 @@ def test_pilot_takes_over(tmp_path):
     assert truth.mode == "LOITER" and truth.armed
 
 
+def fly_external(tmp_path: Path, vehicle_world: Path, fly_world: Path, *extra: str):
+    """`markercli sim` in its own process as the vehicle (sending to 127.0.0.1:PORT) and
+    `fly --connect udp:...:PORT --camera-source sim` flying it; (fly's CompletedProcess, log folder)."""
+    exe = Path(sys.executable).with_name("markercli")
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "markercli.cli"]
+    port = _free_port()
+    d = tmp_path / "log"
+    with markercli_sim(cmd, vehicle_world, port, RELAY_SPEEDUP):
+        fly = subprocess.run(cmd + ["fly", "--connect", f"udp:127.0.0.1:{port}", "--camera-source", "sim", "--world",
+                                    str(fly_world), "--speedup", RELAY_SPEEDUP, "--log-dir", str(d), *extra],
+                             capture_output=True, text=True, timeout=200, cwd=tmp_path)
+    return fly, d
+
+
 def test_sitl_recipe_with_markercli_sim_as_the_vehicle(tmp_path):
     """The README's SITL recipe, with `markercli sim` standing in for ArduPilot SITL: two
     processes, the vehicle sending to 127.0.0.1:PORT and `fly --sitl udp:...:PORT --camera-source sim`."""
-    exe = Path(sys.executable).with_name("markercli")
-    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "markercli.cli"]
     wp = relay_world_file(tmp_path)
     # fly's world.yaml puts home 2 m north of where the vehicle started (SITL without --home):
-    # the rendered world is placed on the vehicle's HOME_POSITION, and fly says so
+    # the rendered world is placed where the vehicle really started (its first SIMSTATE), and fly says so
     w = yaml.safe_load(wp.read_text())
     from markercli import geodesy
 
@@ -500,19 +512,14 @@ def test_sitl_recipe_with_markercli_sim_as_the_vehicle(tmp_path):
                                                                     2.0, 0.0)
     fly_wp = tmp_path / "fly_world.yaml"
     fly_wp.write_text(yaml.safe_dump(w))
-    port = _free_port()
-    d = tmp_path / "log"
-    with markercli_sim(cmd, wp, port, RELAY_SPEEDUP):
-        fly = subprocess.run(cmd + ["fly", "--sitl", f"udp:127.0.0.1:{port}", "--camera-source", "sim", "--world",
-                                    str(fly_wp), "--speedup", RELAY_SPEEDUP, "--log-dir", str(d)],
-                             capture_output=True, text=True, timeout=150, cwd=tmp_path)
+    fly, d = fly_external(tmp_path, wp, fly_wp)
     assert fly.returncode == 0, fly.stdout + fly.stderr
     assert "result: SUCCESS" in fly.stdout
     s = summary_of(d)
-    assert s["success"] and "truth" not in s  # an external vehicle: no simulator truth
-    assert s["final_offset"]["horizontal_m"] <= 0.10
-    assert "world.yaml's home is 2.00 m from the vehicle's HOME_POSITION" in fly.stderr
-    assert s["world_home"]["placed_on"] == "the vehicle's HOME_POSITION"
+    assert s["success"] and s["truth"]["source"] == "SIMSTATE"  # the vehicle's own truth, over MAVLink
+    assert s["final_offset"]["horizontal_m"] <= 0.10 and s["truth"]["horizontal_error_m"] <= 0.10
+    assert "world.yaml's home is 2.00 m from where the vehicle really started" in fly.stderr
+    assert s["world_home"]["placed_on"] == "the true home (the first SIMSTATE, before take-off)"
     assert s["world_home"]["world_yaml_home_offset_m"] == pytest.approx(2.0, abs=0.01)
 
 

@@ -21,6 +21,7 @@ import pytest
 import markercli.mavlink_link  # noqa: F401  (MAVLink 2 before pymavlink loads)
 from markercli import geodesy
 from markercli.config import Camera, MarkersConfig, MissionConfig, VehicleConfig
+from markercli.fly import marker_fixes
 from markercli.frame_sources import FileFrames, Frame
 from markercli.mavlink_link import VehicleLink
 from markercli.mission_controller import CameraStale, State
@@ -97,6 +98,12 @@ def _marker_error_m(fix, rec) -> float:
     return float(((vn + fix.offset_ne_m[0] - m["north_m"]) ** 2 + (ve + fix.offset_ne_m[1] - m["east_m"]) ** 2) ** 0.5)
 
 
+def fixes_of(mission, f):
+    """What the mission's loop geolocates in frame f: the pose at f's time stamp."""
+    return marker_fixes(f, mission.link.telemetry_at(f.time_s), mission.frames.camera, mission.detector,
+                        mission.markers)
+
+
 def replay_errors(tmp_path, rec, delay_s: float) -> tuple[list[float], list[float], list[float]]:
     """Replay the flight with every frame `delay_s` late: the marker's geolocation error (m) of each
     fix from the pose at capture and from the newest pose (the frame stamped when read), and
@@ -110,9 +117,9 @@ def replay_errors(tmp_path, rec, delay_s: float) -> tuple[list[float], list[floa
         f = frames.read()
         if f is not None:
             lags.append(link.now() - f.time_s)
-            at_capture += [_marker_error_m(x, rec) for x in mission._fixes(f)]
+            at_capture += [_marker_error_m(x, rec) for x in fixes_of(mission, f)]
             # the same image stamped when it was read (what fly did before): the newest pose
-            at_read += [_marker_error_m(x, rec) for x in mission._fixes(Frame(f.image, link.now()))]
+            at_read += [_marker_error_m(x, rec) for x in fixes_of(mission, Frame(f.image, link.now()))]
         t += 0.01
     link.close()
     frames.close()

@@ -43,8 +43,9 @@ def spellings(form: str) -> list[str]:
 
 def sitl_forms() -> tuple[list[str], list[str]]:
     """(the forms the README says --sitl takes, the forms it says are refused)."""
-    para = paragraph(README, "`--sitl` takes")
+    para = paragraph(README, "`--connect` (`--sitl`) takes")
     taken, refused = para.split("Other pymavlink forms", 1)
+    refused = refused.split("are refused", 1)[0]  # (the camera sources that follow are no connections)
     def forms(text: str) -> list[str]:
         return [f for f in re.findall(r"`([^`]+)`", text) if ":" in f or f.startswith(("/dev/", "COM"))]
 
@@ -83,18 +84,15 @@ def test_the_simulator_vs_sitl_timing_is_worded_as_measured():
     assert shorter == 16 and f"({shorter} % shorter)" in words
 
 
-def test_capture_time_geolocation_is_said_to_hold_in_the_simulator_only():
+def test_capture_time_geolocation_is_said_to_hold_live_too():
+    """docs/sim.md no longer says live frames are stamped when read: they carry their capture time."""
     sim_md = " ".join((ROOT / "docs/sim.md").read_text(encoding="utf-8").split())
     claim = "geolocates it with the telemetry interpolated at `time_s`, the capture time"
-    i = sim_md.index(claim)
-    assert sim_md[i - len("in the simulator `fly` "):i] == "in the simulator `fly` "
-    after = sim_md[i:i + 400]
-    assert "Only in the simulator" in after and "stamped when fly reads it" in after
-    # what the live side does: VideoFrames stamps a frame with the clock when its reader thread gets it
-    fly_src = (ROOT / "markercli/fly.py").read_text(encoding="utf-8")
-    video = fly_src[fly_src.index("class VideoFrames"):]
-    video = video[:video.index("\nclass ", 10)]
-    assert "Frame(img, self.clock())" in video or "Frame(img, clock())" in video
+    after = sim_md[sim_md.index(claim):][:500]
+    assert "Only in the simulator" not in after and "stamped when fly reads it" not in after
+    assert "A live camera's frame" in after and "TIMESYNC" in after
+    src = (ROOT / "markercli/frame_sources.py").read_text(encoding="utf-8")
+    assert "latency_s" in src and "buffer timestamp" in src
 
 
 def test_the_router_and_sweep_sections_say_what_the_code_does():
