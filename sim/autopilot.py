@@ -182,7 +182,9 @@ class Autopilot(AutopilotSteps):
 
     @property
     def mission_current(self) -> int:
-        return self.auto.current
+        """MISSION_CURRENT.seq: AP_Mission::get_current_nav_index, which stays on the last
+        item once the mission is complete (GCS_MAVLINK::send_mission_current)."""
+        return min(self.auto.current, max(len(self.mission) - 1, 0))
 
     @property
     def mission_done(self) -> bool:
@@ -333,12 +335,20 @@ class Autopilot(AutopilotSteps):
 
     # ------------------------------------------------------------------ arming
     def arming_problem(self) -> str | None:
+        """Why arming would fail now (None: it would not), also SYS_STATUS's pre-arm bit.
+
+        AP_Arming_Copter::mandatory_gps_checks (ArduCopter/AP_Arming_Copter.cpp): in a mode that
+        requires_GPS the pre-arm check fails with "Need Position Estimate" until the EKF has a
+        position (copter.position_ok), so a ground station that waits for a healthy pre-arm
+        check in GUIDED can arm and take off at once, as on ArduCopter."""
         if not self.booted:
             return "PreArm: GPS: waiting for 3D fix"
         if not self.home_set:
             return "PreArm: home not set"
         if self.mode not in ARMABLE_MODES:
             return "Arm: Mode not armable"
+        if self.mode in REQUIRES_POSITION and not self.ekf_ready:
+            return "PreArm: Need Position Estimate"
         return None
 
     def arm(self, force: bool = False) -> int:
@@ -436,16 +446,14 @@ class Autopilot(AutopilotSteps):
                 return False         # ModeGuided: position targets need the vehicle flying
             self.fc.ref.set_destination(p_ned)
             self.guided = GuidedState()
-            d = p_ned[:2] - self.est_p_ned[:2]
-            if yaw_rad is None and yaw_rate is None and self.spec.wp_yaw_behavior in (1, 2, 3) and \
-                    math.hypot(*d) >= WPNAV_YAW_DIST_MIN_M:
-                self.look_at(math.atan2(d[1], d[0]))
         elif v_ned is not None:
             if not np.all(np.isfinite(v_ned)):
                 self.hold_here()
                 return False
             self.fc.ref.set_velocity(v_ned)
             self.guided = GuidedState(GuidedKind.VELOCITY, self.time_s + GUIDED_VEL_TIMEOUT_S)
+        if yaw_rad is None and yaw_rate is None and (p_ned is not None or v_ned is not None):
+            self.yaw.default_for_target()     # ModeGuided::set_yaw_state_rad without yaw: WP_YAW_BEHAVIOR
         self.yaw.from_target(yaw_rad, yaw_rate, yaw_relative, self.yaw_rad, self.time_s)
         return True
 

@@ -126,7 +126,7 @@ class SimSpec(Strict):
     ekf_ready_s: float = Field(40.0, ge=0, le=600)
     physics_hz: float = Field(240.0, ge=100, le=1000)
     sysid: int = Field(1, ge=1, le=255)
-    wpnav_speed_mps: float = Field(5.0, gt=0, le=20)
+    wpnav_speed_mps: float = Field(10.0, gt=0, le=20)   # AC_WPNav.cpp WPNAV_WP_SPEED_CMS 1000
     wpnav_speed_up_mps: float = Field(2.5, gt=0, le=10)
     wpnav_speed_dn_mps: float = Field(1.5, gt=0, le=10)
     wpnav_accel_mps2: float = Field(2.5, gt=0, le=10)

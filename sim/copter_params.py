@@ -48,6 +48,11 @@ class CopterParams:
         return [f.name for f in fields(self)]
 
 
+#: AC_PosControl::calculate_yaw_and_rate_yaw (libraries/AC_AttitudeControl/AC_PosControl.cpp): the
+#: position controller's yaw (what WP_YAW_BEHAVIOR 1/2 follow in GUIDED) turns along the desired
+#: velocity once its horizontal speed exceeds this fraction of the maximum (WPNAV_SPEED)
+POS_YAW_MIN_SPEED_FRACTION = 0.05
+
 #: PARAM name -> (field, scale: parameter value = field value * scale)
 PARAM_TABLE: dict[str, tuple[str, float]] = {
     "WPNAV_ACCEL_Z": ("wpnav_accel_z_mps2", 100.0),

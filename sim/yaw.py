@@ -12,6 +12,7 @@ import numpy as np
 
 from markercli import frames
 from sim.config import SimSpec
+from sim.copter_params import POS_YAW_MIN_SPEED_FRACTION
 from markercli.mavlink.protocol import mavlink
 
 RATE_TIMEOUT_S = 3.0
@@ -22,6 +23,7 @@ class YawMode(Enum):
     FIXED = auto()    # turn by `remaining` (CONDITION_YAW)
     LOOK = auto()     # face a bearing (WP_YAW_BEHAVIOR 1, 2)
     COURSE = auto()   # face along the course flown (WP_YAW_BEHAVIOR 3)
+    TRAVEL = auto()   # GUIDED default (WP_YAW_BEHAVIOR 1, 2): face the desired velocity when moving
     RATE = auto()     # turn at a rate (SET_POSITION_TARGET yaw_rate)
 
 
@@ -73,6 +75,18 @@ class YawControl:
         self.look = bearing_rad
         self.rate = self.slew_rad_s
 
+    def default_for_target(self) -> None:
+        """A GUIDED target without yaw or yaw rate: ModeGuided::set_yaw_state_rad falls back to
+        auto_yaw.set_mode_to_default (ArduCopter/autoyaw.cpp, WP_YAW_BEHAVIOR): 0 hold, 1 and 2
+        LOOK_AT_NEXT_WP = the position controller's yaw, i.e. along the desired velocity once it
+        exceeds 5 % of the maximum speed (AC_PosControl::calculate_yaw_and_rate_yaw), 3 the course."""
+        behavior = self.spec.wp_yaw_behavior
+        if behavior == 0:
+            self.mode = YawMode.HOLD
+            return
+        self.mode = YawMode.COURSE if behavior == 3 else YawMode.TRAVEL
+        self.rate = self.slew_rad_s
+
     def from_target(self, yaw_rad: float | None, yaw_rate: float | None, relative: bool, heading_rad: float,
                     time_s: float) -> None:
         """The yaw or yaw rate of a SET_POSITION_TARGET (relative in body frames)."""
@@ -102,9 +116,15 @@ class YawControl:
             self.remaining -= step
             if abs(self.remaining) < 1e-9:
                 self.remaining = 0.0
-        elif self.mode in (YawMode.LOOK, YawMode.COURSE):
-            # turn toward the leg's bearing (or the course, when moving) at the yaw slew rate
-            if self.mode == YawMode.COURSE and math.hypot(v_ref_ned[0], v_ref_ned[1]) > 1.0:
+        elif self.mode in (YawMode.LOOK, YawMode.COURSE, YawMode.TRAVEL):
+            # turn toward the leg's bearing (or the course / the desired velocity, when moving)
+            # at the yaw slew rate
+            speed = math.hypot(v_ref_ned[0], v_ref_ned[1])
+            if self.mode == YawMode.TRAVEL:
+                if speed <= POS_YAW_MIN_SPEED_FRACTION * self.spec.wpnav_speed_mps:
+                    return
+                self.look = math.atan2(v_ref_ned[1], v_ref_ned[0])
+            elif self.mode == YawMode.COURSE and speed > 1.0:
                 self.look = math.atan2(v_ref_ned[1], v_ref_ned[0])
             err = frames.wrap_pi(self.look - self.target)
             self.target = frames.wrap_pi(self.target + math.copysign(min(abs(err), self.rate * dt), err))
