@@ -27,9 +27,13 @@ def write(path: str | Path, records: list[tuple[float, bytes]]) -> None:
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
     with _open(tmp, "wb", path.suffix == ".gz") as f:
-        for t, buf in records:
-            f.write(_HEADER.pack(int(round(t * 1e6))) + buf)
+        f.write(b"".join(pack(records)))
     os.replace(tmp, path)
+
+
+def pack(records: list[tuple[float, bytes]]) -> list[bytes]:
+    """Each record as tlog bytes (timestamp + message)."""
+    return [_HEADER.pack(int(round(t * 1e6))) + buf for t, buf in records]
 
 
 def read(path: str | Path) -> list[tuple[float, object]]:

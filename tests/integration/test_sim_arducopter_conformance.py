@@ -1,19 +1,31 @@
 """The simulator refuses what ArduCopter refuses and its modes mean what ArduCopter's mean.
 
-Each test names the ArduPilot function it mirrors (ArduPilot master; docs/sim.md has the
-conformance table). A plain pymavlink ground station over real UDP, the simulator in lockstep.
+Two kinds of test. The first flies the simulator through the script that was recorded against
+ArduCopter SITL (sim/conformance/script.py; the recording and what made it are in
+tests/data/sitl/) and compares its figures with the recording's: timings within 15 %, paths and
+headings within the bounds sim/conformance/metrics.py states, the same ACK results and modes.
+Nothing there compares the simulator with a number stored in the simulator. The others check
+refusals that ArduPilot's source decides (each names the function it mirrors; docs/sim.md has
+the conformance table). A plain pymavlink ground station over real UDP, the simulator in lockstep.
 """
 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from markercli import geodesy
 from markercli.mavlink.protocol import CopterMode
+from sim.conformance import tlog
+from sim.conformance.metrics import Row, compare, metrics
+from sim.conformance.run import fly_simulator
+from sim.conformance.series import FlightLog
 from sim_gcs import M, Lockstep, world
+
+RECORDING = Path(__file__).resolve().parents[1] / "data" / "sitl" / "arducopter_script.tlog.gz"
 
 
 def _airborne(run: Lockstep, alt_m: float = 5.0) -> None:
@@ -71,68 +83,6 @@ def test_mission_start_without_a_mission_fails(run):
     assert run.sim.ap.mode == CopterMode.GUIDED
 
 
-def _sink_rate(run: Lockstep, seconds: float) -> tuple[float, float]:
-    """(height lost, final descent rate m/s) over `seconds`."""
-    h0 = -run.sim.truth().p_ned_m[2]
-    run.sim.run_for(seconds)
-    t = run.sim.truth()
-    return h0 + t.p_ned_m[2], float(t.v_ned_mps[2])
-
-
-@pytest.mark.parametrize("mode", ["LOITER", "ALT_HOLD", "POSHOLD"])
-def test_pilot_throttle_modes_descend_and_land_without_rc(mode):
-    """ModeLoiter::run / ModeAltHold::run / ModePosHold::run take the climb rate from
-    Copter::get_pilot_desired_climb_rate (ArduCopter/Attitude.cpp): no RC = throttle 0 =
-    -PILOT_SPEED_UP (2.5 m/s, PILOT_SPEED_DN 0); the copter descends and lands, like SITL with RC3 = 1000."""
-    run = Lockstep(world())
-    try:
-        _airborne(run, 10.0)
-        assert run.set_mode(mode)
-        lost, vz = _sink_rate(run, 3.0)
-        assert lost > 3.0 and 2.2 < vz <= 2.55, (lost, vz)
-        assert run.until(lambda: run.sim.ap.landed, 10.0)
-        assert -run.sim.truth().p_ned_m[2] < 0.2
-    finally:
-        run.close()
-
-
-def test_loiter_holds_height_with_mid_throttle_override_and_sinks_when_it_lapses(run):
-    """GCS_MAVLINK::handle_rc_channels_override (libraries/GCS_MAVLink/GCS_Common.cpp) from
-    SYSID_MYGCS: RC3 = 1500 is mid stick (inside THR_DZ): no climb; an override lapses after
-    RC_OVERRIDE_TIME (3 s, libraries/RC_Channel/RC_Channels.cpp) and the throttle drops to low."""
-    _airborne(run, 8.0)
-    assert run.set_mode("LOITER")
-    for _ in range(40):   # 4 s of 10 Hz overrides
-        run.mav.rc_channels_override_send(1, 1, 1500, 1500, 1500, 1500, 65535, 65535, 65535, 65535)
-        run.sim.run_for(0.1)
-    lost, vz = _sink_rate(run, 0.5)
-    assert abs(lost) < 0.1 and abs(vz) < 0.1
-    run.sim.run_for(3.5)   # no more overrides: lapsed
-    lost, vz = _sink_rate(run, 1.0)
-    assert vz > 1.5
-
-
-def test_rc_channels_reports_sitls_idle_receiver_then_the_override(run):
-    """GCS_MAVLINK::send_rc_channels: chancount RC_Channels::get_valid_channel_count, the values of
-    rc().get_radio_in; ArduCopter SITL with nobody on the sticks reports 8 channels
-    1500 1500 1000 1500 1800 1000 1000 1800 and rssi 255 (measured)."""
-    assert run.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_RC_CHANNELS, 100000) == 0
-    run.sim.run_for(0.3)
-    run.pump()
-    rc = run.client.last["RC_CHANNELS"]
-    assert rc.chancount == 8 and rc.rssi == 255
-    assert [getattr(rc, f"chan{i}_raw") for i in range(1, 9)] == [1500, 1500, 1000, 1500, 1800, 1000, 1000, 1800]
-    run.mav.rc_channels_override_send(1, 1, 1500, 1500, 1200, 1500, 65535, 65535, 65535, 65535)
-    run.sim.run_for(0.3)
-    run.pump()
-    rc = run.client.last["RC_CHANNELS"]
-    assert rc.chancount == 8 and rc.chan3_raw == 1200 and rc.chan5_raw == 1800
-    run.mav.rc_channels_override_send(1, 1, 65535, 65535, 0, 65535, 65535, 65535, 65535, 65535)  # 0 releases
-    run.sim.run_for(0.3)
-    run.pump()
-    assert run.client.last["RC_CHANNELS"].chan3_raw == 1000
-
-
 def test_guided_with_no_target_holds_position_and_height(run):
     """ModeGuided::init -> pva_control_start / pos hold at the stopping point (ArduCopter/mode_guided.cpp):
     without sticks and without a new target GUIDED holds."""
@@ -140,28 +90,6 @@ def test_guided_with_no_target_holds_position_and_height(run):
     p0 = run.sim.truth().p_ned_m.copy()
     run.sim.run_for(20.0)
     assert np.linalg.norm(run.sim.truth().p_ned_m - p0) < 0.15
-
-
-def test_brake_stops_and_holds_height(run):
-    """ModeBrake::run (ArduCopter/mode_brake.cpp): desired velocity zero, height held. ArduCopter SITL
-    from 2.8 m/s: mode 17 ACCEPTED, under 0.3 m/s after 3.3 s in 4.2 m, height within 0.01 m."""
-    _airborne(run, 5.0)
-    for _ in range(60):  # 6 s of 2.8 m/s north (velocity targets in GUIDED)
-        run.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0b110111000111,
-                                                   0, 0, 0, 2.8, 0, 0, 0, 0, 0, 0, 0)
-        run.sim.run_for(0.1)
-    t0 = run.sim.truth()
-    assert abs(t0.v_ned_mps[0] - 2.8) < 0.2
-    assert run.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 17) == M.MAV_RESULT_ACCEPTED
-    start = run.sim.time_s
-    assert run.sim.run_until(lambda s: np.linalg.norm(s.truth().v_ned_mps) < 0.3, 10.0)
-    stop_s = run.sim.time_s - start
-    dist = float(np.linalg.norm(run.sim.truth().p_ned_m[:2] - t0.p_ned_m[:2]))
-    assert 3.3 * 0.7 < stop_s < 3.3 * 1.3 and 4.2 * 0.7 < dist < 4.2 * 1.3, (stop_s, dist)
-    run.sim.run_for(10.0)
-    t = run.sim.truth()
-    assert np.linalg.norm(t.v_ned_mps) < 0.05 and abs(t.p_ned_m[2] - t0.p_ned_m[2]) < 0.1
-    assert run.sim.ap.mode == CopterMode.BRAKE
 
 
 def test_mode_changes_refused_like_arducopter(run):
@@ -194,20 +122,6 @@ def test_arming_and_takeoff_refused_like_arducopter(run):
     assert run.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 3) == M.MAV_RESULT_ACCEPTED
     assert run.until(lambda: run.rel_alt() > 1.0, 10.0)
     assert run.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 3) == M.MAV_RESULT_FAILED       # flying
-
-
-def test_takeoff_timing_is_arducopters_within_20_percent(run):
-    """Mode::auto_takeoff_run (ArduCopter/takeoff.cpp): spool-up (MOT_SPOOL_TIME), throttle ramp
-    (TKOFF_SLEW_TIME), climb at WPNAV_SPEED_UP / WPNAV_ACCEL_Z, ending on AC_PosControl's
-    sqrt_controller (PSC_POSZ_P). ArduCopter SITL: NAV_TAKEOFF 4 m ACCEPTED -> 3.8 m in 7.0 s."""
-    assert run.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 50000) == 0
-    assert run.until(lambda: run.sim.ap.ekf_ready, 5.0)
-    assert run.set_mode("GUIDED")
-    assert run.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
-    assert run.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 4.0) == M.MAV_RESULT_ACCEPTED
-    t0 = run.sim.time_s
-    assert run.until(lambda: run.rel_alt() >= 3.8, 20.0)
-    assert 7.0 * 0.8 <= run.sim.time_s - t0 <= 7.0 * 1.2, run.sim.time_s - t0
 
 
 def test_vehicle_link_hold_brakes_then_holds_in_guided():
@@ -263,3 +177,90 @@ def test_reposition_outside_guided_needs_the_change_mode_flag(run):
     assert reposition(M.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE) == M.MAV_RESULT_ACCEPTED
     assert run.sim.ap.mode == CopterMode.GUIDED
     assert run.sim.run_until(lambda s: abs(s.truth().p_ned_m[0] - 5.0) < 0.3, 15.0)
+
+
+# ---------------------------------------------------------------- against the recorded ArduCopter SITL
+@pytest.fixture(scope="module")
+def recorded() -> dict:
+    return metrics(FlightLog(tlog.read(RECORDING)))
+
+
+@pytest.fixture(scope="module")
+def rows(recorded) -> list[Row]:
+    flight = fly_simulator()
+    assert flight.ok, "the simulator never accepted the take-off"
+    return compare(recorded, metrics(FlightLog(tlog.parse(b"".join(tlog.pack(flight.records))))))
+
+
+def _holds(rows: list[Row], *prefixes: str) -> None:
+    mine = [r for r in rows if r.name.startswith(prefixes)]
+    assert mine, f"the recording has no figure {prefixes}"
+    bad = [f"{r.name}: ArduCopter {r.recorded}, simulator {r.simulated} ({r.rule.kind} {r.rule.tol:g})"
+           for r in mine if not r.ok]
+    assert not bad, "\n".join(bad)
+
+
+def test_startup_is_armable_when_it_says_so_like_arducopter(rows):
+    """AP_Arming_Copter::mandatory_gps_checks: in GUIDED the pre-arm check (SYS_STATUS
+    MAV_SYS_STATUS_PREARM_CHECK, GCS_MAVLINK::send_sys_status) is healthy only once the EKF has
+    a position; a client that arms and takes off when it says so is accepted at once."""
+    _holds(rows, "startup.")
+
+
+def test_takeoff_timing_matches_the_recording(rows):
+    """Mode::auto_takeoff_run (ArduCopter/takeoff.cpp): spool-up, throttle ramp, climb, the end of
+    the climb; both take-offs of the script (0.5, 2.5, 4.75 m, climb rate, overshoot)."""
+    _holds(rows, "takeoff.", "retakeoff.")
+
+
+def test_mission_acks_timings_path_and_end_state_match_the_recording(rows):
+    """handle_MAV_CMD_MISSION_START refusals (FAILED without a mission, DENIED for 1,0 and 0,4),
+    the square's MISSION_ITEM_REACHED times, headings (WP_YAW_BEHAVIOR) and path, the modes
+    seen, and MISSION_CURRENT (seq, total, mission_state) once it is complete."""
+    _holds(rows, "mission.")
+
+
+def test_brake_from_speed_matches_the_recording(rows):
+    """ModeBrake::run (ArduCopter/mode_brake.cpp) from 3 m/s: time to 0.3 m/s, distance, height."""
+    _holds(rows, "brake.")
+
+
+def test_guided_body_offsets_and_their_heading_match_the_recording(rows):
+    """handle_message_set_position_target_local_ned, BODY_OFFSET_NED, position only: where the
+    vehicle goes, how long it takes, and the heading WP_YAW_BEHAVIOR gives it
+    (ModeGuided::set_yaw_state_rad -> auto_yaw default -> AC_PosControl's yaw)."""
+    _holds(rows, "offset_")
+
+
+def test_condition_yaw_matches_the_recording(rows):
+    """handle_MAV_CMD_CONDITION_YAW -> auto_yaw.set_fixed_yaw: the ACK, the final heading, the time."""
+    _holds(rows, "yaw_")
+
+
+def test_rc_overrides_and_pilot_throttle_match_the_recording(rows):
+    """RC_CHANNELS with nobody on the sticks; LOITER climb rates from RC3 overrides 1500 / 1650 /
+    1800 (Copter::get_pilot_desired_climb_rate: THR_DZ, PILOT_SPEED_UP, RC3_MIN/MAX); the override
+    lapsing (RC_OVERRIDE_TIME), the descent with the throttle low, landing and auto-disarm."""
+    _holds(rows, "rc.", "rc_", "loiter.")
+
+
+def test_rtl_matches_the_recording(rows):
+    """ModeRTL (ArduCopter/mode_rtl.cpp): climb to RTL_ALT, return, loiter, land, disarm."""
+    _holds(rows, "rtl.")
+
+
+@pytest.mark.parametrize("mode", ["ALT_HOLD", "POSHOLD"])
+def test_other_pilot_throttle_modes_sink_like_recorded_loiter(mode, recorded):
+    """ModeAltHold::run / ModePosHold::run take the climb rate from the same
+    Copter::get_pilot_desired_climb_rate as LOITER: with no RC they sink at the recorded LOITER
+    rate (within 10 %) and land."""
+    run = Lockstep(world())
+    try:
+        _airborne(run, 10.0)
+        assert run.set_mode(mode)
+        run.sim.run_for(3.0)
+        vz = float(run.sim.truth().v_ned_mps[2])
+        assert vz == pytest.approx(recorded["rc_lapse.max_descent_mps"], rel=0.10)
+        assert run.until(lambda: run.sim.ap.landed, 10.0)
+    finally:
+        run.close()
