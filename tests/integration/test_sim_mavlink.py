@@ -159,16 +159,21 @@ def test_denials_and_bad_input():
         assert run.client.last["SYS_STATUS"].onboard_control_sensors_health & M.MAV_SYS_STATUS_SENSOR_GPS
         assert not run.client.last["SYS_STATUS"].onboard_control_sensors_health & M.MAV_SYS_STATUS_AHRS
         assert run.client.last["EKF_STATUS_REPORT"].flags & M.EKF_CONST_POS_MODE
-        # GUIDED needs a position only once armed (Copter::set_mode ignores checks while disarmed);
-        # armed in GUIDED before the EKF uses GPS: take-off FAILED
+        # GUIDED while disarmed is allowed (Copter::set_mode ignores checks while disarmed), but
+        # arming in it needs a position (AP_Arming_Copter::mandatory_gps_checks): FAILED, and
+        # SYS_STATUS's pre-arm bit says so, until the EKF uses GPS
         assert run.set_mode("GUIDED")
-        assert run.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
-        assert run.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 4) == M.MAV_RESULT_FAILED
+        assert run.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_FAILED
+        run.sim.run_for(0.6)
+        run.pump()
+        assert not run.client.last["SYS_STATUS"].onboard_control_sensors_health & M.MAV_SYS_STATUS_PREARM_CHECK
         assert run.until(lambda: run.sim.ap.ekf_ready, 3.0)
         run.sim.run_for(0.6)
         run.pump()
         assert run.client.last["EKF_STATUS_REPORT"].flags & M.EKF_POS_HORIZ_ABS
         assert run.client.last["SYS_STATUS"].onboard_control_sensors_health & M.MAV_SYS_STATUS_AHRS
+        assert run.client.last["SYS_STATUS"].onboard_control_sensors_health & M.MAV_SYS_STATUS_PREARM_CHECK
+        assert run.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
         # out of range: altitude -5 FAILED ("can't takeoff downwards"), latitude 200 DENIED, never obeyed
         assert run.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, -5) == M.MAV_RESULT_FAILED
         assert run.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 3) == M.MAV_RESULT_ACCEPTED
@@ -223,8 +228,9 @@ def test_denials_and_bad_input():
 
 
 def test_default_boot_refuses_takeoff_until_ekf_uses_gps():
-    """ArduCopter's start-up at speedup 1: arming is accepted ~20 s after boot,
-    but NAV_TAKEOFF FAILs until the EKF uses GPS (~40 s)."""
+    """ArduCopter's start-up at speedup 1: arming in STABILIZE is accepted ~20 s after boot
+    (GPS fix, home), in GUIDED only once the EKF uses GPS (~40 s,
+    AP_Arming_Copter::mandatory_gps_checks "Need Position Estimate"), and then the take-off too."""
     run = Lockstep(WorldConfig.model_validate({"seed": 1}))
     try:
         ap = run.sim.ap
@@ -233,13 +239,13 @@ def test_default_boot_refuses_takeoff_until_ekf_uses_gps():
         assert run.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_FAILED
         assert not run.set_mode("GUIDED", timeout_s=2.5)         # ignored during start-up
         run.sim.run_for(21.0 - run.sim.time_s)
+        assert run.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED    # STABILIZE
+        assert run.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 4) == M.MAV_RESULT_FAILED
+        assert run.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0) == M.MAV_RESULT_ACCEPTED
         assert run.set_mode("GUIDED")
-        assert run.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
-        assert run.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 4) == M.MAV_RESULT_FAILED
-        run.sim.run_for(29.0 - run.sim.time_s)
-        assert run.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 4) == M.MAV_RESULT_FAILED
-        # DISARM_DELAY (10 s) disarms a vehicle that never took off
-        assert run.until(lambda: not run.armed(), 3.0)
+        assert run.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_FAILED
+        run.sim.run_for(39.0 - run.sim.time_s)
+        assert run.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_FAILED
         run.sim.run_for(40.5 - run.sim.time_s)
         assert run.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
         assert run.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 4) == M.MAV_RESULT_ACCEPTED
@@ -390,14 +396,17 @@ def test_guided_frames_type_mask_and_landing_target(ls):
     # LOCAL_NED: absolute position from the EKF origin
     mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, POS, 2.0, 1.0, -5.0, 0, 0, 0, 0, 0, 0, 0, 0)
     assert _settle(run, np.array([2.0, 1.0, -5.0]))
-    # LOCAL_OFFSET_NED: offset in NED from the current position
+    # a position-only target turns the nose along the way (WP_YAW_BEHAVIOR 2 -> AC_PosControl's yaw
+    # follows the desired velocity), undoing CONDITION_YAW, as ArduCopter does
+    yaw = frames.attitude_from_R_ned_body(run.sim.truth().R_ned_body)[2]
+    assert math.degrees(yaw) == pytest.approx(math.degrees(math.atan2(1.0, 2.0)), abs=2.0)
+    # LOCAL_OFFSET_NED: offset in NED from the current position (north: the nose turns north)
     p = run.sim.truth().p_ned_m.copy()
     mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_OFFSET_NED, POS, 1.0, 0.0, 1.0,
                                            0, 0, 0, 0, 0, 0, 0, 0)
     assert _settle(run, p + [1.0, 0.0, 1.0])
-    # a target 2 m or more away turns the nose toward it (WP_YAW_BEHAVIOR 2), as ArduCopter does
     yaw = frames.attitude_from_R_ned_body(run.sim.truth().R_ned_body)[2]
-    assert math.degrees(yaw) == pytest.approx(math.degrees(math.atan2(1.0, 2.0)), abs=2.0)
+    assert math.degrees(yaw) == pytest.approx(0.0, abs=5.0)
     assert run.command(M.MAV_CMD_CONDITION_YAW, 90, 0, 0, 0) == M.MAV_RESULT_ACCEPTED
     run.sim.run_for(3.0)
     # BODY_NED (position also an offset, rotated by the heading): 1.5 m forward = 1.5 m east

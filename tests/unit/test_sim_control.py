@@ -177,7 +177,7 @@ def test_wp_yaw_behavior(behavior, expect_deg):
     try:
         airborne(sim, 3.0)
         sim.ap.guided_target(np.array([0.0, 6.0, -3.05]), None)     # 6 m east
-        sim.run_for(2.5)
+        sim.run_for(6.0)    # 1, 3: the heading follows the desired velocity once it moves (AC_PosControl)
         assert math.degrees(sim.ap.yaw_rad) == pytest.approx(expect_deg, abs=2.0)
     finally:
         sim.close()
