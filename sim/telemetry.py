@@ -14,10 +14,17 @@ from sim.rc import RSSI_SITL
 
 M = mavlink
 
+#: modes whose run() drives the horizontal position controller (AC_PosControl::is_active_NE)
+_POS_NE_MODES = (CopterMode.AUTO, CopterMode.GUIDED, CopterMode.LOITER, CopterMode.RTL, CopterMode.POSHOLD,
+                 CopterMode.BRAKE, CopterMode.LAND)
+
+
 def _heartbeat(mav, ap: Autopilot, s, tb: int) -> None:
-    base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
-    if ap.mode in (CopterMode.AUTO, CopterMode.GUIDED, CopterMode.LOITER, CopterMode.RTL,
-                   CopterMode.POSHOLD, CopterMode.BRAKE):
+    # GCS_MAVLINK_Copter::base_mode (ArduCopter/GCS_MAVLink_Copter.cpp): STABILIZE, MANUAL_INPUT and
+    # CUSTOM_MODE always, GUIDED_ENABLED while the horizontal position controller runs (flying)
+    base = (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
+            | M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED)
+    if ap.mode in _POS_NE_MODES and ap.armed and not ap.landed:
         base |= M.MAV_MODE_FLAG_GUIDED_ENABLED
     if ap.armed:
         base |= M.MAV_MODE_FLAG_SAFETY_ARMED

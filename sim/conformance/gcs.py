@@ -47,14 +47,24 @@ class Gcs:
         self.last: dict[str, object] = {}
         self.received: list[tuple[float, object]] = []
         self.target = (1, 1)
+        self._last_now = 0.0
+        self._next_hb = 0.0
 
     # ---- clock
     def now(self) -> float:
+        """Vehicle seconds (never decreasing)."""
         if self._clock is not None:
-            return self._clock()
-        return self._boot_s + (time.monotonic() - self._boot_wall) * self.speedup
+            t = self._clock()
+        else:
+            t = self._boot_s + (time.monotonic() - self._boot_wall) * self.speedup
+        self._last_now = max(self._last_now, t)
+        return self._last_now
 
     def pump(self) -> None:
+        """Read what arrived; a GCS HEARTBEAT once a vehicle second, as ground stations send."""
+        if self.now() >= self._next_hb:
+            self._next_hb = self.now() + 1.0
+            self.send(self.conn.mav.heartbeat_encode(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0))
         while (m := self.conn.recv_match(blocking=False)) is not None:
             kind = m.get_type()
             if kind == "BAD_DATA" or m.get_srcSystem() == MARK_SYSID:

@@ -69,13 +69,14 @@ def startup(log: FlightLog) -> dict:
 
 
 def _climb(log: FlightLog, t_start: float | None, t_end: float, name: str) -> dict:
-    """A NAV_TAKEOFF to TAKEOFF_M accepted at t_start: when it passed 0.5, 2.5 and 4.75 m."""
+    """A NAV_TAKEOFF to TAKEOFF_M accepted at t_start: when it passed 0.5, 2.5, 4.75 and 4.95 m
+    (the last: the end of the climb, AC_PosControl's sqrt_controller with PSC_POSZ_P)."""
     s = log.series
     if t_start is None:
         return {}
     w = s.window(t_start, t_end)
     t, up = s.t[w] - t_start, s.up[w]
-    out = {f"{name}.to_{h}m_s": crossing(t, up, h) for h in (0.5, 2.5, TAKEOFF_M - 0.25)}
+    out = {f"{name}.to_{h}m_s": crossing(t, up, h) for h in (0.5, 2.5, TAKEOFF_M - 0.25, TAKEOFF_M - 0.05)}
     out[f"{name}.max_climb_mps"] = round(float(-s.v_ned[w, 2].min()), 2) if w.any() else None
     out[f"{name}.overshoot_m"] = round(float(up.max() - TAKEOFF_M), 2) if w.any() else None
     return out
@@ -92,6 +93,10 @@ def mission(log: FlightLog) -> dict:
     for seq in range(1, 5):
         out[f"mission.reached_{seq}_s"] = _since(t0, reached.get(seq))
     out["mission.modes"] = log.modes("mission")
+    s = log.series
+    w = s.window(t0, t1)
+    moved = np.linalg.norm(s.ne[w] - s.ne[s.at(t0)], axis=1)
+    out["mission.leg_1_to_0.5m_s"] = crossing(s.t[w] - t0, moved, 0.5)   # the S-curve's start (WPNAV_JERK)
     cur = log.of("MISSION_CURRENT", t1 - 1.5, t1)
     out["mission.current_at_end"] = [cur[-1][1].seq, cur[-1][1].total, cur[-1][1].mission_state] if cur else None
     out.update(_legs(log, t0, reached))

@@ -37,6 +37,8 @@ def startup(g: Gcs, timeout_s: float = 240.0) -> bool:
     g.request_streams()
     end = g.now() + timeout_s
     while g.now() < end:
+        if "GLOBAL_POSITION_INT" not in g.last:
+            g.request_streams()          # asked too early (SITL still starting): ask again
         if g.mode() != GUIDED:
             set_mode(g, GUIDED)
         elif not g.armed():
