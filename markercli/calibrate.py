@@ -59,6 +59,7 @@ class Rejection:
 
     source: str
     reason: str
+    detail: str = ""  # the whole reason where ``reason`` is the short form of a listing
 
 
 @dataclass
@@ -191,7 +192,7 @@ def _still(path: Path, min_sharpness: float, on_frame) -> Frame | Rejection | No
     if on_frame:
         on_frame(name)
     if img is None:
-        return Rejection(name, f"skipped: {'unreadable image' if 'not a readable image' in reason else reason}")
+        return Rejection(name, f"skipped: {'unreadable image' if 'not a readable image' in reason else reason}", reason)
     gray = Frame(img, name).gray
     if min_sharpness > 0 and (s := sharpness(gray)) < min_sharpness:
         return Rejection(name, f"too blurred (sharpness {s:.0f} < --min-sharpness {min_sharpness:g})")
@@ -786,6 +787,9 @@ def calibrate(
             continue
         obj, img = found
         views.append(View(item.source, obj, img, item.path, item.frame, detector.edge_width(item.gray, img)))
+    if n_frames == 0 and len(rejected) == 1 and rejected[0].reason.startswith("skipped"):
+        only = rejected[0]
+        raise InputError(f"{only.source}: {only.detail or only.reason.removeprefix('skipped: ')}")
     if n_frames == 0:
         unreadable = all(r.reason.startswith("skipped") for r in rejected)
         head = "no readable images in the inputs" if unreadable else \

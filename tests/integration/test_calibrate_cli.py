@@ -225,8 +225,12 @@ def test_missing_inputs_are_an_error(run_cli, tmp_path, monkeypatch):
 def test_only_unreadable_files(run_cli, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "a.jpg").write_bytes(b"junk")
-    r = run_cli("calibrate", "a.jpg", *CHESS_ARGS)
-    assert r.code == 2 and "no readable images" in _one_error(r) and "a.jpg: skipped" in r.err
+    (tmp_path / "b.jpg").write_bytes(b"")
+    r = run_cli("calibrate", "a.jpg", *CHESS_ARGS)  # one input: one line that says why
+    errors = [ln for ln in r.err.splitlines() if ln.startswith("error")]
+    assert r.code == 2 and len(errors) == 1 and errors[0].startswith("error: a.jpg: not a readable image ("), r.err
+    r = run_cli("calibrate", "a.jpg", "b.jpg", *CHESS_ARGS)  # several: the head line, then each file
+    assert r.code == 2 and "no readable images" in _one_error(r) and "a.jpg: skipped" in r.err and "b.jpg" in r.err
 
 
 def test_project_defaults_for_calibrate_run(run_cli, tmp_path, monkeypatch):

@@ -95,13 +95,13 @@ class _Embedded:
 
 
 class _Sitl:
-    """ArduCopter SITL (test_fly_ardupilot.Sitl) with FS_GCS_ENABLE 1, sending to the router's vehicle port."""
+    """ArduCopter SITL (ardupilot_sitl.Sitl) with FS_GCS_ENABLE 1, sending to the router's vehicle port."""
 
     def __init__(self, router: MavlinkRouter):
-        from test_fly_ardupilot import Sitl
+        from ardupilot_sitl import Sitl
 
         home = dict(zip(("lat_deg", "lon_deg", "alt_m"), HOME))
-        self.sitl = Sitl({"home": home}, router.vehicle_port, {"FS_GCS_ENABLE": 1, "FS_GCS_TIMEOUT": 5})
+        self.sitl = Sitl({"home": home}, router.vehicle_port, params={"FS_GCS_ENABLE": 1, "FS_GCS_TIMEOUT": 5})
 
     def close(self) -> None:
         self.sitl.close()
@@ -133,7 +133,8 @@ def test_fly_beside_a_ground_station(backend):
         gcs.send_command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
         link.wait_for(lambda: gcs.acks_to(255, 190), 20.0, "the station's COMMAND_ACK")
         assert all(m.command == M.MAV_CMD_REQUEST_MESSAGE for m in gcs.acks_to(255, 190))
-        assert gcs.acks_to(1, M.MAV_COMP_ID_ONBOARD_COMPUTER), "fly's ACK went to fly's ids"
+        # the router delivers an answer to the ids it names: fly's own ACK never reaches the station
+        assert not gcs.acks_to(1, M.MAV_COMP_ID_ONBOARD_COMPUTER)
         assert not [m for m in link.protocol if m.get_type() == "COMMAND_ACK" and m.target_system == 255]
 
         # mission upload with the station connected

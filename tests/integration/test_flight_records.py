@@ -131,7 +131,8 @@ def test_a_log_disk_that_fills_leaves_an_external_vehicle_in_the_hold(tmp_path):
                                      "--world", str(wp), "--speedup", "10", "--log-dir", str(folder)],
                            capture_output=True, text=True, timeout=240, cwd=tmp_path, preexec_fn=limit)
         s = _assert_safe_action_flown_and_log_incomplete(p, folder)
-        assert "truth" not in s  # an external vehicle
+        assert s["truth"]["source"] == "SIMSTATE"  # an external vehicle: its truth came over MAVLink
+        assert s["truth"]["armed"] and "holding position" in s["reason"]  # left holding, not descending
 
 
 def _wait_for(path: Path, text: str, proc, limit_s: float = 120.0) -> None:

@@ -112,7 +112,8 @@ def test_another_autopilot_is_refused_before_any_command(tmp_path, kind, named):
     assert [x for x in p.stdout.splitlines() if line in x], p.stdout
     assert line in summary["reason"] and summary["final_state"] == "ABORTED"
     sent, received = _tlog_types(tmp_path)
-    assert "HEARTBEAT" in received and sent <= {"HEARTBEAT"}  # nothing but fly's own heartbeats went out
+    # nothing but fly's own heartbeats and clock queries (TIMESYNC: no effect on the vehicle) went out
+    assert "HEARTBEAT" in received and sent <= {"HEARTBEAT", "TIMESYNC"}
 
 
 def _key_file(tmp_path: Path, passphrase: str, mode: int = 0o600) -> Path:
@@ -139,8 +140,8 @@ def test_land_without_precision_landing_is_refused_before_arming(tmp_path):
     assert summary["reason"] == f"pre-flight check refused the flight: {line}"
     assert {"level": "refuse", "param": "PLND_ENABLED", "value": 0.0, "text": line} in summary["preflight"]
     sent, _ = _tlog_types(tmp_path)
-    # it read the vehicle, and commanded nothing: no mode, no arming, no mission, no stream requests
-    assert sent == {"HEARTBEAT", "COMMAND_LONG MAV_CMD_REQUEST_MESSAGE", "PARAM_REQUEST_READ"}, sent
+    # it read the vehicle (and its clock), and commanded nothing: no mode, no arming, no mission, no streams
+    assert sent - {"TIMESYNC"} == {"HEARTBEAT", "COMMAND_LONG MAV_CMD_REQUEST_MESSAGE", "PARAM_REQUEST_READ"}, sent
 
 
 @pytest.mark.parametrize("key, why", [
