@@ -14,9 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from markercli.mavlink import protocol as proto
 from sim.conformance.gcs import M
-from sim.conformance.script import BRAKE, GUIDED, TAKEOFF_M
+from sim.conformance.script import GUIDED, TAKEOFF_M
 from sim.conformance.series import FlightLog, crossing, wrap_deg
 
 
