@@ -145,7 +145,11 @@ def test_two_ground_stations_get_what_is_theirs_and_duplicates_are_dropped():
         a.write(twice)
         got = _until_text(vehicle, "from a")
         assert [m.command for m in got if m.get_type() == "COMMAND_LONG"] == [M.MAV_CMD_REQUEST_MESSAGE]
+        deadline = time.monotonic() + 10.0  # the router may read the second copy after the vehicle got the first
+        while router.dedup.dropped == 0 and time.monotonic() < deadline:
+            time.sleep(0.01)
         assert router.dedup.dropped == 1
+        assert vehicle.recv_match(type="STATUSTEXT", blocking=True, timeout=0.5) is None  # no second copy
         vehicle.mav.statustext_send(M.MAV_SEVERITY_INFO, b"done")
         for name in ("b", "client"):
             msgs = _until_text(stations[name], "done")
