@@ -67,6 +67,7 @@ def record_sitl(binary: str, defaults: str, instance: int, speedup: float) -> di
     DATA.mkdir(parents=True, exist_ok=True)
     tlog.write(RECORDING, flight.records)
     manifest = {"recording": RECORDING.name, "binary": binary, "version": _version(RECORDING),
+                "source_commit": _git_head(Path(binary).resolve().parents[3]),
                 "args": ["--model", "+", "--speedup", str(speedup), "--defaults", Path(defaults).name,
                          "--home", args[args.index("--home") + 1]],
                 "recorded_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
@@ -83,9 +84,10 @@ def _version(path: Path) -> str | None:
     return None
 
 
-def _git_head() -> str | None:
+def _git_head(repo: Path = ROOT) -> str | None:
+    """The short commit of a git checkout (the binary's build/sitl/bin/ lies three folders below its own)."""
     try:
-        return subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
+        return subprocess.run(["git", "-C", str(repo), "rev-parse", "--short=12", "HEAD"], capture_output=True,
                               text=True, check=True).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return None

@@ -166,7 +166,10 @@ def _shape(dv: np.ndarray, v: np.ndarray, a: np.ndarray, amax: float, jmax: floa
     the reference never overshoots its destination (a simplification of ArduPilot's
     jerk-limited braking, which ends a little later)."""
     target = _clip_norm(dv / dt, amax)
-    speeding = float(target @ v) >= 0 and float(target @ a) >= 0 and \
+    # "at rest" tolerates a residual speed against the target (a hover's few cm/s): without it a
+    # start from a hover would skip the jerk limit and take the whole acceleration at once
+    at_rest_mps = 0.05 * float(np.linalg.norm(target))
+    speeding = float(target @ v) >= -at_rest_mps and float(target @ a) >= 0 and \
         float(np.linalg.norm(target)) > float(np.linalg.norm(a))
     if speeding:
         return a + _clip_norm(target - a, jmax * dt)
