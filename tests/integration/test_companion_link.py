@@ -137,7 +137,9 @@ def test_fly_beside_a_ground_station(backend):
         assert not gcs.acks_to(1, M.MAV_COMP_ID_ONBOARD_COMPUTER)
         assert not [m for m in link.protocol if m.get_type() == "COMMAND_ACK" and m.target_system == 255]
 
-        # mission upload with the station connected
+        # mission upload with the station connected (once the vehicle is up: ArduCopter answers
+        # NO_SPACE, "Only 0 items are supported", before AP_Mission is initialised at boot)
+        link.wait_ready(timeout_s=120.0)
         lat, lon, _ = HOME
         items = [MissionItem(M.MAV_CMD_NAV_WAYPOINT, lat, lon, 0.0, frame=M.MAV_FRAME_GLOBAL),
                  MissionItem(M.MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 4.0),

@@ -122,11 +122,13 @@ def _report(name: str, s: dict, end, after) -> None:
           f"worst {worst:.2f} deg over the {HOLD_AFTER_S:g} s after")
 
 
-def _assert_on_marker(s: dict, end, after) -> None:
+def _assert_on_marker(s: dict, end, after, agree_m: float = 0.03) -> None:
+    """agree_m: fly's truth and the test's are SIMSTATEs a fraction of a second apart; in turbulence
+    the vehicle wanders a few cm in that time."""
     assert s["success"], s["reason"]
     assert s["truth"]["source"] == "SIMSTATE"
     assert end[1] <= MAX_ERROR_M and abs(end[2]) <= MAX_YAW_ERROR_DEG, end
-    assert abs(s["truth"]["horizontal_error_m"] - end[1]) < 0.03, (s["truth"], end)  # fly's truth says the same
+    assert abs(s["truth"]["horizontal_error_m"] - end[1]) < agree_m, (s["truth"], end)  # fly's truth says the same
     assert after and max(abs(a[2]) for a in after) <= MAX_YAW_ERROR_DEG, after
 
 
@@ -150,7 +152,7 @@ def test_square_gps_drift_in_flight(tmp_path, world):
 def test_square_in_turbulent_wind(tmp_path, world, from_deg):
     _, s, w, end, after = _flight(tmp_path, world, params={**WIND, "SIM_WIND_DIR": from_deg})
     _report(f"square, wind 4 m/s from {from_deg} deg, turbulence 1", s, end, after)
-    _assert_on_marker(s, end, after)
+    _assert_on_marker(s, end, after, agree_m=0.06)
 
 
 def test_lawnmower_gps_drift_in_flight(tmp_path, world):

@@ -199,9 +199,10 @@ def test_arducopter_sitl_answers_timesync_in_its_boot_clock():
             link.sleep(0.1)
         assert link.clock.source == "TIMESYNC"
         att = link.latest["ATTITUDE"]
-        # the newest ATTITUDE was stamped before it arrived, and not long before
+        # the newest ATTITUDE was stamped before it arrived, and not long before; the estimate is good
+        # to a few ms of wall time (half a round trip's asymmetry), x the speed-up in vehicle seconds
         lag = link.vehicle_time_of(link._last_rx_wall) - att.time_boot_ms / 1000.0
-        assert -0.01 <= lag < 0.5, lag
+        assert -0.02 * float(ap.SPEEDUP) <= lag < 0.5, lag
     finally:
         link.close()
         sitl.close()
