@@ -195,7 +195,7 @@ def main(argv=None) -> int:
             if args.only != "sitl":
                 per_run["embedded simulator"].append({**run_embedded(d, Path(tmp) / f"sim_{i}", args.speedup),
                                                       "drawn": d})
-            last = {k: v[-1] for k, v in per_run.items() if v}
+            last = {k: v[i] for k, v in per_run.items() if len(v) > i}  # this run's rows (kept ones too)
             con.print(f"run {i + 1}/{args.runs} {d}: " + "; ".join(
                 f"{k}: {'ok' if r['success'] else 'FAILED: ' + r['reason']} {f(r['horizontal_error_m'])} m"
                 for k, r in last.items()))

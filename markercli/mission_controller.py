@@ -62,7 +62,7 @@ from markercli.missions import (
     Waypoint,
     WplItem,
     fence_problem,
-    gps_error_budget_m,
+    line_spacing_m,
     plan_fence_problem,
     plan_for,
     research_plan,
@@ -879,21 +879,21 @@ class MissionController:
 
     def _search(self) -> Gen:
         """The planned search; when it ends without the marker, a second pass with the tracks
-        shifted by the GPS error budget (missions.research_plan), then give up (False)."""
+        shifted by half a line spacing (missions.research_plan), then give up (False)."""
         if (yield from self._search_pass(self.plan, "")):
             return True
         tel = self._tel()
-        budget = gps_error_budget_m(self.obs.gps_h_acc_m)
-        plan2 = research_plan(self.m, self.home[0], self.home[1], self.camera, budget,
-                              self.ne_of(tel.lat_deg, tel.lon_deg))
+        plan2 = research_plan(self.m, self.home[0], self.home[1], self.camera, self.ne_of(tel.lat_deg, tel.lon_deg))
         why = plan_fence_problem(plan2, self.m.max_distance_m, self.m.min_altitude_m, self.m.max_altitude_m)
         if why:
             self._note(f"no second search pass: it would leave the geofence ({why})")
             return False
-        src = "reported GPS accuracy" if self.obs.gps_h_acc_m else "assumed GPS error"
-        self._event({"state": "SEARCH", "second_pass": len(plan2), "gps_error_budget_m": budget})
-        self._note(f"marker not seen in the first pass: searching again with the tracks shifted by the "
-                   f"{src} {budget:.2f} m ({len(plan2)} waypoints)")
+        shift_m = line_spacing_m(self.camera, self.m.altitude_m, self.m.footprint_overlap) / 2.0
+        h_acc = self.obs.gps_h_acc_m
+        self._event({"state": "SEARCH", "second_pass": len(plan2), "shift_m": shift_m, "gps_h_acc_m": h_acc})
+        said = f"; the receiver reports {h_acc:.2f} m, a drift does not show in it" if h_acc else ""
+        self._note(f"marker not seen in the first pass: searching again with the tracks shifted {shift_m:.2f} m "
+                   f"(half a line spacing) to both sides, for a GPS error{said} ({len(plan2)} waypoints)")
         yield from self._set_mode("GUIDED")  # stop and hold while the new plan goes up
         yield from self._tick([self._hold_here_cmd()])
         return (yield from self._search_pass(plan2, " (second pass)"))

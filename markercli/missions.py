@@ -109,39 +109,27 @@ def plan_for(mission: MissionConfig, home_lat_deg: float, home_lon_deg: float, c
     return lawnmower_plan(home_lat_deg, home_lon_deg, mission.altitude_m, mission.area, spacing, start_ne_m)
 
 
-#: the GPS horizontal error the search assumes when the vehicle does not report one (m)
-ASSUMED_GPS_ERROR_M = 1.0
-#: floor of a reported accuracy (m): EK3_POSNE_M_NSE, what ArduCopter's EKF itself assumes at least
-MIN_GPS_ERROR_M = 0.5
-
-
-def gps_error_budget_m(h_acc_m: float | None) -> float:
-    """The horizontal position error (m) the search allows for: the receiver's reported
-    accuracy (GPS_RAW_INT h_acc) floored at MIN_GPS_ERROR_M, or ASSUMED_GPS_ERROR_M unknown."""
-    if h_acc_m is None or not math.isfinite(h_acc_m) or h_acc_m <= 0:
-        return ASSUMED_GPS_ERROR_M
-    return max(float(h_acc_m), MIN_GPS_ERROR_M)
-
-
 def research_plan(mission: MissionConfig, home_lat_deg: float, home_lon_deg: float, camera: Camera,
-                  gps_error_m: float, start_ne_m: tuple[float, float] = (0.0, 0.0)) -> list[Waypoint]:
+                  start_ne_m: tuple[float, float] = (0.0, 0.0)) -> list[Waypoint]:
     """The second search pass, flown when the first ends without the marker.
 
     The first pass sees a strip of about the narrower footprint side around the track it
-    *thinks* it flies; a GPS error of `gps_error_m` moves the real track by that much, and a
-    marker near the strip's edge on the wrong side is never in view (bench/approach_realistic.py,
-    a 0.8 m drift on a 1.2 m strip). The second pass flies the tracks again shifted to both sides:
+    *thinks* it flies; a GPS error moves the real track, and a marker near the strip's edge on
+    the wrong side is never in view (bench/approach_realistic.py: a 0.8 m drift on a 1.2 m
+    strip; bench/approach_sitl.py: ArduCopter SITL with 1.8 m of drift while its receiver
+    reported well under 1 m, so the reported accuracy cannot size the shift). The second pass
+    flies the tracks again shifted to both sides by d = half a line spacing, the widest shift
+    that leaves no gap between the two passes' strips:
 
-    - square: the square shrunk and grown by d = min(gps_error_m, line spacing / 2) on every
-      side (side - 2d, then side + 2d; the inner one is left out if nothing is left of it);
+    - square: the square shrunk and grown by d on every side (side - 2d, then side + 2d; the
+      inner one is left out if nothing is left of it);
     - lawnmower: the lines half a spacing from the first pass's (between them and on both
       east/west edges of the area), the lines d longer at both ends.
 
-    Together with the first pass a marker anywhere within half a line spacing of the first
-    pass's track (the strip the plan promises) is within d of a track flown, whatever the drift
-    up to about the budget."""
+    Together the passes see a marker up to d + half a footprint from the planned track, whatever
+    the drift up to about d."""
     spacing = line_spacing_m(camera, mission.altitude_m, mission.footprint_overlap)
-    d = min(max(gps_error_m, 0.0), spacing / 2.0)
+    d = spacing / 2.0
     alt = mission.altitude_m
     if mission.pattern == "square":
         side = mission.square_side_m

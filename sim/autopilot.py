@@ -45,11 +45,11 @@ from sim.ap_types import (GUIDED_VEL_TIMEOUT_S, PRECLAND_TIMEOUT_S, Events, Guid
 from sim.auto_mission import AutoMission, check_mission_item  # noqa: F401  (re-exported)
 from sim.autopilot_steps import AutopilotSteps
 from sim.control import FlightController
-from sim.copter_params import CopterParams
+from sim.copter_params import ARMING_DELAY_S, ATC_ACCEL_Y_MAX_DEG_S2, ATC_INPUT_TC_S, CopterParams
 from sim.dynamics import QuadDynamics
 from sim.rc import RcInput, pilot_climb_rate_mps, throttle_control
 from sim.sensors import GpsReceiver
-from sim.yaw import YawControl
+from sim.yaw import YawControl, YawShaper
 
 SIMULATED_MODES = frozenset({CopterMode.STABILIZE, CopterMode.ALT_HOLD, CopterMode.AUTO, CopterMode.GUIDED,
                              CopterMode.LOITER, CopterMode.RTL, CopterMode.LAND, CopterMode.POSHOLD,
@@ -143,6 +143,8 @@ class Autopilot(AutopilotSteps):
         self.home_alt_m = world.home.alt_m
         self.home_ned = np.zeros(3)     # home in the local frame (EKF origin = world home)
         self.yaw = YawControl(self.spec, math.radians(world.home.heading_deg))
+        self.yaw_shaper = YawShaper(math.radians(world.home.heading_deg), ATC_INPUT_TC_S,
+                                    math.radians(ATC_ACCEL_Y_MAX_DEG_S2), self.yaw.slew_rad_s)
         # the GNSS receiver and the EKF's error (sim/sensors.py); the EKF follows GPS
         g = world.gps
         self.gps = GpsReceiver(rng, g.drift_m, g.drift_tau_s, g.noise_m, g.rate_hz, g.lag_s, g.h_acc_m)
@@ -401,11 +403,13 @@ class Autopilot(AutopilotSteps):
         return mavlink.MAV_RESULT_ACCEPTED
 
     def start_takeoff(self, alt_m: float) -> None:
-        """Spool up (MOT_SPOOL_TIME) and raise the throttle to hover (at 1 / TKOFF_SLEW_TIME per
-        second, Mode::auto_takeoff_run in ArduCopter/takeoff.cpp), then climb to alt_m above home."""
+        """Once ARMING_DELAY_S has passed since arming, spool up (MOT_SPOOL_TIME) and raise the
+        throttle to hover (at 1 / TKOFF_SLEW_TIME per second, Mode::auto_takeoff_run in
+        ArduCopter/takeoff.cpp), then climb to alt_m above home."""
         k = self.params
         delay = k.mot_spool_time_s + hover_fraction(self.dyn) * k.tkoff_slew_time_s
-        self.takeoff_state = TakeoffState(alt_m, self.time_s + delay)
+        start_s = max(self.time_s, self._armed_at + ARMING_DELAY_S)
+        self.takeoff_state = TakeoffState(alt_m, start_s + delay)
         self.fc.pos.reset()
         self.fc.ref.reset(self.est_p_ned)
         self._took_off = True

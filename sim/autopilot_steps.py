@@ -61,10 +61,14 @@ class AutopilotSteps:
             self._lift_off()
         self._run_mode(dt, p, v)
         self.yaw.update(dt, self.yaw_rad, self.landed, self.fc.ref.v, self.time_s)
+        if self.landed:
+            self.yaw_shaper.reset(self.yaw_rad)
+        else:
+            self.yaw_shaper.update(dt, self.yaw.target, self.yaw.rate_ff())
         if self.mode == CopterMode.STABILIZE:
             self.fc.level(self.yaw.target, 0.0)
         else:
-            self.fc.update_position(dt, p, v, self.yaw.target, self.yaw.rate_ff(),
+            self.fc.update_position(dt, p, v, self.yaw_shaper.heading, self.yaw_shaper.rate,
                                     hold_xy=self.mode != CopterMode.ALT_HOLD)
         self._land_detector(dt)
         self._auto_disarm()

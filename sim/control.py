@@ -56,6 +56,7 @@ class Reference:
         self.dest: np.ndarray | None = None
         self.vel_target = np.zeros(3)
         self.vz_cmd: float | None = None     # pilot climb (NED, + down) in the throttle modes
+        self._z_shaped = False
         self.speed_xy = spec.wpnav_speed_mps
 
     @property
@@ -107,7 +108,9 @@ class Reference:
             float(np.linalg.norm(self.v)) < 0.05
 
     def _desired_velocity(self, dt: float) -> np.ndarray | None:
-        """The velocity to steer toward; None when parked exactly on the destination."""
+        """The velocity to steer toward; None when parked exactly on the destination. Sets
+        `_z_shaped` when the vertical is shaped as AC_PosControl's U axis (a mostly vertical move)."""
+        self._z_shaped = False
         if self.dest is None:
             v_des = self.vel_target.copy()
             nxy = math.hypot(v_des[0], v_des[1])
@@ -124,14 +127,29 @@ class Reference:
             return None
         u = d_vec / max(d, 1e-9)
         smax, amax = self._limits(u)
-        # stop at the destination: v = sqrt(2 a d), with a margin so the accel limit can follow;
-        # a vertical move ends like AC_PosControl's sqrt_controller with PSC_POSZ_P: linear
-        # (exponential approach, time constant 1 / P) within WPNAV_ACCEL_Z / P^2 of the target
-        kp = self.params.psc_posz_p if abs(u[2]) > 0.7 else math.inf
-        v_des = u * min(smax, sqrt_controller(d, kp, 0.8 * amax), d / dt)
+        # stop at the destination: v = sqrt(2 a d), with a margin so the accel limit can follow
+        v_des = u * min(smax, sqrt_controller(d, math.inf, 0.8 * amax), d / dt)
         if self.vz_cmd is not None:
             v_des[2] = self.vz_cmd
+        elif self._vertical_move(u):
+            v_des[2] = self._shaped_climb(float(d_vec[2]), dt)
+            self._z_shaped = True
         return v_des
+
+    @staticmethod
+    def _vertical_move(u: np.ndarray) -> bool:
+        """A move mostly up or down (a take-off, RTL's climb, a landing's approach)."""
+        return abs(u[2]) > 0.7
+
+    def _shaped_climb(self, err_down_m: float, dt: float) -> float:
+        """The vertical velocity (NED, m/s) toward a height `err_down_m` away, as AC_PosControl's
+        input_pos_vel_accel_U shapes it (libraries/AP_Math/control.cpp, shape_pos_vel_accel):
+        sqrt_controller with half the acceleration limit and KPv = jerk / (2 accel), within the
+        climb and descent speeds."""
+        az, jz = self.params.wpnav_accel_z_mps2, self.params.psc_jerk_z_mps3
+        v = math.copysign(sqrt_controller(abs(err_down_m), 0.5 * jz / az, 0.5 * az), err_down_m)
+        v = math.copysign(min(abs(v), abs(err_down_m) / dt), err_down_m)
+        return min(max(v, -self.speed_up), self.speed_dn)
 
     def update(self, dt: float) -> None:
         v_des = self._desired_velocity(dt)
@@ -142,7 +160,10 @@ class Reference:
         az = k.pilot_accel_z_mps2 if self.vz_cmd is not None else k.wpnav_accel_z_mps2
         self.a[:2] = _shape(v_des[:2] - self.v[:2], self.v[:2], self.a[:2], s.wpnav_accel_mps2,
                             k.wpnav_jerk_mps3, dt)
-        self.a[2:] = _shape(v_des[2:] - self.v[2:], self.v[2:], self.a[2:], az, k.psc_jerk_z_mps3, dt)
+        if self._z_shaped:
+            self.a[2] = shape_vel_accel(float(v_des[2] - self.v[2]), float(self.a[2]), az, k.psc_jerk_z_mps3, dt)
+        else:
+            self.a[2:] = _shape(v_des[2:] - self.v[2:], self.v[2:], self.a[2:], az, k.psc_jerk_z_mps3, dt)
         self.v = self.v + self.a * dt
         self.p = self.p + self.v * dt
 
@@ -156,6 +177,15 @@ def sqrt_controller(error: float, p: float, second_ord_lim: float) -> float:
     if error > linear:
         return math.sqrt(2.0 * second_ord_lim * (error - linear / 2.0))
     return error * p
+
+
+def shape_vel_accel(vel_error: float, accel: float, accel_max: float, jerk_max: float, dt: float) -> float:
+    """The next acceleration (one axis) toward a velocity `vel_error` away, as ArduPilot's
+    shape_vel_accel (libraries/AP_Math/control.cpp): a sqrt_controller on the velocity error
+    (KPa = jerk / accel, limit the jerk), within +-accel_max, reached at most at the jerk limit."""
+    target = math.copysign(sqrt_controller(abs(vel_error), jerk_max / accel_max, jerk_max), vel_error)
+    target = min(max(target, -accel_max), accel_max)
+    return accel + min(max(target - accel, -jerk_max * dt), jerk_max * dt)
 
 
 def _shape(dv: np.ndarray, v: np.ndarray, a: np.ndarray, amax: float, jmax: float, dt: float) -> np.ndarray:
@@ -179,9 +209,10 @@ def _shape(dv: np.ndarray, v: np.ndarray, a: np.ndarray, amax: float, jmax: floa
 class PositionController:
     """AC_PosControl-like: position P -> velocity PI -> acceleration (NED)."""
 
-    def __init__(self, spec: SimSpec):
+    def __init__(self, spec: SimSpec, params: CopterParams | None = None):
         self.spec = spec
-        self.kp_pos = np.array([1.0, 1.0, 1.5])
+        self.params = params or CopterParams()
+        self.kp_pos = np.array([1.0, 1.0, self.params.psc_posz_p])  # PSC_POSXY_P 1, PSC_POSZ_P
         self.kp_vel = np.array([2.0, 2.0, 4.0])
         self.ki_vel = np.array([0.6, 0.6, 1.5])
         self.integ = np.zeros(3)
@@ -194,6 +225,7 @@ class PositionController:
                v_ref: np.ndarray, a_ref: np.ndarray, hold_xy: bool = True) -> np.ndarray:
         """Acceleration command (3,) NED m/s^2. hold_xy False (ALT_HOLD without sticks):
         no horizontal position or velocity control, the airframe stays level and drifts."""
+        self.kp_pos[2] = self.params.psc_posz_p  # a PARAM_SET takes effect at once
         err = p_ref - p_ned
         # a leash, so a far target does not ask for more than the speed limit
         err[:2] = _clip_norm(err[:2], 2.0 * self.spec.wpnav_speed_mps)
@@ -274,7 +306,7 @@ class FlightController:
         self.spec = spec
         self.quad = spec.quad
         self.ref = Reference(spec, params)
-        self.pos = PositionController(spec)
+        self.pos = PositionController(spec, self.ref.params)
         self.att = AttitudeController(spec.quad)
         self.max_lean = math.radians(spec.angle_max_deg)
         self.R_des = np.eye(3)

@@ -53,6 +53,15 @@ class CopterParams:
 #: velocity once its horizontal speed exceeds this fraction of the maximum (WPNAV_SPEED)
 POS_YAW_MIN_SPEED_FRACTION = 0.05
 
+#: ArduCopter/config.h ARMING_DELAY_SEC (motors.cpp: no motor interlock, so no take-off, for this
+#: long after arming; the motors turn at ground idle)
+ARMING_DELAY_S = 2.0
+
+#: libraries/AC_AttitudeControl/AC_AttitudeControl.h: ATC_INPUT_TC default 0.15 s (the attitude
+#: input shaping's time constant) and ATC_ACCEL_Y_MAX default 27000 cdeg/s/s (yaw acceleration)
+ATC_INPUT_TC_S = 0.15
+ATC_ACCEL_Y_MAX_DEG_S2 = 270.0
+
 #: PARAM name -> (field, scale: parameter value = field value * scale)
 PARAM_TABLE: dict[str, tuple[str, float]] = {
     "WPNAV_ACCEL_Z": ("wpnav_accel_z_mps2", 100.0),

@@ -12,6 +12,7 @@ import numpy as np
 
 from markercli import frames
 from sim.config import SimSpec
+from sim.control import sqrt_controller
 from sim.copter_params import POS_YAW_MIN_SPEED_FRACTION
 from markercli.mavlink.protocol import mavlink
 
@@ -133,3 +134,30 @@ class YawControl:
                 self.mode = YawMode.HOLD
             else:
                 self.target = frames.wrap_pi(self.target + self.rate_cmd * dt)
+
+
+class YawShaper:
+    """The attitude controller's input shaping of the heading (AC_AttitudeControl::
+    input_thrust_vector_heading -> input_shaping_angle, libraries/AC_AttitudeControl/
+    AC_AttitudeControl.cpp): the commanded heading is followed at a rate of the heading rate
+    plus sqrt_controller(error, 1 / ATC_INPUT_TC, ATC_ACCEL_Y_MAX), within ATC_SLEW_YAW, changed
+    at most at ATC_ACCEL_Y_MAX. What the vehicle's attitude loop then tracks (rad, rad/s)."""
+
+    def __init__(self, heading_rad: float, input_tc_s: float, accel_max_rad_s2: float, slew_rad_s: float):
+        self.input_tc_s, self.accel_max, self.slew = input_tc_s, accel_max_rad_s2, slew_rad_s
+        self.heading = heading_rad
+        self.rate = 0.0
+
+    def reset(self, heading_rad: float) -> None:
+        self.heading, self.rate = heading_rad, 0.0
+
+    def update(self, dt: float, target_rad: float, target_rate: float) -> None:
+        err = frames.wrap_pi(target_rad - self.heading)
+        desired = target_rate + math.copysign(
+            sqrt_controller(abs(err), 1.0 / max(self.input_tc_s, 0.01), self.accel_max), err)
+        desired = min(max(desired, -self.slew), self.slew)
+        self.rate += min(max(desired - self.rate, -self.accel_max * dt), self.accel_max * dt)
+        step = self.rate * dt
+        if abs(step) > abs(err) and abs(target_rate) < 1e-9:  # arrive, do not overshoot a held heading
+            step, self.rate = err, 0.0
+        self.heading = frames.wrap_pi(self.heading + step)

@@ -196,16 +196,12 @@ def rows(recorded) -> list[Row]:
 #: still compared: one that starts to hold fails its test until it is taken off this list, so the
 #: list only ever shrinks. bench/sim_vs_sitl.py prints them all; docs/sim.md's conformance table says why.
 KNOWN_DIVERGENCES = {
-    "takeoff.to_0.5m_s": "lifts off 0.6 s early (SITL: 2.2 s after the accepted NAV_TAKEOFF)",
-    "takeoff.max_climb_mps": "climbs at up to 2.0 m/s (SITL 1.8): AC_PosControl's z shaping is simplified",
-    "retakeoff.to_0.5m_s": "the second take-off lifts off like the first; SITL waits 0.9 s longer",
-    "retakeoff.to_2.5m_s": "follows from the late lift-off (above)",
-    "retakeoff.to_4.75m_s": "follows from the late lift-off (above)",
-    "retakeoff.max_climb_mps": "as takeoff.max_climb_mps",
-    "mission.leg_2_heading_deg": "turns to the next leg's heading more slowly than WP_YAW_BEHAVIOR 2 in SITL",
-    "mission.leg_3_offtrack_m": "flies the legs straight; SITL's S-curve corners cut 0.64 m inside",
-    "yaw_relative.to_90pct_s": "a relative CONDITION_YAW turns 27 % faster than SITL's",
-    "rtl.touchdown_to_disarm_s": "disarms 1 s sooner after an RTL touchdown (land detector)",
+    "mission.leg_2_heading_deg": "stops at each corner and then turns; SITL's S-curves blend the corner, "
+                                 "so its heading turns through it (184 deg halfway along leg 2, the simulator 143)",
+    "mission.leg_3_offtrack_m": "flies the legs straight; SITL's blended corners cut 0.64 m inside",
+    "yaw_relative.to_90pct_s": "a 45 deg CONDITION_YAW reaches 90 % in 0.82 s, SITL in 0.98 s (16 %): the "
+                               "attitude input shaping is modelled (ATC_INPUT_TC, ATC_ACCEL_Y_MAX), the "
+                               "airframe's slower yaw response (ATC_RAT_YAW_P 0.3) is not",
 }
 
 
@@ -221,7 +217,7 @@ def _holds(rows: list[Row], *prefixes: str) -> None:
 
 def test_every_known_divergence_is_a_figure_of_the_recording(rows):
     assert set(KNOWN_DIVERGENCES) <= {r.name for r in rows}
-    assert len(KNOWN_DIVERGENCES) <= 10  # of 83 figures: the simulator must not drift further
+    assert len(KNOWN_DIVERGENCES) <= 3  # of 83 figures: the list only ever shrinks
 
 
 def test_startup_is_armable_when_it_says_so_like_arducopter(rows):

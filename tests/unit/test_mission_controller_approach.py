@@ -56,7 +56,7 @@ def test_a_marker_the_first_pass_misses_is_found_by_the_second():
     ups = b.of_type(UploadMission)
     assert len(ups) == 2 and len(ups[1].items) == 2 + 10  # home, speed, inner and outer square
     second = [e for e in b.events if "second_pass" in e]
-    assert second and second[0]["gps_error_budget_m"] == 1.0  # no h_acc reported: the assumed 1 m
+    assert second and second[0]["shift_m"] > 1.0 and second[0]["gps_h_acc_m"] is None  # half a line spacing
     assert any("(second pass)" in s["reason"] for s in ctl.state_times)
     assert math.hypot(b.p[0] + 2.0, b.p[1] - 2.0) < 0.05
 

@@ -14,11 +14,8 @@ from markercli import geodesy
 from markercli.config import Camera, MissionConfig, SearchArea
 from markercli.errors import InputError
 from markercli.missions import (
-    ASSUMED_GPS_ERROR_M,
-    MIN_GPS_ERROR_M,
     camera_footprint_m,
     fence_problem,
-    gps_error_budget_m,
     lawnmower_plan,
     line_spacing_m,
     plan_fence_problem,
@@ -163,22 +160,13 @@ def test_lawnmower_starts_at_the_nearest_corner():
         assert len(ne) == 8  # 4 lines, whatever the corner
 
 
-def test_gps_error_budget():
-    assert gps_error_budget_m(None) == ASSUMED_GPS_ERROR_M == gps_error_budget_m(0.0)
-    assert gps_error_budget_m(0.1) == MIN_GPS_ERROR_M
-    assert gps_error_budget_m(0.8) == 0.8
-
-
-def test_research_square_is_shrunk_and_grown_by_the_gps_budget():
+def test_research_square_is_shrunk_and_grown_by_half_a_line_spacing():
     cam = Camera.from_fov(640, 480, 60.0)
     m = MissionConfig()
-    ne = plan_ne(research_plan(m, HOME[0], HOME[1], cam, 0.8))
-    assert len(ne) == 10
-    assert np.allclose(np.abs(ne[:5]), 4.0 - 0.8) and np.allclose(np.abs(ne[5:]), 4.0 + 0.8)
-    # a budget beyond half the line spacing is capped there (the strip the first pass promises)
     half = line_spacing_m(cam, m.altitude_m, m.footprint_overlap) / 2
-    ne = plan_ne(research_plan(m, HOME[0], HOME[1], cam, 5.0))
-    assert np.allclose(np.abs(ne[5:]), 4.0 + half)
+    ne = plan_ne(research_plan(m, HOME[0], HOME[1], cam))
+    assert len(ne) == 10
+    assert np.allclose(np.abs(ne[:5]), 4.0 - half) and np.allclose(np.abs(ne[5:]), 4.0 + half)
 
 
 def test_research_lawnmower_flies_between_the_first_pass_lines_and_on_the_edges():
@@ -186,9 +174,10 @@ def test_research_lawnmower_flies_between_the_first_pass_lines_and_on_the_edges(
     m = MissionConfig(pattern="lawnmower", area={"north_min_m": -5, "north_max_m": 5, "east_min_m": -5,
                                                  "east_max_m": 5})
     first = sorted(set(np.round(plan_ne(plan_for(m, HOME[0], HOME[1], cam))[:, 1], 6)))
-    ne = plan_ne(research_plan(m, HOME[0], HOME[1], cam, 0.8))
+    ne = plan_ne(research_plan(m, HOME[0], HOME[1], cam))
     second = sorted(set(np.round(ne[:, 1], 6)))
     assert len(second) == len(first) + 1 and second[0] == -5.0 and second[-1] == 5.0
     mids = [(a + b) / 2 for a, b in itertools.pairwise(second)]
     assert np.allclose(mids, first)
-    assert ne[:, 0].min() == pytest.approx(-5.8) and ne[:, 0].max() == pytest.approx(5.8)
+    half = line_spacing_m(cam, m.altitude_m, m.footprint_overlap) / 2
+    assert ne[:, 0].min() == pytest.approx(-5 - half) and ne[:, 0].max() == pytest.approx(5 + half)
