@@ -7,6 +7,7 @@ cut after the rename never leaves an empty one (the bytes are on the disk before
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import tempfile
 from collections.abc import Iterator
@@ -31,11 +32,15 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     try:
         fd, tmp_name = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=target.suffix, dir=folder)
     except OSError as exc:
-        raise InputError(f"cannot write {target}: {exc.strerror}") from exc
+        raise InputError(f"cannot write {shown_name(target)}: {exc.strerror}") from exc
     os.close(fd)
     tmp = Path(tmp_name)
+    _WRITING[str(tmp)] = shown_name(target)
     try:
-        yield tmp
+        try:
+            yield tmp
+        except OSError as exc:
+            raise _write_failed(target, exc) from exc
         if not tmp.exists() or tmp.stat().st_size == 0:
             raise InputError(f"nothing was written to {target}")
         # mkstemp makes the file 0600; give it the mode a plain open() would (or the replaced file's)
@@ -44,13 +49,42 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         except FileNotFoundError:
             mode = 0o666 & ~_umask()
         os.chmod(tmp, mode)
-        fsync_path(tmp)
-        os.replace(tmp, target)
+        try:
+            fsync_path(tmp)
+            os.replace(tmp, target)
+        except OSError as exc:
+            raise _write_failed(target, exc) from exc
         fsync_dir(folder)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
         raise
+    finally:
+        _WRITING.pop(str(tmp), None)
+
+
+#: errors of a write that the disk refused (full, over quota, file-size limit, read-only, failing): said
+#: as "cannot write <the user's file>: ...", never naming the hidden temporary file being written
+WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS, errno.EIO})
+
+
+#: temporary file being written (str) -> the user's file it becomes: a writer handed a temporary path
+#: (Outputs.writing, then save_camera's own atomic write) still names the user's file in its errors
+_WRITING: dict[str, Path] = {}
+
+
+def shown_name(path: str | os.PathLike) -> Path:
+    """The user's name for `path`: the file it will be renamed onto if it is a temporary file of
+    :func:`atomic_path` being written, else `path` itself."""
+    return _WRITING.get(str(path), Path(path))
+
+
+def _write_failed(target: Path, exc: OSError) -> BaseException:
+    """The error to raise for `exc` while writing `target`: an InputError naming the user's file when
+    the disk refused the write (:data:`WRITE_ERRNOS`), else `exc` itself (some other fault, as it is)."""
+    if exc.errno in WRITE_ERRNOS:
+        return InputError(f"cannot write {shown_name(target)}: {exc.strerror or exc}")
+    return exc
 
 
 def fsync_path(path: str | os.PathLike) -> None:
