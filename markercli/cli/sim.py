@@ -12,6 +12,9 @@ from markercli.errors import ConfigError, InputError
 #: the ranges `fly` takes too (markercli/cli/fly.py): the same option means the same thing in both
 SPEEDUP_RANGE = (0.05, 200.0)
 PACKET_LOSS_MAX = 0.9
+#: the longest --duration-s, sim seconds: 10 million (116 days; longer: leave it out and stop with Ctrl-C).
+#: 1e308 is finite but overflowed the step count to inf (OverflowError)
+MAX_DURATION_S = 10_000_000.0
 
 @app.command("sim", cls=PlainCommand)
 def sim_command(
@@ -54,8 +57,7 @@ def sim_command(
         raise InputError(f"--listen {listen}: expected udpin:HOST:PORT")
     if out_ is not None and not out_.startswith("udpout:"):
         raise InputError(f"--out {out_}: expected udpout:HOST:PORT")
-    if duration_s is not None and not duration_s > 0:
-        raise InputError(f"--duration-s must be positive, got {duration_s}")
+    _check_duration(duration_s)
     world_cfg, world_from = world_of(project, world)
     vpath = project.path_for("vehicle", vehicle)
     if vehicle is not None and not vehicle.exists():
@@ -68,22 +70,13 @@ def sim_command(
         err.print(f"sim t={t.time_s:7.1f} s  x{es.achieved_speedup:4.1f}  {t.mode:9s} "
                   f"{'ARMED' if t.armed else 'disarmed'}  alt {-t.p_ned_m[2]:5.1f} m")
 
-    import signal
-    import threading
+    from markercli.cli.terminal import sigterm_as_ctrl_c
 
-    def _terminate(signum, _frame):  # `kill`, docker stop, systemd: stop like Ctrl-C, with the summary
-        raise KeyboardInterrupt
-
-    old_term = signal.signal(signal.SIGTERM, _terminate) if threading.current_thread() is threading.main_thread() \
-        else None
-    try:
+    with sigterm_as_ctrl_c():  # `kill`, docker stop, systemd: stop like Ctrl-C, with the summary
         es = serve(world_cfg, vehicle_cfg, connection, speedup, packet_loss, not no_camera, record,
                    duration_s, status,
                    on_start=lambda: err.print(f"markercli sim: {connection}, world: {world_from} (Ctrl-C to stop)",
                                            markup=False), record_force=force)
-    finally:
-        if old_term is not None:
-            signal.signal(signal.SIGTERM, old_term)
     t = es.truth()
     out.print(f"sim stopped at t={t.time_s:.1f} s; achieved speedup {es.achieved_speedup:.1f}; "
               f"{es.sim.frames_rendered} frame{'' if es.sim.frames_rendered == 1 else 's'}")
@@ -95,3 +88,12 @@ def sim_command(
                       "with the camera at this speedup (try a lower --speedup or camera_rate_hz)", markup=False)
 
 
+def _check_duration(duration_s: float | None) -> None:
+    """InputError unless --duration-s is absent or a positive number of sim seconds in range."""
+    if duration_s is None:
+        return
+    if not duration_s > 0:
+        raise InputError(f"--duration-s must be positive, got {duration_s}")
+    if duration_s > MAX_DURATION_S:
+        raise InputError(f"--duration-s {duration_s:g} is out of range: at most {MAX_DURATION_S:,.0f} s "
+                         "(116 days); leave it out to run until Ctrl-C")

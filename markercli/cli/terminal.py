@@ -5,10 +5,11 @@ Both are plain objects made per run (no module state), cheap to import.
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import sys
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 
 class StatusLine:
@@ -40,6 +41,25 @@ class StatusLine:
         """Wipe the status line (terminal only)."""
         if self.tty:
             self.stream.write("\r" + " " * self.WIDTH + "\r")
+
+
+@contextlib.contextmanager
+def sigterm_as_ctrl_c() -> Iterator[None]:
+    """Inside the block, SIGTERM (`kill`, `timeout`, docker stop, systemd) stops the command as Ctrl-C
+    does (KeyboardInterrupt: its line, its cleanup) instead of ending the process on the spot. Only in
+    the main thread (signal handlers can be set there only); the previous handler comes back after."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def _terminate(signum, _frame):
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGTERM, _terminate)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
 
 
 class StopOnSignal:
