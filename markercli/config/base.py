@@ -47,6 +47,17 @@ MAX_CONFIG_BYTES = 1 << 20
 EMPTY_REFUSED = frozenset({"world", "mission", "study"})
 
 
+def special_kind(st_mode: int) -> str:
+    """What a file that is not a regular file is, in words ("a named pipe", "a device" ...)."""
+    import stat
+
+    if stat.S_ISFIFO(st_mode):
+        return "a named pipe"
+    if stat.S_ISCHR(st_mode) or stat.S_ISBLK(st_mode):
+        return "a device"
+    return "a socket" if stat.S_ISSOCK(st_mode) else "a special file"
+
+
 def check_config_file(path: str | Path, kind: str) -> int:
     """The size in bytes of the config file `path`; ConfigError (one line) if it is missing, a folder,
     not a regular file (a named pipe would block the read forever, a device never ends) or over
@@ -64,9 +75,7 @@ def check_config_file(path: str | Path, kind: str) -> int:
     if stat.S_ISDIR(st.st_mode):
         raise ConfigError(f"{p}: is a folder, expected a {kind} YAML file")
     if not stat.S_ISREG(st.st_mode):
-        what = ("a named pipe" if stat.S_ISFIFO(st.st_mode) else "a device" if stat.S_ISCHR(st.st_mode)
-                or stat.S_ISBLK(st.st_mode) else "a socket" if stat.S_ISSOCK(st.st_mode) else "a special file")
-        raise ConfigError(f"{p}: not a regular file ({what}), expected a {kind} YAML file")
+        raise ConfigError(f"{p}: not a regular file ({special_kind(st.st_mode)}), expected a {kind} YAML file")
     if st.st_size > MAX_CONFIG_BYTES:
         raise ConfigError(f"{p}: {st.st_size / 2**20:.1f} MiB is too large for a {kind} file (at most "
                           f"{MAX_CONFIG_BYTES // 2**20} MiB): not a config file?")
@@ -88,14 +97,22 @@ def read_config_bytes(path: str | Path, kind: str) -> bytes:
     return data
 
 
+#: the tag of YAML's merge key (``<<: *defaults``): not a key of its own, and a key given beside it
+#: replaces the merged one (the YAML rule), so it is not a key given twice
+MERGE_TAG = "tag:yaml.org,2002:merge"
+
+
 def _unique_key_loader():
-    """yaml.SafeLoader that refuses a key given twice in one mapping (PyYAML keeps the last one silently)."""
+    """yaml.SafeLoader that refuses a key given twice in one mapping (PyYAML keeps the last one silently);
+    merge keys (``<<: *anchor``) work as in YAML."""
     import yaml
 
     class UniqueKeyLoader(yaml.SafeLoader):
         def construct_mapping(self, node, deep=False):
             seen: dict = {}
             for key_node, _ in node.value:
+                if key_node.tag == MERGE_TAG:
+                    continue  # flattened by SafeLoader's construct_mapping
                 key = self.construct_object(key_node, deep=True)
                 line = key_node.start_mark.line + 1
                 try:
@@ -131,7 +148,7 @@ def read_yaml(path: str | Path, kind: str) -> Any:
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
         problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
         raise ConfigError(f"{p}: not valid YAML{where}: {problem}") from exc
-    if doc is None and kind in EMPTY_REFUSED:
+    if (doc is None or doc == {}) and kind in EMPTY_REFUSED:  # `{}` sets nothing either
         raise ConfigError(f"{p}: the {kind} file is empty (no keys; an empty file is refused rather than run "
                           "as every default)")
     return doc

@@ -262,11 +262,30 @@ def _load_opencv_camera(path: Path) -> Camera:
         fs.release()
 
 
+def _check_unique_top_keys(path: Path, data: bytes) -> None:
+    """ConfigError if an OpenCV FileStorage YAML file gives a top-level key twice (OpenCV reads one of
+    them silently, as PyYAML would: markercli's YAML loader refuses it, and so does this)."""
+    import re
+
+    seen: dict[str, int] = {}
+    for number, line in enumerate(data.decode("utf-8", "replace").splitlines(), start=1):
+        m = re.match(r"([A-Za-z_][\w-]*)\s*:", line)  # a key at column 0: top level
+        if m is None:
+            continue
+        key = m.group(1)
+        if key in seen:
+            raise ConfigError(f"{path}: key '{key}' given twice (lines {seen[key]} and {number})")
+        seen[key] = number
+
+
 def load_camera(path: str | Path) -> Camera:
     """Load a camera calibration: ROS camera_info YAML, or OpenCV FileStorage YAML/XML."""
     p = Path(path)
-    head = read_config_bytes(p, "camera")[:64].lstrip()  # a regular file of at most MAX_CONFIG_BYTES
+    data = read_config_bytes(p, "camera")  # a regular file of at most MAX_CONFIG_BYTES
+    head = data[:64].lstrip()
     if p.suffix.lower() == ".xml" or head.startswith(b"%YAML") or head.startswith(b"<?xml"):
+        if head.startswith(b"%YAML"):
+            _check_unique_top_keys(p, data)
         return _load_opencv_camera(p)
     return camera_from_file(load_model(CameraFile, p, "camera"), str(p))
 

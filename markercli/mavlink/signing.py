@@ -45,13 +45,37 @@ def check_private(path: Path, what: str) -> None:
                          f"chmod 600 {path}")
 
 
+#: the largest signing key file read, bytes: a passphrase is one line; a bigger file is not a key file
+#: (and is refused before it is read, not read into memory)
+MAX_KEY_FILE_BYTES = 4096
+
+
+def _check_key_file(p: Path) -> None:
+    """InputError unless `p` is a regular file (a named pipe would block the read forever, a device never
+    ends) of at most :data:`MAX_KEY_FILE_BYTES`. Looks only at its metadata."""
+    from markercli.config.base import special_kind
+
+    try:
+        st = p.stat()
+    except OSError as exc:
+        raise InputError(f"{p}: cannot read the signing key file ({exc.strerror})") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise InputError(f"{p}: not a regular file ({special_kind(st.st_mode)}), expected the signing key "
+                         "file (the passphrase on its first line)")
+    if st.st_size > MAX_KEY_FILE_BYTES:
+        raise InputError(f"{p}: {st.st_size:,} bytes is too large for a signing key file (at most "
+                         f"{MAX_KEY_FILE_BYTES:,}: the passphrase on its first line)")
+
+
 def load_key_file(path: str | Path) -> bytes:
     """The key from a passphrase file (first line, surrounding white space removed); InputError when the
-    file is missing, empty or readable by group or others."""
+    file is missing, not a small regular file, empty or readable by group or others."""
     p = Path(path)
+    _check_key_file(p)  # before check_private: a device is said as such, not "chmod 600 /dev/zero"
     check_private(p, "signing key file")
     try:
-        text = p.read_text(encoding="utf-8")
+        with open(p, "rb") as f:
+            text = f.read(MAX_KEY_FILE_BYTES + 1).decode("utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(f"{p}: cannot read the signing key file ({exc})") from None
     lines = text.strip().splitlines()
