@@ -51,12 +51,15 @@ def sweep_command(
 
     def announce(to_fly: int, before: int) -> None:
         again = f" ({before} done before)" if before else ""
-        err.print(f"sweep {study}: {st.count} runs{again}, {to_fly} to fly on {where}; results in {folder}",
-                  markup=False)
+        runs = f"{st.count} run{'' if st.count == 1 else 's'}"
+        err.print(f"sweep {study}: {runs}{again}, {to_fly} to fly on {where}; results in {folder}", markup=False)
 
-    res = run_study(st, folder, run_one, workers=n if (ray is None or workers is not None) else None,
-                    ray=ray, console=err.console, announce=announce, force=force,
-                    max_runs=max_runs or MAX_RUNS, notice=lambda line: err.print(line, markup=False))
+    from markercli.cli.terminal import sigterm_as_ctrl_c
+
+    with sigterm_as_ctrl_c():  # `kill`, `timeout`, a batch system: stop as Ctrl-C does, the finished runs saved
+        res = run_study(st, folder, run_one, workers=n if (ray is None or workers is not None) else None,
+                        ray=ray, console=err.console, announce=announce, force=force,
+                        max_runs=max_runs or MAX_RUNS, notice=lambda line: err.print(line, markup=False))
     _print_sweep(res, folder)
     if res.status == "interrupted":
         err.print(f"interrupted: {len(res.rows)} of {st.count} runs are done and saved; "

@@ -57,8 +57,9 @@ def _progress(console: Console | None) -> Progress:
 def check_size(study: Study, max_runs: int = MAX_RUNS) -> None:
     """InputError if the study makes more than `max_runs` runs (counted, not made)."""
     if study.count > max_runs:
-        g = study.count // study.file.runs
-        raise InputError(f"{study.source}: {study.count:,} runs ({study.file.runs:,} draws x {g:,} grid points) "
+        draws, g = study.file.runs, study.count // study.file.runs
+        raise InputError(f"{study.source}: {study.count:,} runs ({draws:,} draw{'' if draws == 1 else 's'} x "
+                         f"{g:,} grid point{'' if g == 1 else 's'}) "
                          f"is more than the limit of {max_runs:,}: give --max-runs {study.count} to fly them all")
 
 
@@ -98,8 +99,12 @@ def run_study(study: Study, out_dir: str | Path, run_fn: RunFn, *, workers: int 
         try:
             done, before = _prepare(study, out, console, announce, notice)
         except KeyboardInterrupt:
+            out.unmake()  # a folder made for this sweep goes again: nothing is left behind
             raise MarkercliError(f"interrupted (Ctrl-C) while checking the study's {study.count:,} runs: "
                                  "nothing was flown or written", exit_code=130) from None
+        except BaseException:
+            out.unmake()  # a run refused while checking: no empty --out folder left behind
+            raise
         return _run_prepared(study, out, done, before, run_fn, workers, ray, console)
     finally:
         out.release()

@@ -202,9 +202,44 @@ def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
     if not host or not port.isdigit():
         raise InputError(f"--ray {address}: expected auto, HOST:PORT (the head's GCS, 6379) or ray://HOST:10001")
     try:
-        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+        with socket.create_connection((host, int(port)), timeout=timeout_s) as sock:
+            first = _http2_answer(sock)
     except OSError as exc:
         raise InputError(f"--ray {address}: no Ray head answers there ({exc.strerror or exc})") from None
+    if not _is_http2_settings(first):
+        # ray.init would retry against it for minutes, printing Ray's own lines: a web server, ssh ...
+        raise InputError(f"--ray {address}: what answers there is not a Ray head (no gRPC server: "
+                         f"{_shown_bytes(first)})")
+
+
+#: an HTTP/2 client's first bytes: the connection preface and an empty SETTINGS frame (RFC 9113 3.4)
+HTTP2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + b"\x00\x00\x00\x04\x00\x00\x00\x00\x00"
+#: an HTTP/2 frame header is 9 bytes; byte 3 is the frame type, 4 = SETTINGS
+FRAME_HEADER_BYTES = 9
+SETTINGS_FRAME = 4
+
+
+def _http2_answer(sock) -> bytes:
+    """The first frame header a server sends back to :data:`HTTP2_PREFACE` (fewer bytes if it closes).
+    A Ray head's GCS (and a Ray Client server) is a gRPC server: it answers with its SETTINGS frame."""
+    sock.sendall(HTTP2_PREFACE)
+    data = b""
+    while len(data) < FRAME_HEADER_BYTES:
+        chunk = sock.recv(FRAME_HEADER_BYTES - len(data))
+        if not chunk:
+            break
+        data += chunk
+    return data
+
+
+def _is_http2_settings(header: bytes) -> bool:
+    return len(header) == FRAME_HEADER_BYTES and header[3] == SETTINGS_FRAME
+
+
+def _shown_bytes(data: bytes) -> str:
+    if not data:
+        return "it closed the connection"
+    return f"it answered {data[:FRAME_HEADER_BYTES].decode('ascii', 'replace')!r}"
 
 
 def run_ray(run_fn: RunFn, tasks: Iterable[tuple[int, dict]], address: str, on_row: OnRow,
