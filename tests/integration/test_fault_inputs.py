@@ -132,6 +132,7 @@ CONFIG_FLAGS = [
     ("camera", ["calibrate", "rescale", "{f}", "--size", "320x240"]),
     ("vehicle", ["detect", "photo.jpg", "--vehicle", "{f}"]),
     ("target", ["calibrate", "photo.jpg", "--target", "{f}"]),
+    ("signing key", ["fly", "--signing-key", "{f}"]),
 ]
 
 
@@ -184,6 +185,7 @@ def test_camera_files_with_opencvs_distortion_lengths_are_read(ws, n):
 VALUE_CASES = [
     (["calibrate", "photo.jpg", "--chessboard", "100000x6", "--square-mm", "20"], "cols: Input should be less than or equal to 250"),
     (["sim", "--duration-s", "inf"], "--duration-s must be a finite number"),
+    (["sim", "--duration-s", "1e308"], "--duration-s 1e+308 is out of range: at most 10,000,000 s"),
     (["detect", "photo.jpg", "--camera", "cam.yaml", "--size-m", "1e308", "--json"], "--size-m 1e+308 is out of range"),
     (["geolocate", "photo.jpg", "--camera", "cam.yaml", "--size-m", "0.05", "--lat-deg", "1", "--lon-deg", "2",
       "--alt-m", "1e308", "--heading-deg", "0"], "--alt-m 1e+308 is out of range"),
@@ -209,12 +211,14 @@ def test_values_out_of_range_are_refused_in_one_line(ws, args, expect):
     assert not (ws / "x.txt").exists() and not (ws / "c.yaml").exists()
 
 
+@pytest.mark.parametrize("text", ["# nothing set\n", "{}\n"], ids=["comment", "empty mapping"])
 @pytest.mark.parametrize("kind,args", [("world", ["sim", "--world", "{f}", "--duration-s", "1"]),
                                        ("mission", ["fly", "--mission", "{f}"]),
                                        ("study", ["sweep", "{f}", "--out", "o"])])
-def test_empty_world_mission_and_study_files_are_refused(ws, kind, args):
-    (ws / "empty.yaml").write_text("# nothing set\n")
+def test_empty_world_mission_and_study_files_are_refused(ws, kind, args, text):
+    (ws / "empty.yaml").write_text(text)
     assert_one_line_refusal(cli(ws, *(a.format(f="empty.yaml") for a in args)), f"the {kind} file is empty")
+    assert not (ws / "o").exists()
 
 
 @pytest.mark.parametrize("source,args", [
@@ -230,6 +234,35 @@ def test_a_key_given_twice_is_refused_naming_it_and_its_lines(ws, source, args):
     text = "\n".join(lines) + f"\n{lines[first]}\n"
     (ws / "dup.yaml").write_text(text)
     assert_one_line_refusal(cli(ws, *args), f"key '{key}' given twice (lines {first + 1} and {len(lines) + 1})")
+
+
+def test_a_key_given_twice_in_an_opencv_camera_file_is_refused(ws):
+    text = (DATA / "config" / "tutorial_camera_charuco.yml").read_text()
+    first = next(i for i, ln in enumerate(text.splitlines()) if ln.startswith("image_width:")) + 1
+    (ws / "dup.yml").write_text(text.rstrip("\n") + "\nimage_width: 320\n")
+    last = len((ws / "dup.yml").read_text().splitlines())
+    for args in (["detect", "photo.jpg", "--camera", "dup.yml"], ["calibrate", "rescale", "dup.yml", "--size", "320x240"]):
+        assert_one_line_refusal(cli(ws, *args), f"key 'image_width' given twice (lines {first} and {last})")
+
+
+def test_yaml_merge_keys_are_not_keys_given_twice(ws):
+    """`<<: *anchor` merges a mapping (a key beside it wins, as YAML says): not a duplicate key."""
+    (ws / "mk.yaml").write_text("dictionary: DICT_6X6_250\nsize_m: 0.05\n"
+                                "sizes_m:\n  <<: {40: 0.06, 98: 0.07}\n  98: 0.08\n")
+    p = cli(ws, "detect", "photo.jpg", "--camera", "cam.yaml", "--markers", "mk.yaml", "--json")
+    assert p.returncode == 0, p.stderr
+    import json
+
+    sizes = {d["id"]: d["size_m"] for d in json.loads(p.stdout)["detections"]}
+    assert sizes[40] == 0.06 and sizes[98] == 0.08 and sizes[62] == 0.05
+
+
+def test_a_study_refused_while_its_runs_are_checked_leaves_no_out_folder(ws):
+    (ws / "neg.yaml").write_text("runs: 2\nseed: 7\nvary:\n  wind.speed_mps: {uniform: [-5.0, -1.0]}\n")
+    p = cli(ws, "sweep", "neg.yaml", "--out", "o")
+    assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
+    assert "run 0 (wind.speed_mps = " in p.stderr
+    assert not (ws / "o").exists()
 
 
 def test_json_never_holds_infinity_or_nan(ws):
@@ -262,14 +295,37 @@ def _mount_tmpfs(folder: Path, size: str) -> bool:
                           capture_output=True).returncode == 0
 
 
-def test_a_full_disk_while_annotating_names_the_users_file(ws):
+GEOLOCATE = ["geolocate", "photo.jpg", "--camera", "cam.yaml", "--size-m", "0.05", "--lat-deg", "1", "--lon-deg", "2",
+             "--alt-m", "10", "--heading-deg", "0"]
+FULL_DISK_CASES = [
+    # (the command, the user's file the one line names)
+    (["detect", "photo.jpg", "--annotate", "small/a.png"], "small/a.png"),
+    ([*GEOLOCATE, "--geojson", "small/g.geojson"], "small/g.geojson"),
+    (["calibrate", "rescale", "cam.yaml", "--size", "320x240", "-o", "small/c.yaml"], "small/c.yaml"),
+]
+
+
+@pytest.mark.parametrize("args,shown", FULL_DISK_CASES, ids=[c[1] for c in FULL_DISK_CASES])
+def test_a_full_disk_names_the_users_file(ws, args, shown):
     small = ws / "small"
     if not _mount_tmpfs(small, "64k"):
         pytest.skip("cannot mount a small tmpfs here")
     try:
-        p = cli(ws, "detect", "photo.jpg", "--annotate", "small/a.png")
-        errors = [ln for ln in p.stderr.splitlines() if ln.startswith("error")]
-        assert p.returncode != 0 and errors == ["error: cannot write small/a.png: No space left on device"], p.stderr
-        assert os.listdir(small) == []  # no hidden temporary file left behind
+        _fill(small)
+        before = sorted(os.listdir(small))
+        p = cli(ws, *args)
+        assert_one_line_refusal(p, f"cannot write {shown}: No space left on device")
+        assert sorted(os.listdir(small)) == before  # no hidden temporary file left behind
     finally:
         subprocess.run(["umount", str(small)], check=False)
+
+
+def _fill(folder: Path) -> None:
+    """Fill the file system of `folder` to the last byte."""
+    try:
+        with open(folder / "fill", "wb") as f:
+            while True:
+                f.write(b"\0" * 4096)
+                f.flush()
+    except OSError:
+        pass

@@ -71,16 +71,16 @@ def start_sweep(study: Path, out: Path, *args: str) -> subprocess.Popen:
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
 
-def ctrl_c(proc: subprocess.Popen) -> str:
-    """Ctrl-C the child (once more if it has not stopped after 90 s: e.g. still starting its worker;
-    writing the tables and pictures of what finished can take 20 s on a loaded machine); its stderr.
-    Killed if it still runs."""
+def ctrl_c(proc: subprocess.Popen, sig: int = signal.SIGINT) -> str:
+    """Ctrl-C (or `sig`) the child (once more if it has not stopped after 90 s: e.g. still starting its
+    worker; writing the tables and pictures of what finished can take 20 s on a loaded machine); its
+    stderr. Killed if it still runs."""
     try:
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(sig)
         try:
             return proc.communicate(timeout=90)[1]
         except subprocess.TimeoutExpired:
-            proc.send_signal(signal.SIGINT)
+            proc.send_signal(sig)
             return proc.communicate(timeout=60)[1]
     finally:
         if proc.poll() is None:
@@ -247,6 +247,32 @@ def test_a_ray_address_where_nothing_listens_is_one_line(tmp_path, run_cli):
     assert r.code == 2 and "expected auto, HOST:PORT" in r.err_lines[-1]
 
 
+def test_a_ray_address_where_something_else_listens_is_one_line(tmp_path, run_cli):
+    """A web server or ssh at the address: refused at once (ray.init retried for minutes, with Ray's
+    own lines on stderr)."""
+    pytest.importorskip("ray")
+    import socket
+    import threading
+
+    with socket.socket() as srv:
+        srv.bind(("127.0.0.1", 0))
+        srv.listen()
+        port = srv.getsockname()[1]
+
+        def ssh_like() -> None:
+            conn, _ = srv.accept()
+            with conn:
+                conn.sendall(b"SSH-2.0-OpenSSH_9.6\r\n")
+                conn.recv(100)
+
+        threading.Thread(target=ssh_like, daemon=True).start()
+        r = run_cli("sweep", study_file(tmp_path), "--out", tmp_path / "o", "--ray", f"127.0.0.1:{port}")
+    assert r.code == 2
+    assert r.err_lines[-1] == (f"error: --ray 127.0.0.1:{port}: what answers there is not a Ray head "
+                               "(no gRPC server: it answered 'SSH-2.0-O')")
+    assert not (tmp_path / "o").exists()
+
+
 #: one quick success and one quick failure (a 2 s search: the marker is not reached in time)
 FAIL_STUDY = """\
 runs: 1
@@ -298,8 +324,10 @@ def test_a_study_past_the_run_limit_is_refused_before_anything(tmp_path, run_cli
     assert not (tmp_path / "o").exists()
 
 
-def test_ctrl_c_while_a_big_study_is_checked_says_so(tmp_path):
-    """100,000 runs (the limit) take a while to check: Ctrl-C then ends with one line, exit 130."""
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["Ctrl-C", "SIGTERM"])
+def test_ctrl_c_while_a_big_study_is_checked_says_so(tmp_path, sig):
+    """100,000 runs (the limit) take a while to check: Ctrl-C (or `kill`) then ends with one line, exit
+    130, and the --out folder made for the sweep is gone again."""
     study = tmp_path / "big.yaml"
     study.write_text("runs: 100000\nvary:\n  gps_noise_m: {uniform: [0, 1]}\n")
     proc = start_sweep(study, tmp_path / "o")
@@ -308,12 +336,12 @@ def test_ctrl_c_while_a_big_study_is_checked_says_so(tmp_path):
         proc.kill()
         pytest.fail(f"first line: {first!r}")
     time.sleep(1.0)  # into the check (~20 s on a quiet machine)
-    err = ctrl_c(proc)
+    err = ctrl_c(proc, sig)
     assert proc.returncode == 130, err
     assert err.splitlines()[-1] in ("error: interrupted (Ctrl-C) while checking the study's 100,000 runs: "
                                     "nothing was flown or written",
                                     "interrupted: stopped by Ctrl-C; nothing half-written was kept"), err
-    assert not (tmp_path / "o" / "runs.jsonl").exists()
+    assert not (tmp_path / "o").exists()
 
 
 def test_a_second_sweep_on_a_folder_in_use_is_refused(tmp_path, run_cli):
