@@ -196,9 +196,9 @@ def rows(recorded) -> list[Row]:
 #: still compared: one that starts to hold fails its test until it is taken off this list, so the
 #: list only ever shrinks. bench/sim_vs_sitl.py prints them all; docs/sim.md's conformance table says why.
 KNOWN_DIVERGENCES = {
-    "mission.leg_2_heading_deg": "stops at each corner and then turns; SITL's S-curves blend the corner, "
-                                 "so its heading turns through it (184 deg halfway along leg 2, the simulator 143)",
-    "mission.leg_3_offtrack_m": "flies the legs straight; SITL's blended corners cut 0.64 m inside",
+    "mission.leg_2_heading_deg": "stops at each corner and then turns; SITL's S-curves blend the corner "
+                                 "(0.64 m inside on leg 3), so its heading turns through it: 184 deg halfway "
+                                 "along leg 2, the simulator 147",
     "yaw_relative.to_90pct_s": "a 45 deg CONDITION_YAW reaches 90 % in 0.82 s, SITL in 0.98 s (16 %): the "
                                "attitude input shaping is modelled (ATC_INPUT_TC, ATC_ACCEL_Y_MAX), the "
                                "airframe's slower yaw response (ATC_RAT_YAW_P 0.3) is not",
@@ -217,7 +217,7 @@ def _holds(rows: list[Row], *prefixes: str) -> None:
 
 def test_every_known_divergence_is_a_figure_of_the_recording(rows):
     assert set(KNOWN_DIVERGENCES) <= {r.name for r in rows}
-    assert len(KNOWN_DIVERGENCES) <= 3  # of 83 figures: the list only ever shrinks
+    assert len(KNOWN_DIVERGENCES) <= 2  # of 83 figures: the list only ever shrinks
 
 
 def test_startup_is_armable_when_it_says_so_like_arducopter(rows):
