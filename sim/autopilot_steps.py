@@ -60,7 +60,9 @@ class AutopilotSteps:
         if self.takeoff_state is not None and self.landed and not self.taking_off:
             self._lift_off()
         self._run_mode(dt, p, v)
-        self.yaw.update(dt, self.yaw_rad, self.landed, self.fc.ref.v, self.time_s)
+        # the heading follows the velocity steered toward (ArduCopter: AC_PosControl's yaw along the
+        # S-curve's track), not the reference's own, which carries what is left of the last move
+        self.yaw.update(dt, self.yaw_rad, self.landed, self.fc.ref.v_des, self.time_s)
         if self.landed:
             self.yaw_shaper.reset(self.yaw_rad)
         else:

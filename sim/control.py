@@ -57,6 +57,7 @@ class Reference:
         self.vel_target = np.zeros(3)
         self.vz_cmd: float | None = None     # pilot climb (NED, + down) in the throttle modes
         self._z_shaped = False
+        self.v_des = np.zeros(3)             # the velocity steered toward (along the track to dest)
         self.speed_xy = spec.wpnav_speed_mps
 
     @property
@@ -153,6 +154,7 @@ class Reference:
 
     def update(self, dt: float) -> None:
         v_des = self._desired_velocity(dt)
+        self.v_des = np.zeros(3) if v_des is None else v_des
         if v_des is None:
             self.p, self.v, self.a = self.dest.copy(), np.zeros(3), np.zeros(3)
             return

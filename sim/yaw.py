@@ -68,7 +68,8 @@ class YawControl:
                 offset += 2 * math.pi
         self.mode = YawMode.FIXED
         self.remaining = offset
-        self.rate = rate_rad_s if rate_rad_s > 0 else self.slew_rad_s
+        # Mode::AutoYaw::set_fixed_yaw_rad: the turn rate asked for, at most ATC_SLEW_YAW
+        self.rate = min(rate_rad_s, self.slew_rad_s) if rate_rad_s > 0 else self.slew_rad_s
 
     def look_at(self, bearing_rad: float) -> None:
         """WP_YAW_BEHAVIOR: 1/2 face the next waypoint, 3 face along the course flown."""

@@ -80,11 +80,12 @@ def test_condition_yaw_absolute_relative_and_direction():
         assert ap.condition_yaw(45, 45, -1, 1) == 0        # relative, counter-clockwise
         sim.run_for(2.5)
         assert math.degrees(ap.yaw_rad) == pytest.approx(45, abs=1.5)
-        # absolute 30 deg, but clockwise: the long way round (345 deg)
+        # absolute 30 deg, but clockwise: the long way round (345 deg), at 90 deg/s capped at
+        # ATC_SLEW_YAW's 60 deg/s (Mode::AutoYaw::set_fixed_yaw_rad)
         assert ap.condition_yaw(30, 90, 1, 0) == 0
         sim.run_for(1.0)
-        assert 60 < math.degrees(ap.yaw_rad) < 180          # went clockwise first
-        sim.run_for(4.0)
+        assert 60 < math.degrees(ap.yaw_rad) < 120          # went clockwise first, at 60 deg/s
+        sim.run_for(5.5)
         assert math.degrees(ap.yaw_rad) == pytest.approx(30, abs=1.5)
         assert ap.condition_yaw(400, 0, 0, 0) != 0 and ap.condition_yaw(10, 0, 0, 2) != 0
     finally:
