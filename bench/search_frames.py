@@ -13,7 +13,7 @@ Issue 13 part 1. Measured side by side in one run:
   reduced search's). ArUco dictionary (OpenCV backend) and tag36h11 (the
   AprilTag library); median ms per frame.
 - **recall**: every marker the full search finds whose narrowest extent
-  (markercli.search_scale.width_px) is at least the guaranteed side, found by
+  (markercli.pyramid.width_px) is at least the guaranteed side, found by
   the reduced search with the same id and corners within 3 px (max corner
   difference reported): on the real photos of ../shared/data (Duckietown
   tag36h11: 26 images; OpenCV's DICT_6X6_250 ArUco photos) and on a rendered
@@ -53,7 +53,7 @@ from markercli import pyramid  # noqa: E402
 from markercli.config import MarkersConfig  # noqa: E402
 from markercli.detect import MarkerDetector  # noqa: E402
 from markercli.fileio import atomic_write_text  # noqa: E402
-from markercli.search_scale import width_px  # noqa: E402
+from markercli.pyramid import width_px  # noqa: E402
 
 RESULTS = ROOT / "bench" / "results"
 SHARED = ROOT.parent / "shared" / "data"

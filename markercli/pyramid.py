@@ -184,13 +184,26 @@ def search_for(backend, dictionary: str, min_side_px: float | None):
     return PyramidSearch(backend, level, margin_px=max(28.0, float(win) + 5.0))
 
 
+def width_px(corners_px: NDArray[np.float64]) -> float:
+    """The quadrilateral's narrowest extent, pixels: for each edge, the
+    farthest corner from that edge's line; the least of the four. A face-on
+    square's is its side; a foreshortened one's, its short height. It is the
+    measure of ``min_side_px``: the side a search must find, the side
+    :mod:`markercli.search_scale` guarantees."""
+    c = np.asarray(corners_px, dtype=float).reshape(4, 2)
+    best = math.inf
+    for i in range(4):
+        d = c[(i + 1) % 4] - c[i]
+        n = np.array([-d[1], d[0]]) / max(float(np.hypot(*d)), 1e-12)
+        best = min(best, float(np.abs((c - c[i]) @ n).max()))
+    return best
+
+
 def agreement(full, reduced, min_side_px: float, match_px: float = 3.0) -> list[float | None]:
     """How a reduced search's :class:`~markercli.backends.Found` agrees with the full
     search's on one frame: for each marker of `full` at least `min_side_px` across
-    (:func:`markercli.search_scale.width_px`), the largest corner difference (pixels)
+    (:func:`width_px`), the largest corner difference (pixels)
     of the same id in `reduced` within `match_px`, or None where `reduced` missed it."""
-    from markercli.search_scale import width_px
-
     out: list[float | None] = []
     for marker_id, corners in zip(full.ids, full.corners):
         if width_px(corners) < min_side_px:

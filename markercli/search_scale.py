@@ -11,7 +11,7 @@ included) at ``altitude_m`` above the ground, the body tilted by up to
 ``max_tilt_deg`` in roll and pitch. For every tilt and every point of a grid
 over the image the marker is placed where that pixel's ray meets the
 ground, turned by 0 and 45 degrees, projected with ``cv2.projectPoints``,
-and its :func:`width_px` measured; the least over all is the answer.
+and its :func:`markercli.pyramid.width_px` measured; the least over all is the answer.
 Markers cut by the image border are not counted (no detector finds them).
 """
 
@@ -24,19 +24,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from markercli import frames
-
-
-def width_px(corners_px: NDArray[np.float64]) -> float:
-    """The quadrilateral's narrowest extent, pixels: for each edge, the
-    farthest corner from that edge's line; the least of the four. A face-on
-    square's is its side; a foreshortened one's, its short height."""
-    c = np.asarray(corners_px, dtype=float).reshape(4, 2)
-    best = math.inf
-    for i in range(4):
-        d = c[(i + 1) % 4] - c[i]
-        n = np.array([-d[1], d[0]]) / max(float(np.hypot(*d)), 1e-12)
-        best = min(best, float(np.abs((c - c[i]) @ n).max()))
-    return best
+from markercli.detect import MarkerDetector
+from markercli.pyramid import width_px
 
 
 def _ground_point_ned(K, dist, R_ned_cam, p_ned_cam, uv) -> NDArray[np.float64] | None:
@@ -113,8 +102,6 @@ def mission_detector(markers, camera, vehicle, altitude_m: float):
     """fly's :class:`markercli.detect.MarkerDetector`: `markers` with the
     guaranteed side of a search at `altitude_m` (:func:`mission_side_px`)
     unless markers.yaml sets its own. camera: Camera; vehicle: VehicleConfig."""
-    from markercli.detect import MarkerDetector
-
     side = mission_side_px(markers, camera, vehicle.R_body_cam_matrix(), altitude_m)
     return MarkerDetector(markers, camera, vehicle, min_marker_side_px=side)
 

@@ -11,14 +11,16 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import Enum, auto
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
 from markercli.mavlink.protocol import (ABSOLUTE_ALT_FRAMES, GLOBAL_FRAMES, MissionItem, mavlink)
 
 if TYPE_CHECKING:
-    from sim.autopilot import Autopilot
+    from sim.ap_types import Events
+    from sim.config import SimSpec, WorldConfig
+    from sim.control import FlightController
 
 NAV_COMMANDS = {
     mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_CMD_NAV_LOITER_TIME,
@@ -67,10 +69,41 @@ class NavState:
     xy: np.ndarray | None = None
 
 
-class AutoMission:
-    """Runs the mission of an :class:`~sim.autopilot.Autopilot` in AUTO."""
+class _Rtl(Protocol):
+    def start(self) -> None: ...
+    def run(self, p: np.ndarray) -> None: ...
 
-    def __init__(self, ap: Autopilot):
+
+class MissionVehicle(Protocol):
+    """What AUTO needs of the vehicle that runs it (:class:`sim.autopilot.Autopilot` is one):
+    its state, its flight controller's reference and the moves the mission items ask for."""
+
+    world: WorldConfig
+    spec: SimSpec
+    fc: FlightController
+    events: Events
+    rtl: _Rtl
+    home_ned: np.ndarray
+    landed: bool
+    auto_armed: bool
+
+    @property
+    def time_s(self) -> float: ...
+    @property
+    def taking_off(self) -> bool: ...
+    def text(self, text: str, severity: int = ...) -> None: ...
+    def local_of(self, lat_deg: float, lon_deg: float) -> np.ndarray: ...
+    def hold_here(self) -> None: ...
+    def start_takeoff(self, alt_m: float) -> None: ...
+    def fixed_yaw(self, angle_rad: float, rate_rad_s: float, direction: int, relative: bool) -> None: ...
+    def look_at(self, bearing_rad: float) -> None: ...
+    def land_step(self, xy: np.ndarray) -> None: ...
+
+
+class AutoMission:
+    """Runs the mission of a :class:`MissionVehicle` (the :class:`~sim.autopilot.Autopilot`) in AUTO."""
+
+    def __init__(self, ap: MissionVehicle):
         self.ap = ap
         self.items: list[MissionItem] = []
         self.current = 0

@@ -42,7 +42,7 @@ from markercli.mavlink.protocol import (FORCE_MAGIC, CopterMode, MissionItem,
                                         mavlink)
 from sim.ap_types import (GUIDED_VEL_TIMEOUT_S, PRECLAND_TIMEOUT_S, Events, GuidedKind, GuidedState,  # noqa: F401
                           PrecLandTarget, RtlState, TakeoffState, hover_fraction)
-from sim.auto_mission import AutoMission, check_mission_item  # noqa: F401  (re-exported)
+from sim.auto_mission import AutoMission
 from sim.autopilot_steps import AutopilotSteps
 from sim.control import FlightController
 from sim.copter_params import ARMING_DELAY_S, ATC_ACCEL_Y_MAX_DEG_S2, ATC_INPUT_TC_S, CopterParams
@@ -531,5 +531,5 @@ class Autopilot(AutopilotSteps):
             pl.t = self.time_s
 
 
-__all__ = ["Autopilot", "MissionItem", "MODES", "MODE_NAMES", "CopterMode", "check_mission_item", "hover_fraction",
+__all__ = ["Autopilot", "MissionItem", "MODES", "MODE_NAMES", "CopterMode", "hover_fraction",
            "FORCE_MAGIC"]

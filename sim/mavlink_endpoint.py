@@ -93,8 +93,8 @@ class MavlinkEndpoint:
         self.next_due: dict[int, float] = {}
         #: who sent the message being handled: its answers go there
         self.sender: tuple[int, int] = (gcs_traffic.SYSID_MYGCS, M.MAV_COMP_ID_MISSIONPLANNER)
-        self.missions = MissionProtocol(self)
-        self.params = ParamProtocol(self)
+        self.missions = MissionProtocol(ap, self.mav, self.send_message)
+        self.params = ParamProtocol(ap, self.mav, self.sysid)
         self.bad_messages = 0
         self.last_error = ""
         self.errors: deque = deque(maxlen=20)     # the last handler errors, for debugging
@@ -200,7 +200,7 @@ class MavlinkEndpoint:
             ap.rc_override(msg.get_srcSystem(), [getattr(msg, f"chan{i}_raw", 0) for i in range(1, 19)])
         elif t in ("MISSION_COUNT", "MISSION_ITEM", "MISSION_ITEM_INT", "MISSION_REQUEST_LIST", "MISSION_REQUEST",
                    "MISSION_REQUEST_INT", "MISSION_CLEAR_ALL", "MISSION_SET_CURRENT", "MISSION_ACK"):
-            self.missions.handle(msg, t)
+            self.missions.handle(msg, t, self.sender)
         elif t == "REQUEST_DATA_STREAM":
             self._request_data_stream(msg)
         elif t == "TIMESYNC" and msg.tc1 == 0:  # GCS_MAVLINK::handle_timesync: boot clock (ns) at reception

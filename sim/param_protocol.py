@@ -11,7 +11,7 @@ from markercli.mavlink.protocol import mavlink
 from sim.copter_params import PARAM_RANGES, PARAM_TABLE
 
 if TYPE_CHECKING:
-    from sim.mavlink_endpoint import MavlinkEndpoint
+    from sim.autopilot import Autopilot
 
 M = mavlink
 
@@ -51,23 +51,26 @@ _FIXED_PARAMS = {"SYSID_THISMAV": (None, M.MAV_PARAM_TYPE_UINT8), "PLND_TYPE": (
 
 
 class ParamProtocol:
-    """Answers the parameter messages for one endpoint."""
+    """Answers the parameter messages for one endpoint: the vehicle `ap` whose parameters they
+    are, the endpoint's MAVLink sender `mav` and its system id `sysid` (SYSID_THISMAV)."""
 
-    def __init__(self, ep: MavlinkEndpoint):
-        self.ep = ep
+    def __init__(self, ap: Autopilot, mav, sysid: int):
+        self.ap = ap
+        self.mav = mav
+        self.sysid = sysid
 
     def param_list(self) -> list[tuple[str, float, int]]:
-        spec = self.ep.ap.spec
+        spec = self.ap.spec
         out = [(p.name, float(getattr(spec, p.field)) * p.scale, p.ptype) for p in PARAMS]
         for name, (value, ptype) in _FIXED_PARAMS.items():
-            out.append((name, float(self.ep.sysid if value is None else value), ptype))
+            out.append((name, float(self.sysid if value is None else value), ptype))
         for name, (fieldname, scale) in COPTER_PARAMS.items():
-            out.append((name, float(getattr(self.ep.ap.params, fieldname)) * scale, M.MAV_PARAM_TYPE_REAL32))
+            out.append((name, float(getattr(self.ap.params, fieldname)) * scale, M.MAV_PARAM_TYPE_REAL32))
         return sorted(out)
 
     def _send_param(self, index: int, plist: list) -> None:
         name, value, ptype = plist[index]
-        self.ep.mav.param_value_send(name.encode(), value, ptype, len(plist), index)
+        self.mav.param_value_send(name.encode(), value, ptype, len(plist), index)
 
     def handle(self, msg, t: str) -> None:
         plist = self.param_list()
@@ -91,23 +94,23 @@ class ParamProtocol:
             lo, hi = PARAM_RANGES[fieldname]
             value = msg.param_value / scale
             if lo <= value <= hi:
-                setattr(self.ep.ap.params, fieldname, type(getattr(self.ep.ap.params, fieldname))(value))
+                setattr(self.ap.params, fieldname, type(getattr(self.ap.params, fieldname))(value))
             else:
-                self.ep.ap.text(f"Param {pid}: value out of range", M.MAV_SEVERITY_WARNING)
+                self.ap.text(f"Param {pid}: value out of range", M.MAV_SEVERITY_WARNING)
         spec_param = next((p for p in PARAMS if p.name == pid), None)
         if spec_param is not None and math.isfinite(msg.param_value):
-            field = type(self.ep.ap.spec).model_fields[spec_param.field]
+            field = type(self.ap.spec).model_fields[spec_param.field]
             value = msg.param_value / spec_param.scale
             if field.annotation is bool:
                 value = bool(round(value))
             elif spec_param.ptype != M.MAV_PARAM_TYPE_REAL32:
                 value = int(round(value))
             try:
-                setattr(self.ep.ap.spec, spec_param.field, value)
+                setattr(self.ap.spec, spec_param.field, value)
                 if spec_param.field == "wpnav_speed_mps":
-                    self.ep.ap.set_speed_xy(float(value))
+                    self.ap.set_speed_xy(float(value))
             except Exception:  # noqa: BLE001 - pydantic ValidationError: out of range
-                self.ep.ap.text(f"Param {pid}: value out of range", M.MAV_SEVERITY_WARNING)
+                self.ap.text(f"Param {pid}: value out of range", M.MAV_SEVERITY_WARNING)
         plist = self.param_list()
         names = [p[0] for p in plist]
         if pid in names:

@@ -217,8 +217,8 @@ def _format_click_error(exc) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the CLI; returns the exit code (also used by tests in-process)."""
-    import markercli.cli  # noqa: F401  (registers every command on `app`)
+    """Run the CLI; returns the exit code (also used by tests in-process). The commands are
+    registered on `app` by the package :mod:`markercli.cli`, which Python imports before this module."""
 
     args = list(argv if argv is not None else sys.argv[1:])
     before_dashes = args[:args.index("--")] if "--" in args else args

@@ -11,7 +11,8 @@ import pytest
 
 from markercli.config import Camera, MarkersConfig, VehicleConfig
 from markercli.detect import MarkerDetector
-from markercli.search_scale import SEARCH_TILT_DEG, mission_detector, mission_side_px, min_marker_side_px, width_px
+from markercli.pyramid import width_px
+from markercli.search_scale import SEARCH_TILT_DEG, mission_detector, mission_side_px, min_marker_side_px
 from marker_scenes import SceneMarker, distorted_camera, render_scene
 
 
