@@ -106,14 +106,14 @@ def run(samples: int, progress: Progress) -> list[dict]:
                 missed += 1
                 continue
             d = found[0]
-            dist = float(np.linalg.norm(truth.offset_frd_m))
+            dist = float(np.linalg.norm(truth.p_body_marker_m))
             flipped = _flipped(d, truth.T_cam_marker, cam)
             flips_known += flipped
             ambiguous += d.ambiguity > 0.5
             d_unknown = det.pose_from_corners(d.corners_px, 5, None)
             flips_unknown += _flipped(d_unknown, truth.T_cam_marker, cam)
             flips_lowest += _flipped(det_lowest.pose_from_corners(d.corners_px, 5, att), truth.T_cam_marker, cam)
-            off_rel.append(float(np.linalg.norm(d.marker_offset_frd_m - truth.offset_frd_m)) / dist)
+            off_rel.append(float(np.linalg.norm(d.marker_offset_frd_m - truth.p_body_marker_m)) / dist)
             if math.hypot(m.north_m, m.east_m) >= min(0.5, 0.3 * alt):
                 bearing_err.append(abs(frames.wrap_180(d.bearing_deg - truth.bearing_deg)))
             yaw_err.append(abs(frames.wrap_180(d.yaw_to_align_deg - truth.yaw_to_align_deg)))

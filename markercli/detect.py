@@ -136,10 +136,10 @@ class MarkerDetector:
         self._board_of_id = {i: b for b in self.boards for i in b.ids}
 
         self.R_body_cam = self.vehicle.R_body_cam_matrix()
-        self.cam_offset_frd_m = np.asarray(self.vehicle.camera_offset_frd_m, dtype=float)
+        self.p_body_cam_m = np.asarray(self.vehicle.camera_offset_frd_m, dtype=float)
         self.R_flu_cam = frames.R_flu_frd @ self.R_body_cam
         self.solver = None if camera is None else PoseSolver(
-            camera, self.R_body_cam, self.cam_offset_frd_m, pose_prior=pose_prior, pose_backend=pose_backend,
+            camera, self.R_body_cam, self.p_body_cam_m, pose_prior=pose_prior, pose_backend=pose_backend,
             flat_reject_ratio=flat_reject_ratio, flat_reject_px=flat_reject_px, on_ground=markers.on_ground)
         self._last_box: tuple[int, int, int, int] | None = None
         self._last_count = 0

@@ -69,7 +69,6 @@ from markercli.mission_controller import (  # noqa: F401  (the decisions, re-exp
     UploadMission,
     VehicleState,
     heading_error_deg,
-    horizontal_offset_fr,
     search_finished,
     visual_step,
 )
@@ -370,7 +369,7 @@ class FlyMission:
             self.link.move_body_offset(c.forward_m, c.right_m, c.down_m, c.yaw_rad)
         elif isinstance(c, LandingTarget):  # from this tick's frame: stamped with its capture (vehicle us)
             t_us = 0 if self._frame_t is None else max(0, int(round(self._frame_t * 1e6)))
-            self.link.landing_target(c.angle_x_rad, c.angle_y_rad, c.distance_m, c.offset_frd_m, time_usec=t_us)
+            self.link.landing_target(c.angle_x_rad, c.angle_y_rad, c.distance_m, c.p_body_marker_m, time_usec=t_us)
         elif isinstance(c, ReopenCamera):
             reopen = getattr(self.frames, "reopen", None)
             if reopen is not None:
@@ -486,7 +485,7 @@ def marker_fixes(f: Frame, tel, camera, detector, markers: MarkersConfig) -> tup
             continue
         fix = geolocate_offset(d.marker_offset_frd_m, tel.lat_deg, tel.lon_deg, tel.roll_rad,
                                tel.pitch_rad, tel.yaw_rad)
-        fwd, right, down = horizontal_offset_fr(d.marker_offset_frd_m, tel.roll_rad, tel.pitch_rad)
+        fwd, right, down = frames.level_from_body(d.marker_offset_frd_m, tel.roll_rad, tel.pitch_rad)
         out.append(MarkerFix(
             f.time_s, int(d.id), tel.lat_deg, tel.lon_deg, (fix.north_m, fix.east_m), (fwd, right), down,
             float(d.yaw_to_align_deg), fix.lat_deg, fix.lon_deg, tuple(float(x) for x in d.marker_offset_frd_m),

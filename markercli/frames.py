@@ -328,6 +328,13 @@ def R_level_body_from_attitude(roll_rad: float, pitch_rad: float) -> Mat3:
     return rot_y(pitch_rad) @ rot_x(roll_rad)
 
 
+def level_from_body(p_body_m, roll_rad: float, pitch_rad: float) -> tuple[float, float, float]:
+    """A body FRD vector (metres) in the level frame (forward, right, down along the current
+    heading, levelled): rotated by roll and pitch only, ``R_level_body @ p_body_m``."""
+    v = R_level_body_from_attitude(roll_rad, pitch_rad) @ np.asarray(p_body_m, dtype=float).reshape(3)
+    return float(v[0]), float(v[1]), float(v[2])
+
+
 # ---------------------------------------------------------------------------
 # Camera mounts: R_body_cam (camera -> FRD body).
 # ---------------------------------------------------------------------------
@@ -441,22 +448,24 @@ def yaw_to_align_rad(R_body_marker: ArrayLike, roll_rad: float = 0.0, pitch_rad:
 # ---------------------------------------------------------------------------
 
 
-def offset_frd_floats(R_body_cam9: list[float], offset_frd_m: list[float],
-                      t_cam_m: tuple[float, float, float]) -> tuple[float, float, float]:
-    """``R_body_cam @ t_cam_m + offset_frd_m`` with R_body_cam as 9 floats row by row:
-    a camera-frame point (metres) in the FRD body frame."""
-    b, o = R_body_cam9, offset_frd_m
-    tx, ty, tz = t_cam_m
+def body_from_cam_flat(R_body_cam_flat: list[float], p_body_cam_m: list[float],
+                       p_cam_point_m: tuple[float, float, float]) -> tuple[float, float, float]:
+    """``R_body_cam @ p_cam_point_m + p_body_cam_m`` with R_body_cam as 9 floats row by row
+    (``R_body_cam_flat``) and p_body_cam_m the camera's position in the body: a camera-frame
+    point (metres) in the FRD body frame."""
+    b, o = R_body_cam_flat, p_body_cam_m
+    tx, ty, tz = p_cam_point_m
     return (b[0] * tx + b[1] * ty + b[2] * tz + o[0],
             b[3] * tx + b[4] * ty + b[5] * tz + o[1],
             b[6] * tx + b[7] * ty + b[8] * tz + o[2])
 
 
-def level_heading_rad_of_x(R_level_cam_top6: list[float], R_cam_marker9: tuple[float, ...]) -> float:
+def level_heading_rad_of_x(R_level_cam_xy_flat: list[float], R_cam_marker_flat: tuple[float, ...]) -> float:
     """Heading (rad, clockwise, (-pi, pi]) in the heading-aligned level frame of the
     marker's +X axis: :func:`heading_rad_of` of ``R_level_cam @ R_cam_marker[:, 0]``,
-    with the first two rows of R_level_cam (6 floats) and R_cam_marker as 9 floats row by row."""
-    L, R = R_level_cam_top6, R_cam_marker9
+    with the x and y rows of R_level_cam (``R_level_cam_xy_flat``, 6 floats) and R_cam_marker
+    as 9 floats row by row (``R_cam_marker_flat``)."""
+    L, R = R_level_cam_xy_flat, R_cam_marker_flat
     x0 = L[0] * R[0] + L[1] * R[3] + L[2] * R[6]
     x1 = L[3] * R[0] + L[4] * R[3] + L[5] * R[6]
     return math.atan2(x1, x0)

@@ -150,23 +150,23 @@ CAMERA_STATES = frozenset({State.APPROACH_VISUAL, State.ALIGN, State.DESCEND, St
 class MarkerFix:
     """A wanted marker with a pose in one frame, geolocated by the runner.
 
-    vehicle_lat_deg/lon_deg: the vehicle at the frame's time; offset_ne_m: the
-    marker from the vehicle, metres north/east; offset_fr_m: the same along the
+    vehicle_lat_deg/lon_deg: the vehicle at the frame's time; p_ned_marker_m: the
+    marker from the vehicle, metres north/east; p_level_marker_m: the same along the
     heading (forward, right), levelled; height_m: below the camera (levelled);
-    offset_frd_m: as measured, body FRD. info: extra columns for the detections log.
+    p_body_marker_m: as measured, body FRD. info: extra columns for the detections log.
     """
 
     time_s: float
     marker_id: int
     vehicle_lat_deg: float
     vehicle_lon_deg: float
-    offset_ne_m: tuple[float, float]
-    offset_fr_m: tuple[float, float]
+    p_ned_marker_m: tuple[float, float]
+    p_level_marker_m: tuple[float, float]
     height_m: float
     yaw_to_align_deg: float
     lat_deg: float
     lon_deg: float
-    offset_frd_m: tuple[float, float, float] | None = None
+    p_body_marker_m: tuple[float, float, float] | None = None
     info: dict = field(default_factory=dict)
 
 
@@ -310,7 +310,7 @@ class LandingTarget:
     angle_x_rad: float
     angle_y_rad: float
     distance_m: float
-    offset_frd_m: tuple[float, float, float]
+    p_body_marker_m: tuple[float, float, float]
     needs_ack = False
 
 
@@ -335,7 +335,7 @@ class Sighting:
     """A wanted marker seen in one frame, geolocated.
 
     time_s: frame time (vehicle s). north_m, east_m: the marker relative to
-    home. offset_fr_m: horizontal offset of the marker from the vehicle along
+    home. p_level_marker_m: horizontal offset of the marker from the vehicle along
     its current heading (forward, right), levelled with roll and pitch.
     height_m: how far below the camera the marker is (levelled).
     yaw_to_align_deg: heading change that aligns the body with the marker +X.
@@ -345,16 +345,16 @@ class Sighting:
     marker_id: int
     north_m: float
     east_m: float
-    offset_fr_m: tuple[float, float]
+    p_level_marker_m: tuple[float, float]
     height_m: float
     yaw_to_align_deg: float
     lat_deg: float = 0.0
     lon_deg: float = 0.0
-    offset_frd_m: tuple[float, float, float] | None = None  # as measured, body FRD (not levelled)
+    p_body_marker_m: tuple[float, float, float] | None = None  # as measured, body FRD (not levelled)
 
     @property
     def horizontal_m(self) -> float:
-        return math.hypot(*self.offset_fr_m)
+        return math.hypot(*self.p_level_marker_m)
 
 
 @dataclass
@@ -430,13 +430,6 @@ class TargetTracker:
         self.misses = 0
 
 
-def horizontal_offset_fr(offset_frd_m, roll_rad: float, pitch_rad: float) -> tuple[float, float, float]:
-    """The marker offset in the heading frame (forward, right, down along the current
-    heading, levelled): the body FRD offset rotated by roll and pitch only."""
-    v = frames.R_level_body_from_attitude(roll_rad, pitch_rad) @ np.asarray(offset_frd_m, dtype=float).reshape(3)
-    return float(v[0]), float(v[1]), float(v[2])
-
-
 @dataclass(frozen=True)
 class VisualStep:
     """What the visual approach does next: done, or move by (forward, right, down) metres."""
@@ -448,7 +441,7 @@ class VisualStep:
     reason: str = ""
 
 
-def visual_step(offsets_fr_m: list[tuple[float, float]], tolerance_m: float, max_step_m: float,
+def visual_step(p_level_markers_m: list[tuple[float, float]], tolerance_m: float, max_step_m: float,
                 rel_alt_m: float, target_alt_m: float, alt_tolerance_m: float = 0.15) -> VisualStep:
     """Next closed-loop step from the fresh (post-settle) horizontal offsets of the marker.
 
@@ -457,10 +450,10 @@ def visual_step(offsets_fr_m: list[tuple[float, float]], tolerance_m: float, max
     `alt_tolerance_m` of `target_alt_m`; otherwise a move by the offset
     (clipped to `max_step_m` horizontally) and the altitude difference.
     """
-    if not offsets_fr_m:
+    if not p_level_markers_m:
         raise ValueError("visual_step needs at least one offset")
-    f = statistics.median(o[0] for o in offsets_fr_m)
-    r = statistics.median(o[1] for o in offsets_fr_m)
+    f = statistics.median(o[0] for o in p_level_markers_m)
+    r = statistics.median(o[1] for o in p_level_markers_m)
     h = math.hypot(f, r)
     dz = rel_alt_m - target_alt_m  # positive: too high, move down
     if h <= tolerance_m and abs(dz) <= alt_tolerance_m:
@@ -482,7 +475,7 @@ def offset_velocity_fr(sightings: list[Sighting]) -> tuple[float, float]:
     den = float(t @ t)
     if den <= 0:
         return 0.0, 0.0
-    o = np.array([s.offset_fr_m for s in sightings], dtype=float)
+    o = np.array([s.p_level_marker_m for s in sightings], dtype=float)
     v = (t @ (o - o.mean(axis=0))) / den
     return float(v[0]), float(v[1])
 
@@ -496,8 +489,8 @@ def predicted_offset_m(sightings: list[Sighting], horizon_s: float) -> float:
     """The horizontal offset `horizon_s` after the newest of `sightings`: their median offset
     (at their median time) moved along their rate in the image."""
     vf, vr = offset_velocity_fr(sightings)
-    f = statistics.median(s.offset_fr_m[0] for s in sightings)
-    r = statistics.median(s.offset_fr_m[1] for s in sightings)
+    f = statistics.median(s.p_level_marker_m[0] for s in sightings)
+    r = statistics.median(s.p_level_marker_m[1] for s in sightings)
     dt = sightings[-1].time_s - statistics.median(s.time_s for s in sightings) + horizon_s
     return math.hypot(f + vf * dt, r + vr * dt)
 
@@ -512,11 +505,11 @@ def heading_error_deg(yaw_rad: float, target_yaw_rad: float) -> float:
     return frames.wrap_180(math.degrees(yaw_rad - target_yaw_rad))
 
 
-def landing_target_of(offset_frd_m: tuple[float, float, float]) -> LandingTarget | None:
-    """LANDING_TARGET for a marker at `offset_frd_m` (body FRD, metres), as ArduPilot's
+def landing_target_of(p_body_marker_m: tuple[float, float, float]) -> LandingTarget | None:
+    """LANDING_TARGET for a marker at `p_body_marker_m` (body FRD, metres), as ArduPilot's
     precision landing reads it (AC_PrecLand_Companion: the line of sight
     (-tan(angle_y), tan(angle_x), 1) ~ (forward, right, down) / down). None above the horizon."""
-    fwd, right, down = offset_frd_m
+    fwd, right, down = p_body_marker_m
     if down <= 0:
         return None
     return LandingTarget(math.atan2(right, down), math.atan2(-fwd, down),
@@ -693,13 +686,13 @@ class MissionController:
         sightings = []
         for fx in fixes:
             vn, ve = self.ne_of(fx.vehicle_lat_deg, fx.vehicle_lon_deg)
-            s = Sighting(fx.time_s, fx.marker_id, vn + fx.offset_ne_m[0], ve + fx.offset_ne_m[1], fx.offset_fr_m,
-                         fx.height_m, fx.yaw_to_align_deg, fx.lat_deg, fx.lon_deg, fx.offset_frd_m)
+            s = Sighting(fx.time_s, fx.marker_id, vn + fx.p_ned_marker_m[0], ve + fx.p_ned_marker_m[1], fx.p_level_marker_m,
+                         fx.height_m, fx.yaw_to_align_deg, fx.lat_deg, fx.lon_deg, fx.p_body_marker_m)
             why = fence_problem(s.north_m, s.east_m, self.m.altitude_m, self.m.max_distance_m, 0.0)
             self._out.detections.append({
                 "t_s": fx.time_s, "state": str(self.state), "marker_id": fx.marker_id, "marker_north_m": s.north_m,
                 "marker_east_m": s.east_m, "marker_lat": fx.lat_deg, "marker_lon": fx.lon_deg,
-                "offset_forward_m": fx.offset_fr_m[0], "offset_right_m": fx.offset_fr_m[1], "height_m": fx.height_m,
+                "offset_forward_m": fx.p_level_marker_m[0], "offset_right_m": fx.p_level_marker_m[1], "height_m": fx.height_m,
                 "yaw_to_align_deg": fx.yaw_to_align_deg, **fx.info, "vehicle_north_m": vn, "vehicle_east_m": ve,
                 "discarded": why})
             if why is None:
@@ -979,7 +972,7 @@ class MissionController:
         last = c[-1]
         med = statistics.median
         s = Sighting(last.time_s, last.marker_id, med(x.north_m for x in c), med(x.east_m for x in c),
-                     (med(x.offset_fr_m[0] for x in c), med(x.offset_fr_m[1] for x in c)),
+                     (med(x.p_level_marker_m[0] for x in c), med(x.p_level_marker_m[1] for x in c)),
                      med(x.height_m for x in c), med(x.yaw_to_align_deg for x in c), last.lat_deg, last.lon_deg)
         self.final_sighting = s
         self.final_yaw_error_deg = s.yaw_to_align_deg
@@ -1147,7 +1140,7 @@ class MissionController:
         while self.obs.armed or self._tel().rel_alt_m > 0.3:
             s = yield from self._tick(cmds)
             cmds = []
-            if s is not None and s.offset_frd_m is not None and (lt := landing_target_of(s.offset_frd_m)):
+            if s is not None and s.p_body_marker_m is not None and (lt := landing_target_of(s.p_body_marker_m)):
                 cmds = [lt]
             if self.now - t0 > lim:
                 raise StateTimeout(f"LAND took longer than {lim:g} s")
@@ -1341,7 +1334,7 @@ class MissionController:
         if est is not None:
             out["marker_estimate"] = {"north_m": est[0], "east_m": est[1]}
         if s is not None:
-            out["final_offset"] = {"forward_m": s.offset_fr_m[0], "right_m": s.offset_fr_m[1],
+            out["final_offset"] = {"forward_m": s.p_level_marker_m[0], "right_m": s.p_level_marker_m[1],
                                    "horizontal_m": s.horizontal_m, "height_m": s.height_m,
                                    "yaw_to_align_deg": s.yaw_to_align_deg}
         return out
@@ -1399,7 +1392,7 @@ class _VisualLoop:
         yaw_rate_max = math.radians(1.5 if goal < c.m.tolerance_m else 3.0)
         still_yaw = self.state is not State.DESCEND or tel.yaw_rate_rps is None or abs(tel.yaw_rate_rps) < yaw_rate_max
         if len(recent) >= n_frames and c._settled() and still_yaw:
-            step = visual_step([x.offset_fr_m for x in recent], goal, c.m.max_step_m, tel.rel_alt_m, self.target_alt)
+            step = visual_step([x.p_level_marker_m for x in recent], goal, c.m.max_step_m, tel.rel_alt_m, self.target_alt)
             if step.done and (last_chance or predicted_offset_m(recent, ACCEPT_HORIZON_S) <= goal):
                 aim = "" if goal == c.m.tolerance_m else \
                     f" (aiming at {FINAL_AIM:g} x tolerance_m {c.m.tolerance_m:g} m for the first {TIGHT_S:g} s, then rising)"

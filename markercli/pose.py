@@ -54,7 +54,7 @@ class FrameContext:
 
     up_cam: NDArray[np.float64]
     R_level_cam: NDArray[np.float64]
-    R_level_cam_top6: list[float]
+    R_level_cam_xy_flat: list[float]
     flat: bool
     yaw_flat: bool = False
 
@@ -76,14 +76,14 @@ class PoseSolver:
     """Pose of markers (IPPE_SQUARE) and boards (IPPE + LM) for one camera and mount.
 
     camera: the calibration. R_body_cam (3, 3): camera -> FRD body.
-    cam_offset_frd_m (3,): camera position in the body, metres. pose_prior,
+    p_body_cam_m (3,): camera position in the body, metres. pose_prior,
     flat_reject_ratio, flat_reject_px, pose_backend, on_ground: the choice
     rule and the solver (see :class:`markercli.detect.MarkerDetector`)."""
 
-    def __init__(self, camera: Camera, R_body_cam, cam_offset_frd_m, *, pose_prior: str, pose_backend: str,
+    def __init__(self, camera: Camera, R_body_cam, p_body_cam_m, *, pose_prior: str, pose_backend: str,
                  flat_reject_ratio: float, flat_reject_px: float, on_ground: bool):
         self.R_body_cam = np.asarray(R_body_cam, dtype=float)
-        self.cam_offset_frd_m = np.asarray(cam_offset_frd_m, dtype=float)
+        self.p_body_cam_m = np.asarray(p_body_cam_m, dtype=float)
         self.R_flu_cam = frames.R_flu_frd @ self.R_body_cam
         self.pose_prior, self.pose_backend, self.on_ground = pose_prior, pose_backend, on_ground
         self.flat_reject_ratio, self.flat_reject_px = float(flat_reject_ratio), float(flat_reject_px)
@@ -91,10 +91,10 @@ class PoseSolver:
         up_level = self.R_body_cam.T @ _UP_NED
         self._ctx_level = FrameContext(up_level, self.R_body_cam.copy(), self.R_body_cam[:2].ravel().tolist(),
                                        pose_prior == "flat", yaw_flat=pose_prior == "auto" and on_ground)
-        self._ctx_level_flat = FrameContext(up_level, self._ctx_level.R_level_cam, self._ctx_level.R_level_cam_top6,
+        self._ctx_level_flat = FrameContext(up_level, self._ctx_level.R_level_cam, self._ctx_level.R_level_cam_xy_flat,
                                             True)
         self._Rb = self.R_body_cam.ravel().tolist()
-        self._ob = self.cam_offset_frd_m.tolist()
+        self._ob = self.p_body_cam_m.tolist()
         self.K = np.ascontiguousarray(camera.K, dtype=np.float64)
         self.dist = np.ascontiguousarray(camera.dist, dtype=np.float64).reshape(-1, 1)
         self.f_px = math.sqrt(camera.fx * camera.fy)
@@ -160,13 +160,13 @@ class PoseSolver:
             R_yaw = (sols[1] if chosen_first else sols[0])[0]  # the flat solution's, as a level vehicle sees it
         size = det.size_m
         tx, ty, tz = t[0] * size, t[1] * size, t[2] * size
-        f0, f1, f2 = frames.offset_frd_floats(self._Rb, self._ob, (tx, ty, tz))
+        f0, f1, f2 = frames.body_from_cam_flat(self._Rb, self._ob, (tx, ty, tz))
         det.tvec = np.array((tx, ty, tz))
         det.reprojection_error_px = e * self.f_px
         det.distance_m = math.sqrt(tx * tx + ty * ty + tz * tz)
         det.marker_offset_frd_m = np.array((f0, f1, f2))
         det.bearing_deg = math.degrees(math.atan2(f1, f0))
-        det.yaw_to_align_deg = frames.wrap_180(math.degrees(frames.level_heading_rad_of_x(ctx.R_level_cam_top6,
+        det.yaw_to_align_deg = frames.wrap_180(math.degrees(frames.level_heading_rad_of_x(ctx.R_level_cam_xy_flat,
                                                                                           R_yaw)))
         det.ambiguity = ambiguity
         det.pose_ambiguous = ambiguous
@@ -228,7 +228,7 @@ class PoseSolver:
                   ctx: FrameContext, R_yaw=None) -> None:
         """Set `det`'s pose fields from an OpenCV pose (rvec, tvec (3,), metres) and its RMS error (px).
         R_yaw (3, 3): the R_cam_marker yaw_to_align is read from (default R_cam_marker; see FrameContext)."""
-        offset = self.R_body_cam @ tvec + self.cam_offset_frd_m
+        offset = self.R_body_cam @ tvec + self.p_body_cam_m
         det._rvec = rvec
         det.tvec = tvec
         det.reprojection_error_px = err

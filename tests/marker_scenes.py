@@ -10,7 +10,7 @@ Usage::
     cam = distorted_camera()
     scene = render_scene([SceneMarker(7, 0.4, north_m=1.0, east_m=0.5, yaw_deg=30)],
                          cam, p_ned_vehicle=(0, 0, -4), roll_deg=5, pitch_deg=-3, yaw_deg=80)
-    scene.image, scene.truth[7].offset_frd_m, scene.truth[7].yaw_to_align_deg, ...
+    scene.image, scene.truth[7].p_body_marker_m, scene.truth[7].yaw_to_align_deg, ...
 """
 
 from __future__ import annotations
@@ -46,14 +46,14 @@ class SceneMarker:
 
 @dataclass
 class Truth:
-    """The exact answer for one marker. offset_frd_m (3,): marker centre in the
+    """The exact answer for one marker. p_body_marker_m (3,): marker centre in the
     body frame. p_ned_m (3,): marker centre in NED. bearing_deg: body-relative
     atan2(right, forward). true_bearing_deg: from north, [0, 360).
     yaw_to_align_deg: heading change so the body forward points along the
     marker's +X. T_cam_marker (4, 4). corners_px (4, 2): projected corners.
     in_view: the marker and its quiet zone are inside the image."""
 
-    offset_frd_m: np.ndarray
+    p_body_marker_m: np.ndarray
     p_ned_m: np.ndarray
     bearing_deg: float
     true_bearing_deg: float
@@ -155,7 +155,7 @@ def render_scene(markers: list[SceneMarker], camera: Camera, p_ned_vehicle=(0.0,
         in_view = bool(np.all(pc[:, 2] > 0) and np.all(pq[:, 2] > 0) and np.all(uvq >= margin)
                        and np.all(uvq[:, 0] <= camera.width - 1 - margin) and np.all(uvq[:, 1] <= camera.height - 1 - margin))
         scene.truth[m.id] = Truth(
-            offset_frd_m=offset,
+            p_body_marker_m=offset,
             p_ned_m=p,
             bearing_deg=math.degrees(math.atan2(offset[1], offset[0])),
             true_bearing_deg=frames.wrap_360(math.degrees(math.atan2(rel[1], rel[0]))),

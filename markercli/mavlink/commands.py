@@ -225,6 +225,6 @@ class CommandsMixin:
             TYPE_MASK_POSITION_YAW, float(n), float(e), float(d), 0, 0, 0, 0, 0, 0, float(yaw_rad), 0)
 
     def landing_target(self, angle_x_rad: float, angle_y_rad: float, distance_m: float,
-                       offset_frd_m: tuple[float, float, float] | None = None, time_usec: int = 0) -> None:
+                       p_body_target_m: tuple[float, float, float] | None = None, time_usec: int = 0) -> None:
         """LANDING_TARGET in MAV_FRAME_BODY_FRD (see protocol.send_landing_target)."""
-        proto.send_landing_target(self.conn.mav, angle_x_rad, angle_y_rad, distance_m, offset_frd_m, time_usec)
+        proto.send_landing_target(self.conn.mav, angle_x_rad, angle_y_rad, distance_m, p_body_target_m, time_usec)

@@ -399,18 +399,18 @@ class LandingTarget:
 
 
 def send_landing_target(mav, angle_x_rad: float, angle_y_rad: float, distance_m: float,
-                        offset_frd_m: tuple[float, float, float] | None = None, time_usec: int = 0) -> None:
+                        p_body_target_m: tuple[float, float, float] | None = None, time_usec: int = 0) -> None:
     """LANDING_TARGET in MAV_FRAME_BODY_FRD: angles of the target from the camera centre (x right,
     y down, radians), distance > 0, optional FRD position (position_valid = 1).
 
     AC_PrecLand_Companion::handle_msg (libraries/AC_PrecLand/AC_PrecLand_Companion.cpp) uses the
     angles and distance when position_valid is 0 (older versions) or the x/y/z position in
     MAV_FRAME_BODY_FRD when it is 1."""
-    x, y, z = offset_frd_m if offset_frd_m is not None else (0.0, 0.0, 0.0)
+    x, y, z = p_body_target_m if p_body_target_m is not None else (0.0, 0.0, 0.0)
     mav.landing_target_send(time_usec, 0, _M.MAV_FRAME_BODY_FRD, float(angle_x_rad), float(angle_y_rad),
                             max(float(distance_m), 0.01), 0.0, 0.0, float(x), float(y), float(z),
                             [1.0, 0.0, 0.0, 0.0], _M.LANDING_TARGET_TYPE_VISION_FIDUCIAL,
-                            1 if offset_frd_m is not None else 0)
+                            1 if p_body_target_m is not None else 0)
 
 
 def decode_landing_target(msg) -> LandingTarget | None:

@@ -95,7 +95,7 @@ def _marker_error_m(fix, rec) -> float:
     """Horizontal distance (m) from a fix's marker to the world's marker."""
     home, m = rec["home"], rec["marker"]
     vn, ve, _ = geodesy.ned_from_geodetic(fix.vehicle_lat_deg, fix.vehicle_lon_deg, home[2], *home)
-    return float(((vn + fix.offset_ne_m[0] - m["north_m"]) ** 2 + (ve + fix.offset_ne_m[1] - m["east_m"]) ** 2) ** 0.5)
+    return float(((vn + fix.p_ned_marker_m[0] - m["north_m"]) ** 2 + (ve + fix.p_ned_marker_m[1] - m["east_m"]) ** 2) ** 0.5)
 
 
 def fixes_of(mission, f):

@@ -49,9 +49,9 @@ def test_offset_bearing_yaw_to_align_and_fix(marker, pos, roll, pitch, yaw):
     truth = scene.truth[3]
     assert truth.in_view
     d = _only(MarkerDetector(MarkersConfig(size_m=0.5), CAM).detect(scene.image, (scene.roll_rad, scene.pitch_rad)), 3)
-    dist = np.linalg.norm(truth.offset_frd_m)
+    dist = np.linalg.norm(truth.p_body_marker_m)
     # sub-pixel corners of a ~20 px marker at 10 m are good to ~0.5 px: 3 % of the range
-    assert np.linalg.norm(d.marker_offset_frd_m - truth.offset_frd_m) < 0.03 * dist
+    assert np.linalg.norm(d.marker_offset_frd_m - truth.p_body_marker_m) < 0.03 * dist
     assert abs(frames.wrap_180(d.bearing_deg - truth.bearing_deg)) < 2.0
     assert abs(frames.wrap_180(d.yaw_to_align_deg - truth.yaw_to_align_deg)) < 2.0
     # geolocation: compare with the truth's position carried along the geodesic
@@ -100,7 +100,7 @@ def test_per_id_sizes():
     for m in markers:
         d = _only(dets, m.id)
         assert d.size_m == m.size_m
-        assert d.distance_m == pytest.approx(np.linalg.norm(scene.truth[m.id].offset_frd_m), rel=0.02)
+        assert d.distance_m == pytest.approx(np.linalg.norm(scene.truth[m.id].p_body_marker_m), rel=0.02)
     wrong = _only(MarkerDetector(MarkersConfig(size_m=0.2), CAM).detect(scene.image, (0.0, 0.0)), 23)
     assert wrong.distance_m == pytest.approx(_only(dets, 23).distance_m * 0.2 / 0.5, rel=1e-6)
 
@@ -110,7 +110,7 @@ def test_vehicle_mount_yaw_and_offset():
     veh = VehicleConfig(mount={"pitch_deg": -90.0, "yaw_deg": 90.0}, camera_offset_frd_m=[0.2, 0.0, 0.1])
     scene = render_scene([SceneMarker(5, 0.4, 0.8, 0.3, -20.0)], CAM, (0, 0, -4.0), 3, -2, 0, vehicle=veh)
     d = _only(MarkerDetector(MarkersConfig(size_m=0.4), CAM, veh).detect(scene.image, (scene.roll_rad, scene.pitch_rad)), 5)
-    assert np.linalg.norm(d.marker_offset_frd_m - scene.truth[5].offset_frd_m) < 0.06
+    assert np.linalg.norm(d.marker_offset_frd_m - scene.truth[5].p_body_marker_m) < 0.06
     assert abs(frames.wrap_180(d.yaw_to_align_deg - scene.truth[5].yaw_to_align_deg)) < 2.0
 
 

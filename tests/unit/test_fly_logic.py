@@ -13,7 +13,7 @@ from markercli.config import parse_model
 from sim.config import WorldConfig
 from markercli.flight_log import FlightLog
 from markercli.mission_controller import (
-    Sighting, TargetTracker, heading_error_deg, horizontal_offset_fr, search_finished, visual_step,
+    Sighting, TargetTracker, heading_error_deg, search_finished, visual_step,
 )
 from markercli.sim_truth import markers_from_world, truth_markers_of
 from markercli.project_init import example_text
@@ -92,11 +92,11 @@ def test_horizontal_offset_levels_roll_and_pitch():
     roll, pitch = 0.0, math.radians(10)
     R = frames.R_ned_body_from_attitude(roll, pitch, 0.3)
     below_ned = np.array([0.0, 0.0, 4.0])
-    offset_frd = R.T @ below_ned
-    f, r, d = horizontal_offset_fr(offset_frd, roll, pitch)
+    p_body_marker_m = R.T @ below_ned
+    f, r, d = frames.level_from_body(p_body_marker_m, roll, pitch)
     assert abs(f) < 1e-9 and abs(r) < 1e-9 and d == pytest.approx(4.0)
     # 1 m ahead along the heading, level vehicle
-    assert horizontal_offset_fr([1.0, 0.0, 4.0], 0.0, 0.0)[:2] == pytest.approx((1.0, 0.0))
+    assert frames.level_from_body([1.0, 0.0, 4.0], 0.0, 0.0)[:2] == pytest.approx((1.0, 0.0))
 
 
 def test_search_finished():

@@ -42,11 +42,11 @@ def test_tilted_vehicle_is_compensated(roll_deg, pitch_deg):
     its body-frame offset is off the body z axis, but the fix stays under it."""
     h, yaw = 6.0, D(37.0)
     R_ned_body = frames.R_ned_body_from_attitude(D(roll_deg), D(pitch_deg), yaw)
-    offset_frd = R_ned_body.T @ np.array([0.0, 0.0, h])
-    assert np.hypot(offset_frd[0], offset_frd[1]) > 0.9  # ~ h * tan(10 deg): what a naive fix would be off by
-    fix = geolocate_offset(offset_frd, LAT, LON, D(roll_deg), D(pitch_deg), yaw)
+    p_body_marker_m = R_ned_body.T @ np.array([0.0, 0.0, h])
+    assert np.hypot(p_body_marker_m[0], p_body_marker_m[1]) > 0.9  # ~ h * tan(10 deg): what a naive fix would be off by
+    fix = geolocate_offset(p_body_marker_m, LAT, LON, D(roll_deg), D(pitch_deg), yaw)
     assert fix.ground_distance_m < 1e-9 and fix.down_m == pytest.approx(h)
-    naive = geolocate_offset(offset_frd, LAT, LON, 0.0, 0.0, yaw)
+    naive = geolocate_offset(p_body_marker_m, LAT, LON, 0.0, 0.0, yaw)
     assert naive.ground_distance_m == pytest.approx(h * math.tan(D(max(abs(roll_deg), abs(pitch_deg)))), rel=0.02) or \
         naive.ground_distance_m > 1.0
 
