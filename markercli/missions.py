@@ -179,7 +179,10 @@ def wpl_items(home_lat_deg: float, home_lon_deg: float, home_alt_m: float, plan:
 
 
 def wpl_text(items: list[WplItem]) -> str:
-    """The QGC WPL 110 text (tab-separated, as QGroundControl and Mission Planner write it)."""
+    """The QGC WPL 110 text (tab-separated, as QGroundControl and Mission Planner write it).
+    Not ``pymavlink.mavwp``: its ``save`` writes every number with ``%f`` (6 decimals: latitude
+    and longitude to ~0.1 m, not this file's 8) and not atomically, and its reader names no file
+    or line in its errors (:func:`read_wpl` refuses with both)."""
     lines = ["QGC WPL 110"]
     for it in items:
         fields = [it.seq, it.current, it.frame, it.command, *(f"{p:.8f}" for p in it.params),

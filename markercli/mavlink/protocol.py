@@ -27,7 +27,11 @@ class CopterMode(IntEnum):
     """ArduCopter flight modes: HEARTBEAT.custom_mode, DO_SET_MODE param2.
 
     From ArduCopter/mode.h, ``enum class Mode::Number : uint8_t`` (the numbers are part of
-    the MAVLink contract and never change).
+    the MAVLink contract and never change). Not built from pymavlink's
+    ``mavutil.mode_mapping_acm``: importing mavutil sets ``MAVLINK_DIALECT`` in the environment
+    and loads the MAVLink 1 ``all`` dialect (the side effects this module avoids), and its table
+    keeps numbers mode.h retired (8 POSITION, 10 OF_LOITER). tests/unit/test_mavlink_protocol.py
+    checks every mode here against that table.
     """
 
     STABILIZE = 0
