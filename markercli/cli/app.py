@@ -12,6 +12,8 @@ signature at each start, and string annotations cost it an ``eval`` apiece
 (~15 ms over all the commands, for every run and every --help).
 """
 
+import contextlib
+import errno
 import os
 import sys
 from dataclasses import dataclass
@@ -21,7 +23,7 @@ from typing import Annotated, Optional
 import typer
 
 from markercli import __version__
-from markercli.errors import ConfigError, MarkercliError
+from markercli.errors import ConfigError, InputError, MarkercliError
 
 
 class _WorkflowOrder(typer.core.TyperGroup):
@@ -66,11 +68,16 @@ class _LazyConsole:
         """Console.print; plain text (``markup=False``, strings, no other option) is written as it is,
         without rich: a `gen` or `detect --json` that prints a line need not import it (issue 13).
         (Rich would also turn ``:smile:`` in a file name into an emoji and drop control characters.)"""
-        if markup is False and not kwargs and all(isinstance(o, str) for o in objects):
-            stream = sys.stderr if self._kwargs.get("stderr") else sys.stdout
-            stream.write(" ".join(objects) + "\n")
-            return
-        self._get().print(*objects, markup=markup, **kwargs)
+        try:
+            if markup is False and not kwargs and all(isinstance(o, str) for o in objects):
+                stream = sys.stderr if self._kwargs.get("stderr") else sys.stdout
+                stream.write(" ".join(objects) + "\n")
+                return
+            self._get().print(*objects, markup=markup, **kwargs)
+        except OSError as exc:
+            if self._kwargs.get("stderr") or exc.errno == errno.EPIPE:
+                raise  # a closed pipe (`| head`) ends quietly, as click does
+            raise stdout_failed(exc) from None
 
     def _get(self):
         if self._console is None:
@@ -83,6 +90,32 @@ class _LazyConsole:
                 kw["width"] = None if sys.stdout.isatty() or os.environ.get("COLUMNS") else 200
             self._console = Console(**kw)
         return self._console
+
+
+def _stdout_to_null() -> None:
+    """Point stdout at the null device: what is left in its buffer, flushed at exit, fails no more."""
+    with contextlib.suppress(OSError, ValueError, AttributeError):
+        null = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(null, sys.stdout.fileno())
+        os.close(null)
+
+
+def stdout_failed(exc: OSError) -> InputError:
+    """The one line for a write to the standard output that failed (`> /dev/full`, a full disk)."""
+    _stdout_to_null()
+    return InputError(f"cannot write the standard output: {exc.strerror or exc}")
+
+
+def _flush_stdout() -> None:
+    """Flush what is still buffered for stdout: InputError naming it if that fails (a closed pipe,
+    `| head`, ends quietly)."""
+    try:
+        sys.stdout.flush()
+    except OSError as exc:
+        if exc.errno == errno.EPIPE:
+            _stdout_to_null()
+            return
+        raise stdout_failed(exc) from None
 
 
 #: stdout for results, stderr for progress, notes and errors
@@ -218,6 +251,17 @@ def _format_click_error(exc) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI; returns the exit code (also used by tests in-process)."""
+    code = _main(argv)
+    try:
+        _flush_stdout()  # after an error too: a failed flush at exit would be a traceback-like note, exit 120
+    except InputError as exc:
+        if code == 0:
+            err.print(f"error: {exc}", markup=False)
+            code = exc.exit_code
+    return code
+
+
+def _main(argv: list[str] | None) -> int:
     import markercli.cli  # noqa: F401  (registers every command on `app`)
 
     args = list(argv if argv is not None else sys.argv[1:])

@@ -329,3 +329,27 @@ def _fill(folder: Path) -> None:
                 f.flush()
     except OSError:
         pass
+
+
+@pytest.mark.parametrize("args", [
+    ["detect", "photo.jpg", "--json"],  # more than a buffer: the write itself fails
+    ["detect", "photo.jpg", "--camera", "cam.yaml", "--size-m", "0.05"],  # a table
+    ["detect", "tiny.png"],  # one short line: it fails when the buffer is flushed at the end
+    ["--version"],
+], ids=["detect --json", "detect table", "detect one line", "--version"])
+def test_a_full_standard_output_is_one_line(ws, args):
+    """`markercli detect IMAGE --json > /dev/full`: one line saying the standard output could not be
+    written, exit 2 (it was `error: No space left on device`, exit 1)."""
+    import cv2
+    import numpy as np
+
+    if not os.path.exists("/dev/full"):
+        pytest.skip("no /dev/full here")
+    cv2.imwrite(str(ws / "tiny.png"), np.full((40, 40), 200, np.uint8))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(Path(__file__).parents[2]),
+                                                                      os.environ.get("PYTHONPATH")])))
+    with open("/dev/full", "w") as full:
+        p = subprocess.run([sys.executable, "-c", "from markercli.cli import run; run()", *args], cwd=ws,
+                           stdout=full, stderr=subprocess.PIPE, text=True, timeout=TIMEOUT_S, env=env)
+    assert_one_line_refusal(p, "cannot write the standard output: No space left on device")
+    assert "Exception ignored" not in p.stderr
