@@ -25,13 +25,16 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     """
     target = Path(path)
     folder = target.parent if str(target.parent) else Path(".")
+    made = _missing_folders(folder)  # removed again if nothing gets written into them
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
+        _remove_if_empty(made)
         raise InputError(f"cannot create folder {folder}: {exc.strerror}") from exc
     try:
         fd, tmp_name = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=target.suffix, dir=folder)
     except OSError as exc:
+        _remove_if_empty(made)
         raise InputError(f"cannot write {shown_name(target)}: {exc.strerror}") from exc
     os.close(fd)
     tmp = Path(tmp_name)
@@ -58,9 +61,31 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
+        _remove_if_empty(made)
         raise
     finally:
         _WRITING.pop(str(tmp), None)
+
+
+def _missing_folders(folder: Path) -> list[Path]:
+    """The folders of `folder`'s path that do not exist yet, deepest first (what mkdir(parents) makes)."""
+    missing = []
+    for p in (folder, *folder.parents):
+        if os.path.lexists(p):
+            break
+        missing.append(p)
+    return missing
+
+
+def _remove_if_empty(folders: list[Path]) -> None:
+    """Remove the folders this write made (deepest first) that are still empty: a write that failed
+    (a full disk) leaves no empty output folder behind. A folder that existed before is never in the
+    list, and one that holds anything (another write's file) is kept (rmdir removes empty ones only)."""
+    for p in folders:
+        try:
+            p.rmdir()
+        except OSError:
+            return
 
 
 #: errors of a write that the disk refused (full, over quota, file-size limit, read-only, failing): said

@@ -302,11 +302,16 @@ FULL_DISK_CASES = [
     (["detect", "photo.jpg", "--annotate", "small/a.png"], "small/a.png"),
     ([*GEOLOCATE, "--geojson", "small/g.geojson"], "small/g.geojson"),
     (["calibrate", "rescale", "cam.yaml", "--size", "320x240", "-o", "small/c.yaml"], "small/c.yaml"),
+    # a folder the command makes goes again when nothing could be written into it (the user's `small` stays)
+    (["detect", "shots", "--annotate", "small/ann/deep"], "small/ann/deep/a.png"),
 ]
 
 
 @pytest.mark.parametrize("args,shown", FULL_DISK_CASES, ids=[c[1] for c in FULL_DISK_CASES])
 def test_a_full_disk_names_the_users_file(ws, args, shown):
+    (ws / "shots").mkdir()
+    for name in ("a.jpg", "b.jpg"):
+        shutil.copy(ws / "photo.jpg", ws / "shots" / name)
     small = ws / "small"
     if not _mount_tmpfs(small, "64k"):
         pytest.skip("cannot mount a small tmpfs here")
