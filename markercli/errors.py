@@ -47,3 +47,14 @@ class LinkError(MarkercliError):
 
 class MissionError(MarkercliError):
     """The vehicle refused a command or the mission had to be aborted."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (`kill`, `timeout`, docker stop, a batch system) turned into KeyboardInterrupt by
+    :func:`markercli.cli.terminal.sigterm_as_ctrl_c`: it stops a command as Ctrl-C does, and the
+    messages name what stopped it (:func:`stopped_by`)."""
+
+
+def stopped_by(exc: BaseException | None) -> str:
+    """What an interrupt was, for a message: 'SIGTERM' or 'Ctrl-C'."""
+    return "SIGTERM" if isinstance(exc, Terminated) else "Ctrl-C"

@@ -23,7 +23,7 @@ from typing import Annotated, Optional
 import typer
 
 from markercli import __version__
-from markercli.errors import ConfigError, InputError, MarkercliError
+from markercli.errors import ConfigError, InputError, MarkercliError, stopped_by
 
 
 class _WorkflowOrder(typer.core.TyperGroup):
@@ -287,8 +287,8 @@ def _main(argv: list[str] | None) -> int:
     except SystemExit as exc:  # click's standalone mode ends every run with sys.exit
         code = exc.code
         return code if isinstance(code, int) else (0 if code is None else 1)
-    except KeyboardInterrupt:
-        err.print("interrupted: stopped by Ctrl-C; nothing half-written was kept", markup=False)
+    except KeyboardInterrupt as exc:
+        err.print(f"interrupted: stopped by {stopped_by(exc)}; nothing half-written was kept", markup=False)
         return 130
     except OSError as exc:
         where = f": {exc.filename}" if exc.filename else ""

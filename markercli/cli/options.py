@@ -235,8 +235,10 @@ class PlainCommand(typer.core.TyperCommand):
         # Typer turns Ctrl-C into a silent exit 130 before markercli.cli.app.main sees it: say what happened
         try:
             return super().invoke(ctx)
-        except KeyboardInterrupt:
-            err.print("interrupted: stopped by Ctrl-C; nothing half-written was kept", markup=False)
+        except KeyboardInterrupt as exc:
+            from markercli.errors import stopped_by
+
+            err.print(f"interrupted: stopped by {stopped_by(exc)}; nothing half-written was kept", markup=False)
             raise typer.Exit(130) from None
 
     def collect_usage_pieces(self, ctx) -> list[str]:

@@ -56,13 +56,13 @@ def sweep_command(
 
     from markercli.cli.terminal import sigterm_as_ctrl_c
 
-    with sigterm_as_ctrl_c():  # `kill`, `timeout`, a batch system: stop as Ctrl-C does, the finished runs saved
+    with sigterm_as_ctrl_c() as stop:  # `kill`, `timeout`, a batch system: stop as Ctrl-C does, the finished runs saved
         res = run_study(st, folder, run_one, workers=n if (ray is None or workers is not None) else None,
                         ray=ray, console=err.console, announce=announce, force=force,
                         max_runs=max_runs or MAX_RUNS, notice=lambda line: err.print(line, markup=False))
     _print_sweep(res, folder)
     if res.status == "interrupted":
-        err.print(f"interrupted: {len(res.rows)} of {st.count} runs are done and saved; "
+        err.print(f"interrupted by {stop.by}: {len(res.rows)} of {st.count} runs are done and saved; "
                   "run the same command again to fly the rest", markup=False)
         raise typer.Exit(130)
 

@@ -43,21 +43,34 @@ class StatusLine:
             self.stream.write("\r" + " " * self.WIDTH + "\r")
 
 
+class Interrupts:
+    """What :func:`sigterm_as_ctrl_c` saw: :attr:`by` is 'SIGTERM' once SIGTERM came, else 'Ctrl-C'."""
+
+    def __init__(self) -> None:
+        self.by = "Ctrl-C"
+
+
 @contextlib.contextmanager
-def sigterm_as_ctrl_c() -> Iterator[None]:
+def sigterm_as_ctrl_c() -> Iterator[Interrupts]:
     """Inside the block, SIGTERM (`kill`, `timeout`, docker stop, systemd) stops the command as Ctrl-C
-    does (KeyboardInterrupt: its line, its cleanup) instead of ending the process on the spot. Only in
-    the main thread (signal handlers can be set there only); the previous handler comes back after."""
+    does (KeyboardInterrupt, as markercli.errors.Terminated: its line, its cleanup) instead of ending the
+    process on the spot; the messages then say SIGTERM, not Ctrl-C (the yielded :class:`Interrupts`, or
+    markercli.errors.stopped_by of the exception). Only in the main thread (signal handlers can be set
+    there only); the previous handler comes back after."""
+    from markercli.errors import Terminated
+
+    seen = Interrupts()
     if threading.current_thread() is not threading.main_thread():
-        yield
+        yield seen
         return
 
     def _terminate(signum, _frame):
-        raise KeyboardInterrupt
+        seen.by = "SIGTERM"
+        raise Terminated
 
     old = signal.signal(signal.SIGTERM, _terminate)
     try:
-        yield
+        yield seen
     finally:
         signal.signal(signal.SIGTERM, old)
 

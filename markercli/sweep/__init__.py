@@ -17,7 +17,7 @@ from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, 
                            TimeRemainingColumn)
 
 from markercli import __version__
-from markercli.errors import InputError, MarkercliError
+from markercli.errors import InputError, MarkercliError, stopped_by
 from markercli.sweep.execute import RunFn, connect_ray, run_local, run_ray
 from markercli.sweep.plots import picture_names, write_pictures
 from markercli.sweep.results import JOURNAL, TABLES, OutputDir, columns, summary_of, write_csv, write_parquet
@@ -98,9 +98,9 @@ def run_study(study: Study, out_dir: str | Path, run_fn: RunFn, *, workers: int 
     try:
         try:
             done, before = _prepare(study, out, console, announce, notice)
-        except KeyboardInterrupt:
+        except KeyboardInterrupt as exc:
             out.unmake()  # a folder made for this sweep goes again: nothing is left behind
-            raise MarkercliError(f"interrupted (Ctrl-C) while checking the study's {study.count:,} runs: "
+            raise MarkercliError(f"interrupted ({stopped_by(exc)}) while checking the study's {study.count:,} runs: "
                                  "nothing was flown or written", exit_code=130) from None
         except BaseException:
             out.unmake()  # a run refused while checking: no empty --out folder left behind
@@ -186,8 +186,12 @@ def _fly(study: Study, done: set[str], run_fn: RunFn, workers: int | None, ray: 
             prog.update(bar, advance=1, description=f"sweep: run {row['run']} {ok}")
 
         if ray is not None:
-            return run_ray(run_fn, tasks(), ray, on_row, num_cpus=workers)
-        return run_local(run_fn, tasks(), workers or 1, on_row)
+            status = run_ray(run_fn, tasks(), ray, on_row, num_cpus=workers)
+        else:
+            status = run_local(run_fn, tasks(), workers or 1, on_row)
+    if status == "interrupted":
+        out.drop_flying()  # the runs cut short fly again on resume: their partial logs go
+    return status
 
 
 def write_outputs(out: OutputDir, rows: list[dict], varied: list[str], summary: dict) -> list[Path]:

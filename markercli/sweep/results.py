@@ -5,8 +5,10 @@ what Ctrl-C or a crash leaves behind, and what a re-run reads to skip the
 runs already done (rows keyed by the run's parameters, seed and base
 scenario and the markercli version; rows that crashed with an ``error`` are
 tried again). DIR/failed/run-N keeps the flight log of each run that failed
-or crashed (a run flown again replaces it). The folder is locked while a
-sweep runs in it (a second sweep there is refused). Every other
+or crashed (a run flown again replaces it); while a run flies its log is in
+DIR/failed/.run-N.flying, removed if the sweep is interrupted (the run flies
+again on resume). The folder is locked while a sweep runs in it (a second
+sweep there is refused). Every other
 file is written whole, atomically, from the journal. DIR/.markercli-sweep.json
 names the journal as sweep's. The tables and pictures follow the project's
 output rule (markercli.outputs: a file is replaced only if `markercli sweep`
@@ -100,6 +102,22 @@ class OutputDir:
     def flying_log(self, run: int) -> Path:
         """Where run `run` writes its flight log while it flies (kept only if it fails)."""
         return self.dir / FAILED / f".run-{run}.flying"
+
+    def drop_flying(self) -> None:
+        """Remove the flight logs of the runs still flying (failed/.run-N.flying) when the sweep is
+        interrupted: those runs are not in the journal and fly again on resume, so a partial log would
+        only be a half-written folder; failed/ goes too if that leaves it empty."""
+        failed = self.dir / FAILED
+        try:
+            flying = [p for p in failed.iterdir() if p.name.startswith(".run-") and p.name.endswith(".flying")]
+        except OSError:
+            return
+        for p in flying:
+            shutil.rmtree(p, ignore_errors=True)
+        try:
+            failed.rmdir()
+        except OSError:
+            pass  # it holds the logs of failed runs (or cannot be removed): kept
 
     def keep_log(self, run: int, success: bool) -> str | None:
         """Delete a successful run's flight log; move a failed one's to failed/run-N (replacing the

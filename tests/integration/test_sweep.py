@@ -338,10 +338,33 @@ def test_ctrl_c_while_a_big_study_is_checked_says_so(tmp_path, sig):
     time.sleep(1.0)  # into the check (~20 s on a quiet machine)
     err = ctrl_c(proc, sig)
     assert proc.returncode == 130, err
-    assert err.splitlines()[-1] in ("error: interrupted (Ctrl-C) while checking the study's 100,000 runs: "
+    by = "SIGTERM" if sig == signal.SIGTERM else "Ctrl-C"  # what stopped it, not always "Ctrl-C"
+    assert err.splitlines()[-1] in (f"error: interrupted ({by}) while checking the study's 100,000 runs: "
                                     "nothing was flown or written",
-                                    "interrupted: stopped by Ctrl-C; nothing half-written was kept"), err
+                                    f"interrupted: stopped by {by}; nothing half-written was kept"), err
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["Ctrl-C", "SIGTERM"])
+def test_a_run_interrupted_in_flight_leaves_no_scratch_log(tmp_path, sig):
+    """Ctrl-C (or `kill`) while a run flies: its partial flight log (failed/.run-N.flying) goes (the run
+    flies again on resume; it was left behind until then), and the last line names what stopped it."""
+    out = tmp_path / "out"
+    proc = start_sweep(study_file(tmp_path), out, "--workers", "1")
+    deadline = time.monotonic() + 300
+    while not (out / "failed" / ".run-0.flying").is_dir():
+        if proc.poll() is not None or time.monotonic() > deadline:
+            proc.kill()
+            pytest.fail(f"run 0 never started flying: {proc.communicate()}")
+        time.sleep(0.05)
+    time.sleep(0.5)  # into the flight: its log has files
+    err = ctrl_c(proc, sig)
+    assert proc.returncode == 130, err
+    by = "SIGTERM" if sig == signal.SIGTERM else "Ctrl-C"
+    assert err.splitlines()[-1].startswith(f"interrupted by {by}: "), err
+    assert "run the same command again" in err
+    left = [p.name for p in (out / "failed").iterdir()] if (out / "failed").exists() else []
+    assert not [n for n in left if n.endswith(".flying")], left
 
 
 def test_a_second_sweep_on_a_folder_in_use_is_refused(tmp_path, run_cli):
