@@ -148,8 +148,9 @@ def world_of(project, flag: Optional[Path]):
 UNIT_METAVARS = {"mm": "MM", "m": "M", "deg": "DEG", "s": "S", "hz": "HZ", "px": "PX", "mps": "M/S"}
 
 
-#: metavar of an option by its name (the same idea has the same metavar in every command)
-NAME_METAVARS = {"--dictionary": "NAME", "--sitl": "CONNECTION", "--out": "CONNECTION", "--listen": "CONNECTION",
+#: metavar of an option by its name (the same idea has the same metavar in every command; not --out: sim's is
+#: a connection, sweep's a folder, and each command names its own)
+NAME_METAVARS = {"--dictionary": "NAME", "--sitl": "CONNECTION", "--listen": "CONNECTION",
                  "--gcs": "CONNECTION", "--camera-source": "SOURCE", "--page": "PAPER", "--size": "WxH",
                  "--detector": "NAME", "--preset": "NAME", "--model": "NAME", "--pose-prior": "NAME",
                  "--speedup": "FACTOR", "--packet-loss": "FRACTION"}

@@ -20,7 +20,7 @@ def sweep_command(
     ctx: typer.Context,
     study: Annotated[Path, typer.Argument(help="study.yaml: the base scenario, the parameters to vary, runs, seed.",
                                           dir_okay=False)],
-    out_dir: Annotated[Optional[Path], typer.Option("--out", help="Output folder (default: ./sweeps/<study name>). "
+    out_dir: Annotated[Optional[Path], typer.Option("--out", metavar="DIR", help="Output folder (default: ./sweeps/<study name>). "
                                                     "Re-running into it skips the runs already done.",
                                                     file_okay=False)] = None,
     workers: Annotated[Optional[int], typer.Option("--workers", min=1,

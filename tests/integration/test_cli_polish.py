@@ -42,6 +42,10 @@ def test_metavars_name_the_unit_or_what_to_type(run_cli):
     out = run_cli("sim", "--help").out
     for piece in ("--out CONNECTION", "--record DIR", "--duration-s S", "--speedup FACTOR", "0.05 to 200"):
         assert piece in out
+    out = run_cli("sweep", "--help").out  # sweep's --out is a folder (it was labelled CONNECTION, as sim's)
+    for piece in ("--out DIR", "--workers N", "--max-runs N"):
+        assert piece in out
+    assert "CONNECTION" not in out
     out = run_cli("calibrate", "run", "--help").out
     for piece in ("Usage: markercli calibrate run [OPTIONS] INPUT...", "--chessboard COLSxROWS", "--every N",
                   "-o, --output FILE", "--undistort-preview DIR", "-d, --dictionary NAME"):
