@@ -58,7 +58,6 @@ def _calibration_target(ctx: typer.Context, target_file, chessboard, charuco, sq
     """The target from inline flags, else --target, else the project's target file."""
     from pydantic import ValidationError
 
-    from markercli.calibrate import parse_size
     from markercli.config import CharucoTarget, ChessboardTarget, load_target, validation_problems
 
     if chessboard and charuco:
@@ -80,11 +79,11 @@ def _calibration_target(ctx: typer.Context, target_file, chessboard, charuco, sq
             if chessboard:
                 if marker_mm is not None:
                     raise InputError("--marker-mm is for --charuco boards only")
-                cols, rows = parse_size(chessboard, "--chessboard")
+                cols, rows = _board_size(chessboard, "--chessboard", "inner corners")
                 return ChessboardTarget(kind="chessboard", cols=cols, rows=rows, square_size_m=square_mm / 1000.0)
             if marker_mm is None:
                 raise InputError("--charuco needs --marker-mm (the side of one marker)")
-            sx, sy = parse_size(charuco, "--charuco")
+            sx, sy = _board_size(charuco, "--charuco", "squares")
             return CharucoTarget(kind="charuco", squares_x=sx, squares_y=sy, square_size_m=square_mm / 1000.0,
                                  marker_size_m=marker_mm / 1000.0, dictionary=dictionary or "DICT_5X5_100")
         except ValidationError as exc:
@@ -95,6 +94,20 @@ def _calibration_target(ctx: typer.Context, target_file, chessboard, charuco, sq
                          "--square-mm MM --marker-mm MM [--dictionary NAME], or --target FILE (or put a "
                          f"target.yaml in {project.root})")
     return load_target(project.require("target", target_file, "target"))
+
+
+def _board_size(text: str, flag: str, what: str) -> tuple[int, int]:
+    """COLSxROWS of an inline board, both sides checked together: one line for the pair (the schema
+    said it once for cols and once more for rows)."""
+    from markercli.calibrate import parse_size
+    from markercli.config.target import MAX_BOARD_SIDE
+
+    a, b = parse_size(text, flag)
+    if max(a, b) > MAX_BOARD_SIDE:
+        raise InputError(f"{flag} {text}: at most {MAX_BOARD_SIDE} x {MAX_BOARD_SIDE} {what}")
+    if min(a, b) < 2:
+        raise InputError(f"{flag} {text}: at least 2 x 2 {what}")
+    return a, b
 
 
 @calibrate_app.command("run", cls=PlainCommand)

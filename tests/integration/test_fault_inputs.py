@@ -183,7 +183,12 @@ def test_camera_files_with_opencvs_distortion_lengths_are_read(ws, n):
 
 
 VALUE_CASES = [
-    (["calibrate", "photo.jpg", "--chessboard", "100000x6", "--square-mm", "20"], "cols: Input should be less than or equal to 250"),
+    (["calibrate", "photo.jpg", "--chessboard", "100000x6", "--square-mm", "20"],
+     "--chessboard 100000x6: at most 250 x 250 inner corners"),
+    (["calibrate", "photo.jpg", "--chessboard", "100000x100000", "--square-mm", "20"],
+     "--chessboard 100000x100000: at most 250 x 250 inner corners"),  # one line for both sides, not two
+    (["calibrate", "photo.jpg", "--charuco", "5x300", "--square-mm", "20", "--marker-mm", "10"],
+     "--charuco 5x300: at most 250 x 250 squares"),
     (["sim", "--duration-s", "inf"], "--duration-s must be a finite number"),
     (["sim", "--duration-s", "1e308"], "--duration-s 1e+308 is out of range: at most 10,000,000 s"),
     (["detect", "photo.jpg", "--camera", "cam.yaml", "--size-m", "1e308", "--json"], "--size-m 1e+308 is out of range"),
@@ -205,7 +210,7 @@ VALUE_CASES = [
 ]
 
 
-@pytest.mark.parametrize("args,expect", VALUE_CASES, ids=[" ".join(c[0][:1] + c[0][-2:]) for c in VALUE_CASES])
+@pytest.mark.parametrize("args,expect", VALUE_CASES, ids=[f"{c[0][0]}: {c[1][:48]}" for c in VALUE_CASES])
 def test_values_out_of_range_are_refused_in_one_line(ws, args, expect):
     assert_one_line_refusal(cli(ws, *args), expect)
     assert not (ws / "x.txt").exists() and not (ws / "c.yaml").exists()
