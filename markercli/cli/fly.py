@@ -9,9 +9,10 @@ from typing import Annotated, Optional
 import typer
 
 from markercli.cli.app import app, err, out, project_of
+from markercli.cli.options import FiniteCommand
 from markercli.errors import ConfigError, InputError
 
-@app.command()
+@app.command(cls=FiniteCommand)
 def fly(
     ctx: typer.Context,
     sitl: Annotated[Optional[str], typer.Option("--connect", "--sitl", metavar="CONNECTION",

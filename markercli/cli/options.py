@@ -216,7 +216,48 @@ def refuse_non_finite(ctx) -> None:
             raise InputError(f"{flag} must be a finite number, got {v}")
 
 
-class PlainCommand(typer.core.TyperCommand):
+def _is_float_option(param) -> bool:
+    desc = getattr(param, "type_descriptor", None)
+    if desc is None or param.param_type_name != "option" or param.multiple or param.nargs != 1:
+        return False
+    ann = desc.annotation
+    return float in (set(getattr(ann, "__args__", ())) | {ann})
+
+
+def _refusing_non_finite(param):
+    """`param`'s process_value that refuses inf and nan before Typer checks its range: Typer's range
+    check said "Input should be less than or equal to 0.9" for `--packet-loss nan` (nan compares false)."""
+    import math
+
+    process = param.process_value
+    flag = max((o for o in param.opts if o.startswith("--")), key=len, default=param.name)
+
+    def process_value(ctx, value):
+        if isinstance(value, (str, float)):
+            try:
+                v = float(value)
+            except ValueError:
+                v = 0.0  # not a number at all: Typer says so
+            if not math.isfinite(v):
+                raise InputError(f"{flag} must be a finite number, got {v}")
+        return process(ctx, value)
+
+    return process_value
+
+
+class FiniteCommand(typer.core.TyperCommand):
+    """A command whose number options refuse inf and nan in one line ("--packet-loss must be a finite
+    number, got nan"), before their range is checked. Use as ``@app.command(cls=FiniteCommand)``
+    (:class:`PlainCommand` does this too)."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        for p in self.params:
+            if _is_float_option(p):
+                p.process_value = _refusing_non_finite(p)  # (refuse_non_finite sees the values after the ranges)
+
+
+class PlainCommand(FiniteCommand):
     """A command whose help reads like a person wrote it, and that says so when Ctrl-C stops it (exit 130).
 
     Help: positional arguments as ``INPUT...`` and ``FILE``

@@ -189,6 +189,9 @@ VALUE_CASES = [
      "--chessboard 100000x100000: at most 250 x 250 inner corners"),  # one line for both sides, not two
     (["calibrate", "photo.jpg", "--charuco", "5x300", "--square-mm", "20", "--marker-mm", "10"],
      "--charuco 5x300: at most 250 x 250 squares"),
+    (["sim", "--packet-loss", "nan"], "--packet-loss must be a finite number, got nan"),  # not "at most 0.9"
+    (["fly", "--packet-loss", "nan"], "--packet-loss must be a finite number, got nan"),
+    (["fly", "--speedup", "inf"], "--speedup must be a finite number, got inf"),
     (["sim", "--duration-s", "inf"], "--duration-s must be a finite number"),
     (["sim", "--duration-s", "1e308"], "--duration-s 1e+308 is out of range: at most 10,000,000 s"),
     (["detect", "photo.jpg", "--camera", "cam.yaml", "--size-m", "1e308", "--json"], "--size-m 1e+308 is out of range"),
