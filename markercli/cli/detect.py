@@ -6,9 +6,9 @@ from typing import Annotated, Optional
 import typer
 
 from markercli.cli.app import app, err, out
-from markercli.cli.options import (CameraOpt, DetectorOpt, DictOpt, ForceOpt, MarkersOpt, PlainCommand, PresetOpt,
-                                   SizeMmOpt, SizeOpt, VehicleOpt, check_detector_opts, config_inputs, detect_setup,
-                                   length_m, note_sim_camera, run_outputs)
+from markercli.cli.options import (MIN_MARKER_M, CameraOpt, DetectorOpt, DictOpt, ForceOpt, MarkersOpt, PlainCommand,
+                                   PresetOpt, SizeMmOpt, SizeOpt, VehicleOpt, check_detector_opts, config_inputs,
+                                   detect_setup, length_m, note_sim_camera, run_outputs)
 from markercli.errors import InputError
 
 
@@ -93,7 +93,7 @@ def detect(
     """Detect markers; with a calibration, also their pose in the camera and vehicle frames."""
     from markercli.detect import MarkerDetector
 
-    size_m = length_m(ctx, size_mm, size_m, "size_mm", "size_m", "the marker size")
+    size_m = length_m(ctx, size_mm, size_m, "size_mm", "size_m", "the marker size", MIN_MARKER_M)
     check_detector_opts(detector, preset)
     cam, mk, veh = detect_setup(ctx, camera, markers, vehicle, dictionary, size_m, require_camera=False,
                                 detector=detector, preset=preset, no_camera=no_camera)

@@ -6,9 +6,9 @@ from typing import Annotated, Optional
 import typer
 
 from markercli.cli.app import app, err, out
-from markercli.cli.options import (DetectorOpt, DictOpt, ForceOpt, MarkersOpt, PlainCommand, PresetOpt, SizeMmOpt,
-                                   SizeOpt, VehicleOpt, check_detector_opts, config_inputs, detect_setup, length_m,
-                                   note_sim_camera, output_file, run_outputs)
+from markercli.cli.options import (MIN_MARKER_M, DetectorOpt, DictOpt, ForceOpt, MarkersOpt, PlainCommand, PresetOpt,
+                                   SizeMmOpt, SizeOpt, VehicleOpt, check_detector_opts, config_inputs, detect_setup,
+                                   length_m, note_sim_camera, output_file, run_outputs)
 from markercli.errors import InputError
 
 
@@ -42,7 +42,7 @@ def geolocate(
 
     _check_pose(lat, lon, alt_m, heading_deg, pitch_deg, roll_deg)
     geojson_out = output_file(geojson_out, "--geojson")
-    size_m = length_m(ctx, size_mm, size_m, "size_mm", "size_m", "the marker size")
+    size_m = length_m(ctx, size_mm, size_m, "size_mm", "size_m", "the marker size", MIN_MARKER_M)
     check_detector_opts(detector, preset)
     cam, mk, veh = detect_setup(ctx, camera, markers, vehicle, dictionary, size_m, require_camera=True,
                                 detector=detector, preset=preset)

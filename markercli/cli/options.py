@@ -311,15 +311,18 @@ class PlainCommand(FiniteCommand):
 #: longest marker, square or board side a command takes, metres (a larger one is a slip of the unit, and
 #: 1e308 m overflowed every distance to inf, then into --json as bare Infinity)
 MAX_LENGTH_M = 1000.0
+#: shortest marker side detect and geolocate take, metres: 1 mm (no camera resolves a smaller one, and
+#: --size-m 1e-308 gave every distance as 0)
+MIN_MARKER_M = 0.001
 
 
 def length_m(ctx: typer.Context, mm: Optional[float], m: Optional[float], mm_param: str, m_param: str,
-             what: str) -> Optional[float]:
+             what: str, min_m: float = 0.0) -> Optional[float]:
     """One length given in millimetres (--X-mm) or metres (--X-m), in metres (None if neither).
 
     Both on the command line is an error; one from markercli.yaml `defaults:` and the other on the command
-    line: the command line wins. Non-positive, non-finite or over MAX_LENGTH_M values are refused, naming
-    the flag."""
+    line: the command line wins. Non-positive, non-finite, under `min_m` or over MAX_LENGTH_M values are
+    refused, naming the flag."""
     import math
 
     flag_mm, flag_m = f"--{mm_param.replace('_', '-')}", f"--{m_param.replace('_', '-')}"
@@ -339,6 +342,9 @@ def length_m(ctx: typer.Context, mm: Optional[float], m: Optional[float], mm_par
             raise InputError(f"{flag} must be a positive number of {unit}, got {v:g}")
         if v is not None and v > MAX_LENGTH_M * scale:
             raise InputError(f"{flag} {v:g} is out of range: at most {MAX_LENGTH_M * scale:g} {unit}")
+        if v is not None and v < min_m * scale:
+            least = f"{min_m:g} metres ({min_m * 1000:g} mm)" if scale == 1.0 else f"{min_m * 1000:g} mm"
+            raise InputError(f"{flag} {v:g} is out of range: at least {least}")
     if mm is not None:
         return round(mm / 1000.0, 12)
     return m

@@ -192,6 +192,11 @@ VALUE_CASES = [
     (["sim", "--packet-loss", "nan"], "--packet-loss must be a finite number, got nan"),  # not "at most 0.9"
     (["fly", "--packet-loss", "nan"], "--packet-loss must be a finite number, got nan"),
     (["fly", "--speedup", "inf"], "--speedup must be a finite number, got inf"),
+    (["detect", "photo.jpg", "--camera", "cam.yaml", "--size-m", "1e-308", "--json"],
+     "--size-m 1e-308 is out of range: at least 0.001 metres (1 mm)"),  # it gave every distance as 0
+    (["detect", "photo.jpg", "--camera", "cam.yaml", "--size-mm", "0.5"], "--size-mm 0.5 is out of range: at least 1 mm"),
+    (["geolocate", "photo.jpg", "--camera", "cam.yaml", "--size-m", "1e-308", "--lat-deg", "1", "--lon-deg", "2",
+      "--alt-m", "10", "--heading-deg", "0"], "--size-m 1e-308 is out of range: at least 0.001 metres"),
     (["sim", "--duration-s", "inf"], "--duration-s must be a finite number"),
     (["sim", "--duration-s", "1e308"], "--duration-s 1e+308 is out of range: at most 10,000,000 s"),
     (["detect", "photo.jpg", "--camera", "cam.yaml", "--size-m", "1e308", "--json"], "--size-m 1e+308 is out of range"),
