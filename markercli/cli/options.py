@@ -148,8 +148,9 @@ def world_of(project, flag: Optional[Path]):
 UNIT_METAVARS = {"mm": "MM", "m": "M", "deg": "DEG", "s": "S", "hz": "HZ", "px": "PX", "mps": "M/S"}
 
 
-#: metavar of an option by its name (the same idea has the same metavar in every command)
-NAME_METAVARS = {"--dictionary": "NAME", "--sitl": "CONNECTION", "--out": "CONNECTION", "--listen": "CONNECTION",
+#: metavar of an option by its name (the same idea has the same metavar in every command; not --out: sim's is
+#: a connection, sweep's a folder, and each command names its own)
+NAME_METAVARS = {"--dictionary": "NAME", "--sitl": "CONNECTION", "--listen": "CONNECTION",
                  "--gcs": "CONNECTION", "--camera-source": "SOURCE", "--page": "PAPER", "--size": "WxH",
                  "--detector": "NAME", "--preset": "NAME", "--model": "NAME", "--pose-prior": "NAME",
                  "--speedup": "FACTOR", "--packet-loss": "FRACTION"}
@@ -215,7 +216,48 @@ def refuse_non_finite(ctx) -> None:
             raise InputError(f"{flag} must be a finite number, got {v}")
 
 
-class PlainCommand(typer.core.TyperCommand):
+def _is_float_option(param) -> bool:
+    desc = getattr(param, "type_descriptor", None)
+    if desc is None or param.param_type_name != "option" or param.multiple or param.nargs != 1:
+        return False
+    ann = desc.annotation
+    return float in (set(getattr(ann, "__args__", ())) | {ann})
+
+
+def _refusing_non_finite(param):
+    """`param`'s process_value that refuses inf and nan before Typer checks its range: Typer's range
+    check said "Input should be less than or equal to 0.9" for `--packet-loss nan` (nan compares false)."""
+    import math
+
+    process = param.process_value
+    flag = max((o for o in param.opts if o.startswith("--")), key=len, default=param.name)
+
+    def process_value(ctx, value):
+        if isinstance(value, (str, float)):
+            try:
+                v = float(value)
+            except ValueError:
+                v = 0.0  # not a number at all: Typer says so
+            if not math.isfinite(v):
+                raise InputError(f"{flag} must be a finite number, got {v}")
+        return process(ctx, value)
+
+    return process_value
+
+
+class FiniteCommand(typer.core.TyperCommand):
+    """A command whose number options refuse inf and nan in one line ("--packet-loss must be a finite
+    number, got nan"), before their range is checked. Use as ``@app.command(cls=FiniteCommand)``
+    (:class:`PlainCommand` does this too)."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        for p in self.params:
+            if _is_float_option(p):
+                p.process_value = _refusing_non_finite(p)  # (refuse_non_finite sees the values after the ranges)
+
+
+class PlainCommand(FiniteCommand):
     """A command whose help reads like a person wrote it, and that says so when Ctrl-C stops it (exit 130).
 
     Help: positional arguments as ``INPUT...`` and ``FILE``
@@ -235,8 +277,10 @@ class PlainCommand(typer.core.TyperCommand):
         # Typer turns Ctrl-C into a silent exit 130 before markercli.cli.app.main sees it: say what happened
         try:
             return super().invoke(ctx)
-        except KeyboardInterrupt:
-            err.print("interrupted: stopped by Ctrl-C; nothing half-written was kept", markup=False)
+        except KeyboardInterrupt as exc:
+            from markercli.errors import stopped_by
+
+            err.print(f"interrupted: stopped by {stopped_by(exc)}; nothing half-written was kept", markup=False)
             raise typer.Exit(130) from None
 
     def collect_usage_pieces(self, ctx) -> list[str]:
@@ -267,15 +311,18 @@ class PlainCommand(typer.core.TyperCommand):
 #: longest marker, square or board side a command takes, metres (a larger one is a slip of the unit, and
 #: 1e308 m overflowed every distance to inf, then into --json as bare Infinity)
 MAX_LENGTH_M = 1000.0
+#: shortest marker side detect and geolocate take, metres: 1 mm (no camera resolves a smaller one, and
+#: --size-m 1e-308 gave every distance as 0)
+MIN_MARKER_M = 0.001
 
 
 def length_m(ctx: typer.Context, mm: Optional[float], m: Optional[float], mm_param: str, m_param: str,
-             what: str) -> Optional[float]:
+             what: str, min_m: float = 0.0) -> Optional[float]:
     """One length given in millimetres (--X-mm) or metres (--X-m), in metres (None if neither).
 
     Both on the command line is an error; one from markercli.yaml `defaults:` and the other on the command
-    line: the command line wins. Non-positive, non-finite or over MAX_LENGTH_M values are refused, naming
-    the flag."""
+    line: the command line wins. Non-positive, non-finite, under `min_m` or over MAX_LENGTH_M values are
+    refused, naming the flag."""
     import math
 
     flag_mm, flag_m = f"--{mm_param.replace('_', '-')}", f"--{m_param.replace('_', '-')}"
@@ -295,6 +342,9 @@ def length_m(ctx: typer.Context, mm: Optional[float], m: Optional[float], mm_par
             raise InputError(f"{flag} must be a positive number of {unit}, got {v:g}")
         if v is not None and v > MAX_LENGTH_M * scale:
             raise InputError(f"{flag} {v:g} is out of range: at most {MAX_LENGTH_M * scale:g} {unit}")
+        if v is not None and v < min_m * scale:
+            least = f"{min_m:g} metres ({min_m * 1000:g} mm)" if scale == 1.0 else f"{min_m * 1000:g} mm"
+            raise InputError(f"{flag} {v:g} is out of range: at least {least}")
     if mm is not None:
         return round(mm / 1000.0, 12)
     return m

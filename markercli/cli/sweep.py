@@ -20,7 +20,7 @@ def sweep_command(
     ctx: typer.Context,
     study: Annotated[Path, typer.Argument(help="study.yaml: the base scenario, the parameters to vary, runs, seed.",
                                           dir_okay=False)],
-    out_dir: Annotated[Optional[Path], typer.Option("--out", help="Output folder (default: ./sweeps/<study name>). "
+    out_dir: Annotated[Optional[Path], typer.Option("--out", metavar="DIR", help="Output folder (default: ./sweeps/<study name>). "
                                                     "Re-running into it skips the runs already done.",
                                                     file_okay=False)] = None,
     workers: Annotated[Optional[int], typer.Option("--workers", min=1,
@@ -56,13 +56,13 @@ def sweep_command(
 
     from markercli.cli.terminal import sigterm_as_ctrl_c
 
-    with sigterm_as_ctrl_c():  # `kill`, `timeout`, a batch system: stop as Ctrl-C does, the finished runs saved
+    with sigterm_as_ctrl_c() as stop:  # `kill`, `timeout`, a batch system: stop as Ctrl-C does, the finished runs saved
         res = run_study(st, folder, run_one, workers=n if (ray is None or workers is not None) else None,
                         ray=ray, console=err.console, announce=announce, force=force,
                         max_runs=max_runs or MAX_RUNS, notice=lambda line: err.print(line, markup=False))
     _print_sweep(res, folder)
     if res.status == "interrupted":
-        err.print(f"interrupted: {len(res.rows)} of {st.count} runs are done and saved; "
+        err.print(f"interrupted by {stop.by}: {len(res.rows)} of {st.count} runs are done and saved; "
                   "run the same command again to fly the rest", markup=False)
         raise typer.Exit(130)
 

@@ -183,7 +183,20 @@ def test_camera_files_with_opencvs_distortion_lengths_are_read(ws, n):
 
 
 VALUE_CASES = [
-    (["calibrate", "photo.jpg", "--chessboard", "100000x6", "--square-mm", "20"], "cols: Input should be less than or equal to 250"),
+    (["calibrate", "photo.jpg", "--chessboard", "100000x6", "--square-mm", "20"],
+     "--chessboard 100000x6: at most 250 x 250 inner corners"),
+    (["calibrate", "photo.jpg", "--chessboard", "100000x100000", "--square-mm", "20"],
+     "--chessboard 100000x100000: at most 250 x 250 inner corners"),  # one line for both sides, not two
+    (["calibrate", "photo.jpg", "--charuco", "5x300", "--square-mm", "20", "--marker-mm", "10"],
+     "--charuco 5x300: at most 250 x 250 squares"),
+    (["sim", "--packet-loss", "nan"], "--packet-loss must be a finite number, got nan"),  # not "at most 0.9"
+    (["fly", "--packet-loss", "nan"], "--packet-loss must be a finite number, got nan"),
+    (["fly", "--speedup", "inf"], "--speedup must be a finite number, got inf"),
+    (["detect", "photo.jpg", "--camera", "cam.yaml", "--size-m", "1e-308", "--json"],
+     "--size-m 1e-308 is out of range: at least 0.001 metres (1 mm)"),  # it gave every distance as 0
+    (["detect", "photo.jpg", "--camera", "cam.yaml", "--size-mm", "0.5"], "--size-mm 0.5 is out of range: at least 1 mm"),
+    (["geolocate", "photo.jpg", "--camera", "cam.yaml", "--size-m", "1e-308", "--lat-deg", "1", "--lon-deg", "2",
+      "--alt-m", "10", "--heading-deg", "0"], "--size-m 1e-308 is out of range: at least 0.001 metres"),
     (["sim", "--duration-s", "inf"], "--duration-s must be a finite number"),
     (["sim", "--duration-s", "1e308"], "--duration-s 1e+308 is out of range: at most 10,000,000 s"),
     (["detect", "photo.jpg", "--camera", "cam.yaml", "--size-m", "1e308", "--json"], "--size-m 1e+308 is out of range"),
@@ -205,7 +218,7 @@ VALUE_CASES = [
 ]
 
 
-@pytest.mark.parametrize("args,expect", VALUE_CASES, ids=[" ".join(c[0][:1] + c[0][-2:]) for c in VALUE_CASES])
+@pytest.mark.parametrize("args,expect", VALUE_CASES, ids=[f"{c[0][0]}: {c[1][:48]}" for c in VALUE_CASES])
 def test_values_out_of_range_are_refused_in_one_line(ws, args, expect):
     assert_one_line_refusal(cli(ws, *args), expect)
     assert not (ws / "x.txt").exists() and not (ws / "c.yaml").exists()
@@ -302,11 +315,16 @@ FULL_DISK_CASES = [
     (["detect", "photo.jpg", "--annotate", "small/a.png"], "small/a.png"),
     ([*GEOLOCATE, "--geojson", "small/g.geojson"], "small/g.geojson"),
     (["calibrate", "rescale", "cam.yaml", "--size", "320x240", "-o", "small/c.yaml"], "small/c.yaml"),
+    # a folder the command makes goes again when nothing could be written into it (the user's `small` stays)
+    (["detect", "shots", "--annotate", "small/ann/deep"], "small/ann/deep/a.png"),
 ]
 
 
 @pytest.mark.parametrize("args,shown", FULL_DISK_CASES, ids=[c[1] for c in FULL_DISK_CASES])
 def test_a_full_disk_names_the_users_file(ws, args, shown):
+    (ws / "shots").mkdir()
+    for name in ("a.jpg", "b.jpg"):
+        shutil.copy(ws / "photo.jpg", ws / "shots" / name)
     small = ws / "small"
     if not _mount_tmpfs(small, "64k"):
         pytest.skip("cannot mount a small tmpfs here")
@@ -329,3 +347,27 @@ def _fill(folder: Path) -> None:
                 f.flush()
     except OSError:
         pass
+
+
+@pytest.mark.parametrize("args", [
+    ["detect", "photo.jpg", "--json"],  # more than a buffer: the write itself fails
+    ["detect", "photo.jpg", "--camera", "cam.yaml", "--size-m", "0.05"],  # a table
+    ["detect", "tiny.png"],  # one short line: it fails when the buffer is flushed at the end
+    ["--version"],
+], ids=["detect --json", "detect table", "detect one line", "--version"])
+def test_a_full_standard_output_is_one_line(ws, args):
+    """`markercli detect IMAGE --json > /dev/full`: one line saying the standard output could not be
+    written, exit 2 (it was `error: No space left on device`, exit 1)."""
+    import cv2
+    import numpy as np
+
+    if not os.path.exists("/dev/full"):
+        pytest.skip("no /dev/full here")
+    cv2.imwrite(str(ws / "tiny.png"), np.full((40, 40), 200, np.uint8))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(Path(__file__).parents[2]),
+                                                                      os.environ.get("PYTHONPATH")])))
+    with open("/dev/full", "w") as full:
+        p = subprocess.run([sys.executable, "-c", "from markercli.cli import run; run()", *args], cwd=ws,
+                           stdout=full, stderr=subprocess.PIPE, text=True, timeout=TIMEOUT_S, env=env)
+    assert_one_line_refusal(p, "cannot write the standard output: No space left on device")
+    assert "Exception ignored" not in p.stderr
