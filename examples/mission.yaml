@@ -3,6 +3,12 @@
 # degrees, times in vehicle seconds (the simulator's clock when sped up).
 
 altitude_m: 4.0             # search altitude above home (take-off height)
+#   altitude_m: auto          # or: as high as the smallest wanted marker allows (markers.yaml sizes):
+                            # the highest altitude (0.1 m steps) at which it is still 20 px across,
+                            # the detector's guaranteed size, anywhere in the view at up to 15 deg
+                            # of tilt and 1 m higher (the margin); within min_altitude_m ..
+                            # max_altitude_m, refused if too small even at min_altitude_m. The
+                            # lawnmower's line spacing follows; fly prints the altitude and why
 pattern: square             # square: the thesis's 5 waypoints around home | lawnmower: sweep `area`
 square_side_m: 8.0          # side of the search square, centred on home
 area:                       # lawnmower area, metres north/east of home
@@ -40,7 +46,7 @@ on_interrupt: hold          # safe action on Ctrl-C / SIGTERM
 on_abort: hold              # safe action when the mission aborts (a refused command, an error)
 max_distance_m: 100.0       # never command a target farther than this from home (the search must fit)
 min_altitude_m: 1.0         # ... or lower than this above home
-max_altitude_m: 120.0       # ... or higher than this above home (altitude_m must not be above it)
+max_altitude_m: 120.0       # ... or higher than this above home (altitude_m must not be above it; caps auto)
 
 # Longest time each state may take; over it the mission returns to launch (RTL),
 # as it does when the search ends without the marker.

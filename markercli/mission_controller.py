@@ -61,10 +61,12 @@ from markercli.vehicle_state import VehicleState  # noqa: F401  (part of the con
 from markercli.missions import (
     Waypoint,
     WplItem,
+    camera_footprint_m,
     fence_problem,
     line_spacing_m,
     plan_fence_problem,
     plan_for,
+    plan_ne,
     research_plan,
     wpl_items,
 )
@@ -583,8 +585,11 @@ class MissionController:
 
     def __init__(self, mission: MissionConfig, camera: Camera, *, land: bool | None = None,
                  connect_timeout_s: float | None = None):
+        if mission.auto_altitude:
+            raise ValueError("mission altitude_m is 'auto': resolve it first (markercli.search_altitude.resolve)")
         self.m = mission
         self.camera = camera
+        self.search_flown_m = 0.0  # horizontal metres flown in SEARCH (summary.json's search area per minute)
         self.land = mission.land if land is None else land
         self.connect_timeout_s = connect_timeout_s or mission.timeouts.connect_s
         self.tracker = TargetTracker(mission.confirm_frames, mission.gate_m)
@@ -908,8 +913,14 @@ class MissionController:
         self.expected_mode = "AUTO"
         last = len(items) - 1
         reached_before = set(self.obs.mission_reached)  # MISSION_ITEM_REACHED of an earlier pass
+        was = None
         while True:
             yield from self._tick()
+            if (t := self._tel()) is not None:
+                ne = self.ne_of(t.lat_deg, t.lon_deg)
+                if was is not None:
+                    self.search_flown_m += math.hypot(ne[0] - was[0], ne[1] - was[1])
+                was = ne
             if self.tracker.confirmed:
                 est = self.tracker.estimate_ne()
                 self._transition(State.APPROACH_GPS, f"marker {self.tracker.confirmed_id} confirmed in "
@@ -1338,6 +1349,7 @@ class MissionController:
             "final_yaw_error_deg": self.final_yaw_error_deg,
             "aligned": None if self.final_yaw_error_deg is None else self.not_aligned() is None,
         }
+        out["search"] = self.search_summary()
         if est is not None:
             out["marker_estimate"] = {"north_m": est[0], "east_m": est[1]}
         if s is not None:
@@ -1345,6 +1357,26 @@ class MissionController:
                                    "horizontal_m": s.horizontal_m, "height_m": s.height_m,
                                    "yaw_to_align_deg": s.yaw_to_align_deg}
         return out
+
+
+    def search_time_s(self) -> float:
+        """Vehicle seconds spent in SEARCH (both passes)."""
+        t, st = 0.0, self.state_times
+        for i, x in enumerate(st):
+            if x["state"] == str(State.SEARCH):
+                t += (st[i + 1]["t_s"] if i + 1 < len(st) else self.now) - x["t_s"]
+        return t
+
+    def search_summary(self) -> dict[str, Any]:
+        """summary.json's search: the altitude and the area searched per minute (m^2/min: the first plan's
+        footprint strip, the camera's narrower footprint side wide, per metre of its track, times the
+        metres flown in SEARCH, over the SEARCH time; markercli.search_altitude.searched_rate)."""
+        from markercli import search_altitude
+
+        strip = min(camera_footprint_m(self.camera, self.m.altitude_m))
+        return {"altitude_m": self.m.altitude_m, "pattern": self.m.pattern,
+                **search_altitude.searched_rate(plan_ne(self.plan) if self.plan else np.zeros((0, 2)), strip,
+                                                self.search_flown_m, self.search_time_s())}
 
 
 class _VisualLoop:

@@ -401,6 +401,9 @@ def _fly(plan: _FlyPlan, flight: _Flight, term):
         from sim.harness import TelemetryCamera
 
         flight.render_camera = TelemetryCamera(plan.world, plan.vehicle)
+    from markercli import search_altitude
+
+    plan.mission, auto = search_altitude.resolve(plan.mission, plan.markers, cam, plan.vehicle)
     det = search_scale.mission_detector(plan.markers, cam, plan.vehicle, plan.mission.altitude_m)
     if plan.source not in SIMULATED:
         # opened (and its frame size checked) before anything is written or bound
@@ -410,6 +413,8 @@ def _fly(plan: _FlyPlan, flight: _Flight, term):
         term.note(line)
     # said once the log folder is accepted: a refused folder is the one line the user sees
     term.note(f"camera: {cam_used}")
+    if auto is not None:
+        term.note(auto.why)
     term.note(search_scale.describe(det))
     truth = _open_vehicle(plan, flight, cam)
 
@@ -434,7 +439,9 @@ def _fly(plan: _FlyPlan, flight: _Flight, term):
             return _refused(plan, flight, checked, refused)
         flight.mission = flymod.FlyMission(flight.link, flight.frames, det, plan.mission, flight.log,
                                            markers=plan.markers, truth=truth, status=term.status, note=term.note,
-                                           stop=signals.stop, quit=signals.quit, info={"camera": cam_used, **checked})
+                                           stop=signals.stop, quit=signals.quit,
+                                           info={"camera": cam_used, **checked,
+                                                 "search_altitude": search_altitude.summary_of(auto, plan.mission)})
         result = flight.mission.run()
         term.clear()
     return result

@@ -105,7 +105,7 @@ def fly_adapter(link, sim, world, mission, vehicle, camera, log) -> dict:
     the detector uses (None: the simulator's own camera model).
     """
     from markercli import fly as flymod
-    from markercli import search_scale
+    from markercli import search_altitude, search_scale
     from sim.harness import SimVehicle
 
     sv = SimVehicle(world, sim)
@@ -114,8 +114,10 @@ def fly_adapter(link, sim, world, mission, vehicle, camera, log) -> dict:
     cam.check_image_size(model.width, model.height, "the simulator's camera")
     markers = sv.markers()
     frames_src = flymod.CallbackFrames(sv.latest_frame, cam)
+    mission, auto = search_altitude.resolve(mission, markers, cam, vehicle)
     det = search_scale.mission_detector(markers, cam, vehicle, mission.altitude_m)
-    result = flymod.FlyMission(link, frames_src, det, mission, log, markers=markers, truth=sv.truth()).run()
+    result = flymod.FlyMission(link, frames_src, det, mission, log, markers=markers, truth=sv.truth(),
+                               info={"search_altitude": search_altitude.summary_of(auto, mission)}).run()
     return result.summary
 
 

@@ -6,7 +6,7 @@ import math
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 
 from markercli.config.base import PositiveFloat, Strict, load_model
 
@@ -49,7 +49,10 @@ class MissionConfig(Strict):
     Lengths metres, angles degrees, times vehicle seconds.
     """
 
-    altitude_m: PositiveFloat = 4.0
+    #: the search altitude above home, metres, or "auto": the highest at which the smallest wanted marker
+    #: stays at or above the detector's guaranteed side (markercli.search_altitude), within
+    #: min_altitude_m .. max_altitude_m; fly resolves it to a number before it flies
+    altitude_m: PositiveFloat | Literal["auto"] = 4.0
     pattern: Literal["square", "lawnmower"] = "square"
     square_side_m: PositiveFloat = 8.0
     area: SearchArea = SearchArea()
@@ -73,6 +76,22 @@ class MissionConfig(Strict):
     lost_frames: int = Field(10, ge=1)
     timeouts: StateTimeouts = StateTimeouts()
 
+    @field_validator("altitude_m", mode="before")
+    @classmethod
+    def _altitude(cls, v: Any) -> Any:
+        if isinstance(v, str) and v.strip().lower() == "auto":
+            return "auto"
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise ValueError(f"altitude_m must be a height in metres (a number above 0) or 'auto', not {v!r}")
+        if v <= 0:
+            raise ValueError(f"altitude_m must be above 0 m (or 'auto'), not {v:g}")
+        return v
+
+    @property
+    def auto_altitude(self) -> bool:
+        """True while altitude_m is 'auto' (not yet resolved by markercli.search_altitude.resolve)."""
+        return self.altitude_m == "auto"
+
     @model_validator(mode="before")
     @classmethod
     def _retired_keys(cls, data: Any) -> Any:
@@ -85,6 +104,15 @@ class MissionConfig(Strict):
 
     @model_validator(mode="after")
     def _heights(self) -> MissionConfig:
+        if self.auto_altitude:  # the rest is checked against the altitude fly chooses (search_altitude.resolve)
+            if self.max_altitude_m < self.min_altitude_m:
+                raise ValueError(f"altitude_m auto: max_altitude_m {self.max_altitude_m:g} is below "
+                                 f"min_altitude_m {self.min_altitude_m:g}")
+            if self.final_altitude_m > self.max_altitude_m:
+                raise ValueError("final_altitude_m must not be above max_altitude_m")
+            if self.min_altitude_m > self.final_altitude_m and not self.land:
+                raise ValueError("min_altitude_m must not be above final_altitude_m")
+            return self._reach()
         if self.final_altitude_m > self.altitude_m:
             raise ValueError("final_altitude_m must not be above altitude_m")
         if self.min_altitude_m > self.final_altitude_m and not self.land:
@@ -93,6 +121,9 @@ class MissionConfig(Strict):
             raise ValueError("min_altitude_m must not be above altitude_m")
         if self.altitude_m > self.max_altitude_m:
             raise ValueError(f"altitude_m {self.altitude_m:g} is above max_altitude_m {self.max_altitude_m:g}")
+        return self._reach()
+
+    def _reach(self) -> MissionConfig:
         reach = self.search_reach_m()
         if reach > self.max_distance_m:
             raise ValueError(f"the {self.pattern} search reaches {reach:.1f} m from home, beyond "

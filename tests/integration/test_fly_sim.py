@@ -544,3 +544,42 @@ def test_bad_connection_string_is_bad_input_and_leaves_no_log(tmp_path, monkeypa
     monkeypatch.chdir(tmp_path)
     assert main(["fly", "--sitl", "udpout:nonsense"]) == 2
     assert not (tmp_path / "flights").exists()
+
+
+def test_altitude_auto_searches_as_high_as_the_marker_allows(tmp_path, capsys):
+    """mission altitude_m: auto (issue 24 part 2): the simulator's 640x480 60 deg camera and the 0.4 m
+    marker allow 5 m (20 px at worst over the view, 15 deg of tilt, 1 m higher); fly says so in one line,
+    searches there, descends to confirm and ends within 0.10 m; summary.json holds the altitude and the
+    searched area per minute."""
+    mp = tmp_path / "m.yaml"
+    mp.write_text("altitude_m: auto\n")
+    d = tmp_path / "log"
+    rc = main(["fly", "--world", str(world_file(tmp_path)), "--mission", str(mp), "--log-dir", str(d),
+               "--speedup", SPEEDUP])
+    cap = capsys.readouterr()
+    s = summary_of(d)
+    assert rc == 0, (cap.out, s["reason"])
+    said = [x for x in cap.err.splitlines() if x.startswith("search altitude ")]
+    assert len(said) == 1 and said[0].startswith("search altitude 5 m (auto): the highest at which a 0.4 m marker")
+    assert s["search_altitude"]["altitude_m"] == 5.0 and s["search_altitude"]["chosen"] == "auto"
+    assert s["mission"]["altitude_m"] == 5.0 and s["search"]["altitude_m"] == 5.0
+    assert s["search"]["area_per_min_m2"] > 0 and s["search"]["strip_width_m"] == pytest.approx(5 * 480 / 554.256, abs=0.01)
+    assert {round(i.alt_m, 3) for i in read_wpl(d / "plan.waypoints")[2:]} == {5.0}
+    assert "DESCEND" in states_of(s) and states_of(s)[-1] == "DONE"
+    assert s["truth"]["horizontal_error_m"] <= 0.10, s["truth"]
+
+
+def test_altitude_auto_refused_when_the_marker_is_too_small(tmp_path, capsys):
+    """A 0.1 m marker is under 20 px even at min_altitude_m: one line, exit 2, no flight and no log."""
+    mp = tmp_path / "m.yaml"
+    mp.write_text("altitude_m: auto\n")
+    wp = world_file(tmp_path)
+    w = yaml.safe_load(wp.read_text())
+    w["markers"][0]["size_m"] = 0.1
+    wp.write_text(yaml.safe_dump(w))
+    d = tmp_path / "log"
+    rc = main(["fly", "--world", str(wp), "--mission", str(mp), "--log-dir", str(d), "--speedup", SPEEDUP])
+    cap = capsys.readouterr()
+    assert rc == 2 and not d.exists()
+    lines = cap.err.strip().splitlines()
+    assert len(lines) == 1 and "altitude_m auto" in lines[0] and "no search altitude works" in lines[0], lines

@@ -402,3 +402,31 @@ def test_one_charuco_description_for_target_board_and_print():
             config.CharucoBoardSpec(kind="charuco", **bad)
         with pytest.raises(ValueError, match="smaller than square_size_m"):
             config.CharucoTarget(kind="charuco", **bad)
+
+
+@pytest.mark.parametrize("text", ["altitude_m: auto\n", "altitude_m: AUTO\nmax_altitude_m: 30\n"])
+def test_mission_altitude_auto_parses(tmp_path, text):
+    """altitude_m: auto (issue 24 part 2) is kept as 'auto' for fly to resolve; the heights that do not
+    depend on it are still checked."""
+    m = config.load_mission(write(tmp_path, "mission.yaml", text))
+    assert m.altitude_m == "auto" and m.auto_altitude
+    assert not config.MissionConfig().auto_altitude and config.MissionConfig(altitude_m=6).altitude_m == 6.0
+
+
+@pytest.mark.parametrize("text, says", [
+    ("altitude_m: high\n", "altitude_m must be a height in metres (a number above 0) or 'auto', not 'high'"),
+    ("altitude_m: true\n", "or 'auto', not True"),
+    ("altitude_m: null\n", "or 'auto', not None"),
+    ("altitude_m: 0\n", "altitude_m must be above 0 m (or 'auto'), not 0"),
+    ("altitude_m: -3\n", "altitude_m must be above 0 m (or 'auto'), not -3"),
+    ("altitude_m: auto\nmin_altitude_m: 10\nmax_altitude_m: 5\nfinal_altitude_m: 4\nland: true\n",
+     "max_altitude_m 5 is below min_altitude_m 10"),
+    ("altitude_m: auto\nmax_altitude_m: 3\nfinal_altitude_m: 4\n", "final_altitude_m must not be above max_altitude_m"),
+    ("altitude_m: auto\nmin_altitude_m: 3\nfinal_altitude_m: 2\n", "min_altitude_m must not be above final_altitude_m"),
+])
+def test_mission_bad_altitude_is_refused_in_one_line(tmp_path, text, says):
+    p = write(tmp_path, "mission.yaml", text)
+    with pytest.raises(ConfigError) as e:
+        config.load_mission(p)
+    lines = problems(e)
+    assert len(lines) == 1 and lines[0].startswith(f"{p}: ") and says in lines[0], lines
