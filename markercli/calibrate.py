@@ -909,6 +909,9 @@ def rescale_camera(camera: Camera, width: int, height: int, allow_crop: bool = F
     `allow_crop`: then a centred crop of the calibrated frame is assumed (the
     usual 4:3 sensor -> 16:9 video case), scaled uniformly to fit. Check it:
     recalibrating in the new mode is the safe way.
+
+    The camera's latency_s and ``source:`` are kept; a ``source:`` that asks the device for a
+    width and height asks for the new size.
     """
     if width <= 0 or height <= 0:
         raise InputError(f"--size must be positive, got {width}x{height}")
@@ -934,5 +937,9 @@ def rescale_camera(camera: Camera, width: int, height: int, allow_crop: bool = F
     info = camera.calibration
     if info is not None:
         info = info.model_copy(update={"rescaled_from": info.rescaled_from or [W, H]})
+    capture = camera.capture
+    if capture.width is not None or capture.height is not None:  # the mode asked of the device: the new size
+        capture = capture.model_copy(update={"width": int(width), "height": int(height)})
     return Camera(K=K, dist=camera.dist.copy(), width=int(width), height=int(height), name=camera.name,
-                  distortion_model=camera.distortion_model, calibration=info, source=camera.source)
+                  distortion_model=camera.distortion_model, calibration=info, source=camera.source,
+                  latency_s=camera.latency_s, capture=capture)

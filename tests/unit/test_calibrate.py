@@ -237,6 +237,23 @@ def test_rescale_same_aspect_keeps_pixel_centres():
     assert cal.rescale_camera(new, 320, 240).calibration.rescaled_from == [640, 480]
 
 
+def test_rescale_keeps_latency_and_source_and_asks_the_device_for_the_new_size(tmp_path):
+    from dataclasses import replace
+
+    from markercli.config.camera import CameraSource, load_camera, save_camera
+
+    cam = replace(_cam(), latency_s=0.07,
+                  capture=CameraSource(device="/dev/video0", width=640, height=480, rate_hz=30, fourcc="MJPG"))
+    new = cal.rescale_camera(cam, 1280, 960)
+    back = load_camera(save_camera(new, tmp_path / "cam_1280x960.yaml"))
+    assert back.latency_s == pytest.approx(0.07)
+    assert (back.capture.device, back.capture.width, back.capture.height) == ("/dev/video0", 1280, 960)
+    assert (back.capture.rate_hz, back.capture.fourcc) == (30, "MJPG")
+    # a source that asks for no size stays so (a pipe's frames default to the calibration's size)
+    piped = cal.rescale_camera(replace(_cam(), capture=CameraSource(device="pipe:cam", pixel_format="i420")), 1280, 960)
+    assert (piped.capture.width, piped.capture.height, piped.capture.pixel_format) == (None, None, "i420")
+
+
 @settings(max_examples=40, deadline=None)
 @given(st.floats(-0.6, 0.6), st.floats(-0.4, 0.4), st.sampled_from([(1280, 720), (640, 360), (480, 480), (800, 480)]))
 def test_rescale_with_crop_maps_points_like_the_image(x, y, size):
