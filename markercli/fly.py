@@ -197,15 +197,18 @@ class FlyMission:
     status (state, altitude, distance). note: called with lines for the user. stop: a
     threading.Event set by the signal handler (Ctrl-C, SIGTERM); quit: one set by a second Ctrl-C
     (stop waiting for the safe action, write the summary). info: extra
-    summary.json fields (which camera, which world home). The safety rules are the
-    controller's (:mod:`markercli.mission_controller`).
+    summary.json fields (which camera, which world home). survey: fly the search plan only and
+    survey every marker seen (survey.geojson, survey.csv and summary.json's survey in the log);
+    surveyed: called with each markercli.survey.SurveyMarker when first surveyed. The safety
+    rules are the controller's (:mod:`markercli.mission_controller`).
     """
 
     def __init__(self, link, frames_src: FrameSource, detector, mission: MissionConfig, log: FlightLog, *,
                  markers: MarkersConfig, land: bool | None = None, truth: FlightTruth | None = None,
                  status: Callable[[str], None] | None = None, note: Callable[[str], None] | None = None,
                  stop: threading.Event | None = None, connect_timeout_s: float | None = None,
-                 info: dict | None = None, quit: threading.Event | None = None):
+                 info: dict | None = None, quit: threading.Event | None = None, survey: bool = False,
+                 surveyed: Callable[[Any], None] | None = None):
         self.link = link
         self.frames = frames_src
         self.detector = detector
@@ -217,7 +220,9 @@ class FlyMission:
         self.note = note or (lambda s: None)
         self.stop = stop or threading.Event()
         self.info = dict(info or {})
-        self.ctl = MissionController(mission, frames_src.camera, land=land, connect_timeout_s=connect_timeout_s)
+        self.ctl = MissionController(mission, frames_src.camera, land=land, connect_timeout_s=connect_timeout_s,
+                                     survey=survey)
+        self.surveyed_cb = surveyed or (lambda m: None)
         self._next_tel_log = -math.inf
         self._next_status = 0.0
         self._home_placed = False
@@ -296,7 +301,7 @@ class FlyMission:
                 if f is not None:
                     self._frame_t = f.time_s if self._frame_t is None else max(self._frame_t, f.time_s)
                     fixes = marker_fixes(f, self.link.telemetry_at(f.time_s), self.frames.camera,
-                                         self.detector, self.markers)
+                                         self.detector, self.markers, any_id=self.ctl.surveying)
             except MarkercliError as exc:
                 error = str(exc)
             except Exception as exc:  # noqa: BLE001 - a bug in the camera path still ends the flight safely
@@ -331,6 +336,8 @@ class FlyMission:
         """The decision's log rows and notes (the log never raises: a failed write is a log problem)."""
         for line in dec.notes:
             self.note(line)
+        for m in dec.surveyed:
+            self.surveyed_cb(m)
         try:
             for row in dec.events:
                 self.log.event(row)
@@ -466,6 +473,9 @@ class FlyMission:
             summary["truth"] = self.truth.summary(ctl.tracker.confirmed_id, est)
             truth_ne = self.truth.markers_ne()
 
+        if ctl.survey is not None:
+            self.out.write_survey(summary, ctl.survey)
+
         def plot() -> None:
             self.log.plot(plan_ne(ctl.plan) if ctl.plan else np.zeros((0, 2)), est, truth_ne,
                           title=f"markercli fly: {'success' if ctl.success else 'no success'} ({self.state})")
@@ -474,23 +484,25 @@ class FlyMission:
         return FlyResult(ctl.success, self.state, ctl.reason, summary, str(self.log.dir))
 
 
-def marker_fixes(f: Frame, tel, camera, detector, markers: MarkersConfig) -> tuple[MarkerFix, ...]:
-    """The wanted markers detected in frame `f`, geolocated from `tel` (the vehicle's pose at the
-    frame's capture time, VehicleState); the frame's size is checked against `camera` first."""
+def marker_fixes(f: Frame, tel, camera, detector, markers: MarkersConfig,
+                 any_id: bool = False) -> tuple[MarkerFix, ...]:
+    """The wanted markers (any_id: every marker of the dictionary, a survey) detected in frame `f`,
+    geolocated from `tel` (the vehicle's pose at the frame's capture time, VehicleState; the
+    marker's altitude from its alt_amsl_m); the frame's size is checked against `camera` first."""
     h, w = f.image.shape[:2]
     camera.check_image_size(w, h, "the camera source's frames")
     out = []
     for d in detector.detect(f.image, attitude_rad=(tel.roll_rad, tel.pitch_rad)):
-        if not d.has_pose or not markers.is_wanted(d.id):
+        if not d.has_pose or not (any_id or markers.is_wanted(d.id)):
             continue
         fix = geolocate_offset(d.marker_offset_frd_m, tel.lat_deg, tel.lon_deg, tel.roll_rad,
-                               tel.pitch_rad, tel.yaw_rad)
+                               tel.pitch_rad, tel.yaw_rad, alt_m=getattr(tel, "alt_amsl_m", None))
         fwd, right, down = frames.level_from_body(d.marker_offset_frd_m, tel.roll_rad, tel.pitch_rad)
         out.append(MarkerFix(
             f.time_s, int(d.id), tel.lat_deg, tel.lon_deg, (fix.north_m, fix.east_m), (fwd, right), down,
             float(d.yaw_to_align_deg), fix.lat_deg, fix.lon_deg, tuple(float(x) for x in d.marker_offset_frd_m),
             {"distance_m": d.distance_m, "reprojection_error_px": d.reprojection_error_px,
-             "ambiguity": d.ambiguity}))
+             "ambiguity": d.ambiguity}, alt_m=fix.alt_m))
     return tuple(out)
 
 

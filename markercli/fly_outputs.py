@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from typing import Callable
 
+from markercli import survey as surveymod
 from markercli.errors import MarkercliError
 from markercli.flight_log import FlightLog
 from markercli.missions import write_wpl
@@ -51,6 +52,16 @@ class FlightOutputs:
             write_wpl(path, list(items))
         except (OSError, MarkercliError) as exc:
             self.log.add_problem(f"cannot write {path.name}: {getattr(exc, 'strerror', None) or exc}")
+
+    def write_survey(self, summary: dict, survey) -> None:
+        """A survey (markercli.survey.Survey): survey.geojson and survey.csv in the log folder, and
+        summary.json's survey block (with the files written); a failed write is a log problem."""
+        markers = survey.markers()
+        block = summary["survey"] = survey.summary(markers)
+        try:
+            block["files"] = [p.name for p in surveymod.write(self.log.dir, markers)]
+        except (OSError, MarkercliError) as exc:
+            self.log.add_problem(f"cannot write the survey files: {getattr(exc, 'strerror', None) or exc}")
 
     def reboot_seen(self, state: str) -> None:
         """The link saw the vehicle reboot (VehicleLink.rebooted): say so once and log it."""

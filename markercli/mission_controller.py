@@ -11,6 +11,9 @@ frame, the answer to the last command) and carries out the returned
     CONNECT -> TAKEOFF -> SEARCH -> APPROACH_GPS -> APPROACH_VISUAL -> ALIGN -> DESCEND | LAND -> DONE
                              \\-> RTL (marker never found)      REACQUIRE (target lost) -> RTL
 
+    a survey (``survey=True``): CONNECT -> TAKEOFF -> SEARCH (one pass, every marker seen into
+    :attr:`MissionController.survey`) -> RTL -> DONE
+
 The mission reads as a sequence (take off, search, approach, ...), so it is
 written as one generator: each ``yield`` hands the runner this tick's commands
 and receives the next observation. :meth:`step` resumes it. Time passes only as
@@ -56,6 +59,7 @@ from typing import Any, Iterator
 import numpy as np
 
 from markercli import frames, geodesy
+from markercli import survey as surveymod
 from markercli.config import Camera, MissionConfig
 from markercli.vehicle_state import VehicleState  # noqa: F401  (part of the controller's interface)
 from markercli.missions import (
@@ -170,6 +174,8 @@ class MarkerFix:
     lon_deg: float
     p_body_marker_m: tuple[float, float, float] | None = None
     info: dict = field(default_factory=dict)
+    #: the marker's altitude (m AMSL) from the vehicle's at the frame's time; None: unknown
+    alt_m: float | None = None
 
 
 @dataclass(frozen=True)
@@ -325,6 +331,8 @@ class Decision:
     detections: list[dict] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     done: bool = False
+    #: a survey (``survey=True``): the markers surveyed for the first time this tick (markercli.survey.SurveyMarker)
+    surveyed: list = field(default_factory=list)
 
 
 # ---------------------------------------------------------------------------
@@ -569,6 +577,8 @@ Gen = Iterator  # a mission step: yields command lists, receives observations
 class MissionController:
     """The mission as a pure state machine. camera: the frame geometry (for the lawnmower
     line spacing). land: land on the marker instead of hovering (default: mission.land).
+    survey: fly the search plan only (one pass, no approach), geolocate every marker of the
+    dictionary seen into :attr:`survey` (markercli.survey.Survey), then return to launch.
 
     Longer than 300 lines on purpose: the mission is one generator sequence over one
     shared state (home, plan, tracker, the mode it expects); splitting it would scatter
@@ -577,13 +587,15 @@ class MissionController:
     """
 
     def __init__(self, mission: MissionConfig, camera: Camera, *, land: bool | None = None,
-                 connect_timeout_s: float | None = None):
+                 connect_timeout_s: float | None = None, survey: bool = False):
         if mission.auto_altitude:
             raise ValueError("mission altitude_m is 'auto': resolve it first (markercli.search_altitude.resolve)")
         self.m = mission
         self.camera = camera
         self.search_flown_m = 0.0  # horizontal metres flown in SEARCH (summary.json's search area per minute)
         self.land = mission.land if land is None else land
+        self.surveying = survey
+        self.survey: surveymod.Survey | None = None  # made at CONNECT (its origin is home)
         self.connect_timeout_s = connect_timeout_s or mission.timeouts.connect_s
         self.tracker = TargetTracker(mission.confirm_frames, mission.gate_m)
         self.state = State.CONNECT
@@ -702,6 +714,7 @@ class MissionController:
                 "discarded": why})
             if why is None:
                 sightings.append(s)
+                self._survey_take(s, fx)
         accepted = self.tracker.update(sightings)
         self._accepted = accepted
         if accepted is not None:
@@ -709,6 +722,17 @@ class MissionController:
             self.frames_without_target = 0
         else:
             self.frames_without_target += 1
+
+    def _survey_take(self, s: Sighting, fx: MarkerFix) -> None:
+        """A survey: the sighting into :attr:`survey`; a marker surveyed by it goes into the decision."""
+        if self.survey is None:
+            return
+        down = None if fx.alt_m is None else self.home[2] - fx.alt_m
+        new = self.survey.add(surveymod.SurveySighting(
+            fx.time_s, fx.marker_id, s.north_m, s.east_m, down, fx.info.get("distance_m"), self.obs.gps_h_acc_m))
+        if new is not None:
+            self._out.surveyed.append(new)
+            self._event({"state": str(self.state), "surveyed": new.row()})
 
     def _tick(self, commands: list | None = None) -> Gen:
         """One tick: send `commands`, take the next observation. Returns its accepted sighting.
@@ -769,7 +793,13 @@ class MissionController:
             yield from self._connect()
             self._preflight()
             yield from self._takeoff()
-            if not (yield from self._search()):
+            if self.surveying:
+                yield from self._search_pass(self.plan, "")
+                found = self.survey.markers()
+                yield from self._rtl(f"survey: the search plan is flown, {len(found)} markers surveyed")
+                success, reason = True, f"survey: {len(found)} markers surveyed, returned to launch"
+                self._transition(State.DONE, reason)
+            elif not (yield from self._search()):
                 yield from self._rtl("marker not found during the search")
                 reason = "marker not found: returned to launch"
             else:
@@ -803,6 +833,8 @@ class MissionController:
         self.connected = True
         self.home = self.obs.home
         self._event({"home": list(self.home)})
+        if self.surveying:
+            self.survey = surveymod.Survey(self.home, min_sightings=self.m.confirm_frames)
         tel = self._tel()
         if tel is not None and tel.armed and tel.rel_alt_m > 0.5:
             self.airborne = True
@@ -914,7 +946,7 @@ class MissionController:
                 if was is not None:
                     self.search_flown_m += math.hypot(ne[0] - was[0], ne[1] - was[1])
                 was = ne
-            if self.tracker.confirmed:
+            if self.tracker.confirmed and not self.surveying:
                 est = self.tracker.estimate_ne()
                 self._transition(State.APPROACH_GPS, f"marker {self.tracker.confirmed_id} confirmed in "
                                  f"{self.m.confirm_frames} frames at {est[0]:.2f} N, {est[1]:.2f} E of home{what}")
@@ -924,8 +956,8 @@ class MissionController:
             near = math.hypot(n - lw.north_m, e - lw.east_m) < 0.7 and tel.ground_speed_mps < 0.5
             if search_finished(set(self.obs.mission_reached) - reached_before, self.obs.mission_current, last, near):
                 # one more moment for a streak in progress
-                yield from self._wait_until_or(lambda: self.tracker.confirmed, 1.0)
-                if self.tracker.confirmed:
+                yield from self._wait_until_or(lambda: self.tracker.confirmed and not self.surveying, 1.0)
+                if self.tracker.confirmed and not self.surveying:
                     continue
                 return False
             if self.now - self.state_t0 > self.m.timeouts.search_s:
@@ -1343,6 +1375,8 @@ class MissionController:
             "aligned": None if self.final_yaw_error_deg is None else self.not_aligned() is None,
         }
         out["search"] = self.search_summary()
+        if self.survey is not None:
+            out["survey"] = self.survey.summary()
         if est is not None:
             out["marker_estimate"] = {"north_m": est[0], "east_m": est[1]}
         if s is not None:

@@ -45,6 +45,10 @@ def fly(
     speedup: Annotated[Optional[float], typer.Option("--speedup", min=0.05, max=200,
         help="The embedded simulator runs N x real time (default 4); with --connect: the vehicle's speedup (default 1).")] = None,
     land: Annotated[bool, typer.Option("--land", help="Land on the marker (LANDING_TARGET) instead of hovering at final_altitude_m.")] = False,
+    survey: Annotated[bool, typer.Option("--survey",
+        help="Fly the search plan only (no approach), geolocate every marker of the dictionary seen, then "
+             "return to launch: survey.geojson and survey.csv in the log folder (each id's sightings fused, "
+             "with sigma_m, its 1-sigma horizontal uncertainty).")] = False,
     packet_loss: Annotated[float, typer.Option("--packet-loss", min=0.0, max=0.9,
         help="Embedded simulator only: drop this fraction of MAVLink packets each way (testing).")] = 0.0,
     gcs: Annotated[Optional[list[str]], typer.Option("--gcs", metavar="CONNECTION",
@@ -73,6 +77,9 @@ def fly(
     _camera_settings(plan, camera_size, camera_rate_hz, camera_fourcc)
     plan.identity, plan.signing_key = _identity(project, sysid, compid, signing_key)
     plan.from_estimate = _from_estimate(plan, camera_from_estimate)
+    if survey and land:
+        raise InputError("--survey flies the search only and returns to launch: it cannot --land on a marker")
+    plan.survey = survey
     result = _fly_run(plan)
     _print_result(result)
     if result.summary.get("quit_early"):
@@ -109,6 +116,7 @@ class _FlyPlan:
     identity: object = None  # markercli.mavlink.identity.Identity (--sysid, --compid)
     signing_key: bytes | None = None  # MAVLink 2 signing (--signing-key, markercli.yaml signing_passphrase)
     from_estimate: bool = False  # --camera-from-estimate: 'sim' frames from the vehicle's estimate, not its truth
+    survey: bool = False  # --survey: the search plan only, every marker seen surveyed
 
     @property
     def embedded(self) -> bool:
@@ -440,7 +448,8 @@ def _fly(plan: _FlyPlan, flight: _Flight, term):
             return _refused(plan, flight, checked, refused)
         flight.mission = flymod.FlyMission(flight.link, flight.frames, det, plan.mission, flight.log,
                                            markers=plan.markers, truth=truth, status=term.status, note=term.note,
-                                           stop=signals.stop, quit=signals.quit,
+                                           stop=signals.stop, quit=signals.quit, survey=plan.survey,
+                                           surveyed=lambda m: term.note(_surveyed_line(m)),
                                            info={"camera": cam_used, **checked,
                                                  "search_altitude": search_altitude.summary_of(auto, plan.mission)})
         result = flight.mission.run()
@@ -491,6 +500,29 @@ def _refused(plan: _FlyPlan, flight: _Flight, checked: dict, reason: str):
 # ---------------------------------------------------------------------------------------------------------------
 
 
+def _surveyed_line(m) -> str:
+    """The line fly prints when a marker is first surveyed (markercli.survey.SurveyMarker)."""
+    return (f"surveyed marker {m.marker_id}: {m.lat_deg:.7f}, {m.lon_deg:.7f} ({m.north_m:.2f} N, {m.east_m:.2f} E "
+            f"of home), sigma {m.sigma_m:.2f} m after {m.sightings} sightings")
+
+
+def _print_survey(s: dict) -> None:
+    """The survey's table: one row per marker (summary.json's survey block)."""
+    sv = s.get("survey")
+    if sv is None:
+        return
+    out.print(f"survey: {sv['markers_found']} markers (sigma: {sv['sigma']})", markup=False)
+    if sv["markers"]:
+        out.print(f"  {'id':>4} {'lat_deg':>13} {'lon_deg':>13} {'alt_m':>8} {'sigma_m':>7} {'sightings':>9}",
+                  markup=False)
+    for r in sv["markers"].values():
+        alt = "-" if r["alt_m"] is None else f"{r['alt_m']:.2f}"
+        out.print(f"  {r['id']:>4} {r['lat_deg']:>13.8f} {r['lon_deg']:>13.8f} {alt:>8} {r['sigma_m']:>7.3f} "
+                  f"{r['sightings']:>9}", markup=False)
+    if sv.get("files"):
+        out.print(f"  written: {', '.join(sv['files'])}", markup=False)
+
+
 def _print_result(result) -> None:
     """The verdict, where the vehicle was left, the final offset (and the true error in the simulator), the logs."""
     s = result.summary
@@ -503,13 +535,15 @@ def _print_result(result) -> None:
                   f"{'armed' if left['armed'] else 'disarmed'}"
                   f"{' (' + left['note'] + ')' if left.get('note') else ''}", markup=False)
     fo = s.get("final_offset")
-    if result.success and fo:
+    survey = "survey" in s  # a survey flies to no marker: no final offset, no true error of one
+    if result.success and fo and not survey:
         out.print(f"final offset from the camera: {fo['horizontal_m']:.3f} m horizontal, "
                   f"yaw to align {fo['yaw_to_align_deg']:+.1f} deg", markup=False)
     tr = s.get("truth")
-    if result.success and tr and "horizontal_error_m" in tr and s.get("marker_id") is not None:
+    if result.success and tr and "horizontal_error_m" in tr and s.get("marker_id") is not None and not survey:
         out.print(f"true error ({tr.get('source', 'simulator')}): {tr['horizontal_error_m']:.3f} m horizontal, "
                   f"{tr['yaw_error_deg']:+.2f} deg yaw", markup=False)
+    _print_survey(s)
     if s.get("log_complete") is False:
         out.print(f"logs: {result.log_dir} (INCOMPLETE: {'; '.join(s.get('log_problems', []))})", markup=False)
     else:

@@ -583,3 +583,46 @@ def test_altitude_auto_refused_when_the_marker_is_too_small(tmp_path, capsys):
     assert rc == 2 and not d.exists()
     lines = cap.err.strip().splitlines()
     assert len(lines) == 1 and "altitude_m auto" in lines[0] and "no search altitude works" in lines[0], lines
+
+
+#: ten markers (id, north_m, east_m, on_box_m) within the square plan's swept band (the tracks at
+#: N, E = +/-4 m; from 4 m the camera sees 4.6 m across them): marker 7 where the thesis puts it
+SURVEY_MARKERS = [(3, 2.5, 4.8, 0.0), (11, 0.0, 3.2, 0.0), (7, -3.0, 5.0, 0.2), (19, -4.8, 1.5, 0.0),
+                  (23, -3.3, -1.5, 0.0), (31, -2.0, -4.7, 0.0), (42, 0.5, -3.3, 0.0), (57, 3.0, -4.5, 0.0),
+                  (64, 4.7, -1.5, 0.0), (88, 3.4, 1.2, 0.0)]
+
+
+def test_survey_geolocates_every_marker(tmp_path, capsys, monkeypatch):
+    from markercli import geodesy
+
+    monkeypatch.chdir(tmp_path)  # no markers.yaml of the repository: the world's markers, any id
+    markers = [{"id": i, "dictionary": "DICT_6X6_250", "size_m": 0.4, "north_m": n, "east_m": e,
+                "yaw_deg": 37.0 * k, "on_box_m": b} for k, (i, n, e, b) in enumerate(SURVEY_MARKERS)]
+    # a survey-grade (RTK) receiver: the example's 0.5 m GPS drift would be in every position
+    # (the survey then says so: sigma_m follows the receiver's h_acc)
+    wp = world_file(tmp_path, markers=markers, gps={"drift_m": 0.03, "noise_m": 0.02, "h_acc_m": 0.05})
+    d = tmp_path / "log"
+    rc = main(["fly", "--survey", "--world", str(wp), "--log-dir", str(d), "--speedup", SPEEDUP])
+    outp = capsys.readouterr().out
+    s = summary_of(d)
+    assert rc == 0, (outp, s["reason"])
+    assert "APPROACH_GPS" not in states_of(s) and states_of(s)[-2:] == ["RTL", "DONE"]
+    assert s["survey"]["markers_found"] == 10 and s["survey"]["files"] == ["survey.geojson", "survey.csv"]
+    assert "survey: 10 markers" in outp
+    w = yaml.safe_load(wp.read_text())
+    home = w["home"]
+    feats = json.loads((d / "survey.geojson").read_text())["features"]
+    assert sorted(f["properties"]["id"] for f in feats) == sorted(i for i, *_ in SURVEY_MARKERS)
+    covered = 0
+    for f in feats:
+        p = f["properties"]
+        _, n, e, box = next(m for m in SURVEY_MARKERS if m[0] == p["id"])
+        lat, lon = geodesy.offset_ned(home["lat_deg"], home["lon_deg"], n, e)
+        err = geodesy.inverse(lat, lon, f["geometry"]["coordinates"][1], f["geometry"]["coordinates"][0])[0]
+        assert err < 0.3, (p, err)
+        assert 0 < p["sigma_m"] < 0.3 and p["sightings"] >= 3
+        assert p["alt"] == pytest.approx(home["alt_m"] + box, abs=0.1)
+        covered += err <= p["sigma_m"]  # sigma_m: the 1-sigma horizontal (radial RMS) uncertainty
+    assert covered >= 9, feats
+    rows = (d / "survey.csv").read_text().splitlines()
+    assert rows[0] == "id,lat_deg,lon_deg,alt_m,sigma_m,sightings" and len(rows) == 11

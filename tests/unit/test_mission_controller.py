@@ -468,3 +468,25 @@ def test_an_unanswered_yaw_turn_is_measured_again_not_repeated():
     ctl = b.run()
     assert ctl.success, ctl.reason
     assert abs(frames.wrap_180(math.degrees(b.yaw) - 30.0)) < 3.0
+
+
+def test_survey_flies_the_plan_only_and_surveys_what_it_sees():
+    b = Bench(marker=(-3.0, 5.0, 30.0))
+    b.ctl = MissionController(b.m, CAM, survey=True)
+    surveyed = []
+    step = b.ctl.step
+
+    def stepped(obs):
+        dec = step(obs)
+        surveyed.extend(dec.surveyed)
+        return dec
+    b.ctl.step = stepped
+    ctl = b.run()
+    assert ctl.success, ctl.reason
+    assert states(ctl) == ["CONNECT", "TAKEOFF", "SEARCH", "RTL", "DONE"]
+    assert ctl.reason == "survey: 1 markers surveyed, returned to launch"
+    assert len(b.of_type(UploadMission)) == 1  # one pass, no second one
+    assert [m.marker_id for m in surveyed] == [7]  # named once, when first surveyed
+    (m,) = ctl.survey.markers()
+    assert math.hypot(m.north_m + 3.0, m.east_m - 5.0) < 0.01 and m.sightings > m.rejected
+    assert ctl.summary()["survey"]["markers_found"] == 1
