@@ -506,7 +506,7 @@ def _surveyed_line(m) -> str:
             f"of home), sigma {m.sigma_m:.2f} m after {m.sightings} sightings")
 
 
-def _print_survey(s: dict) -> None:
+def print_survey(s: dict) -> None:
     """The survey's table: one row per marker (summary.json's survey block)."""
     sv = s.get("survey")
     if sv is None:
@@ -543,7 +543,7 @@ def _print_result(result) -> None:
     if result.success and tr and "horizontal_error_m" in tr and s.get("marker_id") is not None and not survey:
         out.print(f"true error ({tr.get('source', 'simulator')}): {tr['horizontal_error_m']:.3f} m horizontal, "
                   f"{tr['yaw_error_deg']:+.2f} deg yaw", markup=False)
-    _print_survey(s)
+    print_survey(s)
     if s.get("log_complete") is False:
         out.print(f"logs: {result.log_dir} (INCOMPLETE: {'; '.join(s.get('log_problems', []))})", markup=False)
     else:

@@ -157,3 +157,51 @@ def test_a_late_frame_is_not_a_fresh_one(tmp_path, recorded):
             mission.ctl._watch_camera(obs)
         link.close()
         frames.close()
+
+
+def test_geolocate_surveys_an_image_folder_from_the_tlog(tmp_path, recorded, capsys, monkeypatch):
+    """`geolocate FOLDER --tlog`: the recorded frames as PNGs with their capture times, the flight's
+    .tlog: the marker fused from every frame, where the world has it."""
+    import cv2
+    import yaml
+
+    from markercli.cli import main
+    from markercli.config import save_camera
+
+    monkeypatch.chdir(tmp_path)
+    c, m = recorded["camera"], recorded["marker"]
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    cap = cv2.VideoCapture(str(DATA / "frames.avi"))
+    rows = ["frame,file,time_s"]
+    for k, t in enumerate(recorded["capture_time_s"]):
+        ok, img = cap.read()
+        assert ok
+        cv2.imwrite(str(folder / f"frame_{k:06d}.png"), img)
+        rows.append(f"{k},frame_{k:06d}.png,{t}")
+    cap.release()
+    (folder / "frames.csv").write_text("\n".join(rows) + "\n")
+    save_camera(Camera.from_fov(c["width"], c["height"], c["hfov_deg"]), tmp_path / "camera.yaml")
+    (tmp_path / "markers.yaml").write_text(yaml.safe_dump({"dictionary": m["dictionary"], "size_m": m["size_m"]}))
+    rc = main(["geolocate", str(folder), "--tlog", str(DATA / "flight.tlog"), "--camera", "camera.yaml",
+               "--markers", "markers.yaml", "--geojson", "survey.geojson", "--csv", "survey.csv"])
+    outp = capsys.readouterr().out
+    assert rc in (0, None), outp
+    assert "survey: 1 markers" in outp
+    (f,) = json.loads((tmp_path / "survey.geojson").read_text())["features"]
+    p = f["properties"]
+    assert p["id"] == m["id"] and p["sightings"] >= 0.8 * len(recorded["capture_time_s"])
+    home = recorded["home"]
+    lat, lon = geodesy.offset_ned(home[0], home[1], m["north_m"], m["east_m"])
+    err = geodesy.inverse(lat, lon, f["geometry"]["coordinates"][1], f["geometry"]["coordinates"][0])[0]
+    from markercli.tlog_poses import TlogPoses
+
+    h_acc = TlogPoses.read(DATA / "flight.tlog").gps_h_acc_m  # the receiver's claim: in sigma_m, as in fly --survey
+    assert err < 0.1 and err < p["sigma_m"] and p["sigma_m"] >= (h_acc or 0.0) - 1e-3, (err, p, h_acc)
+    assert p["alt"] == pytest.approx(home[2] + m["on_box_m"], abs=0.1)
+    assert (tmp_path / "survey.csv").read_text().startswith("id,lat_deg,lon_deg,alt_m,sigma_m,sightings\n7,")
+    # a frame outside the log's telemetry is skipped and said so; without --tlog the pose is required
+    (folder / "frames.csv").write_text("\n".join(rows + ["99,frame_000000.png,9999.0"]) + "\n")
+    rc = main(["geolocate", str(folder), "--tlog", str(DATA / "flight.tlog"), "--camera", "camera.yaml",
+               "--markers", "markers.yaml"])
+    assert "1 of" in capsys.readouterr().err

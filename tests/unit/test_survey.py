@@ -92,3 +92,17 @@ def test_survey_names_a_marker_once_and_writes_its_files(tmp_path):
     rows = (tmp_path / "survey.csv").read_text().splitlines()
     assert rows[0] == "id,lat_deg,lon_deg,alt_m,sigma_m,sightings"
     assert rows[1].startswith("9,") and rows[1].endswith(",4")
+
+
+def test_tlog_poses_interpolate_between_messages():
+    from markercli.tlog_poses import TlogPoses
+
+    pos = np.array([[10.0, -35.0, 149.0, 590.0, 6.0], [10.2, -35.0 + 2e-6, 149.0, 591.0, 7.0], [20.0, -35.0, 149.0, 590.0, 6.0]])
+    yaw = [math.radians(179.0), math.radians(-179.0)]  # across +/-180: the short way round
+    att = np.array([[10.0, 0.0, 0.1, yaw[0]], [10.2, 0.2, 0.1, np.unwrap(yaw)[1]], [20.0, 0.0, 0.0, 0.0]])
+    p = TlogPoses(pos, att, HOME)
+    t = p.at(10.1)
+    assert (t.lat_deg, t.alt_amsl_m, t.rel_alt_m, t.roll_rad) == pytest.approx((-35.0 + 1e-6, 590.5, 6.5, 0.1))
+    assert abs(abs(t.yaw_rad) - math.pi) < 1e-9
+    assert p.at(9.9) is None and p.at(20.1) is None  # outside the log
+    assert p.at(15.0) is None  # 4.8 s from any message: a gap in the telemetry, no pose
