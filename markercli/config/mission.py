@@ -82,9 +82,9 @@ class MissionConfig(Strict):
         if isinstance(v, str) and v.strip().lower() == "auto":
             return "auto"
         if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise ValueError(f"altitude_m must be a height in metres (a number above 0) or 'auto', not {v!r}")
+            raise ValueError(f"must be a height in metres (a number above 0) or 'auto', not {v!r}")
         if v <= 0:
-            raise ValueError(f"altitude_m must be above 0 m (or 'auto'), not {v:g}")
+            raise ValueError(f"must be above 0 m (or 'auto'), not {v:g}")
         return v
 
     @property

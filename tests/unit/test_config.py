@@ -414,11 +414,11 @@ def test_mission_altitude_auto_parses(tmp_path, text):
 
 
 @pytest.mark.parametrize("text, says", [
-    ("altitude_m: high\n", "altitude_m must be a height in metres (a number above 0) or 'auto', not 'high'"),
+    ("altitude_m: high\n", "altitude_m: must be a height in metres (a number above 0) or 'auto', not 'high'"),
     ("altitude_m: true\n", "or 'auto', not True"),
     ("altitude_m: null\n", "or 'auto', not None"),
-    ("altitude_m: 0\n", "altitude_m must be above 0 m (or 'auto'), not 0"),
-    ("altitude_m: -3\n", "altitude_m must be above 0 m (or 'auto'), not -3"),
+    ("altitude_m: 0\n", "altitude_m: must be above 0 m (or 'auto'), not 0"),
+    ("altitude_m: -3\n", "altitude_m: must be above 0 m (or 'auto'), not -3"),
     ("altitude_m: auto\nmin_altitude_m: 10\nmax_altitude_m: 5\nfinal_altitude_m: 4\nland: true\n",
      "max_altitude_m 5 is below min_altitude_m 10"),
     ("altitude_m: auto\nmax_altitude_m: 3\nfinal_altitude_m: 4\n", "final_altitude_m must not be above max_altitude_m"),

@@ -129,7 +129,7 @@ def test_the_base_is_the_shipped_scenario_changed_by_a_mapping_or_a_file(tmp_pat
     ("mission: nope.yaml\n", "nope.yaml: mission file not found"),
     ("colour: red\n", "colour: unknown key (check the spelling)"),
     ("vary:\n  mission.altitude_m: {grid: [4.0, -1.0]}\n",
-     "run 1 (mission.altitude_m = -1.0): mission: altitude_m: altitude_m must be above 0 m (or 'auto'), not -1"),
+     "run 1 (mission.altitude_m = -1.0): mission: altitude_m: must be above 0 m (or 'auto'), not -1"),
 ])
 def test_bad_studies_name_each_problem(tmp_path, text, line):
     p = write(tmp_path, text)
