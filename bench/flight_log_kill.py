@@ -1,6 +1,7 @@
 """What a `kill -9` of `markercli fly` leaves of the flight's record (issue 23), and what syncing it costs.
 
-Each run flies the embedded simulator (default: the shipped world, --speedup 4, as a user runs it)
+Each run flies the embedded simulator (default: the shipped world in real time, --speedup 1: at 4x the
+mission can end before a kill 0-40 s after SEARCH)
 into its own log folder under one parent, waits until the mission is in SEARCH, then sleeps a
 seeded random 0-40 s (the flight goes on through APPROACH, ALIGN, DESCEND) and kills the process
 with SIGKILL. Then, per folder:
@@ -16,7 +17,7 @@ with SIGKILL. Then, per folder:
 The sync cost: FlightLog.sync() (flush + fsync of the three streams and the .tlog) timed on a
 FlightLog in --sync-dir (default: a folder beside this repository's, i.e. the disk the logs go to).
 
-    python bench/flight_log_kill.py [--runs 20] [--seed 1] [--speedup 4] [--code DIR]
+    python bench/flight_log_kill.py [--runs 20] [--seed 1] [--speedup 1] [--code DIR]
 
 --code: run `markercli fly` from another markercli tree (PYTHONPATH=DIR), e.g. a checkout of the
 revision before, to measure what it kept. Writes bench/results/flight_log_kill.json and .md.
@@ -76,7 +77,8 @@ def one_run(parent: Path, k: int, delay_s: float, speedup: float, env: dict) -> 
             why = f"exited {proc.returncode}" if proc.poll() is not None else "still running"
             return {"run": k, "error": f"never reached SEARCH in 180 s ({why})"}
         time.sleep(delay_s)
-        ended_first = proc.poll() is not None
+        # the mission had ended (its logs closed, summary.json written) though the process may still be plotting
+        ended_first = proc.poll() is not None or (folder / "summary.json").exists()
         kill_wall = time.time()
         proc.kill()
         proc.wait(10)
@@ -137,7 +139,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=20)
     ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--speedup", type=float, default=4.0)
+    ap.add_argument("--speedup", type=float, default=1.0)
     ap.add_argument("--max-delay-s", type=float, default=40.0)
     ap.add_argument("--code", type=Path, default=ROOT, help="the markercli tree fly runs from")
     ap.add_argument("--sync-dir", type=Path, default=ROOT.parent)
