@@ -1,9 +1,9 @@
 """What a `kill -9` of `markercli fly` leaves of the flight's record (issue 23), and what syncing it costs.
 
 Each run flies the embedded simulator (default: the shipped world in real time, --speedup 1: at 4x the
-mission can end before a kill 0-40 s after SEARCH)
+mission can end before the kill; the shipped mission ends about 25 s after SEARCH)
 into its own log folder under one parent, waits until the mission is in SEARCH, then sleeps a
-seeded random 0-40 s (the flight goes on through APPROACH, ALIGN, DESCEND) and kills the process
+seeded random 0-20 s (the flight goes on through APPROACH, ALIGN, DESCEND) and kills the process
 with SIGKILL. Then, per folder:
 
 - lag_s: wall seconds between the kill and the last write of telemetry.jsonl.part to reach the OS
@@ -140,7 +140,7 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=20)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--speedup", type=float, default=1.0)
-    ap.add_argument("--max-delay-s", type=float, default=40.0)
+    ap.add_argument("--max-delay-s", type=float, default=20.0)
     ap.add_argument("--code", type=Path, default=ROOT, help="the markercli tree fly runs from")
     ap.add_argument("--sync-dir", type=Path, default=ROOT.parent)
     ap.add_argument("--out", default="flight_log_kill")
