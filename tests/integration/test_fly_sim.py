@@ -482,7 +482,9 @@ def test_pilot_takes_over(tmp_path):
     rc, s, truth, _ = _fly_through_relay(tmp_path, action)
     assert rc == 1
     assert "switched to LOITER" in s["reason"] and "no further commands" in s["reason"], s["reason"]
-    assert truth.mode == "LOITER" and truth.armed
+    # left in the pilot's mode; LOITER with nobody on the sticks sinks, lands and auto-disarms, as
+    # ArduCopter's does, so by the time the truth is read it may be down and disarmed
+    assert truth.mode == "LOITER" and (truth.armed or truth.p_ned_m[2] > -0.2), truth
 
 
 def fly_external(tmp_path: Path, vehicle_world: Path, fly_world: Path, *extra: str):
