@@ -176,7 +176,7 @@ def main() -> None:
                      f"{r['events_lag_s']} | {r['lag_vehicle_s']} | {r['tlog_messages']} | "
                      f"{'yes' if r['reported_by_next_run'] and r['markercli_log_says_not_finished'] else 'NO'} |")
     lines += ["", f"{out['killed_runs']} runs killed ({out['not_killed']} never reached SEARCH, not counted); "
-              f"telemetry lag: median {out['lag_s_median']} s, max {out['lag_s_max']} s; every .tlog read by "
+              f"telemetry lag: median {out['lag_s_median']:.2f} s, max {out['lag_s_max']:.2f} s; every .tlog read by "
               f"pymavlink: {out['all_tlogs_read']}; every killed run reported: {out['all_reported']}",
               f"sync cost on {cost['where']} ({cost['calls']} syncs, one every 2 s and at each state change): "
               f"the mission's thread {cost['mission_thread']['median_ms']} ms median "
