@@ -67,11 +67,11 @@ from markercli.missions import (
     WplItem,
     camera_footprint_m,
     fence_problem,
-    line_spacing_m,
     plan_fence_problem,
     plan_for,
     plan_ne,
     research_plan,
+    research_shift_m,
     wpl_items,
 )
 
@@ -918,7 +918,7 @@ class MissionController:
         if why:
             self._note(f"no second search pass: it would leave the geofence ({why})")
             return False
-        shift_m = line_spacing_m(self.camera, self.m.altitude_m, self.m.footprint_overlap) / 2.0
+        shift_m = research_shift_m(self.m, self.camera)
         h_acc = self.obs.gps_h_acc_m
         self._event({"state": "SEARCH", "second_pass": len(plan2), "shift_m": shift_m, "gps_h_acc_m": h_acc})
         said = f"; the receiver reports {h_acc:.2f} m, a drift does not show in it" if h_acc else ""

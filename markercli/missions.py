@@ -109,6 +109,11 @@ def plan_for(mission: MissionConfig, home_lat_deg: float, home_lon_deg: float, c
     return lawnmower_plan(home_lat_deg, home_lon_deg, mission.altitude_m, mission.area, spacing, start_ne_m)
 
 
+def research_shift_m(mission: MissionConfig, camera: Camera) -> float:
+    """How far the second search pass moves the tracks to each side (m): half a line spacing."""
+    return line_spacing_m(camera, mission.altitude_m, mission.footprint_overlap) / 2.0
+
+
 def research_plan(mission: MissionConfig, home_lat_deg: float, home_lon_deg: float, camera: Camera,
                   start_ne_m: tuple[float, float] = (0.0, 0.0)) -> list[Waypoint]:
     """The second search pass, flown when the first ends without the marker.
@@ -129,7 +134,7 @@ def research_plan(mission: MissionConfig, home_lat_deg: float, home_lon_deg: flo
     Together the passes see a marker up to d + half a footprint from the planned track, whatever
     the drift up to about d."""
     spacing = line_spacing_m(camera, mission.altitude_m, mission.footprint_overlap)
-    d = spacing / 2.0
+    d = research_shift_m(mission, camera)
     alt = mission.altitude_m
     if mission.pattern == "square":
         side = mission.square_side_m

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from markercli import frames
 from markercli.errors import InputError
 from markercli.vehicle_state import VehicleState
 
@@ -87,6 +88,6 @@ class TlogPoses:
                 return None
         lat, lon, alt, rel = (float(np.interp(t_s, self.pos[:, 0], self.pos[:, k])) for k in range(1, 5))
         roll, pitch, yaw = (float(np.interp(t_s, self.att[:, 0], self.att[:, k])) for k in range(1, 4))
-        yaw = math.atan2(math.sin(yaw), math.cos(yaw))
+        yaw = frames.wrap_pi(yaw)
         return VehicleState(t_s, lat, lon, alt, rel, (0.0, 0.0, 0.0), roll, pitch, yaw, "", True)
 
